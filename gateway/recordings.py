@@ -1,0 +1,478 @@
+"""Recordings: EDF+/BDF+ (pyedflib), GDF and others through MNE (extra ``formats``).
+
+One :class:`Recording` object holds the samples in physical units (voltages converted to
+microvolts), the sampling rate, the channel labels and units, and the annotations as
+onset / duration / text. Channel labels are matched as ``contracts.md`` says: case
+insensitive, ignoring dots, spaces and a leading ``EEG `` / ``EOG `` (EEGMMIDB writes
+``Cz..`` and ``Fcz.``). A derivation ``"Cz-FCz"`` is the difference of two channels.
+
+Every bad input raises :class:`safety.errors.RecordingError` with a message a user can act on.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import shutil
+import tempfile
+import warnings
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyedflib
+from numpy.typing import NDArray
+
+from safety.errors import RecordingError
+
+__all__ = [
+    "Annotation",
+    "Recording",
+    "normalise_label",
+    "read_recording",
+    "write_recording",
+]
+
+_VOLT_SCALE_TO_UV = {"uv": 1.0, "µv": 1.0, "μv": 1.0, "mv": 1e3, "v": 1e6, "nv": 1e-3}
+_PREFIX = re.compile(r"^(eeg|eog)\s+", re.IGNORECASE)
+_EDF_HEADER_BYTES = 256
+_EDF_SIGNAL_HEADER_BYTES = 256
+
+
+def normalise_label(label: str) -> str:
+    """Return the form of a channel label used for matching.
+
+    Lower case, a leading ``EEG ``/``EOG `` removed, dots and spaces removed.
+
+    Examples
+    --------
+    >>> normalise_label("Fcz.")
+    'fcz'
+    >>> normalise_label("EOG H")
+    'h'
+    """
+    text = _PREFIX.sub("", label.strip())
+    return text.replace(".", "").replace(" ", "").lower()
+
+
+@dataclass(frozen=True)
+class Annotation:
+    """One event of a recording.
+
+    Attributes
+    ----------
+    onset_s : float
+        Onset from the start of the recording [s].
+    duration_s : float | None
+        Duration [s]; ``None`` when the file gives none.
+    text : str
+        The annotation text (e.g. ``"T2"``, ``"feet"``, ``"gaze:UR:long"``).
+    """
+
+    onset_s: float
+    duration_s: float | None
+    text: str
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Multichannel samples with their rate, labels, units and annotations.
+
+    Attributes
+    ----------
+    data : ndarray, shape (n_channels, n_samples)
+        Samples in physical units; voltages in microvolts (read-only view).
+    fs_hz : float
+        Sampling rate [Hz], the same for every channel.
+    labels : tuple of str
+        Channel labels as written in the file.
+    units : tuple of str
+        Physical unit per channel (``"uV"`` after conversion of voltages).
+    annotations : tuple of Annotation
+        Events, sorted by onset.
+    source : str
+        Where the recording came from (a path, or ``"memory"``).
+    """
+
+    data: NDArray[np.float64]
+    fs_hz: float
+    labels: tuple[str, ...]
+    units: tuple[str, ...] = ()
+    annotations: tuple[Annotation, ...] = ()
+    source: str = "memory"
+    _index: dict[str, int] = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        data = np.asarray(self.data, dtype=np.float64)
+        if data.ndim != 2:
+            raise RecordingError(f"data must be 2-D (channels, samples), got shape {data.shape}")
+        if data.shape[0] != len(self.labels):
+            raise RecordingError(
+                f"{data.shape[0]} channels of data but {len(self.labels)} labels")
+        if not (math.isfinite(self.fs_hz) and self.fs_hz > 0):
+            raise RecordingError(f"sampling rate must be a positive number, got {self.fs_hz}")
+        bad = ~np.isfinite(data)
+        if bad.any():
+            ch, idx = np.argwhere(bad)[0]
+            raise RecordingError(
+                f"{self.source}: channel {self.labels[ch]!r} has {int(bad[ch].sum())} NaN or "
+                f"infinite samples (first at {idx / self.fs_hz:.3f} s)")
+        data = data.copy() if data is self.data else data
+        data.setflags(write=False)
+        object.__setattr__(self, "data", data)
+        units = self.units or ("",) * len(self.labels)
+        if len(units) != len(self.labels):
+            raise RecordingError(f"{len(units)} units for {len(self.labels)} channels")
+        object.__setattr__(self, "units", tuple(units))
+        object.__setattr__(self, "annotations",
+                           tuple(sorted(self.annotations, key=lambda a: a.onset_s)))
+        index: dict[str, int] = {}
+        for i, label in enumerate(self.labels):
+            index.setdefault(normalise_label(label), i)
+        object.__setattr__(self, "_index", index)
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples per channel."""
+        return int(self.data.shape[1])
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the recording [s]."""
+        return self.n_samples / self.fs_hz
+
+    def has_channel(self, label: str) -> bool:
+        """Return whether ``label`` names a channel (matching rules of the module)."""
+        return normalise_label(label) in self._index
+
+    def index(self, label: str) -> int:
+        """Return the row of channel ``label``.
+
+        Raises
+        ------
+        RecordingError
+            If no channel matches; the message lists the labels present.
+        """
+        key = normalise_label(label)
+        if key not in self._index:
+            raise RecordingError(
+                f"{self.source}: no channel {label!r}; channels present: "
+                f"{', '.join(self.labels)}")
+        return self._index[key]
+
+    def channel(self, label: str) -> NDArray[np.float64]:
+        """Return the samples of one channel, shape (n_samples,)."""
+        return self.data[self.index(label)]
+
+    def derivation(self, spec: str) -> NDArray[np.float64]:
+        """Return a single channel or a bipolar derivation ``"A-B"`` (A minus B).
+
+        A label that itself contains ``-`` (``"EEG Fpz-Cz"``) is taken whole first.
+
+        Parameters
+        ----------
+        spec : str
+            ``"Cz"`` or ``"Cz-FCz"``.
+
+        Returns
+        -------
+        ndarray, shape (n_samples,)
+            The derived signal (a new array).
+        """
+        if self.has_channel(spec) or "-" not in spec:
+            return self.channel(spec).copy()
+        parts = spec.split("-")
+        for cut in range(1, len(parts)):
+            a, b = "-".join(parts[:cut]), "-".join(parts[cut:])
+            if self.has_channel(a) and self.has_channel(b):
+                return self.channel(a) - self.channel(b)
+        a, b = spec.split("-", 1)
+        self.index(a if not self.has_channel(a) else b)  # raises, naming the missing one
+        raise RecordingError(f"cannot derive {spec!r}")  # pragma: no cover
+
+    def events(self, text: str) -> list[Annotation]:
+        """Return the annotations whose text equals ``text`` (stripped, case sensitive)."""
+        return [a for a in self.annotations if a.text.strip() == text]
+
+    def select(self, labels: Sequence[str]) -> Recording:
+        """Return a recording with only the named channels, in that order."""
+        rows = [self.index(label) for label in labels]
+        return Recording(self.data[rows], self.fs_hz, tuple(self.labels[r] for r in rows),
+                         tuple(self.units[r] for r in rows), self.annotations, self.source)
+
+    def crop(self, tmin_s: float, tmax_s: float | None = None) -> Recording:
+        """Return the part in [tmin_s, tmax_s), annotations shifted to the new start."""
+        start = max(0, round(tmin_s * self.fs_hz))
+        stop = self.n_samples if tmax_s is None else min(self.n_samples, round(tmax_s * self.fs_hz))
+        if stop <= start:
+            raise RecordingError(f"empty crop [{tmin_s}, {tmax_s}) of {self.duration_s:.1f} s")
+        t0 = start / self.fs_hz
+        t1 = stop / self.fs_hz
+        ann = tuple(Annotation(a.onset_s - t0, a.duration_s, a.text)
+                    for a in self.annotations if t0 <= a.onset_s < t1)
+        return Recording(self.data[:, start:stop], self.fs_hz, self.labels, self.units, ann,
+                         self.source)
+
+
+def read_recording(path: str | os.PathLike[str], *, channels: Sequence[str] | None = None,
+                   allow_truncated: bool = False) -> Recording:
+    """Read an EDF+/BDF+ file (pyedflib) or, with MNE installed, GDF and other formats.
+
+    Parameters
+    ----------
+    path : path-like
+        The file. ``.edf``/``.bdf`` are read with pyedflib; other suffixes with MNE.
+    channels : sequence of str, optional
+        Read only these channels (matching rules of :func:`normalise_label`). Only the
+        selected channels need to share one sampling rate.
+    allow_truncated : bool
+        If True, a file cut short (e.g. a recorder killed mid-write) is read up to its last
+        complete data record instead of raising.
+
+    Returns
+    -------
+    Recording
+
+    Raises
+    ------
+    RecordingError
+        Missing, truncated or non-compliant file, unknown channel, mixed rates, NaN samples,
+        or a format that needs the ``formats`` extra when it is not installed.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"recording not found: {p}")
+    suffix = p.suffix.lower()
+    if suffix in (".edf", ".bdf"):
+        return _read_edf(p, channels, allow_truncated)
+    return _read_with_mne(p, channels)
+
+
+def _read_edf(path: Path, channels: Sequence[str] | None, allow_truncated: bool) -> Recording:
+    try:
+        reader = pyedflib.EdfReader(str(path))
+    except OSError as err:
+        if allow_truncated and "Filesize" in str(err):
+            return _read_truncated_edf(path, channels)
+        hint = ""
+        if "Filesize" in str(err):
+            hint = (" (the file is shorter than its header says: truncated? read it with "
+                    "allow_truncated=True to keep the complete records)")
+        raise RecordingError(f"cannot read {path} as EDF+/BDF+: {err}{hint}") from err
+    try:
+        return _recording_from_reader(reader, path, channels)
+    finally:
+        reader.close()
+
+
+def _recording_from_reader(reader: pyedflib.EdfReader, path: Path,
+                           channels: Sequence[str] | None) -> Recording:
+    labels = [str(s) for s in reader.getSignalLabels()]
+    rows = _select_rows(labels, channels, str(path))
+    rates = {float(reader.getSampleFrequency(r)) for r in rows}
+    if len(rates) != 1:
+        detail = ", ".join(f"{labels[r]}={reader.getSampleFrequency(r):g} Hz" for r in rows)
+        raise RecordingError(
+            f"{path}: channels have mixed sampling rates ({detail}); select channels that "
+            "share one rate with channels=[...]")
+    n = min(int(reader.getNSamples()[r]) for r in rows)
+    data = np.empty((len(rows), n))
+    units = []
+    for i, r in enumerate(rows):
+        scale, unit = _to_microvolts(str(reader.getPhysicalDimension(r)))
+        data[i] = reader.readSignal(r, 0, n) * scale
+        units.append(unit)
+    onsets, durations, texts = reader.readAnnotations()
+    ann = tuple(Annotation(float(o), float(d) if d is not None and d > 0 else None, str(t))
+                for o, d, t in zip(onsets, durations, texts, strict=True))
+    return Recording(data, rates.pop(), tuple(labels[r] for r in rows), tuple(units), ann,
+                     str(path))
+
+
+def _read_truncated_edf(path: Path, channels: Sequence[str] | None) -> Recording:
+    """Copy the complete data records of a truncated EDF/BDF into a fixed temporary file."""
+    raw = path.read_bytes()
+    if len(raw) < _EDF_HEADER_BYTES:
+        raise RecordingError(f"{path}: shorter than an EDF header ({len(raw)} bytes)")
+    try:
+        n_signals = int(raw[252:256].decode("ascii").strip())
+        header_bytes = _EDF_HEADER_BYTES + n_signals * _EDF_SIGNAL_HEADER_BYTES
+        spr_field = raw[256 + n_signals * 216: 256 + n_signals * 224].decode("ascii")
+        samples_per_record = [int(spr_field[8 * i: 8 * i + 8]) for i in range(n_signals)]
+    except (ValueError, UnicodeDecodeError) as err:
+        raise RecordingError(f"{path}: header is damaged: {err}") from err
+    bytes_per_sample = 3 if raw[0:1] == b"\xff" else 2
+    record_bytes = sum(samples_per_record) * bytes_per_sample
+    n_records = (len(raw) - header_bytes) // record_bytes if record_bytes else 0
+    if n_records < 1:
+        raise RecordingError(f"{path}: truncated before its first complete data record")
+    fixed = bytearray(raw[: header_bytes + n_records * record_bytes])
+    fixed[236:244] = f"{n_records:<8d}".encode("ascii")
+    tmpdir = tempfile.mkdtemp(prefix="fesgate-trunc-")
+    try:
+        tmp = Path(tmpdir) / path.name
+        tmp.write_bytes(bytes(fixed))
+        try:
+            reader = pyedflib.EdfReader(str(tmp))
+        except OSError as err:
+            raise RecordingError(f"{path}: cannot recover the complete records: {err}") from err
+        try:
+            rec = _recording_from_reader(reader, path, channels)
+        finally:
+            reader.close()
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+    return rec
+
+
+def _select_rows(labels: Sequence[str], channels: Sequence[str] | None, source: str) -> list[int]:
+    if channels is None:
+        return list(range(len(labels)))
+    index: dict[str, int] = {}
+    for i, label in enumerate(labels):
+        index.setdefault(normalise_label(label), i)
+    rows = []
+    for want in channels:
+        key = normalise_label(want)
+        if key not in index:
+            raise RecordingError(
+                f"{source}: no channel {want!r}; channels present: {', '.join(labels)}")
+        rows.append(index[key])
+    return rows
+
+
+def _to_microvolts(unit: str) -> tuple[float, str]:
+    """Return the factor that turns ``unit`` into µV and the resulting unit label."""
+    key = unit.strip().lower()
+    if key in _VOLT_SCALE_TO_UV:
+        return _VOLT_SCALE_TO_UV[key], "uV"
+    return 1.0, unit.strip()
+
+
+def _read_with_mne(path: Path, channels: Sequence[str] | None) -> Recording:
+    try:
+        import mne
+    except ImportError as err:
+        raise RecordingError(
+            f"{path}: reading {path.suffix or 'this'} files needs MNE: install the extra "
+            "with  pip install 'fesgate[formats]'") from err
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            raw = mne.io.read_raw(str(path), preload=True, verbose="error")
+    except (ValueError, OSError, RuntimeError, KeyError) as err:
+        raise RecordingError(f"cannot read {path}: {err}") from err
+    labels = list(raw.ch_names)
+    rows = _select_rows(labels, channels, str(path))
+    data = raw.get_data(picks=rows)
+    units = []
+    for i, r in enumerate(rows):
+        if raw.info["chs"][r]["unit"] == mne.io.constants.FIFF.FIFF_UNIT_V:
+            data[i] *= 1e6
+            units.append("uV")
+        else:
+            units.append("")
+    ann = tuple(Annotation(float(a["onset"]) - raw.first_time,
+                           float(a["duration"]) if a["duration"] > 0 else None,
+                           str(a["description"])) for a in raw.annotations)
+    return Recording(data, float(raw.info["sfreq"]), tuple(labels[r] for r in rows),
+                     tuple(units), ann, str(path))
+
+
+def write_recording(path: str | os.PathLike[str], recording: Recording, *,
+                    record_duration_s: float = 1.0) -> Path:
+    """Write a recording as EDF+ (``.edf``, 16 bit) or BDF+ (``.bdf``, 24 bit).
+
+    The file is written to a temporary name beside ``path`` and renamed when complete, so an
+    interrupted write never leaves a half file under the final name. The last data record is
+    padded with the last sample value; annotations are written as EDF+ TAL events.
+
+    Parameters
+    ----------
+    path : path-like
+        Target file; the suffix selects EDF+ or BDF+.
+    recording : Recording
+        Samples (µV for voltages), rate, labels, units and annotations.
+    record_duration_s : float
+        Data record duration [s]; ``fs_hz * record_duration_s`` must be an integer.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".edf", ".bdf"):
+        raise RecordingError(f"can write .edf or .bdf, got {p.name!r}")
+    per_record = recording.fs_hz * record_duration_s
+    if abs(per_record - round(per_record)) > 1e-9 or round(per_record) < 1:
+        raise RecordingError(
+            f"fs_hz * record_duration_s must be a whole number of samples, got "
+            f"{recording.fs_hz} Hz x {record_duration_s} s")
+    n_per = round(per_record)
+    n_records = max(1, math.ceil(recording.n_samples / n_per))
+    data = _pad_to(recording.data, n_records * n_per)
+    filetype = pyedflib.FILETYPE_BDFPLUS if suffix == ".bdf" else pyedflib.FILETYPE_EDFPLUS
+    digital = (-(2**23), 2**23 - 1) if suffix == ".bdf" else (-32768, 32767)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.part")
+    writer = pyedflib.EdfWriter(str(tmp), len(recording.labels), file_type=filetype)
+    try:
+        with warnings.catch_warnings():  # we checked that a record holds whole samples
+            warnings.filterwarnings("ignore", message="Forcing a specific record_duration")
+            writer.setDatarecordDuration(record_duration_s)
+        writer.setSignalHeaders([_signal_header(label, unit, row, recording.fs_hz, digital)
+                                 for label, unit, row in zip(recording.labels, recording.units,
+                                                             data, strict=True)])
+        writer.writeSamples([np.ascontiguousarray(row) for row in data])
+        for a in recording.annotations:
+            writer.writeAnnotation(a.onset_s, -1 if a.duration_s is None else a.duration_s,
+                                   a.text)
+    finally:
+        writer.close()
+    os.replace(tmp, p)
+    return p
+
+
+def _pad_to(data: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    if data.shape[1] == n:
+        return data
+    if data.shape[1] == 0:
+        return np.zeros((data.shape[0], n))
+    pad = np.repeat(data[:, -1:], n - data.shape[1], axis=1)
+    return np.concatenate([data, pad], axis=1)
+
+
+def _signal_header(label: str, unit: str, row: NDArray[np.float64], fs_hz: float,
+                   digital: tuple[int, int]) -> dict[str, str | int | float | None]:
+    bound = _physical_bound(row)
+    return {
+        "label": label[:16],
+        "dimension": (unit or "")[:8],
+        "sample_frequency": fs_hz,
+        "physical_min": -bound,
+        "physical_max": bound,
+        "digital_min": digital[0],
+        "digital_max": digital[1],
+        "transducer": "",
+        "prefilter": "",
+    }
+
+
+def _physical_bound(row: NDArray[np.float64]) -> float:
+    """Return a symmetric physical range that fits EDF's 8-character header fields."""
+    peak = float(np.max(np.abs(row))) if row.size else 0.0
+    bound = max(1.0, math.ceil(peak * 1.0001))
+    if bound > 9_999_999:
+        raise RecordingError(f"values up to {peak:g} do not fit the EDF physical range field")
+    return float(bound)
+
+
+def annotations_from(events: Iterable[tuple[float, float | None, str]]) -> tuple[Annotation, ...]:
+    """Build annotations from ``(onset_s, duration_s, text)`` tuples."""
+    return tuple(Annotation(float(o), None if d is None else float(d), str(t))
+                 for o, d, t in events)
+

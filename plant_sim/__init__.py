@@ -1,0 +1,3 @@
+"""fesgate simulated world: the FES-cycling plant and emulated stimulators."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,88 @@
+"""Helpers shared by the five command-line tools (``python -m bci`` ...).
+
+A tool's ``main(argv) -> int`` builds its parser with :func:`make_parser`, parses, then runs
+its command through :func:`run_command`, which turns every expected error into one line on
+stderr and a non-zero exit status (contracts: never a traceback as the only message).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any, TextIO
+
+from safety.errors import FesError
+
+__all__ = [
+    "EXIT_ERROR",
+    "EXIT_OK",
+    "EXIT_USAGE",
+    "configure_logging",
+    "make_parser",
+    "print_json",
+    "run_command",
+]
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+
+
+def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    """Return an argument parser with the options every tool shares (``-v``, ``-q``)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    parser.add_argument("-q", "--quiet", action="store_true", help="errors only")
+    return parser
+
+
+def configure_logging(verbose: int = 0, quiet: bool = False) -> None:
+    """Configure the root logger for a CLI (only ``main`` functions call this)."""
+    level = logging.ERROR if quiet else (logging.DEBUG if verbose > 1 else
+                                         logging.INFO if verbose == 1 else logging.WARNING)
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def print_json(obj: Any, stream: TextIO | None = None) -> None:
+    """Write one JSON object and a newline on stdout (or ``stream``) and flush."""
+    out = stream if stream is not None else sys.stdout
+    out.write(json.dumps(obj, allow_nan=False) + "\n")
+    out.flush()
+
+
+def run_command(prog: str, func: Callable[[], int]) -> int:
+    """Run ``func`` and map expected errors to a one-line message and exit status 1.
+
+    Parameters
+    ----------
+    prog : str
+        Tool name used as the message prefix.
+    func : callable
+        The command; returns its exit status.
+
+    Returns
+    -------
+    int
+        ``func``'s status, 1 on a fesgate or OS error, 130 on Ctrl-C.
+    """
+    try:
+        return func()
+    except FesError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return EXIT_ERROR
+    except (OSError, ValueError) as err:
+        print(f"{prog}: error: {type(err).__name__}: {err}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+
+
+def parse_or_exit(parser: argparse.ArgumentParser,
+                  argv: Sequence[str] | None) -> argparse.Namespace:
+    """Parse ``argv``; argparse itself exits 2 with usage on bad arguments."""
+    return parser.parse_args(None if argv is None else list(argv))
