@@ -1,32 +1,70 @@
-"""``python -m safety``: inspect limits and journals."""
+"""``python -m safety``: print limits, check a limits file, read a journal, the error tree."""
 
 from __future__ import annotations
 
+import argparse
+import json
 import sys
 from collections.abc import Sequence
 
-from safety.cli import configure_logging, make_parser, parse_or_exit, run_command
+from safety.cli import configure_logging, make_parser, parse_or_exit, print_json, run_command
 from safety.errors import error_tree
+from safety.journal import read_journal
+from safety.limits import StimLimits, limits_markdown
 
 PROG = "python -m safety"
+
+
+def _limits(args: argparse.Namespace) -> int:
+    limits = StimLimits.from_toml(args.file) if args.file else StimLimits()
+    if args.json:
+        print_json(limits.as_dict())
+    else:
+        sys.stdout.write(limits_markdown(limits))
+    return 0
+
+
+def _journal(args: argparse.Namespace) -> int:
+    records = read_journal(args.file)
+    if args.kind:
+        records = [r for r in records if r.get("kind") in args.kind]
+    if args.json:
+        for r in records:
+            sys.stdout.write(json.dumps(r) + "\n")
+        return 0
+    for r in records:
+        extra = {k: v for k, v in r.items() if k not in ("seq", "wall", "mono_ns", "kind")}
+        text = " ".join(f"{k}={v}" for k, v in extra.items() if v is not None)
+        sys.stdout.write(f"{r.get('wall', '?'):<32} {r.get('kind', '?'):<15} {text}\n")
+    return 0
+
+
+def _errors(args: argparse.Namespace) -> int:
+    sys.stdout.write("\n".join(error_tree()) + "\n")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the safety CLI; return the exit status."""
     parser = make_parser(PROG, "fesgate safety layer: limits, journals, the error tree.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.add_parser("errors", help="print the exception tree")
+    p = sub.add_parser("limits", help="print the limits table (defaults or a TOML file)")
+    p.add_argument("--file", help="limits TOML to load and validate")
+    p.add_argument("--json", action="store_true", help="one JSON object")
+    p.set_defaults(func=_limits)
+    p = sub.add_parser("journal", help="print a safety journal")
+    p.add_argument("file", help="journal file (JSON lines)")
+    p.add_argument("--kind", action="append", help="only records of this kind (repeatable)")
+    p.add_argument("--json", action="store_true", help="JSON lines")
+    p.set_defaults(func=_journal)
+    p = sub.add_parser("errors", help="print the exception tree")
+    p.set_defaults(func=_errors)
     args = parse_or_exit(parser, argv)
     configure_logging(args.verbose, args.quiet)
     if args.command is None:
         parser.print_help()
         return 2
-
-    def errors() -> int:
-        print("\n".join(error_tree()))
-        return 0
-
-    return run_command(PROG, {"errors": errors}[args.command])
+    return run_command(PROG, lambda: args.func(args))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,234 @@
+"""The stimulation limits: one frozen, declarative table, loaded once and validated at start.
+
+Every limit the safety layer enforces is a field of :class:`StimLimits`, declared once in
+:data:`LIMIT_FIELDS` with its unit, default and source. The documentation table
+(``docs/limits.md``) is generated from the same declaration by :func:`limits_markdown`, and a
+test keeps the two equal, so the documented and the enforced limit cannot disagree.
+
+Sources (``domain.md`` section 5): IEC 60601-2-10 as quoted by manufacturers; the Hasomed
+RehaStim2 / ScienceMode2 manual (0-130 mA, 20-500 us, 1.2 s watchdog); clinical FES-cycling
+practice (100 mA, 300 us, 35-60 Hz); fesgate choices where no source gives a number.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from safety.errors import ConfigError
+
+__all__ = ["LIMIT_FIELDS", "N_CHANNELS", "LimitSpec", "StimLimits", "limits_markdown"]
+
+N_CHANNELS = 8
+"""Stimulation channels 1-8, as on the RehaStim2 front panel."""
+
+
+@dataclass(frozen=True)
+class LimitSpec:
+    """Declaration of one limit: name, unit, default and where the number comes from."""
+
+    name: str
+    unit: str
+    default: float
+    source: str
+    meaning: str
+
+
+LIMIT_FIELDS: tuple[LimitSpec, ...] = (
+    LimitSpec("device_cap_mA", "mA", 130.0, "RehaStim2 manual: 0-130 mA",
+              "highest current the device can deliver"),
+    LimitSpec("channel_cap_mA", "mA", 100.0, "clinical practice (domain.md 5): 100 mA",
+              "per-channel current cap (a number, or a list of 8); lower per patient in the "
+              "profile"),
+    LimitSpec("pulse_width_min_us", "us", 20.0, "RehaStim2 manual: 20-500 us",
+              "shortest pulse width"),
+    LimitSpec("pulse_width_max_us", "us", 500.0, "RehaStim2 manual: 20-500 us",
+              "longest pulse width"),
+    LimitSpec("frequency_min_hz", "Hz", 10.0, "domain.md 5: 10-50 Hz", "lowest stimulation rate"),
+    LimitSpec("frequency_max_hz", "Hz", 50.0, "domain.md 5: 10-50 Hz", "highest stimulation rate"),
+    LimitSpec("charge_per_phase_max_uC", "uC", 45.0, "domain.md 5: 100 mA x 450 us",
+              "charge of one phase (amplitude x pulse width)"),
+    LimitSpec("slew_up_mA_per_s", "mA/s", 10.0, "domain.md 5: set-point slew <= 10 mA/s upwards",
+              "fastest increase of a channel's set-point; decreases take effect at once"),
+    LimitSpec("slew_up_us_per_s", "us/s", 500.0, "fesgate choice: 20 -> 300 us in 0.56 s",
+              "fastest increase of a channel's pulse width; decreases at once"),
+    LimitSpec("ramp_credit_max_s", "s", 0.1, "fesgate choice: 4 control periods at 40 Hz",
+              "longest gap between guard steps that earns slew credit (a stalled or jumping "
+              "clock cannot buy a step)"),
+    LimitSpec("gating_ramp_pulses", "pulses", 3.0, "domain.md 5: RehaStim2 ramps over 3 pulses",
+              "pulses over which a gated channel switches on (1/3, 2/3, full)"),
+    LimitSpec("burst_max_s", "s", 3.0, "domain.md 5: covers start-up from rest",
+              "longest continuous burst of one channel"),
+    LimitSpec("stall_cadence_rpm", "rpm", 5.0, "domain.md 5: |cadence| < 5 rpm",
+              "cadence below which a stimulating channel counts as stalled"),
+    LimitSpec("stall_time_s", "s", 2.0, "domain.md 5: stalled for 2 s stops that channel",
+              "stall time that forces a channel off (armed once the crank has moved)"),
+    LimitSpec("forced_rest_s", "s", 5.0, "domain.md 5: minimum rest after a forced stop",
+              "rest of a channel after a forced stop (burst, duty, stall)"),
+    LimitSpec("duty_max", "1", 0.7, "domain.md 5: <= 70 % per channel", "highest duty cycle"),
+    LimitSpec("duty_window_s", "s", 10.0, "domain.md 5: over 10 s", "window of the duty cycle"),
+    LimitSpec("command_stale_s", "s", 0.1, "domain.md 5: older than a few control periods",
+              "age after which a stimulation request is stale (zero output)"),
+    LimitSpec("crank_stale_s", "s", 0.2, "domain.md 5 / design.md: 200 ms",
+              "age after which crank state is stale (pause)"),
+    LimitSpec("heartbeat_period_s", "s", 0.25, "contracts.md: hb/<node> at 4 Hz",
+              "heartbeat period of every node"),
+    LimitSpec("heartbeat_timeout_s", "s", 1.0, "domain.md 5: heartbeat silence 1 s",
+              "silence after which a required node counts as silent (pause)"),
+    LimitSpec("link_ack_timeout_s", "s", 0.1, "ScienceMode2: acks within 100 ms",
+              "response bound of the stimulator link"),
+    LimitSpec("device_watchdog_s", "s", 1.2, "ScienceMode2: 1.2 s device watchdog",
+              "device stops by itself after this silence"),
+    LimitSpec("keepalive_period_s", "s", 0.3, "fesgate choice: 4 keep-alives per device watchdog",
+              "keep-alive period of the link while the gateway is healthy"),
+    LimitSpec("loop_watchdog_s", "s", 0.25, "fesgate choice: 10 control periods at 40 Hz",
+              "control-loop overrun that latches estop"),
+)
+
+_SPEC = {s.name: s for s in LIMIT_FIELDS}
+
+
+@dataclass(frozen=True)
+class StimLimits:
+    """The limits the safety guard and the links enforce (units in the field names).
+
+    Build with defaults (``StimLimits()``), from a TOML file (:meth:`from_toml`) or from a
+    mapping (:meth:`from_mapping`); every construction is validated (:class:`ConfigError`).
+    """
+
+    device_cap_mA: float = 130.0
+    channel_cap_mA: tuple[float, ...] = (100.0,) * N_CHANNELS
+    pulse_width_min_us: float = 20.0
+    pulse_width_max_us: float = 500.0
+    frequency_min_hz: float = 10.0
+    frequency_max_hz: float = 50.0
+    charge_per_phase_max_uC: float = 45.0
+    slew_up_mA_per_s: float = 10.0
+    slew_up_us_per_s: float = 500.0
+    ramp_credit_max_s: float = 0.1
+    gating_ramp_pulses: int = 3
+    burst_max_s: float = 3.0
+    stall_cadence_rpm: float = 5.0
+    stall_time_s: float = 2.0
+    forced_rest_s: float = 5.0
+    duty_max: float = 0.7
+    duty_window_s: float = 10.0
+    command_stale_s: float = 0.1
+    crank_stale_s: float = 0.2
+    heartbeat_period_s: float = 0.25
+    heartbeat_timeout_s: float = 1.0
+    link_ack_timeout_s: float = 0.1
+    device_watchdog_s: float = 1.2
+    keepalive_period_s: float = 0.3
+    loop_watchdog_s: float = 0.25
+
+    def __post_init__(self) -> None:
+        caps = self.channel_cap_mA
+        if isinstance(caps, int | float):
+            caps = (float(caps),) * N_CHANNELS
+        caps = tuple(float(c) for c in caps)
+        object.__setattr__(self, "channel_cap_mA", caps)
+        object.__setattr__(self, "gating_ramp_pulses", int(self.gating_ramp_pulses))
+        for f in fields(self):
+            values = caps if f.name == "channel_cap_mA" else (getattr(self, f.name),)
+            for v in values:
+                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                    raise ConfigError(f"limit {f.name} must be a finite number, got {v!r}")
+                if v < 0:
+                    raise ConfigError(f"limit {f.name} must not be negative, got {v}")
+        self._check_relations(caps)
+
+    def _check_relations(self, caps: tuple[float, ...]) -> None:
+        def need(ok: bool, text: str) -> None:
+            if not ok:
+                raise ConfigError(f"invalid limits: {text}")
+
+        need(len(caps) == N_CHANNELS, f"channel_cap_mA needs {N_CHANNELS} values, got {len(caps)}")
+        need(0 < self.device_cap_mA <= 130.0, f"device_cap_mA {self.device_cap_mA} not in (0, 130]")
+        for ch, cap in enumerate(caps, start=1):
+            need(cap <= self.device_cap_mA,
+                 f"channel {ch} cap {cap} mA above device cap {self.device_cap_mA} mA")
+        need(0 < self.pulse_width_min_us <= self.pulse_width_max_us <= 500.0,
+             "need 0 < pulse_width_min_us <= pulse_width_max_us <= 500")
+        need(0 < self.frequency_min_hz <= self.frequency_max_hz <= 100.0,
+             "need 0 < frequency_min_hz <= frequency_max_hz <= 100")
+        need(0 < self.charge_per_phase_max_uC <= 65.0,
+             "charge_per_phase_max_uC must be in (0, 65] (65 uC = 130 mA x 500 us)")
+        need(self.slew_up_mA_per_s > 0 and self.slew_up_us_per_s > 0, "slew limits must be > 0")
+        need(self.gating_ramp_pulses >= 1, "gating_ramp_pulses must be >= 1")
+        need(0 < self.duty_max <= 1.0, "duty_max must be in (0, 1]")
+        need(self.burst_max_s > 0 and self.duty_window_s > 0, "burst and duty window must be > 0")
+        need(self.heartbeat_period_s < self.heartbeat_timeout_s,
+             "heartbeat_period_s must be shorter than heartbeat_timeout_s")
+        need(self.keepalive_period_s < self.device_watchdog_s / 2,
+             "keepalive_period_s must be well inside device_watchdog_s (< half)")
+        need(self.command_stale_s > 0 and self.crank_stale_s > 0, "stale timeouts must be > 0")
+
+    def channel_cap(self, ch: int) -> float:
+        """Return the current cap [mA] of channel ``ch`` (1-8)."""
+        return self.channel_cap_mA[ch - 1]
+
+    @classmethod
+    def from_mapping(cls, values: dict[str, Any]) -> StimLimits:
+        """Build limits from a mapping of field names; unknown keys are an error."""
+        unknown = sorted(set(values) - set(_SPEC))
+        if unknown:
+            raise ConfigError(f"unknown limit(s) {unknown}; known: {sorted(_SPEC)}")
+        try:
+            return cls(**values)
+        except TypeError as err:
+            raise ConfigError(f"invalid limits: {err}") from err
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> StimLimits:
+        """Load limits from a TOML file (keys at top level or in a ``[limits]`` table)."""
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError as err:
+            raise ConfigError(f"limits file not found: {p}") from err
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"{p}: not valid TOML: {err}") from err
+        table = data.get("limits", data)
+        try:
+            return cls.from_mapping(dict(table))
+        except ConfigError as err:
+            raise ConfigError(f"{p}: {err}") from err
+
+    def as_dict(self) -> dict[str, Any]:
+        """Return the limits as a JSON-ready mapping (``status`` queries, journals)."""
+        return {f.name: (list(getattr(self, f.name)) if f.name == "channel_cap_mA"
+                         else getattr(self, f.name)) for f in fields(self)}
+
+
+def limits_markdown(limits: StimLimits | None = None) -> str:
+    """Return the Markdown table of every limit with its value, unit and source."""
+    lim = limits or StimLimits()
+    rows = ["| limit | value | unit | meaning | source |", "|---|---|---|---|---|"]
+    for spec in LIMIT_FIELDS:
+        value = getattr(lim, spec.name)
+        if spec.name == "channel_cap_mA":
+            shown = f"{value[0]:g}" if len(set(value)) == 1 else ", ".join(f"{v:g}" for v in value)
+        else:
+            shown = f"{value:g}"
+        rows.append(f"| `{spec.name}` | {shown} | {spec.unit} | {spec.meaning} | {spec.source} |")
+    return "\n".join(rows) + "\n"
+
+
+def _check_declaration() -> None:
+    """Fail at import if the declaration and the dataclass disagree (one source)."""
+    names = [f.name for f in fields(StimLimits)]
+    if names != [s.name for s in LIMIT_FIELDS]:
+        raise RuntimeError("LIMIT_FIELDS and StimLimits fields differ")
+    default = StimLimits()
+    for spec in LIMIT_FIELDS:
+        value = getattr(default, spec.name)
+        value = value[0] if isinstance(value, tuple) else value
+        if float(value) != spec.default:
+            raise RuntimeError(f"default of {spec.name} differs: {value} vs {spec.default}")
+
+
+_check_declaration()

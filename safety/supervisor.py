@@ -1,0 +1,211 @@
+"""The supervisor: phases, guard, watchdogs and journal behind one lock.
+
+The gateway holds one :class:`Supervisor` per session. It asks for transitions
+(:meth:`Supervisor.request`), feeds crank state and heartbeats, and calls :meth:`step` once
+per control period with what the controller wants. Every output leaves through the
+supervisor's ``output`` sink *under its lock*, so a stop that arrives on another thread can
+never be overtaken by a control step already in flight: stop always wins.
+
+Order on every transition (``design.md``): the output goes to zero first, then the journal
+record is made durable, then the caller may publish the new state.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from safety.clock import SYSTEM_CLOCK, Clock
+from safety.command import SafeStimCommand, StimRequest
+from safety.guard import Decision, Finding, GuardState, check, zero
+from safety.journal import Journal
+from safety.limits import StimLimits
+from safety.phases import FAULT_EVENTS, Event, Phase, PhaseMachine, Transition
+from safety.watchdog import WatchdogSet
+
+__all__ = ["CRANK", "Supervisor"]
+
+log = logging.getLogger(__name__)
+
+CRANK = "crank"
+"""Name of the crank-state watchdog."""
+
+
+class Supervisor:
+    """Owns a session's phase, guard state and watchdogs; the only path to the output.
+
+    Parameters
+    ----------
+    limits : StimLimits
+        The limits in force.
+    output : callable, optional
+        Called with every :class:`SafeStimCommand` that should reach the device (under the
+        supervisor's lock; it must not block for long).
+    journal : Journal, optional
+        Where phase changes, faults and guard decisions are recorded.
+    clock : Clock
+        Monotonic clock for deadlines.
+    required_nodes : iterable of str
+        Nodes whose heartbeat silence pauses and whose loss latches estop.
+    """
+
+    def __init__(self, limits: StimLimits, *,
+                 output: Callable[[SafeStimCommand], None] | None = None,
+                 journal: Journal | None = None, clock: Clock = SYSTEM_CLOCK,
+                 required_nodes: Iterable[str] = ()) -> None:
+        self.limits = limits
+        self._output = output
+        self._journal = journal
+        self._clock = clock
+        self._lock = threading.RLock()
+        self._phases = PhaseMachine()
+        self._guard = GuardState()
+        self._cadence_rad_s: float | None = None
+        self._active: dict[tuple[str, int | None], Finding] = {}
+        self._last_step_ns: int | None = None
+        self.required_nodes = tuple(required_nodes)
+        self.dogs = WatchdogSet()
+        self.dogs.add(CRANK, round(limits.crank_stale_s * 1e9))
+        for node in self.required_nodes:
+            self.dogs.add(f"hb/{node}", round(limits.heartbeat_timeout_s * 1e9))
+        self.last_command: SafeStimCommand = zero(clock.monotonic_ns())
+        self.counters: dict[str, int] = {"steps": 0, "clamped": 0, "rejected": 0}
+
+    @property
+    def phase(self) -> Phase:
+        """The current phase."""
+        return self._phases.phase
+
+    def now_ns(self) -> int:
+        """Return the supervisor's clock [ns]."""
+        return self._clock.monotonic_ns()
+
+    def crank_fresh(self, t_ns: int | None = None) -> bool:
+        """Whether crank state arrived within ``crank_stale_s``."""
+        return not self.dogs[CRANK].expired(self.now_ns() if t_ns is None else t_ns)
+
+    def request(self, event: Event, reason: str = "", **info: Any) -> Transition:
+        """Ask for a transition; on a change the output is zeroed and journaled first."""
+        with self._lock:
+            t = self.now_ns()
+            fresh = self.crank_fresh(t)
+            if event is Event.START and not fresh:
+                tr = Transition(event, self.phase, self.phase, False, "no fresh crank state")
+            else:
+                tr = self._phases.request(event, reason, crank_fresh=fresh)
+            if tr.changed:
+                self._guard = self._guard.stopped(t)
+                self._emit(zero(t))
+                self._record("phase", event=event.value, before=tr.before.value,
+                             after=tr.after.value, reason=tr.reason, **info)
+            elif event in FAULT_EVENTS:
+                self._emit(zero(t))
+                self._record("fault", event=event.value, phase=tr.after.value,
+                             reason=reason or event.value, **info)
+            else:
+                self._record_async("refused", event=event.value, phase=tr.before.value,
+                                   reason=tr.reason, **info)
+            if tr.changed or event in FAULT_EVENTS:
+                log.warning("phase %s -> %s on %s (%s)", tr.before.value, tr.after.value,
+                            event.value, tr.reason)
+            return tr
+
+    def crank(self, t_ns: int, cadence_rad_s: float) -> None:
+        """Feed crank state received at ``t_ns`` [ns] (monotonic receive time)."""
+        with self._lock:
+            self.dogs.kick(CRANK, t_ns)
+            self._cadence_rad_s = cadence_rad_s
+
+    def heartbeat(self, node: str, t_ns: int) -> None:
+        """Feed a heartbeat of ``node`` received at ``t_ns`` [ns]."""
+        with self._lock:
+            self.dogs.kick(f"hb/{node}", t_ns)
+
+    def node_gone(self, node: str) -> Transition | None:
+        """Report that ``node`` lost its liveliness; latches estop if it is required."""
+        if node not in self.required_nodes:
+            return None
+        return self.request(Event.NODE_GONE, f"required node {node} gone")
+
+    def step(self, request: StimRequest | None) -> SafeStimCommand:
+        """Run one control period: watchdogs, then the guard; emit and return the command."""
+        with self._lock:
+            t = self.now_ns()
+            self._watch(t)
+            cadence = self._cadence_rad_s if self.crank_fresh(t) else None
+            decision = check(request, self._guard, self.limits, t,
+                             running=self.phase is Phase.RUNNING, cadence_rad_s=cadence)
+            self._commit(decision, t)
+            self._emit(decision.command)
+            return decision.command
+
+    def check_loop(self, t_ns: int | None = None) -> Transition | None:
+        """Latch estop if the control loop has not stepped within ``loop_watchdog_s``.
+
+        Meant for a monitor thread independent of the control loop.
+        """
+        with self._lock:
+            t = self.now_ns() if t_ns is None else t_ns
+            if (self.phase is Phase.RUNNING and self._last_step_ns is not None
+                    and t - self._last_step_ns > self.limits.loop_watchdog_s * 1e9):
+                late_ms = (t - self._last_step_ns) / 1e6
+                return self.request(Event.LOOP_OVERRUN, f"control loop late by {late_ms:.0f} ms")
+            return None
+
+    def _watch(self, t: int) -> None:
+        self.check_loop(t)
+        if self.phase is not Phase.RUNNING:
+            return
+        if self.dogs[CRANK].expired(t):
+            age = self.dogs[CRANK].age_ns(t)
+            shown = "never" if age is None else f"{age / 1e6:.0f} ms ago"
+            self.request(Event.CRANK_STALE, f"crank state stale (last {shown})")
+            return
+        silent = [n for n in self.required_nodes if self.dogs[f"hb/{n}"].expired(t)]
+        if silent:
+            self.request(Event.NODE_SILENT, f"required node(s) silent: {', '.join(silent)}")
+
+    def _commit(self, decision: Decision, t: int) -> None:
+        self._guard = decision.state
+        self._last_step_ns = t
+        self.counters["steps"] += 1
+        if decision.verdict.value == "clamp":
+            self.counters["clamped"] += 1
+        elif decision.verdict.value == "reject":
+            self.counters["rejected"] += 1
+        now = {f.key: f for f in decision.findings}
+        for key, f in now.items():
+            if key not in self._active:
+                self._record_async("decision_start", verdict=decision.verdict.value,
+                                   reason=f.reason, ch=f.ch, limit=f.limit, value=f.value)
+                log.info("guard %s: %s ch=%s limit=%s value=%s", decision.verdict.value,
+                         f.reason, f.ch, f.limit, f.value)
+        for key, f in self._active.items():
+            if key not in now:
+                self._record_async("decision_end", reason=f.reason, ch=f.ch)
+        self._active = now
+
+    def _emit(self, command: SafeStimCommand) -> None:
+        self.last_command = command
+        if self._output is not None:
+            self._output(command)
+
+    def _record(self, kind: str, **fields: Any) -> None:
+        if self._journal is not None:
+            self._journal.record(kind, **fields)
+
+    def _record_async(self, kind: str, **fields: Any) -> None:
+        if self._journal is not None:
+            self._journal.record_async(kind, **fields)
+
+    def status(self) -> dict[str, Any]:
+        """Return a JSON-ready snapshot: phase, counters, watchdog ages, active findings."""
+        with self._lock:
+            t = self.now_ns()
+            ages = {n: (None if (a := d.age_ns(t)) is None else a / 1e9)
+                    for n, d in self.dogs.dogs.items()}
+            return {"phase": self.phase.value, "counters": dict(self.counters),
+                    "watchdog_age_s": ages,
+                    "active_findings": [f.reason for f in self._active.values()]}
