@@ -1,23 +1,87 @@
-"""``python -m bci``: command-line entry point."""
+"""``python -m bci``: calibrate, detect, evaluate, ERD/ERS maps, synthetic EEG."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Sequence
 
-from safety.cli import configure_logging, make_parser, parse_or_exit
+from bci import commands
+from safety.cli import configure_logging, make_parser, parse_or_exit, run_command
 
 PROG = "python -m bci"
 
 
+def _common(p: argparse.ArgumentParser, *, calibration: bool = True) -> None:
+    if calibration:
+        p.add_argument("--calibration", required=True,
+                       help="calibration recording (EDF+/BDF+/GDF) or a calibration JSON")
+        p.add_argument("--calibration-crop", metavar="START:STOP",
+                       help="use only this part of the calibration recording [s]")
+    p.add_argument("--input", required=True, help="recording to process")
+    p.add_argument("--input-crop", metavar="START:STOP", help="use only this part [s]")
+    p.add_argument("--derivation", default="Cz-FCz", help="'A-B' or one label (default Cz-FCz)")
+    p.add_argument("--target-label", default="feet", help="annotation of the imagery events")
+    p.add_argument("--chunk-s", type=float, default=0.032, help="live chunk length [s]")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ``python -m bci``."""
+    parser = make_parser(PROG, "fesgate brain switch (EEG foot-imagery detector).")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    p = sub.add_parser("detect", help="calibrate, then run the streaming switch over a recording")
+    _common(p)
+    p.set_defaults(func=commands.detect)
+    p = sub.add_parser("evaluate", help="detect, then score against the input's events")
+    _common(p)
+    p.add_argument("--seed", type=int, default=0, help="seed of the chance-level shuffles")
+    p.set_defaults(func=commands.evaluate)
+    p = sub.add_parser("calibrate", help="fit a calibration and write it as JSON")
+    p.add_argument("--input", dest="calibration", required=True, help="calibration recording")
+    p.add_argument("--calibration-crop", metavar="START:STOP")
+    p.add_argument("--derivation", default="Cz-FCz")
+    p.add_argument("--target-label", default="feet")
+    p.add_argument("--out", help="calibration JSON to write")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=commands.calibrate)
+    p = sub.add_parser("erds", help="ERD/ERS maps around the target events (PNG)")
+    p.add_argument("--input", required=True)
+    p.add_argument("--derivation", default="Cz-FCz")
+    p.add_argument("--also", dest="derivation_list", action="append",
+                   help="more derivations or channels to map (repeatable)")
+    p.add_argument("--target-label", default="feet")
+    p.add_argument("--out", required=True, help="PNG file")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=commands.erds)
+    p = sub.add_parser("synth", help="write synthetic EEG with foot-imagery trials (EDF+)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--non-responder", action="store_true", help="no ERS, no rebound")
+    p.add_argument("--n-trials", type=int, default=20)
+    p.add_argument("--imagery-s", type=float, default=4.0)
+    p.add_argument("--imagery-at", help="comma-separated imagery onsets [s]")
+    p.add_argument("--duration-s", type=float)
+    p.add_argument("--fs-hz", type=float, default=250.0)
+    p.add_argument("--emg-per-min", type=float, default=0.0)
+    p.add_argument("--blinks-per-min", type=float, default=0.0)
+    p.add_argument("--mains-hz", type=float)
+    p.add_argument("--mains-uv", type=float, default=0.0)
+    p.add_argument("--target-label", default="feet")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=commands.synth)
+    return parser
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the bci CLI; return the exit status."""
-    parser = make_parser(PROG, "fesgate brain switch (EEG foot-imagery detector).")
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser = build_parser()
     args = parse_or_exit(parser, argv)
     configure_logging(args.verbose, args.quiet)
-    parser.print_help()
-    return 2
+    if args.command is None:
+        parser.print_help()
+        return 2
+    return run_command(PROG, lambda: args.func(args))
 
 
 if __name__ == "__main__":

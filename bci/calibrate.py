@@ -1,0 +1,307 @@
+"""Calibration of the brain switch as a scikit-learn estimator, with a quality report.
+
+``BrainSwitchCalibrator().fit(recording)`` chooses, for one user:
+
+- the band: sub-bands of ``band_range_hz`` ranked by the AUC of post-imagery vs rest power
+  (ERS; the top bands go on to the threshold search);
+- the threshold and the dwell time: the most true positives at <= ``target_fp_per_min``
+  false positives per minute, scored on the calibration data exactly as the evaluation
+  scores (:mod:`bci.metrics`);
+- the refractory period: the median event duration + 3 s, so that one imagery and its
+  rebound give one event;
+- the EMG gate: ``gate_factor`` x the median reference-band power.
+
+The quality report holds the AUC, the cross-validated (blocked, selection repeated in each
+fold) TPR, FP/min and latency, the calibration-set scores, and the chance TPR with shuffled
+events. ``usable_`` is true only when ``cv_tpr >= usable_tpr`` and
+``cv_fp_per_min <= usable_fp_per_min`` (the contract's rule: 0.5 and 1/min).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sklearn.base import BaseEstimator
+from sklearn.utils.validation import check_is_fitted
+
+from bci.metrics import DEFAULT_EVENT_S, Event
+from bci.online import BrainSwitchDetector, SwitchParams
+from bci.selection import (
+    candidate_bands,
+    choose,
+    cross_validate,
+    detections,
+    score_spans,
+    trace,
+)
+from gateway.recordings import Recording
+from safety.errors import CalibrationError, ConfigError, NotCalibratedError
+
+__all__ = ["BrainSwitchCalibrator", "CalibrationData"]
+
+FORMAT = "fesgate.bci.calibration/1"
+_MIN_DURATION_S = 0.1
+
+
+@dataclass(frozen=True)
+class CalibrationData:
+    """One derivation with its target events (what :meth:`BrainSwitchCalibrator.fit` needs)."""
+
+    signal: NDArray[np.float64]
+    fs_hz: float
+    events: tuple[Event, ...]
+    start_s: float = 0.0
+    spans: tuple[tuple[float, float], ...] | None = None
+    """Parts of the signal to calibrate on [s] (default: all); the rest is never scored."""
+
+    @classmethod
+    def from_recording(cls, rec: Recording, derivation: str = "Cz-FCz",
+                       target_label: str = "feet") -> CalibrationData:
+        """Take the derivation and the ``target_label`` annotations of a recording.
+
+        Annotations without a duration (or shorter than 0.1 s) count as 3 s (contracts).
+        """
+        events = tuple(Event(a.onset_s, a.duration_s if a.duration_s and a.duration_s
+                             >= _MIN_DURATION_S else DEFAULT_EVENT_S)
+                       for a in rec.events(target_label))
+        return cls(rec.derivation(derivation), rec.fs_hz, events)
+
+    @property
+    def stop_s(self) -> float:
+        """End of the signal [s]."""
+        return self.start_s + self.signal.size / self.fs_hz
+
+    @property
+    def used_spans(self) -> list[tuple[float, float]]:
+        """The spans calibration may use [s]."""
+        return list(self.spans) if self.spans else [(self.start_s, self.stop_s)]
+
+    def excluding(self, lo_s: float, hi_s: float) -> CalibrationData:
+        """Return the same data with [lo_s, hi_s) left out (held-out block)."""
+        kept: list[tuple[float, float]] = []
+        for a, b in self.used_spans:
+            if a < lo_s:
+                kept.append((a, min(b, lo_s)))
+            if b > hi_s:
+                kept.append((max(a, hi_s), b))
+        return CalibrationData(self.signal, self.fs_hz, self.events, self.start_s,
+                               tuple((a, b) for a, b in kept if b > a))
+
+
+class BrainSwitchCalibrator(BaseEstimator):
+    """Per-user calibration of the brain switch (see the module docstring).
+
+    Parameters
+    ----------
+    derivation : str
+        ``"A-B"`` or a single label, used when ``fit`` gets a Recording.
+    target_label : str
+        Annotation text of the imagery events.
+    band_range_hz : (float, float)
+        Where to search sub-bands [Hz].
+    band_widths_hz : tuple of float
+        Sub-band widths to try [Hz].
+    band_step_hz : float
+        Grid step of the sub-band edges [Hz].
+    average_s : float
+        Moving-average window [s].
+    dwell_grid_s : tuple of float
+        Dwell times to try [s].
+    refractory_s : float or None
+        Refractory period [s]; None: median event duration + 3 s.
+    target_fp_per_min : float
+        False positives per minute the threshold aims at [1/min].
+    mains_hz : tuple of float
+        Mains frequencies notched [Hz].
+    gate_factor : float
+        EMG gate as a multiple of the median reference-band power.
+    cv_folds : int
+        Blocked cross-validation folds (at most the number of events).
+    min_events : int
+        Fewer target events is an error.
+    usable_tpr, usable_fp_per_min : float
+        The ``usable`` rule on the cross-validated scores.
+    random_state : int
+        Seed of the event shuffling for the chance level.
+    """
+
+    def __init__(self, *, derivation: str = "Cz-FCz", target_label: str = "feet",
+                 band_range_hz: tuple[float, float] = (14.0, 35.0),
+                 band_widths_hz: tuple[float, ...] = (4.0, 6.0, 8.0, 10.0),
+                 band_step_hz: float = 1.0, average_s: float = 1.0,
+                 dwell_grid_s: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5, 2.0),
+                 refractory_s: float | None = None, target_fp_per_min: float = 0.5,
+                 mains_hz: tuple[float, ...] = (50.0, 60.0), gate_factor: float = 8.0,
+                 cv_folds: int = 5, min_events: int = 3, usable_tpr: float = 0.5,
+                 usable_fp_per_min: float = 1.0, random_state: int = 0) -> None:
+        self.derivation = derivation
+        self.target_label = target_label
+        self.band_range_hz = band_range_hz
+        self.band_widths_hz = band_widths_hz
+        self.band_step_hz = band_step_hz
+        self.average_s = average_s
+        self.dwell_grid_s = dwell_grid_s
+        self.refractory_s = refractory_s
+        self.target_fp_per_min = target_fp_per_min
+        self.mains_hz = mains_hz
+        self.gate_factor = gate_factor
+        self.cv_folds = cv_folds
+        self.min_events = min_events
+        self.usable_tpr = usable_tpr
+        self.usable_fp_per_min = usable_fp_per_min
+        self.random_state = random_state
+
+    def _data(self, X: Recording | CalibrationData) -> CalibrationData:
+        if isinstance(X, Recording):
+            return CalibrationData.from_recording(X, self.derivation, self.target_label)
+        if isinstance(X, CalibrationData):
+            return X
+        raise CalibrationError(f"fit expects a Recording or CalibrationData, got {type(X)}")
+
+    def fit(self, X: Recording | CalibrationData, y: None = None) -> BrainSwitchCalibrator:
+        """Calibrate on one recording; return ``self``."""
+        data = self._data(X)
+        spans = data.used_spans
+        events = [e for e in data.events if any(a <= e.onset_s and e.window[1] <= b
+                                                for a, b in spans)]
+        if len(events) < self.min_events:
+            raise CalibrationError(
+                f"calibration needs at least {self.min_events} '{self.target_label}' events, "
+                f"found {len(events)}")
+        if not np.isfinite(data.signal).all():
+            raise CalibrationError("calibration signal has NaN or infinite samples")
+        refractory = (self.refractory_s if self.refractory_s is not None else
+                      float(np.median([e.duration_s for e in events])) + 3.0)
+        bands = candidate_bands(*self.band_range_hz, self.band_widths_hz, self.band_step_hz,
+                                data.fs_hz)
+        traces = [trace(data.signal, data.fs_hz, b, average_s=self.average_s,
+                        mains_hz=self.mains_hz, gate_factor=self.gate_factor,
+                        t0_s=data.start_s) for b in bands]
+        kw: dict[str, Any] = {"dwell_grid_s": self.dwell_grid_s, "refractory_s": refractory,
+                              "target_fp_per_min": self.target_fp_per_min}
+        choice = choose(traces, events, spans, **kw)
+        cv = cross_validate(traces, events, spans, folds=min(self.cv_folds, len(events)), **kw)
+        tr = next(t for t in traces if t.band_hz == choice.band_hz)
+        chance = self._chance_tpr(tr, choice, refractory, events, data)
+        self.fs_hz_ = data.fs_hz
+        self.band_hz_ = choice.band_hz
+        self.threshold_ = choice.threshold
+        self.dwell_s_ = choice.dwell_s
+        self.refractory_s_ = refractory
+        self.reference_band_hz_ = tr.reference_band_hz
+        self.gate_threshold_ = tr.gate_threshold
+        self.usable_ = bool(cv.tpr >= self.usable_tpr and cv.fp_per_min <= self.usable_fp_per_min)
+        self.quality_ = {
+            "auc": round(choice.auc, 4), "cv_tpr": round(cv.tpr, 4),
+            "cv_fp_per_min": round(cv.fp_per_min, 4), "cv_median_latency_s": cv.median_latency_s,
+            "cv_folds": min(self.cv_folds, len(events)), "calibration_tpr": choice.metrics.tpr,
+            "calibration_fp_per_min": round(choice.metrics.fp_per_min, 4),
+            "chance_tpr": round(chance, 4), "n_events": len(events),
+            "rule": f"cv_tpr >= {self.usable_tpr} and cv_fp_per_min <= {self.usable_fp_per_min}",
+            "verdict": self._verdict(cv.tpr, cv.fp_per_min, chance),
+        }
+        return self
+
+    def _chance_tpr(self, tr: Any, choice: Any, refractory: float, events: list[Event],
+                    data: CalibrationData) -> float:
+        """TPR of the chosen switch against events at shuffled times (chance level)."""
+        rng = np.random.default_rng(self.random_state)
+        spans = data.used_spans
+        found = detections(tr, choice.threshold, choice.dwell_s, refractory, spans)
+        tprs = []
+        for _ in range(50):
+            a, b = spans[int(rng.integers(len(spans)))]
+            if b - a <= 10:
+                continue
+            onsets = rng.uniform(a, b - 8.0, len(events))
+            fake = [Event(float(o), e.duration_s) for o, e in zip(onsets, events, strict=True)]
+            tprs.append(score_spans(found, fake, spans).tpr)
+        if not tprs:
+            return 0.0
+        return float(np.mean(tprs))
+
+    def _verdict(self, tpr: float, fp: float, chance: float) -> str:
+        if tpr >= self.usable_tpr and fp <= self.usable_fp_per_min:
+            return "usable: the switch detects imagery in held-out calibration trials"
+        return (f"not usable yet: held-out TPR {tpr:.2f} (chance {chance:.2f}) at {fp:.2f} "
+                f"FP/min; needs TPR >= {self.usable_tpr} at <= {self.usable_fp_per_min} FP/min."
+                " More training with feedback, or another band or derivation, may help.")
+
+    def params(self, fs_hz: float | None = None) -> SwitchParams:
+        """Return the online switch parameters (for another rate with ``fs_hz``)."""
+        self._check()
+        fs = self.fs_hz_ if fs_hz is None else fs_hz
+        return SwitchParams(fs, self.band_hz_, self.threshold_, self.dwell_s_,
+                            self.refractory_s_, self.reference_band_hz_, self.gate_threshold_,
+                            self.average_s, tuple(self.mains_hz))
+
+    def detector(self, fs_hz: float | None = None) -> BrainSwitchDetector:
+        """Return a fresh online detector built from this calibration."""
+        return BrainSwitchDetector(self.params(fs_hz))
+
+    def _check(self) -> None:
+        try:
+            check_is_fitted(self, ["band_hz_", "threshold_"])
+        except Exception as err:  # sklearn's NotFittedError
+            raise NotCalibratedError("the brain switch is not calibrated: call fit() or "
+                                     "load() first") from err
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready calibration (contract ``calibration`` object plus settings)."""
+        self._check()
+        return {"format": FORMAT, "band_hz": list(self.band_hz_), "threshold": self.threshold_,
+                "dwell_s": self.dwell_s_, "refractory_s": self.refractory_s_,
+                "usable": self.usable_, "quality": self.quality_, "fs_hz": self.fs_hz_,
+                "reference_band_hz": (list(self.reference_band_hz_)
+                                      if self.reference_band_hz_ else None),
+                "gate_threshold": (self.gate_threshold_ if np.isfinite(self.gate_threshold_)
+                                   else None),
+                "settings": {k: (list(v) if isinstance(v, tuple) else v)
+                             for k, v in self.get_params().items()}}
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the calibration as JSON (no pickle)."""
+        p = Path(path)
+        p.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        return p
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> BrainSwitchCalibrator:
+        """Rebuild a fitted calibrator from :meth:`to_dict` output."""
+        if d.get("format") != FORMAT:
+            raise ConfigError(f"not a brain-switch calibration (format {d.get('format')!r})")
+        settings: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v)
+                                    for k, v in d.get("settings", {}).items()}
+        try:
+            self = cls(**settings)
+            self.fs_hz_ = float(d["fs_hz"])
+            self.band_hz_ = (float(d["band_hz"][0]), float(d["band_hz"][1]))
+            self.threshold_ = float(d["threshold"])
+            self.dwell_s_ = float(d["dwell_s"])
+            self.refractory_s_ = float(d["refractory_s"])
+            ref = d.get("reference_band_hz")
+            self.reference_band_hz_ = (float(ref[0]), float(ref[1])) if ref else None
+            gate = d.get("gate_threshold")
+            self.gate_threshold_ = float(gate) if gate is not None else float("inf")
+            self.usable_ = bool(d["usable"])
+            self.quality_ = dict(d.get("quality", {}))
+        except (KeyError, TypeError, ValueError, IndexError) as err:
+            raise ConfigError(f"calibration file is incomplete or invalid: {err}") from err
+        return self
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> BrainSwitchCalibrator:
+        """Read a calibration written by :meth:`save`."""
+        p = Path(path)
+        try:
+            return cls.from_dict(json.loads(p.read_text(encoding="utf-8")))
+        except FileNotFoundError as err:
+            raise ConfigError(f"calibration file not found: {p}") from err
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{p}: not JSON: {err}") from err

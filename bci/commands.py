@@ -1,0 +1,155 @@
+"""The work behind ``python -m bci`` subcommands (argument parsing lives in ``__main__``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bci.calibrate import BrainSwitchCalibrator, CalibrationData
+from bci.metrics import Event, score
+from bci.online import BrainSwitchDetector
+from bci.synthetic import EEGUser, make_eeg_session
+from gateway.recordings import Recording, read_recording, write_recording
+from safety.cli import print_json
+from safety.errors import RecordingError
+
+__all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "synth"]
+
+
+def _crop(rec: Recording, spec: str | None) -> Recording:
+    if not spec:
+        return rec
+    try:
+        a, _, b = spec.partition(":")
+        lo = float(a) if a else 0.0
+        hi = float(b) if b else None
+    except ValueError as err:
+        raise RecordingError(f"crop must be START:STOP in seconds, got {spec!r}") from err
+    if hi is not None and hi <= 0:
+        hi = rec.duration_s + hi
+    return rec.crop(lo, hi)
+
+
+def load_calibration(args: argparse.Namespace) -> BrainSwitchCalibrator:
+    """Load a JSON calibration, or fit one on a recording (``--calibration``)."""
+    path = Path(args.calibration)
+    if path.suffix.lower() == ".json":
+        return BrainSwitchCalibrator.load(path)
+    rec = _crop(read_recording(path), getattr(args, "calibration_crop", None))
+    cal = BrainSwitchCalibrator(derivation=args.derivation, target_label=args.target_label)
+    return cal.fit(rec)
+
+
+def run_detector(detector: BrainSwitchDetector, x: np.ndarray, fs_hz: float,
+                 chunk_s: float = 0.032) -> list[float]:
+    """Feed ``x`` to the streaming detector in live-sized chunks; return the detections."""
+    n = max(1, round(chunk_s * fs_hz))
+    found: list[float] = []
+    for i in range(0, x.size, n):
+        found.extend(detector.update(x[i:i + n], i / fs_hz).detections_s)
+    return found
+
+
+def _input(args: argparse.Namespace) -> tuple[Recording, np.ndarray]:
+    rec = _crop(read_recording(args.input), getattr(args, "input_crop", None))
+    return rec, rec.derivation(args.derivation)
+
+
+def detect(args: argparse.Namespace) -> int:
+    """``detect``: calibrate, then run the streaming switch over the input as if live."""
+    cal = load_calibration(args)
+    rec, x = _input(args)
+    found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s)
+    _emit(args, {"detections_s": [round(d, 6) for d in found],
+                 "calibration": _public(cal)})
+    return 0
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    """``evaluate``: :func:`detect` plus the scores against the input's target events."""
+    cal = load_calibration(args)
+    rec, x = _input(args)
+    found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s)
+    events = list(CalibrationData.from_recording(rec, args.derivation, args.target_label).events)
+    metrics: dict[str, Any] = dict(score(found, events, rec.duration_s).as_dict())
+    metrics["chance_tpr"] = _chance(found, events, rec.duration_s, args.seed)
+    _emit(args, {"detections_s": [round(d, 6) for d in found], "calibration": _public(cal),
+                 "metrics": metrics})
+    return 0
+
+
+def _chance(found: list[float], events: list[Event], duration_s: float, seed: int) -> float:
+    """Mean TPR of the same detections against events at shuffled times."""
+    if not events:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    tprs = []
+    for _ in range(200):
+        onsets = rng.uniform(0, max(duration_s - 8.0, 1.0), len(events))
+        tprs.append(score(found, [Event(float(o), e.duration_s) for o, e in
+                                  zip(onsets, events, strict=True)], duration_s).tpr)
+    return round(float(np.mean(tprs)), 4)
+
+
+def calibrate(args: argparse.Namespace) -> int:
+    """``calibrate``: fit on a recording, write the JSON calibration, say if usable."""
+    cal = load_calibration(args)
+    if args.out:
+        cal.save(args.out)
+    if args.json:
+        print_json(cal.to_dict())
+    else:
+        q = cal.quality_
+        sys.stdout.write(f"band {cal.band_hz_[0]:g}-{cal.band_hz_[1]:g} Hz, threshold "
+                         f"{cal.threshold_:.3g} uV^2, dwell {cal.dwell_s_:g} s, refractory "
+                         f"{cal.refractory_s_:g} s\nheld-out TPR {q['cv_tpr']:.2f} at "
+                         f"{q['cv_fp_per_min']:.2f} FP/min (AUC {q['auc']:.2f})\n"
+                         f"{q['verdict']}\n")
+    return 0
+
+
+def erds(args: argparse.Namespace) -> int:
+    """``erds``: ERD/ERS time-frequency maps around the target events, saved as PNG."""
+    from bci.erds import erds_map, plot_erds
+
+    rec = read_recording(args.input)
+    derivations = [args.derivation, *(args.derivation_list or [])]
+    maps = [erds_map(rec, d, args.target_label) for d in derivations]
+    path = plot_erds(maps, args.out)
+    _emit(args, {"png": str(path), "derivations": derivations,
+                 "n_events": [m.n_events for m in maps]})
+    return 0
+
+
+def synth(args: argparse.Namespace) -> int:
+    """``synth``: write a synthetic EEG recording (EDF+) with ``feet`` annotations."""
+    rng = np.random.default_rng(args.seed)
+    user = EEGUser(responder=not args.non_responder)
+    at = [float(v) for v in args.imagery_at.split(",")] if args.imagery_at else None
+    rec = make_eeg_session(rng, user, fs_hz=args.fs_hz, n_trials=args.n_trials,
+                           imagery_s=args.imagery_s, imagery_at_s=at,
+                           duration_s=args.duration_s, emg_per_min=args.emg_per_min,
+                           blinks_per_min=args.blinks_per_min, mains_hz=args.mains_hz,
+                           mains_uV=args.mains_uv, label=args.target_label)
+    path = write_recording(args.out, rec)
+    _emit(args, {"path": str(path), "duration_s": rec.duration_s,
+                 "events": len(rec.annotations), "responder": user.responder})
+    return 0
+
+
+def _public(cal: BrainSwitchCalibrator) -> dict[str, Any]:
+    d = cal.to_dict()
+    return {k: d[k] for k in ("band_hz", "threshold", "dwell_s", "refractory_s", "usable",
+                              "quality")}
+
+
+def _emit(args: argparse.Namespace, obj: dict[str, Any]) -> None:
+    if getattr(args, "json", False):
+        print_json(obj)
+    else:
+        for k, v in obj.items():
+            sys.stdout.write(f"{k}: {v}\n")

@@ -1,0 +1,135 @@
+"""Pure DSP kernels of the brain switch (vectorised; inputs are never modified).
+
+The chain of the seed (Kanoh et al. 2006): causal band-pass, square, 1 s moving average.
+fesgate adds 50 and 60 Hz notches in front (mains must not fire the switch) and a reference
+band above beta whose power flags EMG bursts. Every kernel here has a streaming twin in
+:mod:`bci.online` whose chunked output equals the one-pass output.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from safety.errors import SignalError
+
+__all__ = [
+    "band_power",
+    "chain_sos",
+    "design_bandpass",
+    "design_notches",
+    "moving_average",
+    "reference_band",
+]
+
+Array = NDArray[np.float64]
+
+
+def design_bandpass(fs_hz: float, band_hz: tuple[float, float], order: int = 4) -> Array:
+    """Return a Butterworth band-pass as second-order sections.
+
+    Parameters
+    ----------
+    fs_hz : float
+        Sampling rate [Hz].
+    band_hz : (float, float)
+        Pass band [Hz]; the upper edge must lie below Nyquist.
+    order : int
+        Butterworth order of each edge (the band-pass has ``2 * order`` poles).
+
+    Returns
+    -------
+    ndarray, shape (n_sections, 6)
+    """
+    lo, hi = float(band_hz[0]), float(band_hz[1])
+    if not 0 < lo < hi < fs_hz / 2:
+        raise SignalError(f"band {band_hz} Hz must satisfy 0 < lo < hi < fs/2 = {fs_hz / 2} Hz")
+    return np.asarray(signal.butter(order, [lo, hi], btype="bandpass", fs=fs_hz, output="sos"))
+
+
+def design_notches(fs_hz: float, mains_hz: Sequence[float] = (50.0, 60.0),
+                   quality: float = 30.0) -> Array:
+    """Return IIR notches at the mains frequencies below Nyquist, as second-order sections.
+
+    Both 50 and 60 Hz are notched by default: a recording's mains frequency is not always
+    known, and a notch of Q = 30 (about 2 Hz wide) leaves the 14-45 Hz bands untouched.
+
+    Returns
+    -------
+    ndarray, shape (n_sections, 6)
+        Empty (0, 6) when no mains frequency lies below ``0.95 * fs / 2``.
+    """
+    sections = []
+    for f in mains_hz:
+        if 0 < f < 0.95 * fs_hz / 2:
+            b, a = signal.iirnotch(f, quality, fs=fs_hz)
+            sections.append(signal.tf2sos(b, a))
+    if not sections:
+        return np.zeros((0, 6))
+    return np.vstack(sections)
+
+
+def reference_band(fs_hz: float, band_hz: tuple[float, float]) -> tuple[float, float] | None:
+    """Return the EMG reference band above ``band_hz``: 8 Hz wide, starting 6 Hz above it.
+
+    Returns ``None`` when no such band fits below ``0.45 * fs``.
+    """
+    lo = max(band_hz[1] + 6.0, 36.0)
+    hi = min(lo + 8.0, 0.45 * fs_hz)
+    if hi - lo < 3.0:
+        return None
+    return (lo, hi)
+
+
+def moving_average(x: Array, n: int) -> Array:
+    """Causal moving average over the last ``n`` samples (fewer at the start).
+
+    ``y[k] = mean(x[max(0, k - n + 1) : k + 1])``, computed from a cumulative sum.
+    """
+    if n < 1:
+        raise SignalError(f"moving average needs n >= 1, got {n}")
+    c = np.concatenate(([0.0], np.cumsum(x, dtype=np.float64)))
+    k = np.arange(1, x.size + 1)
+    lo = np.maximum(k - n, 0)
+    return (c[k] - c[lo]) / (k - lo)
+
+
+def band_power(x: Array, fs_hz: float, band_hz: tuple[float, float], *,
+               average_s: float = 1.0, mains_hz: Sequence[float] = (50.0, 60.0),
+               order: int = 4) -> Array:
+    """Band power of the seed: notch, band-pass, square, causal moving average.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n_samples,)
+        The signal [uV].
+    fs_hz : float
+        Sampling rate [Hz].
+    band_hz : (float, float)
+        Pass band [Hz].
+    average_s : float
+        Moving-average window [s] (the seed: 1 s).
+    mains_hz : sequence of float
+        Mains frequencies to notch (empty: none).
+    order : int
+        Butterworth order.
+
+    Returns
+    -------
+    ndarray, shape (n_samples,)
+        Band power [uV^2], causal: sample ``k`` depends on samples ``<= k`` only.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 1:
+        raise SignalError(f"band_power expects a 1-D signal, got shape {x.shape}")
+    y = signal.sosfilt(chain_sos(fs_hz, band_hz, mains_hz, order), x)
+    return moving_average(y * y, max(1, round(average_s * fs_hz)))
+
+
+def chain_sos(fs_hz: float, band_hz: tuple[float, float],
+              mains_hz: Sequence[float] = (50.0, 60.0), order: int = 4) -> Array:
+    """Return the notches followed by the band-pass as one cascade of sections."""
+    return np.vstack([design_notches(fs_hz, mains_hz), design_bandpass(fs_hz, band_hz, order)])

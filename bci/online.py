@@ -1,0 +1,218 @@
+"""Streaming brain switch: chunk in, detections out; any chunking gives the same result.
+
+:class:`StreamingBandPower` is the streaming twin of :func:`bci.dsp.band_power` (filter state
+and the moving-average tail carried explicitly). :class:`BrainSwitchDetector` chains two of
+them (the user's band and the EMG reference band), a validity gate and the switch of
+:mod:`bci.switch`. Sample times come from a sample counter anchored at the first chunk's
+``t0_s``, so replay at any speed and any chunk size gives the same detections as live.
+
+Invalid input never fires the switch: NaN samples (``null`` in a chunk), a flat line
+(``flat_s`` of identical samples), a chunk that does not continue the previous one in time,
+and reference-band power above the EMG gate are *gaps*: the filters restart after a gap
+and the switch is held for ``settle_s``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from bci.dsp import chain_sos
+from bci.switch import SwitchState, switch_events
+from safety.errors import SignalError
+
+__all__ = ["BrainSwitchDetector", "DetectorOutput", "StreamingBandPower", "SwitchParams"]
+
+Array = NDArray[np.float64]
+
+
+class StreamingBandPower:
+    """Notch, band-pass, square, causal moving average, one chunk at a time.
+
+    Parameters
+    ----------
+    fs_hz : float
+        Sampling rate [Hz].
+    band_hz : (float, float)
+        Pass band [Hz].
+    average_s : float
+        Moving-average window [s].
+    mains_hz : sequence of float
+        Mains frequencies to notch.
+    """
+
+    def __init__(self, fs_hz: float, band_hz: tuple[float, float], *, average_s: float = 1.0,
+                 mains_hz: Sequence[float] = (50.0, 60.0)) -> None:
+        self.fs_hz = float(fs_hz)
+        self.band_hz = (float(band_hz[0]), float(band_hz[1]))
+        self._sos = chain_sos(fs_hz, band_hz, mains_hz)
+        self._n = max(1, round(average_s * fs_hz))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all history (as at the start of a recording)."""
+        self._zi = np.zeros((self._sos.shape[0], 2))
+        self._tail = np.zeros(0)
+
+    def update(self, x: Array) -> Array:
+        """Return the band power [uV^2] of the samples of ``x`` (1-D, finite)."""
+        if x.size == 0:
+            return np.zeros(0)
+        y, self._zi = signal.sosfilt(self._sos, x, zi=self._zi)
+        buf = np.concatenate((self._tail, y * y))
+        c = np.concatenate(([0.0], np.cumsum(buf)))
+        k = np.arange(self._tail.size + 1, buf.size + 1)
+        lo = np.maximum(k - self._n, 0)
+        self._tail = buf[buf.size - min(buf.size, self._n - 1):] if self._n > 1 else buf[:0]
+        return (c[k] - c[lo]) / (k - lo)
+
+
+@dataclass(frozen=True)
+class SwitchParams:
+    """Everything the online switch needs (what calibration learns, plus the settings)."""
+
+    fs_hz: float
+    band_hz: tuple[float, float]
+    threshold: float
+    dwell_s: float
+    refractory_s: float
+    reference_band_hz: tuple[float, float] | None = None
+    gate_threshold: float = float("inf")
+    average_s: float = 1.0
+    mains_hz: tuple[float, ...] = (50.0, 60.0)
+    flat_s: float = 0.25
+    settle_s: float = 1.5
+
+
+@dataclass
+class DetectorOutput:
+    """What one :meth:`BrainSwitchDetector.update` produced."""
+
+    detections_s: list[float]
+    t_s: Array
+    power: Array
+    valid: NDArray[np.bool_]
+    gated: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    reference_power: Array = field(default_factory=lambda: np.zeros(0))
+
+
+class BrainSwitchDetector:
+    """The online brain switch built from :class:`SwitchParams` (see module docstring)."""
+
+    def __init__(self, params: SwitchParams) -> None:
+        if not np.isfinite(params.threshold) or params.threshold <= 0:
+            raise SignalError(f"threshold must be a positive number, got {params.threshold}")
+        self.params = params
+        self._main = StreamingBandPower(params.fs_hz, params.band_hz,
+                                        average_s=params.average_s, mains_hz=params.mains_hz)
+        self._ref = (StreamingBandPower(params.fs_hz, params.reference_band_hz,
+                                        average_s=params.average_s, mains_hz=params.mains_hz)
+                     if params.reference_band_hz is not None else None)
+        self._flat_n = max(2, round(params.flat_s * params.fs_hz))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all history and the time anchor."""
+        self._main.reset()
+        if self._ref is not None:
+            self._ref.reset()
+        self._state = SwitchState()
+        self._t_origin: float | None = None
+        self._count = 0
+        self._flat_run = 0
+        self._last_x: float | None = None
+        self._hold_until = -np.inf
+        self._in_gap = True
+
+    @property
+    def next_t_s(self) -> float | None:
+        """Time the next sample is expected at [s] (``None`` before the first chunk)."""
+        return None if self._t_origin is None else self._t_origin + self._count / self.params.fs_hz
+
+    def update(self, x: Array, t0_s: float | None = None) -> DetectorOutput:
+        """Process one chunk of the derivation; return detections and the power trace.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n,)
+            Samples [uV]; NaN marks a missing sample.
+        t0_s : float, optional
+            Stream time of the first sample [s]; default: continue the previous chunk.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 1:
+            raise SignalError(f"expected a 1-D chunk, got shape {x.shape}")
+        self._anchor(t0_s)
+        fs = self.params.fs_hz
+        assert self._t_origin is not None
+        t = self._t_origin + (self._count + np.arange(x.size)) / fs
+        self._count += x.size
+        valid = self._valid_samples(x)
+        power = np.full(x.size, np.nan)
+        ref = np.full(x.size, np.nan)
+        held = np.ones(x.size, dtype=bool)
+        for a, b in _runs(valid):
+            if self._in_gap:
+                self._restart(float(t[a]))
+            held[a:b] = t[a:b] < self._hold_until
+            power[a:b] = self._main.update(x[a:b])
+            if self._ref is not None:
+                ref[a:b] = self._ref.update(x[a:b])
+            self._in_gap = b < x.size
+        if x.size and not valid[-1]:
+            self._in_gap = True
+        gated = valid & (ref > self.params.gate_threshold)
+        usable = valid & ~gated & ~held
+        above = usable & (power > self.params.threshold)
+        events, self._state = switch_events(t, above, self.params.dwell_s,
+                                            self.params.refractory_s, self._state)
+        return DetectorOutput(events, t, power, usable, gated, ref)
+
+    def _anchor(self, t0_s: float | None) -> None:
+        if self._t_origin is None:
+            self._t_origin = 0.0 if t0_s is None else float(t0_s)
+            return
+        expected = self._t_origin + self._count / self.params.fs_hz
+        if t0_s is not None and abs(t0_s - expected) > 0.5 / self.params.fs_hz:
+            # a chunk that does not continue the previous one: a gap, re-anchor on it
+            self._t_origin, self._count = float(t0_s), 0
+            self._in_gap = True
+            self._flat_run, self._last_x = 0, None
+
+    def _valid_samples(self, x: Array) -> NDArray[np.bool_]:
+        finite = np.isfinite(x)
+        if x.size == 0:
+            return finite
+        prev = np.concatenate(([np.nan if self._last_x is None else self._last_x], x[:-1]))
+        same = finite & (x == prev)
+        run = _run_lengths(same, self._flat_run)
+        self._flat_run = int(run[-1])
+        self._last_x = float(x[-1]) if finite[-1] else None
+        return finite & (run + 1 < self._flat_n)
+
+    def _restart(self, t_s: float) -> None:
+        self._main.reset()
+        if self._ref is not None:
+            self._ref.reset()
+        self._hold_until = t_s + self.params.settle_s
+
+
+def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """Return the [start, stop) index pairs of the True runs of ``mask``."""
+    edges = np.diff(mask.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
+                    strict=True))
+
+
+def _run_lengths(same: NDArray[np.bool_], carry: int) -> NDArray[np.int64]:
+    """Length of the current run of True ending at each sample (``carry`` before the chunk)."""
+    idx = np.arange(same.size)
+    reset_at = np.where(~same, idx, -1)
+    last_reset = np.maximum.accumulate(reset_at)
+    run = idx - last_reset
+    run[last_reset < 0] += carry
+    return np.where(same, run, 0)

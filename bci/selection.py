@@ -1,0 +1,240 @@
+"""Model selection for the brain switch: band, threshold and dwell from calibration data.
+
+Everything is scored with :func:`bci.metrics.score` on detections of the very pipeline that
+runs online (:class:`bci.online.BrainSwitchDetector`), so the calibrated false-positive rate
+is the one the evaluation measures. Cross-validation splits the recording into contiguous
+blocks of events and repeats the whole selection (band included) on the other blocks.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bci.dsp import reference_band
+from bci.metrics import Event, Metrics, score
+from bci.online import BrainSwitchDetector, SwitchParams
+from bci.switch import switch_events
+
+__all__ = ["BandTrace", "Choice", "Span", "candidate_bands", "choose", "cross_validate",
+           "score_spans", "trace"]
+
+Array = NDArray[np.float64]
+Span = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class BandTrace:
+    """Band power of one candidate band over the whole calibration signal."""
+
+    band_hz: tuple[float, float]
+    t_s: Array
+    power: Array
+    usable: NDArray[np.bool_]
+    gate_threshold: float
+    reference_band_hz: tuple[float, float] | None
+
+
+@dataclass(frozen=True)
+class Choice:
+    """A selected configuration and its score on the data it was chosen on."""
+
+    band_hz: tuple[float, float]
+    threshold: float
+    dwell_s: float
+    auc: float
+    metrics: Metrics
+    fp_per_min_hat: float = 0.0
+
+
+def candidate_bands(lo_hz: float, hi_hz: float, widths_hz: Sequence[float], step_hz: float,
+                    fs_hz: float) -> list[tuple[float, float]]:
+    """Return the sub-bands of [lo, hi] of the given widths, on a ``step_hz`` grid."""
+    top = min(hi_hz, 0.4 * fs_hz)
+    bands = []
+    for w in widths_hz:
+        for a in np.arange(lo_hz, top - w + 1e-9, step_hz):
+            bands.append((round(float(a), 3), round(float(a + w), 3)))
+    return bands
+
+
+def trace(x: Array, fs_hz: float, band_hz: tuple[float, float], *, average_s: float,
+          mains_hz: tuple[float, ...], gate_factor: float, t0_s: float = 0.0) -> BandTrace:
+    """Run the online pipeline over ``x`` once (threshold irrelevant) to get power and gates.
+
+    The EMG gate is ``gate_factor`` x the median reference-band power of the valid samples;
+    the usable mask is what the online detector with that gate would use.
+    """
+    ref_band = reference_band(fs_hz, band_hz)
+    det = BrainSwitchDetector(SwitchParams(fs_hz, band_hz, 1.0, 1.0, 1.0, ref_band, np.inf,
+                                           average_s, mains_hz))
+    out = det.update(x, t0_s)
+    gate = np.inf
+    usable = out.valid
+    if ref_band is not None and out.valid.any():
+        gate = gate_factor * float(np.nanmedian(out.reference_power[out.valid]))
+        usable = out.valid & ~(out.reference_power > gate)
+    return BandTrace(band_hz, out.t_s, out.power, usable, gate, ref_band)
+
+
+def in_spans(t_s: Array, spans: Sequence[Span]) -> NDArray[np.bool_]:
+    """Mask of the samples inside any of the spans."""
+    mask = np.zeros(t_s.size, dtype=bool)
+    for a, b in spans:
+        mask |= (t_s >= a) & (t_s < b)
+    return mask
+
+
+def auc(tr: BandTrace, events: Sequence[Event], spans: Sequence[Span]) -> float:
+    """AUC of band power in the events' hit windows against power outside (rest)."""
+    span = in_spans(tr.t_s, spans) & tr.usable
+    target = in_spans(tr.t_s, [e.window for e in events])
+    rest = ~in_spans(tr.t_s, [(e.onset_s - 1.0, e.window[1] + 1.0) for e in events])
+    a = tr.power[span & target]
+    b = tr.power[span & rest]
+    if a.size == 0 or b.size == 0:
+        return 0.5
+    a, b = a[:: max(1, a.size // 3000)], b[:: max(1, b.size // 3000)]
+    ranks = np.argsort(np.argsort(np.concatenate([a, b]))) + 1.0
+    return float((ranks[: a.size].sum() - a.size * (a.size + 1) / 2) / (a.size * b.size))
+
+
+def detections(tr: BandTrace, threshold: float, dwell_s: float, refractory_s: float,
+               spans: Sequence[Span]) -> list[float]:
+    """Return the switch's detections in each span (the switch starts idle in every span)."""
+    found: list[float] = []
+    for a, b in spans:
+        i, j = np.searchsorted(tr.t_s, [a, b])
+        above = tr.usable[i:j] & (tr.power[i:j] > threshold)
+        ev, _ = switch_events(tr.t_s[i:j], above, dwell_s, refractory_s)
+        found.extend(ev)
+    return found
+
+
+def score_spans(found: Sequence[float], events: Sequence[Event], spans: Sequence[Span]
+                ) -> Metrics:
+    """Pool :func:`score` over several spans (hits, false positives and minutes added)."""
+    hits = fp = n = 0
+    minutes = 0.0
+    latencies: list[float] = []
+    for a, b in spans:
+        ev = [e for e in events if a <= e.onset_s < b]
+        det = [d for d in found if a <= d < b]
+        m = score(det, ev, b - a, a)
+        hits, fp, n, minutes = hits + m.hits, fp + m.false_positives, n + m.n_events, \
+            minutes + m.minutes_outside
+        if m.median_latency_s is not None:
+            latencies.extend(_latencies(det, ev))
+    return Metrics(hits / n if n else 0.0, fp / max(minutes, 1e-9),
+                   float(np.median(latencies)) if latencies else None, hits, n, fp, minutes)
+
+
+def _latencies(det: Sequence[float], events: Sequence[Event]) -> list[float]:
+    out = []
+    for e in events:
+        a, b = e.window
+        inside = [d for d in det if a <= d <= b]
+        if inside:
+            out.append(min(inside) - e.onset_s)
+    return out
+
+
+def choose(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence[Span], *,
+           dwell_grid_s: Sequence[float], refractory_s: float, target_fp_per_min: float,
+           n_top_bands: int = 3, n_thresholds: int = 30) -> Choice:
+    """Pick band, threshold and dwell on ``spans``: most hits at <= the target FP rate."""
+    scored = sorted(((auc(tr, events, spans), k) for k, tr in enumerate(traces)), reverse=True)
+    results: list[Choice] = []
+    for band_auc, k in scored[:n_top_bands]:
+        tr = traces[k]
+        rest = tr.usable & in_spans(tr.t_s, spans) & ~in_spans(
+            tr.t_s, [(e.onset_s, e.window[1]) for e in events])
+        if not rest.any():
+            continue
+        thresholds = np.quantile(tr.power[rest], np.linspace(0.80, 0.999, n_thresholds))
+        for dwell in dwell_grid_s:
+            row = [score_spans(detections(tr, float(thr), dwell, refractory_s, spans), events,
+                               spans) for thr in thresholds]
+            expected = smoothed_false_positives(thresholds, [m.false_positives for m in row])
+            for thr, m, fp_hat in zip(thresholds, row, expected, strict=True):
+                results.append(Choice(tr.band_hz, float(thr), dwell, band_auc, m,
+                                      fp_hat / max(m.minutes_outside, 1e-9)))
+    if not results:
+        tr = traces[scored[0][1]]
+        peak = float(np.nanmax(tr.power)) if np.isfinite(np.nanmax(tr.power)) else 1e11
+        return Choice(tr.band_hz, peak * 10, dwell_grid_s[-1], scored[0][0],
+                      score_spans([], events, spans), 0.0)
+    return _pick(results, target_fp_per_min)
+
+
+def smoothed_false_positives(thresholds: NDArray[np.float64], counts: Sequence[int]
+                             ) -> NDArray[np.float64]:
+    """Return expected false-positive counts from a log-linear fit over the thresholds.
+
+    Up-crossings of a smooth random process thin out about exponentially with the level
+    (Rice), so ``log(count)`` is fitted by a line in the threshold over the grid points with
+    at least one false positive. The estimate at a threshold is the larger of the fit and the
+    observed count: the observed zero at a high threshold is not taken at its word.
+    """
+    c = np.asarray(counts, dtype=np.float64)
+    thr = np.asarray(thresholds, dtype=np.float64)
+    pos = c > 0
+    if pos.sum() < 3 or np.ptp(thr[pos]) <= 0:
+        return np.maximum(c, 0.5 * (c == 0) * (pos.sum() > 0))
+    slope, intercept = np.polyfit(thr[pos], np.log(c[pos]), 1)
+    if slope >= 0:
+        return c
+    return np.maximum(c, np.exp(intercept + slope * thr))
+
+
+def _pick(results: Sequence[Choice], target_fp_per_min: float) -> Choice:
+    """Most hits at <= target FP/min (smoothed estimate), aiming at half the target on ties.
+
+    Among the feasible choices with the best TPR, the one whose expected FP rate is closest
+    (in log ratio) to half the target wins: the most conservative tie would miss weak trials
+    on new data, the least conservative would overshoot the target; then the higher AUC,
+    then the shorter dwell (the faster switch). With no feasible choice, the fewest expected
+    false positives win.
+    """
+    feasible = [c for c in results if c.fp_per_min_hat <= target_fp_per_min]
+    if not feasible:
+        return min(results, key=lambda c: (c.fp_per_min_hat, -c.metrics.tpr, -c.threshold))
+    best = max(c.metrics.tpr for c in feasible)
+    aim = 0.5 * target_fp_per_min
+    return min((c for c in feasible if c.metrics.tpr >= best - 1e-12),
+               key=lambda c: (abs(np.log(max(c.fp_per_min_hat, 1e-3) / aim)), -c.auc,
+                              c.dwell_s))
+
+
+def blocks(events: Sequence[Event], spans: Sequence[Span], k: int) -> list[list[Span]]:
+    """Split ``spans`` into ``k`` contiguous blocks, each holding consecutive events."""
+    ev = sorted(events, key=lambda e: e.onset_s)
+    groups = np.array_split(np.arange(len(ev)), k)
+    start, stop = min(a for a, _ in spans), max(b for _, b in spans)
+    cuts = [start]
+    for g, h in itertools.pairwise(groups):
+        end_prev = ev[int(g[-1])].window[1]
+        nxt = ev[int(h[0])].onset_s
+        cuts.append(min(max(end_prev, (end_prev + nxt) / 2), nxt - 0.5))
+    cuts.append(stop)
+    return [[(max(a, cuts[i]), min(b, cuts[i + 1])) for a, b in spans
+             if min(b, cuts[i + 1]) > max(a, cuts[i])] for i in range(k)]
+
+
+def cross_validate(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence[Span],
+                   *, folds: int, dwell_grid_s: Sequence[float], refractory_s: float,
+                   target_fp_per_min: float) -> Metrics:
+    """Blocked cross-validation of the whole selection; pooled held-out metrics."""
+    parts = blocks(events, spans, folds)
+    found: list[float] = []
+    for i, test in enumerate(parts):
+        train = [s for j, part in enumerate(parts) if j != i for s in part]
+        c = choose(traces, events, train, dwell_grid_s=dwell_grid_s, refractory_s=refractory_s,
+                   target_fp_per_min=target_fp_per_min)
+        tr = next(t for t in traces if t.band_hz == c.band_hz)
+        found.extend(detections(tr, c.threshold, c.dwell_s, refractory_s, test))
+    return score_spans(found, events, [s for part in parts for s in part])

@@ -1,0 +1,78 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+
+from bci.calibrate import BrainSwitchCalibrator, CalibrationData
+from bci.synthetic import EEGUser, make_eeg_session
+from gateway.recordings import Recording
+from safety.errors import CalibrationError, ConfigError, NotCalibratedError
+
+
+def test_responder_is_usable(fitted: BrainSwitchCalibrator) -> None:
+    assert fitted.usable_
+    lo, hi = fitted.band_hz_
+    assert 20.0 <= lo < hi <= 36.0  # the ERS is at 25-30 Hz
+    q = fitted.quality_
+    assert q["auc"] > 0.75 and q["cv_tpr"] >= 0.5 and q["cv_fp_per_min"] <= 1.0
+    assert q["chance_tpr"] < q["cv_tpr"]
+    assert fitted.refractory_s_ == pytest.approx(7.0)
+
+
+def test_non_responder_is_not_usable() -> None:
+    rec = make_eeg_session(np.random.default_rng(5), EEGUser(responder=False), n_trials=15)
+    cal = BrainSwitchCalibrator().fit(rec)
+    assert not cal.usable_
+    assert "not usable" in cal.quality_["verdict"]
+
+
+def test_json_round_trip(fitted: BrainSwitchCalibrator, tmp_path: Path) -> None:
+    path = fitted.save(tmp_path / "cal.json")
+    data = json.loads(path.read_text())
+    assert data["format"] == "fesgate.bci.calibration/1"
+    back = BrainSwitchCalibrator.load(path)
+    assert back.params() == fitted.params()
+    assert back.quality_ == fitted.quality_
+    assert back.get_params() == fitted.get_params()
+
+
+def test_bad_calibration_files(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="not found"):
+        BrainSwitchCalibrator.load(tmp_path / "none.json")
+    (tmp_path / "x.json").write_text('{"format": "other"}')
+    with pytest.raises(ConfigError, match="not a brain-switch calibration"):
+        BrainSwitchCalibrator.load(tmp_path / "x.json")
+
+
+def test_estimator_conventions() -> None:
+    cal = BrainSwitchCalibrator(target_fp_per_min=0.3)
+    assert clone(cal).get_params()["target_fp_per_min"] == 0.3
+    with pytest.raises(NotCalibratedError, match="not calibrated"):
+        cal.params()
+
+
+def test_too_few_events() -> None:
+    rec = make_eeg_session(np.random.default_rng(1), EEGUser(), n_trials=2, lead_s=10.0)
+    with pytest.raises(CalibrationError, match="at least 3 'feet' events, found 2"):
+        BrainSwitchCalibrator().fit(rec)
+
+
+def test_nan_calibration_signal() -> None:
+    x = np.zeros(5000)
+    x[10] = np.nan
+    data = CalibrationData(x, 250.0, ())
+    with pytest.raises(CalibrationError):
+        BrainSwitchCalibrator(min_events=0).fit(data)
+
+
+def test_excluding_a_block(responder_cal: Recording) -> None:
+    data = CalibrationData.from_recording(responder_cal)
+    held = data.excluding(100.0, 140.0)
+    assert held.used_spans == [(0.0, 100.0), (140.0, data.stop_s)]
+    cal = BrainSwitchCalibrator().fit(held)
+    n_inside = sum(1 for e in data.events if 100.0 <= e.onset_s < 140.0)
+    assert cal.quality_["n_events"] <= len(data.events) - n_inside
