@@ -9,7 +9,8 @@
   scores (:mod:`bci.metrics`);
 - the refractory period: the median event duration + 3 s, so that one imagery and its
   rebound give one event;
-- the EMG gate: ``gate_factor`` x the median reference-band power.
+- the EMG gate: reference-band power that explains half of the band's excess needed to
+  reach the threshold (:meth:`bci.selection.BandTrace.gate_for`).
 
 The quality report holds the AUC, the cross-validated (blocked, selection repeated in each
 fold) TPR, FP/min and latency, the calibration-set scores, and the chance TPR with shuffled
@@ -119,8 +120,6 @@ class BrainSwitchCalibrator(BaseEstimator):
         False positives per minute the threshold aims at [1/min].
     mains_hz : tuple of float
         Mains frequencies notched [Hz].
-    gate_factor : float
-        EMG gate as a multiple of the median reference-band power.
     cv_folds : int
         Blocked cross-validation folds (at most the number of events).
     min_events : int
@@ -136,8 +135,8 @@ class BrainSwitchCalibrator(BaseEstimator):
                  band_widths_hz: tuple[float, ...] = (4.0, 6.0, 8.0, 10.0),
                  band_step_hz: float = 1.0, average_s: float = 1.0,
                  dwell_grid_s: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5, 2.0),
-                 refractory_s: float | None = None, target_fp_per_min: float = 0.5,
-                 mains_hz: tuple[float, ...] = (50.0, 60.0), gate_factor: float = 8.0,
+                 refractory_s: float | None = None, target_fp_per_min: float = 0.3,
+                 mains_hz: tuple[float, ...] = (50.0, 60.0),
                  cv_folds: int = 5, min_events: int = 3, usable_tpr: float = 0.5,
                  usable_fp_per_min: float = 1.0, random_state: int = 0) -> None:
         self.derivation = derivation
@@ -150,7 +149,6 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.refractory_s = refractory_s
         self.target_fp_per_min = target_fp_per_min
         self.mains_hz = mains_hz
-        self.gate_factor = gate_factor
         self.cv_folds = cv_folds
         self.min_events = min_events
         self.usable_tpr = usable_tpr
@@ -181,8 +179,7 @@ class BrainSwitchCalibrator(BaseEstimator):
         bands = candidate_bands(*self.band_range_hz, self.band_widths_hz, self.band_step_hz,
                                 data.fs_hz)
         traces = [trace(data.signal, data.fs_hz, b, average_s=self.average_s,
-                        mains_hz=self.mains_hz, gate_factor=self.gate_factor,
-                        t0_s=data.start_s) for b in bands]
+                        mains_hz=self.mains_hz, t0_s=data.start_s) for b in bands]
         kw: dict[str, Any] = {"dwell_grid_s": self.dwell_grid_s, "refractory_s": refractory,
                               "target_fp_per_min": self.target_fp_per_min}
         choice = choose(traces, events, spans, **kw)
@@ -195,7 +192,7 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.dwell_s_ = choice.dwell_s
         self.refractory_s_ = refractory
         self.reference_band_hz_ = tr.reference_band_hz
-        self.gate_threshold_ = tr.gate_threshold
+        self.gate_threshold_ = tr.gate_for(choice.threshold)
         self.usable_ = bool(cv.tpr >= self.usable_tpr and cv.fp_per_min <= self.usable_fp_per_min)
         self.quality_ = {
             "auc": round(choice.auc, 4), "cv_tpr": round(cv.tpr, 4),

@@ -29,14 +29,32 @@ Span = tuple[float, float]
 
 @dataclass(frozen=True)
 class BandTrace:
-    """Band power of one candidate band over the whole calibration signal."""
+    """Band and reference power of one candidate band over the whole calibration signal."""
 
     band_hz: tuple[float, float]
     t_s: Array
     power: Array
     usable: NDArray[np.bool_]
-    gate_threshold: float
     reference_band_hz: tuple[float, float] | None
+    reference_power: Array
+    band_median: float
+    reference_median: float
+    reference_q995: float
+
+    def gate_for(self, threshold: float) -> float:
+        """EMG gate for a given threshold [uV^2]; ``inf`` without a reference band.
+
+        EMG is broadband: per Hz it raises the band and the reference band alike, while an
+        ERS raises only the band. The gate trips once the reference power has risen by half
+        of the excess the band needs to reach the threshold (scaled by the bandwidths), and
+        never below the 99.5th percentile of the reference power at rest.
+        """
+        if self.reference_band_hz is None or not np.isfinite(self.reference_median):
+            return float("inf")
+        ratio = ((self.reference_band_hz[1] - self.reference_band_hz[0])
+                 / (self.band_hz[1] - self.band_hz[0]))
+        excess = max(threshold - self.band_median, 0.0)
+        return max(self.reference_q995, self.reference_median + 0.5 * excess * ratio)
 
 
 @dataclass(frozen=True)
@@ -49,6 +67,7 @@ class Choice:
     auc: float
     metrics: Metrics
     fp_per_min_hat: float = 0.0
+    threshold_ratio: float = 1.0
 
 
 def candidate_bands(lo_hz: float, hi_hz: float, widths_hz: Sequence[float], step_hz: float,
@@ -63,22 +82,19 @@ def candidate_bands(lo_hz: float, hi_hz: float, widths_hz: Sequence[float], step
 
 
 def trace(x: Array, fs_hz: float, band_hz: tuple[float, float], *, average_s: float,
-          mains_hz: tuple[float, ...], gate_factor: float, t0_s: float = 0.0) -> BandTrace:
-    """Run the online pipeline over ``x`` once (threshold irrelevant) to get power and gates.
-
-    The EMG gate is ``gate_factor`` x the median reference-band power of the valid samples;
-    the usable mask is what the online detector with that gate would use.
-    """
+          mains_hz: tuple[float, ...], t0_s: float = 0.0) -> BandTrace:
+    """Run the online pipeline over ``x`` once (no threshold, no gate) to get both powers."""
     ref_band = reference_band(fs_hz, band_hz)
     det = BrainSwitchDetector(SwitchParams(fs_hz, band_hz, 1.0, 1.0, 1.0, ref_band, np.inf,
                                            average_s, mains_hz))
     out = det.update(x, t0_s)
-    gate = np.inf
-    usable = out.valid
-    if ref_band is not None and out.valid.any():
-        gate = gate_factor * float(np.nanmedian(out.reference_power[out.valid]))
-        usable = out.valid & ~(out.reference_power > gate)
-    return BandTrace(band_hz, out.t_s, out.power, usable, gate, ref_band)
+    ok = out.valid
+    nan = float("nan")
+    ref = out.reference_power
+    return BandTrace(band_hz, out.t_s, out.power, ok, ref_band, ref,
+                     float(np.median(out.power[ok])) if ok.any() else nan,
+                     float(np.median(ref[ok])) if ok.any() and ref_band else nan,
+                     float(np.quantile(ref[ok], 0.995)) if ok.any() and ref_band else nan)
 
 
 def in_spans(t_s: Array, spans: Sequence[Span]) -> NDArray[np.bool_]:
@@ -107,9 +123,10 @@ def detections(tr: BandTrace, threshold: float, dwell_s: float, refractory_s: fl
                spans: Sequence[Span]) -> list[float]:
     """Return the switch's detections in each span (the switch starts idle in every span)."""
     found: list[float] = []
+    gate = tr.gate_for(threshold)
     for a, b in spans:
         i, j = np.searchsorted(tr.t_s, [a, b])
-        above = tr.usable[i:j] & (tr.power[i:j] > threshold)
+        above = tr.usable[i:j] & (tr.power[i:j] > threshold) & ~(tr.reference_power[i:j] > gate)
         ev, _ = switch_events(tr.t_s[i:j], above, dwell_s, refractory_s)
         found.extend(ev)
     return found
@@ -161,13 +178,14 @@ def choose(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence
                                spans) for thr in thresholds]
             expected = smoothed_false_positives(thresholds, [m.false_positives for m in row])
             for thr, m, fp_hat in zip(thresholds, row, expected, strict=True):
-                results.append(Choice(tr.band_hz, float(thr), dwell, band_auc, m,
-                                      fp_hat / max(m.minutes_outside, 1e-9)))
+                rate = fp_hat / max(m.minutes_outside, 1e-9)
+                results.append(Choice(tr.band_hz, float(thr), dwell, band_auc, m, rate,
+                                      float(thr) / max(tr.band_median, 1e-12)))
     if not results:
         tr = traces[scored[0][1]]
         peak = float(np.nanmax(tr.power)) if np.isfinite(np.nanmax(tr.power)) else 1e11
         return Choice(tr.band_hz, peak * 10, dwell_grid_s[-1], scored[0][0],
-                      score_spans([], events, spans), 0.0)
+                      score_spans([], events, spans), 0.0, 10.0)
     return _pick(results, target_fp_per_min)
 
 
@@ -178,13 +196,14 @@ def smoothed_false_positives(thresholds: NDArray[np.float64], counts: Sequence[i
     Up-crossings of a smooth random process thin out about exponentially with the level
     (Rice), so ``log(count)`` is fitted by a line in the threshold over the grid points with
     at least one false positive. The estimate at a threshold is the larger of the fit and the
-    observed count: the observed zero at a high threshold is not taken at its word.
+    observed count: the observed zero at a high threshold is not taken at its word. With
+    fewer than 3 such points (or a non-decreasing fit) the observed counts are returned.
     """
     c = np.asarray(counts, dtype=np.float64)
     thr = np.asarray(thresholds, dtype=np.float64)
     pos = c > 0
     if pos.sum() < 3 or np.ptp(thr[pos]) <= 0:
-        return np.maximum(c, 0.5 * (c == 0) * (pos.sum() > 0))
+        return c
     slope, intercept = np.polyfit(thr[pos], np.log(c[pos]), 1)
     if slope >= 0:
         return c
@@ -192,17 +211,20 @@ def smoothed_false_positives(thresholds: NDArray[np.float64], counts: Sequence[i
 
 
 def _pick(results: Sequence[Choice], target_fp_per_min: float) -> Choice:
-    """Most hits at <= target FP/min (smoothed estimate), aiming at half the target on ties.
+    """Most hits at <= target FP/min (expected rate), aiming at half the target on ties.
 
     Among the feasible choices with the best TPR, the one whose expected FP rate is closest
-    (in log ratio) to half the target wins: the most conservative tie would miss weak trials
-    on new data, the least conservative would overshoot the target; then the higher AUC,
-    then the shorter dwell (the faster switch). With no feasible choice, the fewest expected
-    false positives win.
+    (in log ratio) to half the target wins (then the higher AUC, then the shorter dwell: the
+    faster switch): the most conservative tie would miss weak trials on new data, the least
+    conservative would overshoot the target. When the data are too short to
+    certify the target for any choice, the most conservative choice that keeps the best TPR
+    among the fewest false positives wins (and cross-validation will say so).
     """
     feasible = [c for c in results if c.fp_per_min_hat <= target_fp_per_min]
     if not feasible:
-        return min(results, key=lambda c: (c.fp_per_min_hat, -c.metrics.tpr, -c.threshold))
+        fewest = min(c.metrics.false_positives for c in results)
+        return max((c for c in results if c.metrics.false_positives == fewest),
+                   key=lambda c: (c.metrics.tpr, c.threshold_ratio, c.dwell_s))
     best = max(c.metrics.tpr for c in feasible)
     aim = 0.5 * target_fp_per_min
     return min((c for c in feasible if c.metrics.tpr >= best - 1e-12),

@@ -1,0 +1,100 @@
+"""Blinks told from gazes by shape, before any classification.
+
+A blink is vertical, fast and brief: it rises in about 50 ms and is back within 300-400 ms
+(half-height width about 100 ms); an AC-coupled upward gaze rises as fast but decays with the
+coupling's 0.32 s time constant (half-height width about 0.25 s), and a DC-coupled gaze holds.
+With ``blink`` trials in the calibration file a logistic model on the shape features (width,
+return, rise) is learned against the calibration's vertical gazes; without, a rule from those
+physiological figures is used. In both cases the excursion must first be vertical-dominant
+with the blink polarity of the recording (the gate is not learned: most gaze classes are not
+vertical, and a model would learn "vertical means blink").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from sklearn.linear_model import LogisticRegression
+
+from eog.features import Excursion
+
+__all__ = ["BlinkModel"]
+
+DEFAULT_FWHM_S = 0.13
+"""Default largest half-height width of a blink [s]: 1.3 x the published 100 ms; an
+AC-coupled gaze is 0.16-0.25 s wide (rise plus tau ln 2), a DC-coupled one holds."""
+DEFAULT_RETURN = 0.27
+"""Default largest fraction of the peak left 0.35 s after it for a blink (AC gaze: about
+exp(-0.35 / 0.32) = 0.33; a blink is back within 300-400 ms)."""
+MIN_DOMINANCE = 0.65
+"""A blink's centroid is mostly vertical: |v| / (|h| + |v|) above this."""
+
+
+@dataclass
+class BlinkModel:
+    """Decides whether an excursion is a blink.
+
+    Attributes
+    ----------
+    polarity : float
+        Sign of a blink on the vertical channel (+1: blinks look like "up").
+    coef, intercept, mean, scale : list of float or None
+        The learned logistic model on standardised :meth:`Excursion.shape` features.
+    """
+
+    polarity: float = 1.0
+    coef: list[float] | None = None
+    intercept: float = 0.0
+    mean: list[float] = field(default_factory=list)
+    scale: list[float] = field(default_factory=list)
+
+    @classmethod
+    def fit(cls, blinks: Sequence[Excursion], gazes: Sequence[Excursion],
+            polarity: float = 1.0) -> BlinkModel:
+        """Learn from calibration blink trials and gaze trials (rule if too few blinks)."""
+        if len(blinks) >= 2:
+            polarity = float(np.sign(np.median([b.centroid_v for b in blinks])) or 1.0)
+        model = cls(polarity=polarity)
+        # only gazes that pass the verticality gate can be confused with a blink
+        gazes = [g for g in gazes if model._vertical(g)]
+        if len(blinks) < 2 or len(gazes) < 2:
+            return model
+        x = np.array([b.shape() for b in blinks] + [g.shape() for g in gazes])
+        y = np.array([1] * len(blinks) + [0] * len(gazes))
+        mean, scale = x.mean(axis=0), x.std(axis=0) + 1e-9
+        lr = LogisticRegression(C=1.0, class_weight="balanced", max_iter=1000)
+        lr.fit((x - mean) / scale, y)
+        model.coef = lr.coef_[0].tolist()
+        model.intercept = float(lr.intercept_[0])
+        model.mean, model.scale = mean.tolist(), scale.tolist()
+        return model
+
+    def _vertical(self, e: Excursion) -> bool:
+        return e.vertical_dominance >= MIN_DOMINANCE and np.sign(e.centroid_v) == self.polarity
+
+    def is_return(self, e: Excursion) -> bool:
+        """Whether ``e`` looks like a blink's return: vertical, of the opposite polarity."""
+        return e.vertical_dominance >= MIN_DOMINANCE and np.sign(e.centroid_v) == -self.polarity
+
+    def is_blink(self, e: Excursion) -> bool:
+        """Whether ``e`` is a blink."""
+        if not self._vertical(e):
+            return False
+        if self.coef is None:
+            return e.fwhm_s < DEFAULT_FWHM_S and e.return_fraction < DEFAULT_RETURN
+        z = (np.asarray(e.shape()) - np.asarray(self.mean)) / np.asarray(self.scale)
+        return float(z @ np.asarray(self.coef) + self.intercept) > 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return {"polarity": self.polarity, "coef": self.coef, "intercept": self.intercept,
+                "mean": self.mean, "scale": self.scale}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> BlinkModel:
+        """Rebuild from :meth:`to_dict`."""
+        return cls(float(d["polarity"]), d.get("coef"), float(d.get("intercept", 0.0)),
+                   list(d.get("mean", [])), list(d.get("scale", [])))

@@ -1,0 +1,288 @@
+"""The seed's gaze classifier as a scikit-learn estimator, with blink and rest handling.
+
+Per trial (Kanoh, Yoshinobu, Hoshimiya 2006): the samples whose norm of (Vh, Vv) is at least
+80 % of the window's maximum, their centroid, k-NN among the classes of the calibration file.
+fesgate computes the window from the first saccade onset in the trial (the 0.45 s excursion
+of :mod:`eog.features`), so that the return to centre never enters it; rejects blinks by
+shape (:mod:`eog.blink`) and excursions smaller than 40 % of the smallest class (rest) before
+classifying. A stronger model (LDA on the centroid, peak and end-of-window vectors) is used
+only when cross-validation on the calibration data says it is better; both are reported.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sklearn.base import BaseEstimator
+from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+from sklearn.model_selection import StratifiedKFold, cross_val_score
+from sklearn.neighbors import KNeighborsClassifier
+from sklearn.utils.validation import check_is_fitted
+
+from eog.blink import BlinkModel
+from eog.directions import Direction, GazeClass, Size, parse_trial_label
+from eog.dsp import EOGFilter, speed
+from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, noise_level, saccade_onsets
+from gateway.recordings import Recording
+from safety.errors import CalibrationError, ConfigError, NotCalibratedError
+
+__all__ = ["GazeCalibrator", "Prepared", "TrialResult", "first_gaze", "prepare"]
+
+FORMAT = "fesgate.eog.calibration/1"
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A recording's (H, V) after preprocessing, with its speed and saccade threshold."""
+
+    hv: Array
+    fs_hz: float
+    speed: Array
+    threshold: float
+
+    def excursions(self, onset_s: float, duration_s: float, lookback_s: float = 0.0
+                   ) -> list[Excursion]:
+        """Excursions starting inside [onset - lookback, onset + duration]."""
+        lo = max(0, round((onset_s - lookback_s) * self.fs_hz))
+        hi = round((onset_s + duration_s) * self.fs_hz)
+        w = round(WINDOW_S * self.fs_hz)
+        idx = saccade_onsets(self.speed[lo:hi], self.threshold,
+                             round(SACCADE_REFRACTORY_S * self.fs_hz)) + lo
+        return [excursion(self.hv, self.fs_hz, int(i)) for i in idx
+                if i + w < self.hv.shape[1]]
+
+
+BLINK_RETURN_S = 0.45
+"""A vertical excursion of the opposite polarity this soon after a blink is its return [s]."""
+SACCADE_REFRACTORY_S = 0.08
+"""Rising edges of the speed closer than this belong to one saccade [s]."""
+LOOKBACK_S = 0.5
+"""Cue-based search starts this long before the cue, to see a blink in progress [s]."""
+
+
+def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
+               onset_s: float) -> Excursion | None:
+    """Return the first excursion at or after ``onset_s`` that is neither a blink nor a
+    blink's return; ``None`` if there is none."""
+    blink_until = -np.inf
+    for e in excursions:
+        t = e.onset_index / fs_hz
+        if blink.is_blink(e):
+            blink_until = t + BLINK_RETURN_S
+            continue
+        if t < blink_until and blink.is_return(e):
+            continue
+        if t < onset_s:
+            continue
+        return e
+    return None
+
+
+def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool) -> Prepared:
+    """Filter H and V as online (causal), compute the speed and the adaptive threshold."""
+    raw = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
+    hv = EOGFilter(rec.fs_hz, dc_coupled=dc_coupled).update(raw)
+    spd = speed(hv, rec.fs_hz)
+    return Prepared(hv, rec.fs_hz, spd, LAMBDA * noise_level(spd))
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """One cue-based result: the trial onset and the gaze command (None: no command)."""
+
+    onset_s: float
+    gaze: GazeClass | None
+
+    def as_dict(self) -> dict[str, Any]:
+        """The contract's ``{"onset_s", "direction", "size"}``."""
+        g = self.gaze
+        return {"onset_s": self.onset_s, "direction": g.direction.value if g else None,
+                "size": g.size.value if g and g.size else None}
+
+
+def _trials(rec: Recording) -> list[tuple[float, float, GazeClass | str]]:
+    out = []
+    for a in rec.annotations:
+        kind = parse_trial_label(a.text)
+        if kind is not None:
+            out.append((a.onset_s, a.duration_s if a.duration_s else 1.5, kind))
+    return out
+
+
+class GazeCalibrator(BaseEstimator):
+    """Calibrated gaze classifier (see the module docstring).
+
+    Parameters
+    ----------
+    horizontal, vertical : str
+        Channel labels of H and V.
+    dc_coupled : bool
+        The input is DC coupled (low-pass only, no 0.5 Hz high-pass).
+    n_neighbors : int
+        k of the seed's k-NN (capped at the smallest class size).
+    model : {"auto", "seed", "strong"}
+        ``auto`` picks the stronger model only if it cross-validates better.
+    cv_folds : int
+        Stratified folds for the model comparison.
+    """
+
+    def __init__(self, *, horizontal: str = "EOG H", vertical: str = "EOG V",
+                 dc_coupled: bool = False, n_neighbors: int = 3, model: str = "auto",
+                 cv_folds: int = 5) -> None:
+        self.horizontal = horizontal
+        self.vertical = vertical
+        self.dc_coupled = dc_coupled
+        self.n_neighbors = n_neighbors
+        self.model = model
+        self.cv_folds = cv_folds
+
+    def prepare(self, rec: Recording) -> Prepared:
+        """Preprocess a recording with this calibration's settings."""
+        return prepare(rec, self.horizontal, self.vertical, self.dc_coupled)
+
+    def fit(self, X: Recording, y: None = None) -> GazeCalibrator:
+        """Calibrate on a recording with ``gaze:``/``blink``/``rest`` annotations."""
+        if self.model not in ("auto", "seed", "strong"):
+            raise ConfigError(f"Invalid value for 'model': allowed 'auto', 'seed', 'strong', "
+                              f"got {self.model!r}")
+        prep = self.prepare(X)
+        fs = prep.fs_hz
+        trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in _trials(X)]
+        rule = BlinkModel()
+        blinks = [after[0] for o, k, ex in trials if k == "blink"
+                  and (after := [e for e in ex if e.onset_index / fs >= o])]
+        gazes = [e for o, k, ex in trials if isinstance(k, GazeClass) for e in ex[:3]
+                 if 0.1 <= e.onset_index / fs - o <= 0.5 and not rule.is_blink(e)]
+        self.blink_ = BlinkModel.fit(blinks, gazes)
+        feats: list[Excursion] = []
+        labels: list[str] = []
+        for o, k, ex in trials:
+            if isinstance(k, GazeClass):
+                e = first_gaze(ex, self.blink_, fs, o)
+                if e is not None:
+                    feats.append(e)
+                    labels.append(k.label)
+        self._fit_models(feats, labels)
+        self.fs_hz_ = prep.fs_hz
+        self.noise_ = prep.threshold / LAMBDA
+        return self
+
+    def _fit_models(self, feats: list[Excursion], labels: list[str]) -> None:
+        classes, counts = np.unique(labels, return_counts=True) if labels else ([], [])
+        if len(classes) < 2 or min(counts) < 1 or len(labels) < 4:
+            raise CalibrationError(f"gaze calibration needs at least 2 classes and 4 gaze "
+                                   f"trials with a detectable saccade, got {len(labels)} trials "
+                                   f"of {len(classes)} classes")
+        self.classes_ = [str(c) for c in classes]
+        self.X_seed_ = np.array([e.centroid for e in feats])
+        self.X_strong_ = np.array([e.extended() for e in feats])
+        self.y_ = np.array(labels)
+        per_class = [np.median([e.peak_norm for e, lab in zip(feats, labels, strict=True)
+                                if lab == c]) for c in self.classes_]
+        self.min_norm_ = 0.4 * float(min(per_class))
+        k = max(1, min(self.n_neighbors, int(min(counts))))
+        self.k_ = k
+        self.knn_ = KNeighborsClassifier(n_neighbors=k).fit(self.X_seed_, self.y_)
+        self.lda_ = LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto").fit(
+            self.X_strong_, self.y_)
+        folds = min(self.cv_folds, int(min(counts)))
+        seed_acc = strong_acc = float("nan")
+        if folds >= 2:
+            cv = StratifiedKFold(folds, shuffle=True, random_state=0)
+            seed_acc = float(cross_val_score(KNeighborsClassifier(n_neighbors=min(
+                k, max(1, int(min(counts)) - 1))), self.X_seed_, self.y_, cv=cv).mean())
+            strong_acc = float(cross_val_score(LinearDiscriminantAnalysis(
+                solver="lsqr", shrinkage="auto"), self.X_strong_, self.y_, cv=cv).mean())
+        better = np.isfinite(strong_acc) and strong_acc > seed_acc + 1.0 / len(labels)
+        self.model_ = "strong" if self.model == "strong" or (self.model == "auto" and better) \
+            else "seed"
+        self.quality_ = {"n_trials": len(labels), "classes": self.classes_,
+                         "cv_accuracy_seed_knn": seed_acc, "cv_accuracy_strong_lda": strong_acc,
+                         "model": self.model_, "k": k, "blink_model": (
+                             "learned" if self.blink_.coef is not None else "rule")}
+
+    def _check(self) -> None:
+        try:
+            check_is_fitted(self, ["classes_", "min_norm_"])
+        except Exception as err:
+            raise NotCalibratedError("the gaze classifier is not calibrated: call fit() or "
+                                     "load() first") from err
+
+    def predict_excursion(self, e: Excursion) -> GazeClass | None:
+        """Return the gaze command of one excursion, or None (blink, too small)."""
+        self._check()
+        if e.peak_norm < self.min_norm_ or self.blink_.is_blink(e):
+            return None
+        if self.model_ == "strong":
+            label = str(self.lda_.predict(np.array([e.extended()]))[0])
+        else:
+            label = str(self.knn_.predict(np.array([e.centroid]))[0])
+        return _to_class(label)
+
+    def predict(self, X: list[Excursion]) -> list[GazeClass | None]:
+        """Predict a list of excursions (scikit-learn style)."""
+        return [self.predict_excursion(e) for e in X]
+
+    def classify(self, rec: Recording) -> list[TrialResult]:
+        """Cue-based: one result per ``gaze:``/``blink``/``rest`` annotation, in order."""
+        self._check()
+        prep = self.prepare(rec)
+        out = []
+        for onset, dur, _kind in _trials(rec):
+            e = first_gaze(prep.excursions(onset, dur, LOOKBACK_S), self.blink_, prep.fs_hz,
+                           onset)
+            out.append(TrialResult(onset, None if e is None else self.predict_excursion(e)))
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready calibration (training features, not a pickle)."""
+        self._check()
+        return {"format": FORMAT, "settings": self.get_params(), "classes": self.classes_,
+                "X_seed": self.X_seed_.tolist(), "X_strong": self.X_strong_.tolist(),
+                "y": self.y_.tolist(), "min_norm": self.min_norm_, "fs_hz": self.fs_hz_,
+                "noise": self.noise_, "model": self.model_, "blink": self.blink_.to_dict(),
+                "quality": self.quality_}
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the calibration as JSON."""
+        p = Path(path)
+        p.write_text(json.dumps(self.to_dict(), indent=1) + "\n", encoding="utf-8")
+        return p
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> GazeCalibrator:
+        """Read a calibration written by :meth:`save` (models are refitted from the data)."""
+        p = Path(path)
+        try:
+            d = json.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError as err:
+            raise ConfigError(f"calibration file not found: {p}") from err
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{p}: not JSON: {err}") from err
+        if d.get("format") != FORMAT:
+            raise ConfigError(f"not a gaze calibration (format {d.get('format')!r})")
+        self = cls(**d["settings"])
+        self.blink_ = BlinkModel.from_dict(d["blink"])
+        feats = [_from_vectors(s, x) for s, x in zip(d["X_seed"], d["X_strong"], strict=True)]
+        self._fit_models(feats, list(d["y"]))
+        self.min_norm_ = float(d["min_norm"])
+        self.fs_hz_, self.noise_, self.model_ = float(d["fs_hz"]), float(d["noise"]), d["model"]
+        return self
+
+
+def _from_vectors(seed: list[float], strong: list[float]) -> Excursion:
+    """Rebuild an excursion's classification features from stored vectors."""
+    return Excursion(0, seed[0], seed[1], float(np.hypot(strong[2], strong[3])), 0.0, 0.0, 0.0,
+                     0.0, *strong[2:6])
+
+
+def _to_class(label: str) -> GazeClass:
+    d, _, s = label.partition(":")
+    return GazeClass(Direction(d), Size(s) if s else None)

@@ -1,0 +1,123 @@
+"""EOG preprocessing: the seed's 0.5-100 Hz band (capped below Nyquist), causal, streaming.
+
+The seed's 0.5-100 Hz is its amplifier's band: the 0.5 Hz edge *is* the AC coupling (tau
+0.32 s). AC-coupled input therefore gets only the low-pass (a second 0.5 Hz high-pass would
+make every gaze cross zero after 0.32 s and look like a blink). DC-coupled input gets a
+0.05 Hz high-pass against drift, which keeps the fixation plateaus, and the low-pass. The
+filters are causal with explicit state, so cue-based classification and cue-free online
+detection see the same samples. Any rate from 100 Hz to 2 kHz, in uV or raw ADC units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from safety.errors import SignalError
+
+__all__ = ["EOGFilter", "SpeedFilter", "design_eog_filter", "speed"]
+
+Array = NDArray[np.float64]
+DRIFT_HZ = 0.05
+"""High-pass of DC-coupled input against electrode drift [Hz]."""
+
+
+def design_eog_filter(fs_hz: float, *, band_hz: tuple[float, float] = (0.5, 100.0),
+                      dc_coupled: bool = False) -> Array:
+    """Return the preprocessing filter as second-order sections.
+
+    The upper edge is capped at 0.4 fs (the seed's 100 Hz is above Nyquist at 120 and
+    176 Hz). AC-coupled input (the amplifier already high-passed it at ``band_hz[0]``) gets
+    the low-pass only; DC-coupled input also gets a first-order 0.05 Hz drift high-pass.
+    """
+    if not 100.0 <= fs_hz <= 2000.0:
+        raise SignalError(f"EOG sampling rate must be 100 Hz to 2 kHz, got {fs_hz} Hz")
+    hi = min(band_hz[1], 0.4 * fs_hz)
+    lp = signal.butter(2, hi, btype="lowpass", fs=fs_hz, output="sos")
+    if not dc_coupled:
+        return np.asarray(lp)
+    hp = signal.butter(1, DRIFT_HZ, btype="highpass", fs=fs_hz, output="sos")
+    return np.vstack([hp, lp])
+
+
+class EOGFilter:
+    """Streaming preprocessing of (H, V): ``update(chunk) -> filtered`` with ``reset()``."""
+
+    def __init__(self, fs_hz: float, *, dc_coupled: bool = False) -> None:
+        self.fs_hz = fs_hz
+        self._sos = design_eog_filter(fs_hz, dc_coupled=dc_coupled)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the filter state."""
+        self._zi = np.zeros((2, self._sos.shape[0], 2))
+        self._started = False
+
+    def update(self, hv: Array) -> Array:
+        """Filter a chunk of shape (2, n) [uV or ADC units]; NaN samples are held."""
+        x = np.array(hv, dtype=np.float64)
+        if x.ndim != 2 or x.shape[0] != 2:
+            raise SignalError(f"EOG chunk must have shape (2, n), got {x.shape}")
+        if not self._started and x.shape[1]:
+            # start from the first sample's level (no step response at start-up)
+            for ch in range(2):
+                first = x[ch, np.isfinite(x[ch])]
+                level = float(first[0]) if first.size else 0.0
+                self._zi[ch] = signal.sosfilt_zi(self._sos) * level
+            self._started = True
+        out = np.empty_like(x)
+        for ch in range(2):
+            row = _hold_nan(x[ch])
+            out[ch], self._zi[ch] = signal.sosfilt(self._sos, row, zi=self._zi[ch])
+        return out
+
+
+def _hold_nan(row: Array) -> Array:
+    """Replace NaN samples by the last finite one (0 if none yet)."""
+    bad = ~np.isfinite(row)
+    if not bad.any():
+        return row
+    idx = np.where(~bad, np.arange(row.size), -1)
+    np.maximum.accumulate(idx, out=idx)
+    held = np.where(idx >= 0, row[np.maximum(idx, 0)], 0.0)
+    return held
+
+
+class SpeedFilter:
+    """Speed of the (H, V) trace [units/s]: causal 25 Hz low-pass (0.2 fs at low rates),
+    then the first difference; streaming with explicit state.
+
+    Saccades carry their energy below about 30 Hz; differentiating white noise does not, so
+    the low-pass keeps the saccade peaks and removes most of the noise speed.
+    """
+
+    def __init__(self, fs_hz: float, cutoff_hz: float = 25.0) -> None:
+        self.fs_hz = fs_hz
+        self._sos = signal.butter(2, min(cutoff_hz, 0.2 * fs_hz), btype="lowpass", fs=fs_hz,
+                                  output="sos")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the state."""
+        self._zi: Array | None = None
+        self._last = np.zeros(2)
+
+    def update(self, hv: Array) -> Array:
+        """Return the speed of each sample of the (2, n) chunk."""
+        if hv.shape[1] == 0:
+            return np.zeros(0)
+        if self._zi is None:
+            self._zi = np.stack([signal.sosfilt_zi(self._sos) * hv[ch, 0] for ch in range(2)])
+            self._last = hv[:, 0].copy()
+        y = np.empty_like(hv)
+        for ch in range(2):
+            y[ch], self._zi[ch] = signal.sosfilt(self._sos, hv[ch], zi=self._zi[ch])
+        d = np.diff(y, axis=1, prepend=self._last[:, None]) * self.fs_hz
+        self._last = y[:, -1].copy()
+        return np.hypot(d[0], d[1])
+
+
+def speed(hv: Array, fs_hz: float) -> Array:
+    """One-pass :class:`SpeedFilter` over a whole (2, n) trace [units/s]."""
+    return SpeedFilter(fs_hz).update(np.asarray(hv, dtype=np.float64))
