@@ -29,8 +29,8 @@ AC-coupled gaze is 0.16-0.25 s wide (rise plus tau ln 2), a DC-coupled one holds
 DEFAULT_RETURN = 0.27
 """Default largest fraction of the peak left 0.35 s after it for a blink (AC gaze: about
 exp(-0.35 / 0.32) = 0.33; a blink is back within 300-400 ms)."""
-MIN_DOMINANCE = 0.65
-"""A blink's centroid is mostly vertical: |v| / (|h| + |v|) above this."""
+MIN_DOMINANCE = 0.5
+"""At a blink's vertical peak the vertical deflection is at least the horizontal one."""
 
 
 @dataclass
@@ -56,7 +56,7 @@ class BlinkModel:
             polarity: float = 1.0) -> BlinkModel:
         """Learn from calibration blink trials and gaze trials (rule if too few blinks)."""
         if len(blinks) >= 2:
-            polarity = float(np.sign(np.median([b.centroid_v for b in blinks])) or 1.0)
+            polarity = float(np.sign(np.median([b.v_peak for b in blinks])) or 1.0)
         model = cls(polarity=polarity)
         # only gazes that pass the verticality gate can be confused with a blink
         gazes = [g for g in gazes if model._vertical(g)]
@@ -73,11 +73,11 @@ class BlinkModel:
         return model
 
     def _vertical(self, e: Excursion) -> bool:
-        return e.vertical_dominance >= MIN_DOMINANCE and np.sign(e.centroid_v) == self.polarity
+        return e.vertical_dominance >= MIN_DOMINANCE and np.sign(e.v_peak) == self.polarity
 
     def is_return(self, e: Excursion) -> bool:
         """Whether ``e`` looks like a blink's return: vertical, of the opposite polarity."""
-        return e.vertical_dominance >= MIN_DOMINANCE and np.sign(e.centroid_v) == -self.polarity
+        return e.vertical_dominance >= MIN_DOMINANCE and np.sign(e.v_peak) == -self.polarity
 
     def is_blink(self, e: Excursion) -> bool:
         """Whether ``e`` is a blink."""

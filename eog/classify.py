@@ -26,6 +26,7 @@ from sklearn.neighbors import KNeighborsClassifier
 from sklearn.utils.validation import check_is_fitted
 
 from eog.blink import BlinkModel
+from eog.deblink import BlinkTemplate, remove_blink
 from eog.directions import Direction, GazeClass, Size, parse_trial_label
 from eog.dsp import EOGFilter, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, noise_level, saccade_onsets
@@ -46,6 +47,11 @@ class Prepared:
     fs_hz: float
     speed: Array
     threshold: float
+    blink_peaks_s: tuple[float, ...] = ()
+
+    def after_blink(self, t_s: float) -> bool:
+        """Whether ``t_s`` lies in a removed blink's aftermath (-0.2 s to +0.7 s)."""
+        return any(-0.2 <= t_s - b <= 0.7 for b in self.blink_peaks_s)
 
     def excursions(self, onset_s: float, duration_s: float, lookback_s: float = 0.0
                    ) -> list[Excursion]:
@@ -58,11 +64,26 @@ class Prepared:
         return [excursion(self.hv, self.fs_hz, int(i)) for i in idx
                 if i + w < self.hv.shape[1]]
 
+    def deblinked(self, blink: BlinkModel, template: BlinkTemplate, tau_s: float) -> Prepared:
+        """Return the recording with every detected blink removed (:mod:`eog.deblink`)."""
+        hv = self.hv
+        peaks = []
+        for e in self.excursions(0.0, hv.shape[1] / self.fs_hz):
+            if blink.is_blink(e):
+                hv, _ = remove_blink(hv, self.fs_hz, e.peak_index, template, tau_s)
+                peaks.append(e.peak_index / self.fs_hz)
+        return Prepared(hv, self.fs_hz, speed(hv, self.fs_hz), self.threshold, tuple(peaks))
+
 
 BLINK_RETURN_S = 0.45
 """A vertical excursion of the opposite polarity this soon after a blink is its return [s]."""
 SACCADE_REFRACTORY_S = 0.08
 """Rising edges of the speed closer than this belong to one saccade [s]."""
+REST_FRACTION = 0.4
+"""Excursions below this fraction of the smallest class's median size are rest (no command)."""
+AFTER_BLINK_FRACTION = 0.7
+"""In a removed blink's aftermath the fit's residue must not pass for a gaze: a stricter
+size floor (a real 5 degree saccade hidden under a blink is about 1.0 of the smallest class)."""
 LOOKBACK_S = 0.5
 """Cue-based search starts this long before the cue, to see a blink in progress [s]."""
 
@@ -161,6 +182,10 @@ class GazeCalibrator(BaseEstimator):
         gazes = [e for o, k, ex in trials if isinstance(k, GazeClass) for e in ex[:3]
                  if 0.1 <= e.onset_index / fs - o <= 0.5 and not rule.is_blink(e)]
         self.blink_ = BlinkModel.fit(blinks, gazes)
+        self.template_ = BlinkTemplate.from_blinks(prep.hv[1], [b.peak_index for b in blinks], fs)
+        self.tau_s_ = _coupling_tau(gazes)
+        prep = prep.deblinked(self.blink_, self.template_, self.tau_s_)
+        trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in _trials(X)]
         feats: list[Excursion] = []
         labels: list[str] = []
         for o, k, ex in trials:
@@ -186,7 +211,8 @@ class GazeCalibrator(BaseEstimator):
         self.y_ = np.array(labels)
         per_class = [np.median([e.peak_norm for e, lab in zip(feats, labels, strict=True)
                                 if lab == c]) for c in self.classes_]
-        self.min_norm_ = 0.4 * float(min(per_class))
+        self.class_norm_ = float(min(per_class))
+        self.min_norm_ = REST_FRACTION * self.class_norm_
         k = max(1, min(self.n_neighbors, int(min(counts))))
         self.k_ = k
         self.knn_ = KNeighborsClassifier(n_neighbors=k).fit(self.X_seed_, self.y_)
@@ -215,10 +241,11 @@ class GazeCalibrator(BaseEstimator):
             raise NotCalibratedError("the gaze classifier is not calibrated: call fit() or "
                                      "load() first") from err
 
-    def predict_excursion(self, e: Excursion) -> GazeClass | None:
+    def predict_excursion(self, e: Excursion, *, after_blink: bool = False) -> GazeClass | None:
         """Return the gaze command of one excursion, or None (blink, too small)."""
         self._check()
-        if e.peak_norm < self.min_norm_ or self.blink_.is_blink(e):
+        floor = (AFTER_BLINK_FRACTION * self.class_norm_ if after_blink else self.min_norm_)
+        if e.peak_norm < floor or self.blink_.is_blink(e):
             return None
         if self.model_ == "strong":
             label = str(self.lda_.predict(np.array([e.extended()]))[0])
@@ -233,12 +260,14 @@ class GazeCalibrator(BaseEstimator):
     def classify(self, rec: Recording) -> list[TrialResult]:
         """Cue-based: one result per ``gaze:``/``blink``/``rest`` annotation, in order."""
         self._check()
-        prep = self.prepare(rec)
+        prep = self.prepare(rec).deblinked(self.blink_, self.template_, self.tau_s_)
         out = []
         for onset, dur, _kind in _trials(rec):
             e = first_gaze(prep.excursions(onset, dur, LOOKBACK_S), self.blink_, prep.fs_hz,
                            onset)
-            out.append(TrialResult(onset, None if e is None else self.predict_excursion(e)))
+            gaze = None if e is None else self.predict_excursion(
+                e, after_blink=prep.after_blink(e.onset_index / prep.fs_hz))
+            out.append(TrialResult(onset, gaze))
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -248,6 +277,8 @@ class GazeCalibrator(BaseEstimator):
                 "X_seed": self.X_seed_.tolist(), "X_strong": self.X_strong_.tolist(),
                 "y": self.y_.tolist(), "min_norm": self.min_norm_, "fs_hz": self.fs_hz_,
                 "noise": self.noise_, "model": self.model_, "blink": self.blink_.to_dict(),
+                "template": list(self.template_.values), "tau_s": (
+                    self.tau_s_ if np.isfinite(self.tau_s_) else None),
                 "quality": self.quality_}
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -270,11 +301,25 @@ class GazeCalibrator(BaseEstimator):
             raise ConfigError(f"not a gaze calibration (format {d.get('format')!r})")
         self = cls(**d["settings"])
         self.blink_ = BlinkModel.from_dict(d["blink"])
+        self.template_ = BlinkTemplate(float(d["fs_hz"]), tuple(d["template"]))
+        self.tau_s_ = float(d["tau_s"]) if d.get("tau_s") is not None else float("inf")
         feats = [_from_vectors(s, x) for s, x in zip(d["X_seed"], d["X_strong"], strict=True)]
         self._fit_models(feats, list(d["y"]))
         self.min_norm_ = float(d["min_norm"])
+        self.class_norm_ = self.min_norm_ / REST_FRACTION
         self.fs_hz_, self.noise_, self.model_ = float(d["fs_hz"]), float(d["noise"]), d["model"]
         return self
+
+
+def _coupling_tau(gazes: list[Excursion]) -> float:
+    """Decay time constant of a gaze deflection [s] (AC coupling; ``inf`` when DC coupled).
+
+    From the fraction of the peak left 0.35 s after it: ``tau = -0.35 / ln(fraction)``.
+    """
+    r = float(np.median([g.return_fraction for g in gazes])) if gazes else 0.33
+    if r >= 0.9:
+        return float("inf")
+    return -0.35 / np.log(min(max(r, 0.05), 0.9))
 
 
 def _from_vectors(seed: list[float], strong: list[float]) -> Excursion:

@@ -41,6 +41,8 @@ class Excursion:
     peak_v: float = 0.0
     end_h: float = 0.0
     end_v: float = 0.0
+    peak_index: int = 0
+    v_peak: float = 0.0
 
     @property
     def centroid(self) -> tuple[float, float]:
@@ -74,7 +76,13 @@ def saccade_onsets(spd: Array, threshold: float, refractory_n: int) -> NDArray[n
 
 
 def excursion(hv: Array, fs_hz: float, onset: int, window_s: float = WINDOW_S) -> Excursion:
-    """Compute the excursion features of ``hv`` (2, n) from sample ``onset``."""
+    """Compute the excursion features of ``hv`` (2, n) from sample ``onset``.
+
+    The centroid and peak describe the (H, V) vector (the seed's feature); the shape
+    features (half-height width, return fraction, rise time, vertical dominance) describe
+    the vertical channel alone, where a blink lives, so that a horizontal saccade during a
+    blink does not hide it.
+    """
     b0 = max(0, onset - round(BASELINE_S * fs_hz))
     base = np.median(hv[:, b0:onset + 1], axis=1)
     seg = hv[:, onset:onset + round(window_s * fs_hz) + 1] - base[:, None]
@@ -82,14 +90,23 @@ def excursion(hv: Array, fs_hz: float, onset: int, window_s: float = WINDOW_S) -
     peak = int(np.argmax(norm))
     top = norm >= 0.8 * norm[peak]
     ch, cv = float(seg[0, top].mean()), float(seg[1, top].mean())
-    half = norm < 0.5 * norm[peak]
+    v = seg[1]
+    vp = int(np.argmax(np.abs(v)))
+    fwhm, ret, rise = _shape(np.abs(v) * (np.sign(v[vp]) * v > 0), vp, fs_hz)
+    dom = abs(v[vp]) / (abs(v[vp]) + abs(seg[0, vp]) + 1e-12)
+    tail = seg[:, -max(1, round(0.1 * fs_hz)):].mean(axis=1)
+    return Excursion(onset, ch, cv, float(norm[peak]), fwhm, ret, float(dom), rise,
+                     float(seg[0, peak]), float(seg[1, peak]), float(tail[0]), float(tail[1]),
+                     onset + peak, float(v[vp]))
+
+
+def _shape(a: Array, peak: int, fs_hz: float) -> tuple[float, float, float]:
+    """Half-height width, fraction left 0.35 s after the peak, rise time of a positive trace."""
+    half = a < 0.5 * a[peak]
     after = np.flatnonzero(half[peak:])
     before = np.flatnonzero(half[:peak])
-    fall = (after[0] if after.size else norm.size - peak) / fs_hz
+    fall = (after[0] if after.size else a.size - peak) / fs_hz
     rise = (peak - before[-1]) / fs_hz if before.size else peak / fs_hz
-    k = min(norm.size - 1, peak + round(0.35 * fs_hz))
-    ret = float(norm[k] / (norm[peak] + 1e-12)) if peak + round(0.35 * fs_hz) < norm.size else 1.0
-    dom = abs(cv) / (abs(ch) + abs(cv) + 1e-12)
-    tail = seg[:, -max(1, round(0.1 * fs_hz)):].mean(axis=1)
-    return Excursion(onset, ch, cv, float(norm[peak]), rise + fall, ret, dom, peak / fs_hz,
-                     float(seg[0, peak]), float(seg[1, peak]), float(tail[0]), float(tail[1]))
+    k = peak + round(0.35 * fs_hz)
+    ret = float(a[k] / (a[peak] + 1e-12)) if k < a.size else 1.0
+    return rise + fall, ret, rise

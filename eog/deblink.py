@@ -1,0 +1,107 @@
+"""Blink removal by model fitting, so that a saccade hidden under a blink is still seen.
+
+Around a detected blink, the vertical channel is fitted by least squares as
+
+    V(t) = c + a * B(t - t_peak) + b * S(t - s)
+
+with ``B`` the blink template (peak 1), ``S`` the coupling's step response (AC: exp(-t/tau);
+DC: a unit step) and the saccade time ``s`` searched on a 20 ms grid (or no saccade); the
+horizontal channel the same way without the blink term's freedom in shape. The choice of
+``s`` (or none) is made by BIC. Only the blink term is subtracted: the saccade stays, and
+the usual excursion features can be measured on the cleaned trace.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["BlinkTemplate", "remove_blink"]
+
+Array = NDArray[np.float64]
+BEFORE_S = 0.15
+AFTER_S = 0.45
+
+
+@dataclass(frozen=True)
+class BlinkTemplate:
+    """A blink shape sampled at ``fs_hz`` from -0.15 s to +0.45 s around its peak (peak 1)."""
+
+    fs_hz: float
+    values: tuple[float, ...]
+
+    @classmethod
+    def default(cls, fs_hz: float) -> BlinkTemplate:
+        """Published shape: fast rise, slower fall, ~100 ms half-height width (domain.md)."""
+        t = np.arange(-round(BEFORE_S * fs_hz), round(AFTER_S * fs_hz) + 1) / fs_hz
+        sig = np.where(t < 0, 0.035, 0.06)
+        return cls(fs_hz, tuple(np.exp(-0.5 * (t / sig) ** 2).tolist()))
+
+    @classmethod
+    def from_blinks(cls, v: Array, peaks: list[int], fs_hz: float) -> BlinkTemplate:
+        """Median of peak-normalised blinks of the vertical trace ``v`` at ``peaks``."""
+        lo, hi = round(BEFORE_S * fs_hz), round(AFTER_S * fs_hz)
+        rows = []
+        for p in peaks:
+            if p - lo < 0 or p + hi >= v.size:
+                continue
+            seg = v[p - lo: p + hi + 1] - v[p - lo]
+            if abs(seg[lo]) > 0:
+                rows.append(seg / seg[lo])
+        if len(rows) < 2:
+            return cls.default(fs_hz)
+        med = np.median(np.array(rows), axis=0)
+        return cls(fs_hz, tuple((med - med[0]).tolist()))
+
+    def at(self, t_s: Array) -> Array:
+        """Template values at times ``t_s`` relative to the peak (0 outside its span)."""
+        vals = np.asarray(self.values)
+        x = t_s * self.fs_hz + round(BEFORE_S * self.fs_hz)
+        return np.interp(x, np.arange(vals.size), vals, left=0.0, right=float(vals[-1]))
+
+
+def _step(t_s: Array, s: float, tau_s: float) -> Array:
+    d = t_s - s
+    out = np.zeros_like(t_s)
+    on = d >= 0
+    out[on] = 1.0 if math.isinf(tau_s) else np.exp(-d[on] / tau_s)
+    return out
+
+
+def remove_blink(hv: Array, fs_hz: float, peak: int, template: BlinkTemplate,
+                 tau_s: float) -> tuple[Array, float | None]:
+    """Return ``hv`` (2, n) with the blink around sample ``peak`` removed, and the fitted
+    saccade time [s from the blink peak] (``None`` when no saccade fits better)."""
+    lo = max(0, peak - round(0.3 * fs_hz))
+    hi = min(hv.shape[1], peak + round(AFTER_S * fs_hz))
+    t = (np.arange(lo, hi) - peak) / fs_hz
+    blink = template.at(t)
+    v, h = hv[1, lo:hi], hv[0, lo:hi]
+    ones = np.ones_like(t)
+    best = _fit(np.column_stack([ones, blink]), v, h, None)
+    for s in np.arange(-0.25, 0.3, 0.02):
+        step = _step(t, float(s), tau_s)
+        cand = _fit(np.column_stack([ones, blink, step]), v, h, step)
+        if cand[0] < best[0]:
+            best = cand
+    _, a_v, a_h, s_best = best
+    out = hv.copy()
+    out[1, lo:hi] -= a_v * blink
+    out[0, lo:hi] -= a_h * blink
+    return out, s_best
+
+
+def _fit(x: Array, v: Array, h: Array, step: Array | None
+         ) -> tuple[float, float, float, float | None]:
+    """BIC of the joint fit, the blink amplitudes on V and H, and the step's time marker."""
+    n = v.size
+    cv, *_ = np.linalg.lstsq(x, v, rcond=None)
+    ch, *_ = np.linalg.lstsq(x, h, rcond=None)
+    rss = float(np.sum((v - x @ cv) ** 2) + np.sum((h - x @ ch) ** 2))
+    k = 2 * x.shape[1]
+    bic = 2 * n * math.log(max(rss, 1e-12) / (2 * n)) + k * math.log(2 * n)
+    marker = None if step is None else float(np.argmax(step > 0))
+    return bic, float(cv[1]), float(ch[1]), marker
