@@ -215,21 +215,27 @@ def _pick(results: Sequence[Choice], target_fp_per_min: float) -> Choice:
 
     Among the feasible choices with the best TPR, the one whose expected FP rate is closest
     (in log ratio) to half the target wins (then the higher AUC, then the shorter dwell: the
-    faster switch): the most conservative tie would miss weak trials on new data, the least
-    conservative would overshoot the target. When the data are too short to
-    certify the target for any choice, the most conservative choice that keeps the best TPR
-    among the fewest false positives wins (and cross-validation will say so).
+    faster switch; but when no false positive was seen at all the data say nothing about the
+    rate, and the longer dwell wins): the most conservative tie would miss weak trials on new
+    data, the least conservative would overshoot the target. When the data are too short to
+    resolve the target (less rest than one false positive at the target rate would need) or
+    to certify it for any choice, a miss and a false positive weigh the same: the most
+    hits minus false positives wins (then fewer false positives, then the more conservative
+    threshold and dwell), and cross-validation reports what that is worth.
     """
-    feasible = [c for c in results if c.fp_per_min_hat <= target_fp_per_min]
+    minutes = results[0].metrics.minutes_outside
+    resolvable = minutes * target_fp_per_min >= 1.0
+    feasible = [c for c in results if c.fp_per_min_hat <= target_fp_per_min] if resolvable \
+        else []
     if not feasible:
-        fewest = min(c.metrics.false_positives for c in results)
-        return max((c for c in results if c.metrics.false_positives == fewest),
-                   key=lambda c: (c.metrics.tpr, c.threshold_ratio, c.dwell_s))
+        return max(results, key=lambda c: (c.metrics.hits - c.metrics.false_positives,
+                                            -c.metrics.false_positives, c.threshold_ratio,
+                                            c.dwell_s))
     best = max(c.metrics.tpr for c in feasible)
     aim = 0.5 * target_fp_per_min
     return min((c for c in feasible if c.metrics.tpr >= best - 1e-12),
                key=lambda c: (abs(np.log(max(c.fp_per_min_hat, 1e-3) / aim)), -c.auc,
-                              c.dwell_s))
+                              c.dwell_s if c.fp_per_min_hat > 0 else -c.dwell_s))
 
 
 def blocks(events: Sequence[Event], spans: Sequence[Span], k: int) -> list[list[Span]]:

@@ -1,23 +1,81 @@
-"""``python -m eog``: command-line entry point."""
+"""``python -m eog``: cue-based classification, cue-free detection, calibration, plots."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Sequence
 
-from safety.cli import configure_logging, make_parser, parse_or_exit
+from eog import commands
+from safety.cli import configure_logging, make_parser, parse_or_exit, run_command
 
 PROG = "python -m eog"
 
 
+def _channels(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--horizontal", default="EOG H", help="horizontal channel label")
+    p.add_argument("--vertical", default="EOG V", help="vertical channel label")
+    p.add_argument("--dc-coupled", action="store_true",
+                   help="input is DC coupled (default: AC coupled as the seed's amplifier)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+
+def _with_calibration(sub: argparse._SubParsersAction, name: str, text: str,
+                      func: object) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=text)
+    p.add_argument("--calibration", required=True, help="calibration EDF+/BDF+ or JSON")
+    p.add_argument("--input", required=True, help="recording to process")
+    p.add_argument("--chunk-s", type=float, default=0.032, help="live chunk length [s]")
+    _channels(p)
+    p.set_defaults(func=func)
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ``python -m eog``."""
+    parser = make_parser(PROG, "fesgate gaze commands from EOG.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _with_calibration(sub, "classify", "cue-based: one result per trial annotation",
+                      commands.classify)
+    _with_calibration(sub, "detect", "cue-free commands over a recording", commands.detect)
+    p = _with_calibration(sub, "plot", "the seed's Fig. 1 for one trial (PNG)", commands.plot)
+    p.add_argument("--trial", type=int, default=0, help="gaze trial number (0-based)")
+    p.add_argument("--out", required=True, help="PNG file")
+    p = sub.add_parser("calibrate", help="fit a calibration and write it as JSON")
+    p.add_argument("--input", dest="calibration", required=True)
+    p.add_argument("--out", help="calibration JSON to write")
+    _channels(p)
+    p.set_defaults(func=commands.calibrate)
+    p = sub.add_parser("blinks", help="blink times of an unlabelled recording")
+    p.add_argument("--input", required=True)
+    _channels(p)
+    p.set_defaults(func=commands.blinks)
+    p = sub.add_parser("synth", help="write synthetic EOG with cue annotations (EDF+)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--gain", type=float, default=17.0, help="horizontal gain [uV/deg]")
+    p.add_argument("--fs-hz", type=float, default=250.0)
+    p.add_argument("--n-per-class", type=int, default=5)
+    p.add_argument("--blinks-per-min", type=float, default=0.0)
+    p.add_argument("--one-size", action="store_true", help="one size (annotations gaze:DIR)")
+    p.add_argument("--four", action="store_true", help="4 directions only")
+    p.add_argument("--dc-coupled", action="store_true")
+    p.add_argument("--mains-hz", type=float)
+    p.add_argument("--mains-uv", type=float, default=0.0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=commands.synth)
+    return parser
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the eog CLI; return the exit status."""
-    parser = make_parser(PROG, "fesgate gaze commands from EOG.")
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser = build_parser()
     args = parse_or_exit(parser, argv)
     configure_logging(args.verbose, args.quiet)
-    parser.print_help()
-    return 2
+    if args.command is None:
+        parser.print_help()
+        return 2
+    return run_command(PROG, lambda: args.func(args))
 
 
 if __name__ == "__main__":

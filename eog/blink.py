@@ -29,6 +29,8 @@ AC-coupled gaze is 0.16-0.25 s wide (rise plus tau ln 2), a DC-coupled one holds
 DEFAULT_RETURN = 0.27
 """Default largest fraction of the peak left 0.35 s after it for a blink (AC gaze: about
 exp(-0.35 / 0.32) = 0.33; a blink is back within 300-400 ms)."""
+DC_MAX_FWHM_S = 0.4
+"""With DC coupling a blink is any vertical bump that returns, up to this width [s]."""
 MIN_DOMINANCE = 0.5
 """At a blink's vertical peak the vertical deflection is at least the horizontal one."""
 
@@ -46,6 +48,7 @@ class BlinkModel:
     """
 
     polarity: float = 1.0
+    dc_coupled: bool = False
     coef: list[float] | None = None
     intercept: float = 0.0
     mean: list[float] = field(default_factory=list)
@@ -53,11 +56,11 @@ class BlinkModel:
 
     @classmethod
     def fit(cls, blinks: Sequence[Excursion], gazes: Sequence[Excursion],
-            polarity: float = 1.0) -> BlinkModel:
+            polarity: float = 1.0, dc_coupled: bool = False) -> BlinkModel:
         """Learn from calibration blink trials and gaze trials (rule if too few blinks)."""
         if len(blinks) >= 2:
             polarity = float(np.sign(np.median([b.v_peak for b in blinks])) or 1.0)
-        model = cls(polarity=polarity)
+        model = cls(polarity=polarity, dc_coupled=dc_coupled)
         # only gazes that pass the verticality gate can be confused with a blink
         gazes = [g for g in gazes if model._vertical(g)]
         if len(blinks) < 2 or len(gazes) < 2:
@@ -84,17 +87,20 @@ class BlinkModel:
         if not self._vertical(e):
             return False
         if self.coef is None:
+            if self.dc_coupled:  # a DC-coupled gaze holds; only a blink returns by itself
+                return e.fwhm_s < DC_MAX_FWHM_S and e.return_fraction < DEFAULT_RETURN
             return e.fwhm_s < DEFAULT_FWHM_S and e.return_fraction < DEFAULT_RETURN
         z = (np.asarray(e.shape()) - np.asarray(self.mean)) / np.asarray(self.scale)
         return float(z @ np.asarray(self.coef) + self.intercept) > 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
-        return {"polarity": self.polarity, "coef": self.coef, "intercept": self.intercept,
-                "mean": self.mean, "scale": self.scale}
+        return {"polarity": self.polarity, "dc_coupled": self.dc_coupled, "coef": self.coef,
+                "intercept": self.intercept, "mean": self.mean, "scale": self.scale}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> BlinkModel:
         """Rebuild from :meth:`to_dict`."""
-        return cls(float(d["polarity"]), d.get("coef"), float(d.get("intercept", 0.0)),
-                   list(d.get("mean", [])), list(d.get("scale", [])))
+        return cls(float(d["polarity"]), bool(d.get("dc_coupled", False)), d.get("coef"),
+                   float(d.get("intercept", 0.0)), list(d.get("mean", [])),
+                   list(d.get("scale", [])))

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -90,8 +91,10 @@ LOOKBACK_S = 0.5
 
 def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
                onset_s: float) -> Excursion | None:
-    """Return the first excursion at or after ``onset_s`` that is neither a blink nor a
-    blink's return; ``None`` if there is none."""
+    """Return the first excursion at or after ``onset_s`` that is neither blink nor return.
+
+    ``None`` if there is none.
+    """
     blink_until = -np.inf
     for e in excursions:
         t = e.onset_index / fs_hz
@@ -122,7 +125,7 @@ class TrialResult:
     gaze: GazeClass | None
 
     def as_dict(self) -> dict[str, Any]:
-        """The contract's ``{"onset_s", "direction", "size"}``."""
+        """Return the contract's ``{"onset_s", "direction", "size"}``."""
         g = self.gaze
         return {"onset_s": self.onset_s, "direction": g.direction.value if g else None,
                 "size": g.size.value if g and g.size else None}
@@ -176,12 +179,12 @@ class GazeCalibrator(BaseEstimator):
         prep = self.prepare(X)
         fs = prep.fs_hz
         trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in _trials(X)]
-        rule = BlinkModel()
+        rule = BlinkModel(dc_coupled=self.dc_coupled)
         blinks = [after[0] for o, k, ex in trials if k == "blink"
                   and (after := [e for e in ex if e.onset_index / fs >= o])]
         gazes = [e for o, k, ex in trials if isinstance(k, GazeClass) for e in ex[:3]
                  if 0.1 <= e.onset_index / fs - o <= 0.5 and not rule.is_blink(e)]
-        self.blink_ = BlinkModel.fit(blinks, gazes)
+        self.blink_ = BlinkModel.fit(blinks, gazes, dc_coupled=self.dc_coupled)
         self.template_ = BlinkTemplate.from_blinks(prep.hv[1], [b.peak_index for b in blinks], fs)
         self.tau_s_ = _coupling_tau(gazes)
         prep = prep.deblinked(self.blink_, self.template_, self.tau_s_)
@@ -200,8 +203,17 @@ class GazeCalibrator(BaseEstimator):
         return self
 
     def _fit_models(self, feats: list[Excursion], labels: list[str]) -> None:
-        classes, counts = np.unique(labels, return_counts=True) if labels else ([], [])
-        if len(classes) < 2 or min(counts) < 1 or len(labels) < 4:
+        with warnings.catch_warnings():
+            # small calibration sets (16 classes, a few trials each) make scikit-learn warn
+            # about class counts and singular covariances: expected here, handled by CV
+            warnings.simplefilter("ignore", UserWarning)
+            self._fit_models_quietly(feats, labels)
+
+    def _fit_models_quietly(self, feats: list[Excursion], labels: list[str]) -> None:
+        classes_arr, counts_arr = np.unique(np.asarray(labels, dtype=str), return_counts=True)
+        classes: list[str] = [str(c) for c in classes_arr]
+        counts: list[int] = [int(c) for c in counts_arr]
+        if len(classes) < 2 or len(labels) < 4:
             raise CalibrationError(f"gaze calibration needs at least 2 classes and 4 gaze "
                                    f"trials with a detectable saccade, got {len(labels)} trials "
                                    f"of {len(classes)} classes")
@@ -325,7 +337,7 @@ def _coupling_tau(gazes: list[Excursion]) -> float:
 def _from_vectors(seed: list[float], strong: list[float]) -> Excursion:
     """Rebuild an excursion's classification features from stored vectors."""
     return Excursion(0, seed[0], seed[1], float(np.hypot(strong[2], strong[3])), 0.0, 0.0, 0.0,
-                     0.0, *strong[2:6])
+                     0.0, peak_h=strong[2], peak_v=strong[3], end_h=strong[4], end_v=strong[5])
 
 
 def _to_class(label: str) -> GazeClass:

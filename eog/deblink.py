@@ -35,7 +35,7 @@ class BlinkTemplate:
 
     @classmethod
     def default(cls, fs_hz: float) -> BlinkTemplate:
-        """Published shape: fast rise, slower fall, ~100 ms half-height width (domain.md)."""
+        """Return the published shape: fast rise, slower fall, ~100 ms half-height width."""
         t = np.arange(-round(BEFORE_S * fs_hz), round(AFTER_S * fs_hz) + 1) / fs_hz
         sig = np.where(t < 0, 0.035, 0.06)
         return cls(fs_hz, tuple(np.exp(-0.5 * (t / sig) ** 2).tolist()))
@@ -73,8 +73,11 @@ def _step(t_s: Array, s: float, tau_s: float) -> Array:
 
 def remove_blink(hv: Array, fs_hz: float, peak: int, template: BlinkTemplate,
                  tau_s: float) -> tuple[Array, float | None]:
-    """Return ``hv`` (2, n) with the blink around sample ``peak`` removed, and the fitted
-    saccade time [s from the blink peak] (``None`` when no saccade fits better)."""
+    """Return ``hv`` (2, n) with the blink around sample ``peak`` removed.
+
+    Also returns the fitted saccade's position in the window (``None`` when no saccade fits
+    better than the blink alone).
+    """
     lo = max(0, peak - round(0.3 * fs_hz))
     hi = min(hv.shape[1], peak + round(AFTER_S * fs_hz))
     t = (np.arange(lo, hi) - peak) / fs_hz

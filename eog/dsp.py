@@ -85,8 +85,9 @@ def _hold_nan(row: Array) -> Array:
 
 
 class SpeedFilter:
-    """Speed of the (H, V) trace [units/s]: causal 25 Hz low-pass (0.2 fs at low rates),
-    then the first difference; streaming with explicit state.
+    """Speed of the (H, V) trace [units/s], streaming with explicit state.
+
+    A causal 25 Hz low-pass (0.2 fs at low rates), then the first difference.
 
     Saccades carry their energy below about 30 Hz; differentiating white noise does not, so
     the low-pass keeps the saccade peaks and removes most of the noise speed.

@@ -65,7 +65,7 @@ def noise_level(spd: Array) -> float:
 
 
 def saccade_onsets(spd: Array, threshold: float, refractory_n: int) -> NDArray[np.int64]:
-    """Indices where the speed first rises above ``threshold`` (one per ``refractory_n``)."""
+    """Return where the speed first rises above ``threshold`` (one per ``refractory_n``)."""
     above = spd > threshold
     rises = np.flatnonzero(above & ~np.concatenate(([False], above[:-1])))
     kept: list[int] = []
@@ -107,6 +107,9 @@ def _shape(a: Array, peak: int, fs_hz: float) -> tuple[float, float, float]:
     before = np.flatnonzero(half[:peak])
     fall = (after[0] if after.size else a.size - peak) / fs_hz
     rise = (peak - before[-1]) / fs_hz if before.size else peak / fs_hz
-    k = peak + round(0.35 * fs_hz)
-    ret = float(a[k] / (a[peak] + 1e-12)) if k < a.size else 1.0
-    return rise + fall, ret, rise
+    k = min(peak + round(0.35 * fs_hz), a.size - 1)
+    d = (k - peak) / fs_hz
+    if d < 0.15:
+        return rise + fall, 1.0, rise  # too little seen after the peak to call it a return
+    ret = float(max(a[k], 0.0) / (a[peak] + 1e-12))
+    return rise + fall, ret ** (0.35 / d), rise  # as if seen 0.35 s after (exponential decay)

@@ -81,7 +81,7 @@ def _add_saccade(pos: Array, fs: float, t0: float, start: Array, end: Array,
 
 
 def _blink(t: Array, t0: float, amp: float) -> Array:
-    """An asymmetric blink: rise sigma 35 ms, fall sigma 60 ms (half-height width ~110 ms)."""
+    """Return an asymmetric blink: rise sigma 35 ms, fall sigma 60 ms (~110 ms wide)."""
     peak = t0 + 0.1
     sig = np.where(t < peak, 0.035, 0.06)
     return amp * np.exp(-0.5 * ((t - peak) / sig) ** 2)

@@ -1,0 +1,110 @@
+"""The work behind ``python -m eog`` subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eog.blinks import find_blinks
+from eog.classify import GazeCalibrator
+from eog.directions import Direction, Size
+from eog.online import GazeCommand, GazeDetector
+from eog.synthetic import EOGUser, make_eog_session
+from gateway.recordings import Recording, read_recording, write_recording
+from safety.cli import print_json
+
+__all__ = ["blinks", "calibrate", "classify", "detect", "run_detector", "synth"]
+
+
+def load_calibration(args: argparse.Namespace) -> GazeCalibrator:
+    """Load a JSON calibration, or fit one on a recording (``--calibration``)."""
+    path = Path(args.calibration)
+    if path.suffix.lower() == ".json":
+        return GazeCalibrator.load(path)
+    return GazeCalibrator(horizontal=args.horizontal, vertical=args.vertical,
+                          dc_coupled=args.dc_coupled).fit(read_recording(path))
+
+
+def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: str,
+                 chunk_s: float = 0.032) -> list[GazeCommand]:
+    """Feed a recording to the cue-free detector in live-sized chunks."""
+    hv = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
+    n = max(1, round(chunk_s * rec.fs_hz))
+    out: list[GazeCommand] = []
+    for i in range(0, hv.shape[1], n):
+        out.extend(det.update(hv[:, i:i + n], i / rec.fs_hz))
+    return out
+
+
+def classify(args: argparse.Namespace) -> int:
+    """``classify``: cue-based, one result per gaze/blink/rest annotation of the input."""
+    cal = load_calibration(args)
+    rec = read_recording(args.input)
+    _emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]})
+    return 0
+
+
+def detect(args: argparse.Namespace) -> int:
+    """``detect``: cue-free over the input, ignoring its annotations."""
+    cal = load_calibration(args)
+    rec = read_recording(args.input)
+    cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, args.horizontal, args.vertical,
+                        args.chunk_s)
+    _emit(args, {"commands": [c.as_dict() for c in cmds]})
+    return 0
+
+
+def calibrate(args: argparse.Namespace) -> int:
+    """``calibrate``: fit and write the JSON calibration."""
+    cal = load_calibration(args)
+    if args.out:
+        cal.save(args.out)
+    _emit(args, {"quality": cal.quality_, "out": args.out})
+    return 0
+
+
+def blinks(args: argparse.Namespace) -> int:
+    """``blinks``: blink times of an unlabelled recording (default shape rule)."""
+    rec = read_recording(args.input)
+    t = find_blinks(rec, args.horizontal, args.vertical, dc_coupled=args.dc_coupled)
+    _emit(args, {"blinks_s": [float(x) for x in t], "per_min": len(t) / rec.duration_s * 60})
+    return 0
+
+
+def plot(args: argparse.Namespace) -> int:
+    """``plot``: the seed's Fig. 1 for one trial of the input."""
+    from eog.plot import plot_trial
+
+    cal = load_calibration(args)
+    path = plot_trial(cal, read_recording(args.input), args.trial, args.out)
+    _emit(args, {"png": str(path)})
+    return 0
+
+
+def synth(args: argparse.Namespace) -> int:
+    """``synth``: synthetic EOG with cue annotations (EDF+)."""
+    rng = np.random.default_rng(args.seed)
+    user = EOGUser(gain_h_uV_per_deg=args.gain)
+    sizes = (Size.LONG,) if args.one_size else (Size.SHORT, Size.LONG)
+    dirs = tuple(Direction) if not args.four else (Direction.R, Direction.U, Direction.L,
+                                                   Direction.D)
+    rec = make_eog_session(rng, user, fs_hz=args.fs_hz, n_per_class=args.n_per_class,
+                           directions=dirs, sizes=sizes, blinks_per_min=args.blinks_per_min,
+                           ac_coupled=not args.dc_coupled, mains_hz=args.mains_hz,
+                           mains_uV=args.mains_uv)
+    path = write_recording(args.out, rec)
+    _emit(args, {"path": str(path), "duration_s": rec.duration_s,
+                 "trials": len(rec.annotations)})
+    return 0
+
+
+def _emit(args: argparse.Namespace, obj: dict[str, Any]) -> None:
+    if getattr(args, "json", False):
+        print_json(obj)
+    else:
+        for k, v in obj.items():
+            sys.stdout.write(f"{k}: {v}\n")
