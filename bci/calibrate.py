@@ -42,6 +42,7 @@ from bci.selection import (
     trace,
 )
 from gateway.recordings import Recording
+from safety.cli import read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
 __all__ = ["BrainSwitchCalibrator", "CalibrationData"]
@@ -295,10 +296,4 @@ class BrainSwitchCalibrator(BaseEstimator):
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> BrainSwitchCalibrator:
         """Read a calibration written by :meth:`save`."""
-        p = Path(path)
-        try:
-            return cls.from_dict(json.loads(p.read_text(encoding="utf-8")))
-        except FileNotFoundError as err:
-            raise ConfigError(f"calibration file not found: {p}") from err
-        except json.JSONDecodeError as err:
-            raise ConfigError(f"{p}: not JSON: {err}") from err
+        return cls.from_dict(read_json_file(path, "calibration file"))

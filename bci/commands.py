@@ -14,7 +14,7 @@ from bci.metrics import Event, score
 from bci.online import BrainSwitchDetector
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.recordings import Recording, read_recording, write_recording
-from safety.cli import print_json
+from safety.cli import emit, print_json
 from safety.errors import RecordingError
 
 __all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "synth"]
@@ -64,7 +64,7 @@ def detect(args: argparse.Namespace) -> int:
     cal = load_calibration(args)
     rec, x = _input(args)
     found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s)
-    _emit(args, {"detections_s": [round(d, 6) for d in found],
+    emit(args, {"detections_s": [round(d, 6) for d in found],
                  "calibration": _public(cal)})
     return 0
 
@@ -77,7 +77,7 @@ def evaluate(args: argparse.Namespace) -> int:
     events = list(CalibrationData.from_recording(rec, args.derivation, args.target_label).events)
     metrics: dict[str, Any] = dict(score(found, events, rec.duration_s).as_dict())
     metrics["chance_tpr"] = _chance(found, events, rec.duration_s, args.seed)
-    _emit(args, {"detections_s": [round(d, 6) for d in found], "calibration": _public(cal),
+    emit(args, {"detections_s": [round(d, 6) for d in found], "calibration": _public(cal),
                  "metrics": metrics})
     return 0
 
@@ -120,7 +120,7 @@ def erds(args: argparse.Namespace) -> int:
     derivations = [args.derivation, *(args.derivation_list or [])]
     maps = [erds_map(rec, d, args.target_label) for d in derivations]
     path = plot_erds(maps, args.out)
-    _emit(args, {"png": str(path), "derivations": derivations,
+    emit(args, {"png": str(path), "derivations": derivations,
                  "n_events": [m.n_events for m in maps]})
     return 0
 
@@ -136,7 +136,7 @@ def synth(args: argparse.Namespace) -> int:
                            blinks_per_min=args.blinks_per_min, mains_hz=args.mains_hz,
                            mains_uV=args.mains_uv, label=args.target_label)
     path = write_recording(args.out, rec)
-    _emit(args, {"path": str(path), "duration_s": rec.duration_s,
+    emit(args, {"path": str(path), "duration_s": rec.duration_s,
                  "events": len(rec.annotations), "responder": user.responder})
     return 0
 
@@ -146,10 +146,3 @@ def _public(cal: BrainSwitchCalibrator) -> dict[str, Any]:
     return {k: d[k] for k in ("band_hz", "threshold", "dwell_s", "refractory_s", "usable",
                               "quality")}
 
-
-def _emit(args: argparse.Namespace, obj: dict[str, Any]) -> None:
-    if getattr(args, "json", False):
-        print_json(obj)
-    else:
-        for k, v in obj.items():
-            sys.stdout.write(f"{k}: {v}\n")

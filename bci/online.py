@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from bci.dsp import chain_sos
+from bci.dsp import chain_sos, design_notches
 from bci.switch import SwitchState, switch_events
 from safety.errors import SignalError
 
@@ -107,16 +107,19 @@ class BrainSwitchDetector:
         if not np.isfinite(params.threshold) or params.threshold <= 0:
             raise SignalError(f"threshold must be a positive number, got {params.threshold}")
         self.params = params
+        # the notches run once and feed both bands (same arithmetic as the one-pass cascade)
+        self._notch = design_notches(params.fs_hz, params.mains_hz)
         self._main = StreamingBandPower(params.fs_hz, params.band_hz,
-                                        average_s=params.average_s, mains_hz=params.mains_hz)
+                                        average_s=params.average_s, mains_hz=())
         self._ref = (StreamingBandPower(params.fs_hz, params.reference_band_hz,
-                                        average_s=params.average_s, mains_hz=params.mains_hz)
+                                        average_s=params.average_s, mains_hz=())
                      if params.reference_band_hz is not None else None)
         self._flat_n = max(2, round(params.flat_s * params.fs_hz))
         self.reset()
 
     def reset(self) -> None:
         """Forget all history and the time anchor."""
+        self._notch_zi = np.zeros((self._notch.shape[0], 2))
         self._main.reset()
         if self._ref is not None:
             self._ref.reset()
@@ -159,9 +162,12 @@ class BrainSwitchDetector:
             if self._in_gap:
                 self._restart(float(t[a]))
             held[a:b] = t[a:b] < self._hold_until
-            power[a:b] = self._main.update(x[a:b])
+            y = x[a:b]
+            if self._notch.size:
+                y, self._notch_zi = signal.sosfilt(self._notch, y, zi=self._notch_zi)
+            power[a:b] = self._main.update(y)
             if self._ref is not None:
-                ref[a:b] = self._ref.update(x[a:b])
+                ref[a:b] = self._ref.update(y)
             self._in_gap = b < x.size
         if x.size and not valid[-1]:
             self._in_gap = True
@@ -195,6 +201,7 @@ class BrainSwitchDetector:
         return finite & (run + 1 < self._flat_n)
 
     def _restart(self, t_s: float) -> None:
+        self._notch_zi = np.zeros((self._notch.shape[0], 2))
         self._main.reset()
         if self._ref is not None:
             self._ref.reset()

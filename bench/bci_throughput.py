@@ -5,7 +5,8 @@ Usage: ``.venv/bin/python bench/bci_throughput.py [--hours 1]``
 (a) Offline: 1 h of 2-channel 1 kHz EEG (Cz, FCz) through the streaming detector fed 1 s
     chunks (derivation, notches, band, reference band, gaps, moving averages, switch), as a
     real-time factor and as a ratio to the same filter chain (notches + band-pass + reference
-    band-pass + squares + moving averages) run by scipy in one pass over the whole array.
+    band-pass + squares + moving averages; the notches once, feeding both bands, as the
+    detector does) run by scipy in one pass over the whole array.
 (b) Online: per-chunk latency of 32-sample chunks (32 ms at 1 kHz), p50 and p99.
 """
 
@@ -18,7 +19,7 @@ import time
 import numpy as np
 from scipy import signal
 
-from bci.dsp import chain_sos, moving_average
+from bci.dsp import design_bandpass, design_notches, moving_average
 from bci.online import BrainSwitchDetector, SwitchParams
 
 FS = 1000.0
@@ -40,9 +41,10 @@ def offline(hours: float) -> dict[str, float]:
     t0 = time.perf_counter()
     x = data[0] - data[1]
     avg = int(FS * PARAMS.average_s)
+    notched = signal.sosfilt(design_notches(FS, PARAMS.mains_hz), x)
     for band in (PARAMS.band_hz, PARAMS.reference_band_hz):
         assert band is not None
-        y = signal.sosfilt(chain_sos(FS, band, PARAMS.mains_hz), x)
+        y = signal.sosfilt(design_bandpass(FS, band), notched)
         moving_average(y * y, avg)
     t_onepass = time.perf_counter() - t0
     return {"hours": hours, "stream_s": t_stream, "onepass_scipy_s": t_onepass,

@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from eog import commands
-from safety.cli import configure_logging, make_parser, parse_or_exit, run_command
+from safety.cli import make_parser, run_main
 
 PROG = "python -m eog"
 
@@ -70,12 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the eog CLI; return the exit status."""
     parser = build_parser()
-    args = parse_or_exit(parser, argv)
-    configure_logging(args.verbose, args.quiet)
-    if args.command is None:
-        parser.print_help()
-        return 2
-    return run_command(PROG, lambda: args.func(args))
+    return run_main(parser, argv, PROG)
 
 
 if __name__ == "__main__":

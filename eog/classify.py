@@ -32,6 +32,7 @@ from eog.directions import Direction, GazeClass, Size, parse_trial_label
 from eog.dsp import EOGFilter, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, noise_level, saccade_onsets
 from gateway.recordings import Recording
+from safety.cli import read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
 __all__ = ["GazeCalibrator", "Prepared", "TrialResult", "first_gaze", "prepare"]
@@ -302,13 +303,7 @@ class GazeCalibrator(BaseEstimator):
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> GazeCalibrator:
         """Read a calibration written by :meth:`save` (models are refitted from the data)."""
-        p = Path(path)
-        try:
-            d = json.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError as err:
-            raise ConfigError(f"calibration file not found: {p}") from err
-        except json.JSONDecodeError as err:
-            raise ConfigError(f"{p}: not JSON: {err}") from err
+        d = read_json_file(path, "calibration file")
         if d.get("format") != FORMAT:
             raise ConfigError(f"not a gaze calibration (format {d.get('format')!r})")
         self = cls(**d["settings"])

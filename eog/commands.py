@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -15,7 +13,7 @@ from eog.directions import Direction, Size
 from eog.online import GazeCommand, GazeDetector
 from eog.synthetic import EOGUser, make_eog_session
 from gateway.recordings import Recording, read_recording, write_recording
-from safety.cli import print_json
+from safety.cli import emit
 
 __all__ = ["blinks", "calibrate", "classify", "detect", "run_detector", "synth"]
 
@@ -44,7 +42,7 @@ def classify(args: argparse.Namespace) -> int:
     """``classify``: cue-based, one result per gaze/blink/rest annotation of the input."""
     cal = load_calibration(args)
     rec = read_recording(args.input)
-    _emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]})
+    emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]})
     return 0
 
 
@@ -54,7 +52,7 @@ def detect(args: argparse.Namespace) -> int:
     rec = read_recording(args.input)
     cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, args.horizontal, args.vertical,
                         args.chunk_s)
-    _emit(args, {"commands": [c.as_dict() for c in cmds]})
+    emit(args, {"commands": [c.as_dict() for c in cmds]})
     return 0
 
 
@@ -63,7 +61,7 @@ def calibrate(args: argparse.Namespace) -> int:
     cal = load_calibration(args)
     if args.out:
         cal.save(args.out)
-    _emit(args, {"quality": cal.quality_, "out": args.out})
+    emit(args, {"quality": cal.quality_, "out": args.out})
     return 0
 
 
@@ -71,7 +69,7 @@ def blinks(args: argparse.Namespace) -> int:
     """``blinks``: blink times of an unlabelled recording (default shape rule)."""
     rec = read_recording(args.input)
     t = find_blinks(rec, args.horizontal, args.vertical, dc_coupled=args.dc_coupled)
-    _emit(args, {"blinks_s": [float(x) for x in t], "per_min": len(t) / rec.duration_s * 60})
+    emit(args, {"blinks_s": [float(x) for x in t], "per_min": len(t) / rec.duration_s * 60})
     return 0
 
 
@@ -81,7 +79,7 @@ def plot(args: argparse.Namespace) -> int:
 
     cal = load_calibration(args)
     path = plot_trial(cal, read_recording(args.input), args.trial, args.out)
-    _emit(args, {"png": str(path)})
+    emit(args, {"png": str(path)})
     return 0
 
 
@@ -97,14 +95,7 @@ def synth(args: argparse.Namespace) -> int:
                            ac_coupled=not args.dc_coupled, mains_hz=args.mains_hz,
                            mains_uV=args.mains_uv)
     path = write_recording(args.out, rec)
-    _emit(args, {"path": str(path), "duration_s": rec.duration_s,
+    emit(args, {"path": str(path), "duration_s": rec.duration_s,
                  "trials": len(rec.annotations)})
     return 0
 
-
-def _emit(args: argparse.Namespace, obj: dict[str, Any]) -> None:
-    if getattr(args, "json", False):
-        print_json(obj)
-    else:
-        for k, v in obj.items():
-            sys.stdout.write(f"{k}: {v}\n")

@@ -6,7 +6,7 @@ import sys
 from collections.abc import Sequence
 
 from gateway import demo
-from safety.cli import configure_logging, make_parser, parse_or_exit, run_command
+from safety.cli import make_parser, run_main
 
 PROG = "python -m gateway"
 
@@ -16,12 +16,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = make_parser(PROG, "fesgate gateway: session control over zenoh.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     demo.add_parser(sub)
-    args = parse_or_exit(parser, argv)
-    configure_logging(args.verbose, args.quiet)
-    if args.command is None:
-        parser.print_help()
-        return 2
-    return run_command(PROG, lambda: args.func(args))
+    return run_main(parser, argv, PROG)
 
 
 if __name__ == "__main__":

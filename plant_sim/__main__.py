@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from safety.cli import configure_logging, make_parser, parse_or_exit
+from safety.cli import make_parser, run_main
 
 PROG = "python -m plant_sim"
 
@@ -14,10 +14,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the plant_sim CLI; return the exit status."""
     parser = make_parser(PROG, "fesgate simulated FES-cycling plant and device emulators.")
     parser.add_subparsers(dest="command", metavar="COMMAND")
-    args = parse_or_exit(parser, argv)
-    configure_logging(args.verbose, args.quiet)
-    parser.print_help()
-    return 2
+    return run_main(parser, argv, PROG)
 
 
 if __name__ == "__main__":

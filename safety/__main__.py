@@ -7,7 +7,7 @@ import json
 import sys
 from collections.abc import Sequence
 
-from safety.cli import configure_logging, make_parser, parse_or_exit, print_json, run_command
+from safety.cli import make_parser, print_json, run_main
 from safety.errors import error_tree
 from safety.journal import read_journal
 from safety.limits import StimLimits, limits_markdown
@@ -59,12 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.set_defaults(func=_journal)
     p = sub.add_parser("errors", help="print the exception tree")
     p.set_defaults(func=_errors)
-    args = parse_or_exit(parser, argv)
-    configure_logging(args.verbose, args.quiet)
-    if args.command is None:
-        parser.print_help()
-        return 2
-    return run_command(PROG, lambda: args.func(args))
+    return run_main(parser, argv, PROG)
 
 
 if __name__ == "__main__":

@@ -10,20 +10,25 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, TextIO
 
-from safety.errors import FesError
+from safety.errors import ConfigError, FesError
 
 __all__ = [
     "EXIT_ERROR",
     "EXIT_OK",
     "EXIT_USAGE",
     "configure_logging",
+    "emit",
     "make_parser",
     "print_json",
+    "read_json_file",
     "run_command",
+    "run_main",
 ]
 
 EXIT_OK = 0
@@ -80,6 +85,39 @@ def run_command(prog: str, func: Callable[[], int]) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+
+
+def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: str) -> int:
+    """Parse, configure logging, and run the chosen subcommand's ``func(args)``.
+
+    Prints the help and returns 2 when no subcommand is given.
+    """
+    args = parse_or_exit(parser, argv)
+    configure_logging(args.verbose, args.quiet)
+    if getattr(args, "command", None) is None:
+        parser.print_help()
+        return EXIT_USAGE
+    return run_command(prog, lambda: args.func(args))
+
+
+def emit(args: argparse.Namespace, obj: dict[str, Any]) -> None:
+    """Write ``obj`` as one JSON object with ``--json``, else as ``key: value`` lines."""
+    if getattr(args, "json", False):
+        print_json(obj)
+    else:
+        for k, v in obj.items():
+            sys.stdout.write(f"{k}: {v}\n")
+
+
+def read_json_file(path: str | os.PathLike[str], what: str) -> Any:
+    """Read a JSON file; a missing or malformed file is a :class:`ConfigError`."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise ConfigError(f"{what} not found: {p}") from err
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"{p}: not JSON: {err}") from err
 
 
 def parse_or_exit(parser: argparse.ArgumentParser,

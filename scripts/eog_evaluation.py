@@ -24,6 +24,8 @@ from eog.online import GazeDetector
 from eog.synthetic import EOGUser, make_eog_session
 from gateway.recordings import read_recording
 
+GAINS = (12.0, 15.0, 17.5, 20.0, 22.0)
+"""Horizontal gains [uV/deg]: the physiological 15-20 (domain.md) and one each side."""
 DATA = Path(os.environ.get("FESGATE_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
 
@@ -97,7 +99,7 @@ def main() -> int:
     args = ap.parse_args()
     t0 = time.monotonic()
     jobs: list[tuple[Any, tuple[Any, ...]]] = [
-        (case, (g, b, s)) for g in (12.0, 17.0, 22.0) for b in (0.0, 15.0) for s in range(2)]
+        (case, (g, b, s)) for g in GAINS for b in (0.0, 15.0) for s in range(2)]
     jobs += [(real, ("eogert_test001",)), (real, ("abbrash_test",))]
     with ProcessPoolExecutor(args.jobs) as pool:
         results = list(pool.map(_call, jobs))
@@ -111,7 +113,7 @@ def write(path: Path, results: list[dict[str, Any]], wall_s: float) -> None:
     rows = ["| gain [uV/deg] | blinks/min | 16-class | 8-direction | blink+rest quiet | "
             "cue-free correct | cue-free quiet | false cmd/min | median decision [s] | "
             "CV seed k-NN | CV LDA | model |", "|" + "---|" * 12]
-    for g in (12.0, 17.0, 22.0):
+    for g in GAINS:
         for b in (0.0, 15.0):
             rs = [r for r in syn if r["gain"] == g and r["bpm"] == b]
 
@@ -131,7 +133,9 @@ def write(path: Path, results: list[dict[str, Any]], wall_s: float) -> None:
     text = ["# Gaze commands: evaluation", "",
             f"Produced by `.venv/bin/python scripts/eog_evaluation.py` ({wall_s:.0f} s, 2 cores).",
             "", "## Synthetic users", "",
-            "Per row: 2 users (seeds), each calibrated on one session (16 classes x 5 trials, "
+            "Gains of 15-20 uV/deg are the physiological range (domain.md); 12 and 22 are stress "
+            "rows outside it. Vertical gain is 0.7 x horizontal. Per row: 2 users (seeds), "
+            "each calibrated on one session (16 classes x 5 trials, "
             "5 blink and 5 rest trials, 250 Hz, AC coupled) and tested on another; 8-direction "
             "sessions use one size (long, 8 trials per direction). Cue-free: the detector runs "
             "over the whole test session ignoring its annotations; a cued trial is correct "
