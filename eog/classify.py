@@ -91,10 +91,10 @@ LOOKBACK_S = 0.5
 
 
 def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
-               onset_s: float) -> Excursion | None:
+               onset_s: float, removed: Prepared | None = None) -> Excursion | None:
     """Return the first excursion at or after ``onset_s`` that is neither blink nor return.
 
-    ``None`` if there is none.
+    ``None`` if there is none. (``removed`` is accepted for symmetry with online use.)
     """
     blink_until = -np.inf
     for e in excursions:
@@ -194,7 +194,7 @@ class GazeCalibrator(BaseEstimator):
         labels: list[str] = []
         for o, k, ex in trials:
             if isinstance(k, GazeClass):
-                e = first_gaze(ex, self.blink_, fs, o)
+                e = first_gaze(ex, self.blink_, fs, o, prep)
                 if e is not None:
                     feats.append(e)
                     labels.append(k.label)
@@ -257,7 +257,9 @@ class GazeCalibrator(BaseEstimator):
     def predict_excursion(self, e: Excursion, *, after_blink: bool = False) -> GazeClass | None:
         """Return the gaze command of one excursion, or None (blink, too small)."""
         self._check()
-        floor = (AFTER_BLINK_FRACTION * self.class_norm_ if after_blink else self.min_norm_)
+        floor = self.min_norm_
+        if after_blink:  # the fit's residue must not pass for a gaze; it looks like a return
+            floor = self.class_norm_ * (1.0 if self.blink_.is_return(e) else AFTER_BLINK_FRACTION)
         if e.peak_norm < floor or self.blink_.is_blink(e):
             return None
         if self.model_ == "strong":
@@ -277,7 +279,7 @@ class GazeCalibrator(BaseEstimator):
         out = []
         for onset, dur, _kind in _trials(rec):
             e = first_gaze(prep.excursions(onset, dur, LOOKBACK_S), self.blink_, prep.fs_hz,
-                           onset)
+                           onset, prep)
             gaze = None if e is None else self.predict_excursion(
                 e, after_blink=prep.after_blink(e.onset_index / prep.fs_hz))
             out.append(TrialResult(onset, gaze))

@@ -1,20 +1,78 @@
-"""``python -m plant_sim``: command-line entry point."""
+"""``python -m plant_sim``: the FES-cycling model, closed-loop runs (RISE)."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Sequence
 
-from safety.cli import make_parser, run_main
+import numpy as np
+
+from plant_sim.mechanics import reduced_terms
+from plant_sim.params import BodyParams
+from plant_sim.simulate import SimConfig, simulate
+from safety.cli import emit, make_parser, run_main
+from safety.errors import ConfigError
 
 PROG = "python -m plant_sim"
+CONTROLLERS = ("rise", "pid", "fuzzy", "c2c")
+
+
+def _model(args: argparse.Namespace) -> int:
+    body = BodyParams.from_json(args.params) if args.params else BodyParams()
+    try:
+        angles = [float(a) for a in args.angles_rad.split(",") if a.strip()]
+    except ValueError as err:
+        raise ConfigError(f"--angles-rad must be comma-separated numbers: {err}") from err
+    t = reduced_terms(np.array(angles), body)
+    points = [{"angle_rad": a, "joints_rad": [float(t.right.q1[k]), float(t.right.q2[k]),
+                                              float(t.left.q1[k]), float(t.left.q2[k])],
+               "inertia_kg_m2": float(t.inertia_kg_m2[k]), "gravity_Nm": float(t.gravity_Nm[k])}
+              for k, a in enumerate(angles)]
+    emit(args, {"points": points})
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.controller != "rise":
+        raise ConfigError(f"controller {args.controller!r} is not built yet (issue #9); "
+                          "available: rise")
+    if args.subject not in (None, 0):
+        raise ConfigError("the subject population is not built yet (issue #9); use subject 0")
+    cfg = SimConfig(duration_s=args.duration_s, target_rpm=args.target_rpm)
+    res = simulate(cfg)
+    summary = res.summary()
+    if args.out:
+        from plant_sim.report import write_outputs
+
+        summary["files"] = [str(p) for p in write_outputs(res, cfg.body, args.out)]
+    emit(args, summary)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ``python -m plant_sim``."""
+    parser = make_parser(PROG, "fesgate simulated FES-cycling plant and device emulators.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    p = sub.add_parser("model", help="seed 000 mechanics at given crank angles")
+    p.add_argument("--params", help="BODY.json (contracts.md); default: domain.md defaults")
+    p.add_argument("--angles-rad", required=True, help="comma-separated right-crank angles")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_model)
+    p = sub.add_parser("run", help="closed-loop FES-cycling simulation")
+    p.add_argument("--controller", choices=CONTROLLERS, default="rise")
+    p.add_argument("--duration-s", type=float, default=60.0)
+    p.add_argument("--target-rpm", type=float, default=48.0)
+    p.add_argument("--subject", type=int)
+    p.add_argument("--out", help="folder for timeseries.csv and PNG plots")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_run)
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the plant_sim CLI; return the exit status."""
-    parser = make_parser(PROG, "fesgate simulated FES-cycling plant and device emulators.")
-    parser.add_subparsers(dest="command", metavar="COMMAND")
-    return run_main(parser, argv, PROG)
+    return run_main(build_parser(), argv, PROG)
 
 
 if __name__ == "__main__":

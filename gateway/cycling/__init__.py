@@ -1,0 +1,1 @@
+"""FES-cycling controllers: pure control laws used by the gateway and by plant_sim."""

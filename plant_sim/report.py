@@ -1,0 +1,67 @@
+"""CSV and plots of a simulation: the seed's Fig. 8 (angle), Fig. 9 (cadence), a stick strip."""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+import numpy as np
+
+from plant_sim.mechanics import leg_angles
+from plant_sim.params import BodyParams
+from plant_sim.simulate import SimResult
+
+__all__ = ["write_outputs"]
+
+
+def write_outputs(res: SimResult, body: BodyParams, out: str | os.PathLike[str]) -> list[Path]:
+    """Write ``timeseries.csv``, ``fig8_angle.png``, ``fig9_cadence.png``, ``legs.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = [folder / "timeseries.csv"]
+    with open(paths[0], "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "q_rad", "dq_rad_s", "qd_rad", "dqd_rad_s", "u", "amplitude_mA"])
+        for row in zip(res.t_s, res.q_rad, res.dq_rad_s, res.qd_rad, res.dqd_rad_s, res.u,
+                       res.amplitude_mA, strict=True):
+            w.writerow([f"{v:.6g}" for v in row])
+    for name, ys, label in (("fig8_angle.png", (res.qd_rad, res.q_rad), "crank angle [rad]"),
+                            ("fig9_cadence.png", (res.dqd_rad_s, res.dq_rad_s),
+                             "crank velocity [rad/s]")):
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        ax.plot(res.t_s, ys[0], "--", label="desired")
+        ax.plot(res.t_s, ys[1], lw=1, label="q3^R (simulated)")
+        ax.set(xlabel="time [s]", ylabel=label)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(folder / name, dpi=100)
+        plt.close(fig)
+        paths.append(folder / name)
+    paths.append(_strip(body, folder / "legs.png", plt))
+    return paths
+
+
+def _strip(body: BodyParams, path: Path, plt: object) -> Path:
+    """Stick figures of both legs at 8 crank angles (the closed chain over a revolution)."""
+    fig, axes = plt.subplots(1, 8, figsize=(16, 2.6), sharey=True)  # type: ignore[attr-defined]
+    for ax, q in zip(axes, np.linspace(0, 2 * np.pi, 8, endpoint=False), strict=True):
+        cx, cy = body.crank_center_m
+        for q3, colour in ((q, "C0"), (q + np.pi, "C1")):
+            q1, q2 = leg_angles(np.array([q3]), body)
+            knee = body.thigh_length_m * np.array([np.cos(q1[0]), np.sin(q1[0])])
+            foot = knee + body.shank_length_m * np.array([np.cos(q1[0] + q2[0]),
+                                                          np.sin(q1[0] + q2[0])])
+            ax.plot([0, knee[0], foot[0]], [0, knee[1], foot[1]], "-o", color=colour, ms=3)
+            ax.plot([cx, foot[0]], [cy, foot[1]], "k-", lw=1)
+        ax.set(aspect="equal", title=f"q = {np.degrees(q):.0f} deg", xlim=(-0.1, 0.95))
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)  # type: ignore[attr-defined]
+    return path
