@@ -1,12 +1,19 @@
-"""The offline demo behind ``./run demo``: runs every part of fesgate that exists so far."""
+"""The offline demo behind ``./run demo``: runs every part of fesgate that exists so far.
+
+The closed loop (zenoh gateway, links, emulators) is not built yet; until it is, the demo
+runs each finished part on its own, briefly, and says what is still to come.
+"""
 
 from __future__ import annotations
 
 import argparse
 import os
 import sys
+import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
+
+import numpy as np
 
 from gateway.recordings import read_recording
 
@@ -28,23 +35,102 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+def _recordings(out: TextIO) -> None:
+    edf = data_dir() / "eeg" / "S001R06.edf"
+    if not edf.is_file():
+        out.write(f"[recordings] shared data not found at {data_dir()} (set FESGATE_DATA)\n")
+        return
+    rec = read_recording(edf)
+    out.write(f"[recordings] {edf.name}: {len(rec.labels)} channels at {rec.fs_hz:g} Hz, "
+              f"{rec.duration_s:.1f} s, {len(rec.events('T2'))} x T2 (both-feet imagery)\n")
+
+
+def _bci(out: TextIO) -> None:
+    from bci.calibrate import BrainSwitchCalibrator
+    from bci.commands import run_detector
+    from bci.metrics import Event, score
+    from bci.synthetic import EEGUser, make_eeg_session
+
+    rng = np.random.default_rng(1)
+    cal = BrainSwitchCalibrator().fit(make_eeg_session(rng, EEGUser(), n_trials=12))
+    test = make_eeg_session(rng, EEGUser(), n_trials=0, imagery_at_s=[20.0, 45.0, 70.0],
+                            duration_s=90.0, lead_s=10.0)
+    found = run_detector(cal.detector(), test.derivation("Cz-FCz"), test.fs_hz)
+    m = score(found, [Event(a.onset_s, 4.0) for a in test.annotations], test.duration_s)
+    out.write(f"[bci] calibrated band {cal.band_hz_[0]:g}-{cal.band_hz_[1]:g} Hz, usable="
+              f"{cal.usable_}; imagery at 20/45/70 s -> switch events at "
+              f"{', '.join(f'{d:.1f}' for d in found)} s ({m.hits}/3 hits)\n")
+
+
+def _eog(out: TextIO) -> None:
+    from eog.classify import GazeCalibrator
+    from eog.directions import Direction, Size
+    from eog.online import GazeDetector
+    from eog.synthetic import Trial, make_eog_session
+
+    rng = np.random.default_rng(2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        cal = GazeCalibrator().fit(make_eog_session(rng, n_per_class=3, blinks_per_min=10))
+    plan = [Trial(3.0, "gaze", Direction.U, Size.LONG), Trial(7.0, "blink"),
+            Trial(11.0, "gaze", Direction.R, Size.SHORT)]
+    rec = make_eog_session(rng, trials=plan, blinks_per_min=15)
+    hv = np.vstack([rec.channel("EOG H"), rec.channel("EOG V")])
+    cmds = GazeDetector(cal).update(hv, 0.0)
+    shown = ", ".join(f"{c.direction.value}:{c.size.value if c.size else '-'}@{c.t_s:.2f}s"
+                      for c in cmds)
+    out.write(f"[eog] looks U:long@3s, blink@7s, R:short@11s (+ spontaneous blinks) -> "
+              f"commands {shown}\n")
+
+
+def _safety(out: TextIO) -> None:
+    from safety.clock import ManualClock
+    from safety.command import ChannelRequest, StimRequest
+    from safety.limits import StimLimits
+    from safety.phases import Event as PhaseEvent
+    from safety.supervisor import Supervisor
+
+    clock = ManualClock()
+    sup = Supervisor(StimLimits(), clock=clock)
+    sup.crank(clock.monotonic_ns(), -5.0)
+    sup.request(PhaseEvent.ARM)
+    sup.request(PhaseEvent.START)
+    amps = []
+    for _ in range(80):
+        clock.advance_s(0.025)
+        sup.crank(clock.monotonic_ns(), -5.0)
+        amps.append(sup.step(StimRequest(clock.monotonic_ns(), 40.0,
+                                         (ChannelRequest(1, 60.0, 300.0),))).amplitude(1))
+    stop = sup.request(PhaseEvent.STOP)
+    out.write(f"[safety] 60 mA asked at once -> ramp {amps[9]:.1f}, {amps[39]:.1f}, "
+              f"{amps[79]:.1f} mA after 0.25/1/2 s (10 mA/s); stop -> phase "
+              f"{stop.after.value}, output {sup.last_command.channels or 'zero'}\n")
+
+
+def _plant(out: TextIO, folder: Path) -> None:
+    from plant_sim.report import write_outputs
+    from plant_sim.simulate import SimConfig, simulate
+
+    cfg = SimConfig(duration_s=30.0)
+    res = simulate(cfg)
+    s = res.summary()
+    files = write_outputs(res, cfg.body, folder / "plant")
+    out.write(f"[plant_sim] RISE, 30 s: mean cadence {s['cadence_mean_rpm_last_10s']:.1f} rpm "
+              f"over the last 10 s (target 48), RMSE {s['cadence_rmse_rpm']:.2f} rpm, "
+              f"{s['real_time_factor']:.0f}x real time; plots in {files[1].parent}\n")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the demo steps that exist; say which are still to come."""
     out = sys.stdout
-    out.write("fesgate offline demo\n")
-    out.write("The closed loop (bci, eog, gateway, safety, links, plant) is not built yet;\n"
-              "this demo runs the parts that exist.\n\n")
-    folder = data_dir()
-    edf = folder / "eeg" / "S001R06.edf"
-    if edf.is_file():
-        rec = read_recording(edf)
-        feet = rec.events("T2")
-        out.write(f"[recordings] {edf.name}: {len(rec.labels)} channels at {rec.fs_hz:g} Hz, "
-                  f"{rec.duration_s:.1f} s, {len(rec.annotations)} annotations "
-                  f"({len(feet)} x T2 both-feet imagery)\n")
-        cz_fcz = rec.derivation("Cz-FCz")
-        out.write(f"[recordings] Cz-FCz derivation: {cz_fcz.size} samples, "
-                  f"RMS {float((cz_fcz**2).mean() ** 0.5):.1f} uV\n")
-    else:
-        out.write(f"[recordings] shared data not found at {folder} (set FESGATE_DATA)\n")
+    out.write("fesgate offline demo\n"
+              "The closed loop (zenoh gateway, stimulator links, device emulators) is not "
+              "built yet;\nthis demo runs each part that exists on its own.\n\n")
+    folder = Path(args.out)
+    for step in (_recordings, _bci, _eog, _safety):
+        step(out)
+    _plant(out, folder)
+    out.write("\nStill to come: links (#6), gateway (#7), controllers (#9), workflow (#10), "
+              "closed loop (#11).\n")
+    out.write(f"{folder.resolve()}\n")
     return 0

@@ -107,9 +107,12 @@ class Supervisor:
             else:
                 self._record_async("refused", event=event.value, phase=tr.before.value,
                                    reason=tr.reason, **info)
-            if tr.changed or event in FAULT_EVENTS:
-                log.warning("phase %s -> %s on %s (%s)", tr.before.value, tr.after.value,
-                            event.value, tr.reason)
+            if event in FAULT_EVENTS:
+                log.warning("fault %s: phase %s -> %s (%s)", event.value, tr.before.value,
+                            tr.after.value, tr.reason)
+            elif tr.changed:
+                log.info("phase %s -> %s on %s (%s)", tr.before.value, tr.after.value,
+                         event.value, tr.reason)
             return tr
 
     def crank(self, t_ns: int, cadence_rad_s: float) -> None:
