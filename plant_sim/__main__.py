@@ -1,4 +1,4 @@
-"""``python -m plant_sim``: the FES-cycling model, closed-loop runs (RISE)."""
+"""``python -m plant_sim``: the FES-cycling model, closed-loop runs (RISE), emulators."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from plant_sim import emulate_cli
 from plant_sim.mechanics import reduced_terms
 from plant_sim.params import BodyParams
 from plant_sim.simulate import SimConfig, simulate
@@ -67,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="folder for timeseries.csv and PNG plots")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_run)
+    emulate_cli.add_parser(sub)
     return parser
 
 

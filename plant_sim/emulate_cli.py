@@ -1,0 +1,58 @@
+"""``python -m plant_sim emulate --device rehastim2`` (contracts.md): a device on a new pty."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from typing import Any
+
+from plant_sim.emulators.rehastim2 import RehaStim2Emulator
+from safety.errors import ConfigError
+
+__all__ = ["add_parser", "emulate"]
+
+_lock = threading.Lock()
+
+
+def _print(obj: dict[str, Any]) -> None:
+    with _lock:
+        sys.stdout.write(json.dumps(obj) + "\n")
+        sys.stdout.flush()
+
+
+def add_parser(sub: Any) -> None:
+    """Register the ``emulate`` subcommand."""
+    p = sub.add_parser("emulate", help="a stimulator emulator on a new pty (JSON lines)")
+    p.add_argument("--device", choices=("rehastim2", "canopen"), default="rehastim2")
+    p.set_defaults(func=emulate)
+
+
+def emulate(args: argparse.Namespace) -> int:
+    """Run the emulator until SIGTERM/SIGINT or end of stdin... (stdin carries injections)."""
+    if args.device != "rehastim2":
+        raise ConfigError("the CANopen emulator is not built yet (issue #6)")
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    with RehaStim2Emulator(on_event=_print) as emu:
+        _print({"port": emu.port})
+        reader = threading.Thread(target=_read_injections, args=(emu, done), daemon=True)
+        reader.start()
+        try:
+            while not done.wait(0.1):
+                pass
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def _read_injections(emu: RehaStim2Emulator, done: threading.Event) -> None:
+    for line in sys.stdin:
+        try:
+            msg = json.loads(line)
+            kind = msg.pop("inject")
+            emu.inject(str(kind), **msg)
+        except (ValueError, KeyError, TypeError) as err:
+            _print({"error": f"bad injection {line.strip()!r}: {err}"})

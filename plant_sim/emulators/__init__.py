@@ -1,0 +1,1 @@
+"""Emulated stimulators, so that the whole system runs without hardware."""
