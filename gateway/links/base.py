@@ -1,0 +1,96 @@
+"""The stimulator link ABC and the registry of backends (python-can style, imported lazily).
+
+A link accepts only :class:`safety.command.SafeStimCommand` and re-checks it against the
+limits just before bytes are written (defence in depth). ``close()`` is idempotent; links are
+context managers. Addressed by URL: ``sciencemode2:///dev/ttyUSB0``, ``sciencemode2+emulator://``
+(an in-process RehaStim2 emulator on a fresh pty). CANopen backends come with issue #6.
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+from abc import ABC, abstractmethod
+from typing import Any
+from urllib.parse import parse_qs, urlparse
+
+from safety.command import SafeStimCommand, verify
+from safety.errors import DeviceFault, LinkClosed, LinkConfigError
+from safety.limits import StimLimits
+
+__all__ = ["BACKENDS", "StimLink", "open_link"]
+
+BACKENDS: dict[str, tuple[str, str]] = {
+    "sciencemode2": ("gateway.links.sciencemode2", "ScienceMode2Link"),
+    "sciencemode2+emulator": ("gateway.links.sciencemode2", "ScienceMode2Link"),
+}
+"""URL scheme -> (module, class); modules are imported only when a link is opened."""
+
+
+class StimLink(ABC):
+    """A connection to one stimulator."""
+
+    def __init__(self, limits: StimLimits) -> None:
+        self.limits = limits
+        self._closed = False
+        self._fault: str | None = None
+        self._lock = threading.RLock()
+
+    def send(self, command: SafeStimCommand) -> None:
+        """Deliver a guard-built command (zero output included); raise on a link problem."""
+        verify(command, self.limits)
+        with self._lock:
+            if self._closed:
+                raise LinkClosed(f"{self.name} is closed")
+            if self._fault is not None:
+                raise DeviceFault(f"{self.name}: device fault latched: {self._fault}")
+            self._send(command)
+
+    @property
+    def fault(self) -> str | None:
+        """The latched device fault, if any."""
+        return self._fault
+
+    @property
+    def name(self) -> str:
+        """A short description of the link."""
+        return type(self).__name__
+
+    @abstractmethod
+    def _send(self, command: SafeStimCommand) -> None:
+        """Backend hook: turn a verified command into bytes on the wire."""
+
+    @abstractmethod
+    def _close(self) -> None:
+        """Backend hook: release the port or bus."""
+
+    def health(self) -> dict[str, Any]:
+        """JSON-ready link health (for ``status`` queries)."""
+        return {"link": self.name, "closed": self._closed, "fault": self._fault}
+
+    def close(self) -> None:
+        """Close the link (idempotent)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._close()
+
+    def __enter__(self) -> StimLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_link(url: str, limits: StimLimits, **kwargs: Any) -> StimLink:
+    """Open a link from its URL (``scheme://[host]/path?options``)."""
+    parsed = urlparse(url)
+    scheme = parsed.scheme.lower()
+    if scheme not in BACKENDS:
+        raise LinkConfigError(f"unknown link {url!r}: schemes {sorted(BACKENDS)}")
+    module, cls = BACKENDS[scheme]
+    backend = getattr(importlib.import_module(module), cls)
+    options = {k: v[-1] for k, v in parse_qs(parsed.query).items()}
+    link: StimLink = backend.from_url(parsed, limits, options, **kwargs)
+    return link

@@ -1,0 +1,133 @@
+"""The ScienceMode2 link against the RehaStim2 emulator on a real pty."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from gateway.links.base import open_link
+from gateway.links.sciencemode2 import ScienceMode2Link
+from safety.command import ChannelRequest, SafeStimCommand, StimRequest
+from safety.errors import DeviceFault, LinkClosed, LinkConfigError, LinkTimeout, SafetyViolation
+from safety.guard import GuardState, check, zero
+from safety.limits import StimLimits
+
+FAST = StimLimits(slew_up_mA_per_s=1e4, slew_up_us_per_s=1e5, ramp_credit_max_s=1.0,
+                  gating_ramp_pulses=1)
+
+
+def safe(*chans: tuple[int, float, float], freq: float = 40.0) -> SafeStimCommand:
+    """A SafeStimCommand through the real guard (fast limits: the set-point is reached)."""
+    st = GuardState()
+    d = None
+    for t in (0, 100_000_000):
+        d = check(StimRequest(t, freq, tuple(ChannelRequest(*c) for c in chans)), st, FAST, t,
+                  running=True, cadence_rad_s=5.0)
+        st = d.state
+    assert d is not None
+    return d.command
+
+
+@pytest.fixture
+def link() -> Iterator[ScienceMode2Link]:
+    lk = open_link("sciencemode2+emulator://", FAST, channels=(1, 2, 3))
+    assert isinstance(lk, ScienceMode2Link)
+    yield lk
+    lk.close()
+
+
+def _wait(pred: Any, timeout: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def _out(lk: ScienceMode2Link) -> list[tuple[int, int, int]]:
+    return [(o.ch, o.amplitude_mA, o.pulse_width_us) for o in lk.emulator.output()]
+
+
+def test_start_update_stop(link: ScienceMode2Link) -> None:
+    link.send(safe((1, 20.7, 300.9), (2, 30.0, 250.0)))
+    assert _out(link) == [(1, 20, 300), (2, 30, 250)]  # rounded down, never up
+    link.send(safe((2, 35.0, 250.0)))  # gating: channel 1 off, no re-initialisation
+    assert _out(link) == [(2, 35, 250)]
+    link.send(zero(0))
+    assert _out(link) == []
+    assert link.health()["acks_lost"] == 0
+
+
+def test_only_safe_commands(link: ScienceMode2Link) -> None:
+    with pytest.raises(SafetyViolation):
+        link.send(StimRequest(0, 40.0, (ChannelRequest(1, 20.0, 300.0),)))  # type: ignore[arg-type]
+    strict = StimLimits(channel_cap_mA=(10.0,) * 8)
+    lk = open_link("sciencemode2+emulator://", strict)
+    try:
+        with pytest.raises(SafetyViolation, match="outside"):
+            lk.send(safe((1, 20.0, 300.0)))  # built under other limits: refused before bytes
+        assert lk.emulator.output() == ()
+    finally:
+        lk.close()
+
+
+def test_keep_alive_then_device_watchdog_when_the_owner_hangs(link: ScienceMode2Link) -> None:
+    link.send(safe((1, 20.0, 300.0)))
+    for _ in range(6):  # the owner is alive: the keep-alive feeds the device watchdog
+        time.sleep(0.2)
+        link.touch()
+    assert _out(link) == [(1, 20, 300)]
+    t0 = time.monotonic()  # the owner hangs: no touch, keep-alive stops, device stops itself
+    assert _wait(lambda: _out(link) == [], timeout=4.0)
+    assert time.monotonic() - t0 < 0.25 + 1.2 + 1.0
+
+
+def test_emergency_switch_latches_a_device_fault(link: ScienceMode2Link) -> None:
+    link.send(safe((1, 20.0, 300.0)))
+    link.emulator.inject("emergency_switch")
+    assert _wait(lambda: link.fault is not None)
+    with pytest.raises(DeviceFault, match="emergency switch"):
+        link.send(safe((1, 20.0, 300.0)))
+    assert _out(link) == []
+
+
+def test_lost_ack_is_recovered_and_many_lost_time_out(link: ScienceMode2Link) -> None:
+    link.send(safe((1, 20.0, 300.0)))
+    link.emulator.inject("drop_acks", n=1)
+    link.send(safe((1, 22.0, 300.0)))
+    assert link.health()["recovered"] == 1
+    link.emulator.inject("drop_acks", n=5)
+    with pytest.raises(LinkTimeout):
+        link.send(safe((1, 23.0, 300.0)))
+
+
+def test_unplug_is_link_closed(link: ScienceMode2Link) -> None:
+    link.send(safe((1, 20.0, 300.0)))
+    link.emulator.inject("unplug")
+    def keep_sending() -> None:
+        for _ in range(20):
+            link.send(safe((1, 20.0, 300.0)))
+            time.sleep(0.02)
+
+    with pytest.raises((LinkClosed, LinkTimeout)):
+        keep_sending()
+
+
+def test_new_link_starts_idle_and_close_is_idempotent() -> None:
+    lk = open_link("sciencemode2+emulator://", FAST)
+    assert lk.emulator.output() == ()
+    lk.close()
+    lk.close()
+    with pytest.raises(LinkClosed):
+        lk.send(zero(0))
+
+
+def test_registry_errors() -> None:
+    with pytest.raises(LinkConfigError, match="unknown link"):
+        open_link("tcp://x", FAST)
+    with pytest.raises(LinkClosed, match="cannot open"):
+        open_link("sciencemode2:///dev/does-not-exist", FAST)
