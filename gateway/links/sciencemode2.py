@@ -175,7 +175,9 @@ class ScienceMode2Link(StimLink):
     def _read_loop(self) -> None:
         while not self._stop.is_set():
             try:
-                data = self._ser.read(256)
+                data = self._ser.read(1)  # returns at the first byte (or the 10 ms timeout)
+                if data:
+                    data += self._ser.read(self._ser.in_waiting)
             except (serial.SerialException, OSError, TypeError) as err:
                 self._lost(f"port lost: {err}")
                 return
