@@ -91,10 +91,10 @@ LOOKBACK_S = 0.5
 
 
 def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
-               onset_s: float, removed: Prepared | None = None) -> Excursion | None:
+               onset_s: float) -> Excursion | None:
     """Return the first excursion at or after ``onset_s`` that is neither blink nor return.
 
-    ``None`` if there is none. (``removed`` is accepted for symmetry with online use.)
+    ``None`` if there is none.
     """
     blink_until = -np.inf
     for e in excursions:
@@ -194,7 +194,7 @@ class GazeCalibrator(BaseEstimator):
         labels: list[str] = []
         for o, k, ex in trials:
             if isinstance(k, GazeClass):
-                e = first_gaze(ex, self.blink_, fs, o, prep)
+                e = first_gaze(ex, self.blink_, fs, o)
                 if e is not None:
                     feats.append(e)
                     labels.append(k.label)
@@ -279,7 +279,7 @@ class GazeCalibrator(BaseEstimator):
         out = []
         for onset, dur, _kind in _trials(rec):
             e = first_gaze(prep.excursions(onset, dur, LOOKBACK_S), self.blink_, prep.fs_hz,
-                           onset, prep)
+                           onset)
             gaze = None if e is None else self.predict_excursion(
                 e, after_blink=prep.after_blink(e.onset_index / prep.fs_hz))
             out.append(TrialResult(onset, gaze))

@@ -17,7 +17,7 @@ import re
 import shutil
 import tempfile
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -469,10 +469,4 @@ def _physical_bound(row: NDArray[np.float64]) -> float:
     if bound > 9_999_999:
         raise RecordingError(f"values up to {peak:g} do not fit the EDF physical range field")
     return float(bound)
-
-
-def annotations_from(events: Iterable[tuple[float, float | None, str]]) -> tuple[Annotation, ...]:
-    """Build annotations from ``(onset_s, duration_s, text)`` tuples."""
-    return tuple(Annotation(float(o), None if d is None else float(d), str(t))
-                 for o, d, t in events)
 

@@ -9,12 +9,12 @@ joint, radius of gyration 0.323 L (thigh) and 0.416 L (shank + foot), I = m (Rg 
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from safety.cli import read_json_file
 from safety.errors import ConfigError
 
 __all__ = ["BodyParams", "ErgometerParams", "MuscleParams"]
@@ -66,12 +66,9 @@ class BodyParams:
     def from_json(cls, path: str | os.PathLike[str]) -> BodyParams:
         """Read BODY.json (``contracts.md``: ``plant_sim model --params``)."""
         p = Path(path)
-        try:
-            data = json.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError as err:
-            raise ConfigError(f"body parameter file not found: {p}") from err
-        except json.JSONDecodeError as err:
-            raise ConfigError(f"{p}: not JSON: {err}") from err
+        data = read_json_file(p, "body parameter file")
+        if not isinstance(data, dict):
+            raise ConfigError(f"{p}: expected a JSON object of body parameters")
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:

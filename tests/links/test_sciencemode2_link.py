@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from typing import Any
 
 import pytest
 
@@ -14,6 +13,7 @@ from safety.command import ChannelRequest, SafeStimCommand, StimRequest
 from safety.errors import DeviceFault, LinkClosed, LinkConfigError, LinkTimeout, SafetyViolation
 from safety.guard import GuardState, check, zero
 from safety.limits import StimLimits
+from tests.waiting import wait_until
 
 FAST = StimLimits(slew_up_mA_per_s=1e4, slew_up_us_per_s=1e5, ramp_credit_max_s=1.0,
                   gating_ramp_pulses=1)
@@ -39,13 +39,6 @@ def link() -> Iterator[ScienceMode2Link]:
     lk.close()
 
 
-def _wait(pred: Any, timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def _out(lk: ScienceMode2Link) -> list[tuple[int, int, int]]:
@@ -82,14 +75,14 @@ def test_keep_alive_then_device_watchdog_when_the_owner_hangs(link: ScienceMode2
         link.touch()
     assert _out(link) == [(1, 20, 300)]
     t0 = time.monotonic()  # the owner hangs: no touch, keep-alive stops, device stops itself
-    assert _wait(lambda: _out(link) == [], timeout=4.0)
+    assert wait_until(lambda: _out(link) == [], timeout=4.0)
     assert time.monotonic() - t0 < 0.25 + 1.2 + 1.0
 
 
 def test_emergency_switch_latches_a_device_fault(link: ScienceMode2Link) -> None:
     link.send(safe((1, 20.0, 300.0)))
     link.emulator.inject("emergency_switch")
-    assert _wait(lambda: link.fault is not None)
+    assert wait_until(lambda: link.fault is not None)
     with pytest.raises(DeviceFault, match="emergency switch"):
         link.send(safe((1, 20.0, 300.0)))
     assert _out(link) == []

@@ -18,6 +18,7 @@ import serial
 
 from gateway.links import sm2_frames as sm2
 from plant_sim.emulators.rehastim2 import RehaStim2Emulator
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -64,18 +65,11 @@ def rig() -> Iterator[tuple[RehaStim2Emulator, Host, list[dict[str, Any]]]]:
     emu.close()
 
 
-def _wait(pred: Any, timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def _start(emu: RehaStim2Emulator, host: Host) -> None:
     host.handshake()
-    assert _wait(lambda: emu.initialised)
+    assert wait_until(lambda: emu.initialised)
     assert host.request(sm2.init_channel_list_mode(1, [1, 2], t1_ms=25.0), 31).data == b"\x00"
     ack = host.request(sm2.start_channel_list_mode(2, [(0, 300, 20), (0, 250, 30)]), 33)
     assert ack.data == b"\x00"
@@ -106,7 +100,7 @@ def test_watchdog_stops_output(rig: Any) -> None:
     emu, host, events = rig
     _start(emu, host)
     t0 = time.monotonic()
-    assert _wait(lambda: emu.output() == (), timeout=3.0)
+    assert wait_until(lambda: emu.output() == (), timeout=3.0)
     assert 1.1 < time.monotonic() - t0 < 2.5  # 1.2 s without a valid packet
     assert any(e.get("fault") == "watchdog" for e in events)
 
@@ -126,7 +120,7 @@ def test_crc_error_and_emergency_switch(rig: Any) -> None:
     bad = bytearray(sm2.watchdog(9))
     bad[2] ^= 0x01
     host.ser.write(bytes(bad))
-    assert _wait(lambda: any(e.get("fault") == "crc" for e in events))
+    assert wait_until(lambda: any(e.get("fault") == "crc" for e in events))
     emu.inject("emergency_switch")
     errs = [f for f in host.frames(command=sm2.Command.STIMULATION_ERROR)
             if f.command == sm2.Command.STIMULATION_ERROR]
