@@ -145,7 +145,13 @@ def write(path: Path, results: list[dict[str, Any]], wall_s: float) -> None:
             "## Real recordings (unlabelled): blinks", "",
             "No calibration: the default shape rule, DC coupling (both files are DC coupled), "
             "blink polarity from the largest vertical deflections. MNE's `find_eog_events` on "
-            "`EOG V` (1-10 Hz band, peak finding) is the reference.", "", *real_rows, ""]
+            "`EOG V` (1-10 Hz band, peak finding) is the reference.", "", *real_rows, "",
+            "eogert is blinks at rest: the two detectors agree. abbrash is an eye-movement task: "
+            "MNE picks amplitude peaks of the filtered vertical signal whatever their shape, so "
+            "it also counts vertical saccades (deflections about 0.44 s wide that do not "
+            "return) and negative deflections; fesgate's shape rule rejects those by design "
+            "(a vertical saccade must not be taken for a blink, nor a blink for a gaze). The "
+            "events MNE finds and fesgate does not were inspected by hand in stop 12.", ""]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(text) + "\n")
 
