@@ -3,7 +3,8 @@
 A link accepts only :class:`safety.command.SafeStimCommand` and re-checks it against the
 limits just before bytes are written (defence in depth). ``close()`` is idempotent; links are
 context managers. Addressed by URL: ``sciencemode2:///dev/ttyUSB0``, ``sciencemode2+emulator://``
-(an in-process RehaStim2 emulator on a fresh pty). CANopen backends come with issue #6.
+(an in-process RehaStim2 emulator on a fresh pty), ``canopen+virtual://CHANNEL?node=16``,
+``canopen+socketcan://can0?node=16``, ``canopen+slcan:///dev/ttyACM0?node=16``.
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ __all__ = ["BACKENDS", "StimLink", "open_link"]
 BACKENDS: dict[str, tuple[str, str]] = {
     "sciencemode2": ("gateway.links.sciencemode2", "ScienceMode2Link"),
     "sciencemode2+emulator": ("gateway.links.sciencemode2", "ScienceMode2Link"),
+    "canopen+virtual": ("gateway.links.canopen_link", "CanopenLink"),
+    "canopen+socketcan": ("gateway.links.canopen_link", "CanopenLink"),
+    "canopen+slcan": ("gateway.links.canopen_link", "CanopenLink"),
 }
 """URL scheme -> (module, class); modules are imported only when a link is opened."""
 
