@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
 from typing import Any
 
+from plant_sim.emulators.canopen_node import CanopenStimEmulator
 from plant_sim.emulators.rehastim2 import RehaStim2Emulator
-from safety.errors import ConfigError
+from plant_sim.emulators.slcan_pty import SlcanPtyAdapter
 
 __all__ = ["add_parser", "emulate"]
 
@@ -32,23 +34,32 @@ def add_parser(sub: Any) -> None:
 
 def emulate(args: argparse.Namespace) -> int:
     """Run the emulator until SIGTERM/SIGINT or end of stdin... (stdin carries injections)."""
-    if args.device != "rehastim2":
-        raise ConfigError("the CANopen emulator is not built yet (issue #6)")
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
+    if args.device == "canopen":
+        channel = f"fesgate-emulate-{os.getpid()}"
+        with CanopenStimEmulator(channel=channel, on_event=_print) as node, \
+                SlcanPtyAdapter(channel) as adapter:
+            _print({"port": adapter.port, "interface": "slcan", "node": node.node_id})
+            _serve(node, done)
+        return 0
     with RehaStim2Emulator(on_event=_print) as emu:
         _print({"port": emu.port})
-        reader = threading.Thread(target=_read_injections, args=(emu, done), daemon=True)
-        reader.start()
-        try:
-            while not done.wait(0.1):
-                pass
-        except KeyboardInterrupt:
-            pass
+        _serve(emu, done)
     return 0
 
 
-def _read_injections(emu: RehaStim2Emulator, done: threading.Event) -> None:
+def _serve(device: Any, done: threading.Event) -> None:
+    reader = threading.Thread(target=_read_injections, args=(device, done), daemon=True)
+    reader.start()
+    try:
+        while not done.wait(0.1):
+            pass
+    except KeyboardInterrupt:
+        pass
+
+
+def _read_injections(emu: Any, done: threading.Event) -> None:
     for line in sys.stdin:
         try:
             msg = json.loads(line)
