@@ -27,8 +27,8 @@ import serial
 from gateway.links import sm2_frames as sm2
 from gateway.links.base import StimLink
 from safety.clock import SYSTEM_CLOCK, Clock
-from safety.command import SafeStimCommand
-from safety.errors import LinkClosed, LinkTimeout, ProtocolError
+from safety.command import SafeStimCommand, verify
+from safety.errors import DeviceFault, LinkClosed, LinkTimeout, ProtocolError
 from safety.limits import StimLimits
 
 __all__ = ["ScienceMode2Link"]
@@ -131,6 +131,27 @@ class ScienceMode2Link(StimLink):
         self._request(lambda pn: sm2.start_channel_list_mode(pn, pulses),
                       sm2.Command.START_CHANNEL_LIST_MODE)
         self._running = True
+
+    def single_pulse(self, command: SafeStimCommand) -> None:
+        """Send one pulse (SinglePulse) of a guard-built one-channel command; not while running.
+
+        For the threshold search of a patient's profile: each pulse still passes the guard.
+        """
+        verify(command, self.limits)
+        if len(command.channels) != 1:
+            raise ProtocolError("a single pulse needs exactly one channel")
+        with self._lock:
+            if self._closed:
+                raise LinkClosed(f"{self.name} is closed")
+            if self._fault is not None:
+                raise DeviceFault(f"{self.name}: device fault latched: {self._fault}")
+            if self._running:
+                raise ProtocolError("single pulses are refused while the channel list runs")
+            self.touch()
+            o = command.channels[0]
+            self._request(lambda pn: sm2.single_pulse(pn, o.ch, math.floor(o.pulse_width_us),
+                                                      math.floor(o.amplitude_mA)),
+                          sm2.Command.SINGLE_PULSE)
 
     def _request(self, build: Any, command: int) -> bytes:
         """Write a command and wait for its ack; recover a lost ack once."""

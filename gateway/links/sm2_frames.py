@@ -142,6 +142,7 @@ class FrameDecoder:
         self._buf = bytearray()
         self.errors = 0
         self.last_error = ""
+        self.last_bad = b""
 
     def feed(self, data: bytes) -> Iterator[Frame]:
         """Yield every complete valid frame in ``data`` (plus what was buffered)."""
@@ -172,6 +173,7 @@ class FrameDecoder:
             try:
                 frame = decode(chunk)
             except ProtocolError as err:
+                self.last_bad = chunk
                 self._drop(str(err))
                 continue
             del self._buf[: len(chunk)]

@@ -76,8 +76,16 @@ class CanopenStimEmulator:
 
     def _on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         msg = self._db.get_message_by_frame_id(can_id)
-        with self._lock:
+        try:
             decoded: Any = msg.decode(bytes(data))
+        except (cantools.database.DecodeError, ValueError, KeyError) as err:
+            with self._lock:  # fail safe: a corrupt set-point frame stops the output
+                self._pending.pop(can_id - self.node_id, None)
+                self._set(())
+            self.node.emcy.send(0x8210, 0x10)  # PDO not processed: length error
+            self._event(fault="malformed_pdo", detail=str(err))
+            return
+        with self._lock:
             self._pending[can_id - self.node_id] = dict(decoded)
 
     def _on_master_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:

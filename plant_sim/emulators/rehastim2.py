@@ -25,8 +25,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from gateway.links.sm2_frames import Command, Frame, FrameDecoder, encode
+from gateway.links.sm2_frames import Command, Frame, FrameDecoder, encode, unstuff
 from safety.clock import SYSTEM_CLOCK, Clock
+from safety.errors import ProtocolError
 
 __all__ = ["ChannelOutput", "RehaStim2Emulator"]
 
@@ -171,7 +172,7 @@ class RehaStim2Emulator:
                 if self._decoder.errors:
                     self._decoder.errors = 0
                     self._event(fault="crc", detail=self._decoder.last_error)
-                    self._send(0, Command.UNKNOWN_COMMAND, bytes(((-1) & 0xFF,)))
+                    self._transfer_error(self._decoder.last_bad)
 
     def _tick(self) -> None:
         now = self._clock.monotonic_ns()
@@ -211,6 +212,16 @@ class RehaStim2Emulator:
         if result == 0:
             self._event(command=name)
         self._send(f.packet_no, f.command + 1, bytes((result & 0xFF,)) + extra)
+
+    def _transfer_error(self, chunk: bytes) -> None:
+        """Answer a corrupt frame as the device does: its command's ack with -1 (transfer)."""
+        try:
+            body = unstuff(chunk[5:-1])
+        except ProtocolError:
+            return
+        if len(body) >= 2 and body[1] in NAMES and body[1] not in (Command.WATCHDOG,
+                                                                   Command.INIT_ACK):
+            self._send(body[0], body[1] + 1, bytes(((-1) & 0xFF,)))
 
     def _get_mode(self, data: bytes) -> tuple[int, bytes]:
         mode = 2 if self._running else (1 if self._channels else 0)

@@ -64,3 +64,15 @@ def test_master_heartbeat_loss_stops_the_node(pair: Any) -> None:
 def test_no_node_is_a_timeout() -> None:
     with pytest.raises(LinkTimeout, match="no heartbeat"):
         open_link("canopen+virtual://nobody-here?node=16", FAST, ready_timeout_s=0.3)
+
+
+def test_malformed_pdo_stops_output_and_latches_a_fault(pair: Any) -> None:
+    emu, link, events = pair
+    link.send(safe((1, 20.0, 300.0)))
+    assert wait_until(lambda: emu.output() != ())
+    link.network.send_message(0x210, b"\x50\x50")  # RPDO1 with 2 of its 8 bytes
+    assert wait_until(lambda: any(e.get("fault") == "malformed_pdo" for e in events))
+    assert emu.output() == ()  # fail safe
+    assert wait_until(lambda: link.fault == "EMCY 0x8210")  # a clear, latched error
+    with pytest.raises(DeviceFault):
+        link.send(safe((1, 22.0, 300.0)))

@@ -10,7 +10,14 @@ import pytest
 from gateway.links.base import open_link
 from gateway.links.sciencemode2 import ScienceMode2Link
 from safety.command import ChannelRequest, SafeStimCommand, StimRequest
-from safety.errors import DeviceFault, LinkClosed, LinkConfigError, LinkTimeout, SafetyViolation
+from safety.errors import (
+    DeviceFault,
+    LinkClosed,
+    LinkConfigError,
+    LinkTimeout,
+    ProtocolError,
+    SafetyViolation,
+)
 from safety.guard import GuardState, check, zero
 from safety.limits import StimLimits
 from tests.waiting import wait_until
@@ -124,3 +131,15 @@ def test_registry_errors() -> None:
         open_link("tcp://x", FAST)
     with pytest.raises(LinkClosed, match="cannot open"):
         open_link("sciencemode2:///dev/does-not-exist", FAST)
+
+
+def test_single_pulse(link: ScienceMode2Link) -> None:
+    names: list[str] = []
+    link.emulator._on_event = lambda e: names.append(e.get("command", ""))
+    link.single_pulse(safe((2, 15.0, 200.0)))
+    assert "SinglePulse" in names
+    link.send(safe((1, 20.0, 300.0)))
+    with pytest.raises(ProtocolError, match="while the channel list runs"):
+        link.single_pulse(safe((2, 15.0, 200.0)))
+    with pytest.raises(ProtocolError, match="exactly one channel"):
+        link.single_pulse(safe((1, 10.0, 200.0), (2, 10.0, 200.0)))

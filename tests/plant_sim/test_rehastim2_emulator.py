@@ -117,10 +117,12 @@ def test_keep_alive_prevents_the_watchdog(rig: Any) -> None:
 def test_crc_error_and_emergency_switch(rig: Any) -> None:
     emu, host, events = rig
     _start(emu, host)
-    bad = bytearray(sm2.watchdog(9))
-    bad[2] ^= 0x01
+    bad = bytearray(sm2.get_stimulation_mode(9))
+    bad[2] ^= 0x01  # the CRC no longer matches
     host.ser.write(bytes(bad))
     assert wait_until(lambda: any(e.get("fault") == "crc" for e in events))
+    acks = [f for f in host.frames(command=11) if f.command == 11]
+    assert acks and acks[-1].packet_no == 9 and acks[-1].data[:1] == b"\xff"  # -1: transfer
     emu.inject("emergency_switch")
     errs = [f for f in host.frames(command=sm2.Command.STIMULATION_ERROR)
             if f.command == sm2.Command.STIMULATION_ERROR]
