@@ -1,7 +1,7 @@
 """The offline demo behind ``./run demo``: runs every part of fesgate that exists so far.
 
-The closed loop (zenoh gateway, links, emulators) is not built yet; until it is, the demo
-runs each finished part on its own, briefly, and says what is still to come.
+The closed loop (the zenoh gateway) is not built yet; until it is, the demo runs each
+finished part on its own, briefly, and says what is still to come.
 """
 
 from __future__ import annotations
@@ -107,6 +107,27 @@ def _safety(out: TextIO) -> None:
               f"{stop.after.value}, output {sup.last_command.channels or 'zero'}\n")
 
 
+def _links(out: TextIO) -> None:
+    from gateway.links.base import open_link
+    from safety.command import ChannelRequest, StimRequest
+    from safety.guard import GuardState, check, zero
+    from safety.limits import StimLimits
+
+    limits = StimLimits(slew_up_mA_per_s=1000.0, slew_up_us_per_s=10000.0)
+    with open_link("sciencemode2+emulator://", limits, channels=(1, 2)) as link:
+        st, t = GuardState(), 0
+        for t in range(0, 200_000_000, 25_000_000):  # 0.2 s of guard steps
+            d = check(StimRequest(t, 40.0, (ChannelRequest(1, 30.0, 300.0),)), st, limits, t,
+                      running=True, cadence_rad_s=5.0)
+            st = d.state
+            link.send(d.command)
+        emu = link.emulator  # type: ignore[attr-defined]
+        shown = [(o.ch, o.amplitude_mA, o.pulse_width_us) for o in emu.output()]
+        link.send(zero(t))
+        out.write(f"[links] ScienceMode2 over a pty to the RehaStim2 emulator ({link.name}): "
+                  f"output {shown} (ch, mA, us), after stop {list(emu.output())}\n")
+
+
 def _plant(out: TextIO, folder: Path) -> None:
     from plant_sim.report import write_outputs
     from plant_sim.simulate import SimConfig, simulate
@@ -124,13 +145,13 @@ def run(args: argparse.Namespace) -> int:
     """Run the demo steps that exist; say which are still to come."""
     out = sys.stdout
     out.write("fesgate offline demo\n"
-              "The closed loop (zenoh gateway, stimulator links, device emulators) is not "
-              "built yet;\nthis demo runs each part that exists on its own.\n\n")
+              "The closed loop (the zenoh gateway joining the parts) is not built yet;\n"
+              "this demo runs each part that exists on its own.\n\n")
     folder = Path(args.out)
-    for step in (_recordings, _bci, _eog, _safety):
+    for step in (_recordings, _bci, _eog, _safety, _links):
         step(out)
     _plant(out, folder)
-    out.write("\nStill to come: links (#6), gateway (#7), controllers (#9), workflow (#10), "
-              "closed loop (#11).\n")
+    out.write("\nStill to come: the zenoh gateway (#7), more controllers (#9), the patient "
+              "workflow (#10), the closed loop (#11).\n")
     out.write(f"{folder.resolve()}\n")
     return 0
