@@ -18,6 +18,7 @@ from scipy import signal
 
 from bci.dsp import moving_average
 from bci.metrics import DEFAULT_EVENT_S
+from gateway.plots import pyplot, save_figure
 from gateway.recordings import Recording
 from safety.errors import CalibrationError
 
@@ -94,10 +95,7 @@ def erds_map(rec: Recording, derivation: str, target_label: str, *,
 
 def plot_erds(maps: list[ErdsMap], path: str | os.PathLike[str]) -> Path:
     """Save the maps side by side as a PNG (diverging colours: blue ERD, red ERS)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.colors import TwoSlopeNorm
 
     fig, axes = plt.subplots(1, len(maps), figsize=(6 * len(maps), 4.5), squeeze=False)
@@ -112,9 +110,4 @@ def plot_erds(maps: list[ErdsMap], path: str | os.PathLike[str]) -> Path:
         ax.set(xlabel="time from cue onset [s]", ylabel="frequency [Hz]",
                title=f"{m.derivation}: ERD/ERS % ({m.n_events} events)")
         fig.colorbar(mesh, ax=ax, label="ERD% (blue ERD, red ERS)")
-    fig.tight_layout()
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return save_figure(fig, path)

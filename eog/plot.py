@@ -12,6 +12,7 @@ import numpy as np
 
 from eog.classify import LOOKBACK_S, GazeCalibrator, first_gaze
 from eog.features import WINDOW_S
+from gateway.plots import pyplot, save_figure
 from gateway.recordings import Recording
 from safety.errors import RecordingError
 
@@ -21,10 +22,7 @@ __all__ = ["plot_trial"]
 def plot_trial(cal: GazeCalibrator, rec: Recording, trial: int, path: str | os.PathLike[str]
                ) -> Path:
     """Plot trial number ``trial`` (0-based, among gaze annotations) of ``rec`` to a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     gaze = [a for a in rec.annotations if a.text.startswith("gaze:")]
     if not 0 <= trial < len(gaze):
@@ -59,9 +57,4 @@ def plot_trial(cal: GazeCalibrator, rec: Recording, trial: int, path: str | os.P
     ax2.axhline(0, color="k", lw=0.5)
     ax2.axvline(0, color="k", lw=0.5)
     ax2.set(xlabel="Vh", ylabel="Vv", title="calibration centroids by class", aspect="equal")
-    fig.tight_layout()
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return save_figure(fig, path)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gateway.plots import pyplot, save_figure
 from plant_sim.mechanics import leg_angles
 from plant_sim.params import BodyParams
 from plant_sim.simulate import SimResult
@@ -17,11 +18,7 @@ __all__ = ["write_outputs"]
 
 def write_outputs(res: SimResult, body: BodyParams, out: str | os.PathLike[str]) -> list[Path]:
     """Write ``timeseries.csv``, ``fig8_angle.png``, ``fig9_cadence.png``, ``legs.png``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / "timeseries.csv"]
@@ -39,10 +36,7 @@ def write_outputs(res: SimResult, body: BodyParams, out: str | os.PathLike[str])
         ax.plot(res.t_s, ys[1], lw=1, label="q3^R (simulated)")
         ax.set(xlabel="time [s]", ylabel=label)
         ax.legend()
-        fig.tight_layout()
-        fig.savefig(folder / name, dpi=100)
-        plt.close(fig)
-        paths.append(folder / name)
+        paths.append(save_figure(fig, folder / name, dpi=100))
     paths.append(_strip(body, folder / "legs.png", plt))
     return paths
 
@@ -61,7 +55,4 @@ def _strip(body: BodyParams, path: Path, plt: object) -> Path:
             ax.plot([cx, foot[0]], [cy, foot[1]], "k-", lw=1)
         ax.set(aspect="equal", title=f"q = {np.degrees(q):.0f} deg", xlim=(-0.1, 0.95))
         ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)  # type: ignore[attr-defined]
-    return path
+    return save_figure(fig, path, dpi=90)
