@@ -1,0 +1,121 @@
+"""zenoh key expressions of ``contracts.md``, all in one place; prefix ``fes/<session>/``."""
+
+from __future__ import annotations
+
+import re
+
+from safety.errors import ConfigError
+
+__all__ = [
+    "PREFIX",
+    "alive",
+    "alive_all",
+    "cmd_bci",
+    "cmd_clinician",
+    "cmd_eog",
+    "commands",
+    "controller",
+    "hb",
+    "heartbeats",
+    "plant_state",
+    "session_prefix",
+    "signal_eeg",
+    "signal_eog",
+    "state",
+    "status",
+    "stim",
+]
+
+PREFIX = "fes"
+_ID = re.compile(r"^[A-Za-z0-9_.\-]+$")
+
+
+def _check(name: str, what: str) -> str:
+    if not _ID.fullmatch(name):
+        raise ConfigError(f"{what} {name!r} may hold only letters, digits, '_', '.', '-' "
+                          "(no '/', '*', '$', '?', '#' or spaces: they are key syntax)")
+    return name
+
+
+def session_prefix(session: str) -> str:
+    """Return ``fes/<session>``."""
+    return f"{PREFIX}/{_check(session, 'session id')}"
+
+
+def _key(session: str, tail: str) -> str:
+    return f"{session_prefix(session)}/{tail}"
+
+
+def signal_eeg(session: str) -> str:
+    """Return the key of EEG chunks from an acquisition node or replay."""
+    return _key(session, "signal/eeg")
+
+
+def signal_eog(session: str) -> str:
+    """Return the key of EOG chunks from an acquisition node or replay."""
+    return _key(session, "signal/eog")
+
+
+def cmd_bci(session: str) -> str:
+    """Return the key of brain-switch events."""
+    return _key(session, "cmd/bci")
+
+
+def cmd_eog(session: str) -> str:
+    """Return the key of gaze commands."""
+    return _key(session, "cmd/eog")
+
+
+def cmd_clinician(session: str) -> str:
+    """Return the key of clinician actions (arm, disarm, estop, reset)."""
+    return _key(session, "cmd/clinician")
+
+
+def commands(session: str) -> str:
+    """Return the expression of every command key of a session (``cmd/**``)."""
+    return _key(session, "cmd/**")
+
+
+def controller(session: str) -> str:
+    """Return the key of the controller's on/off and mode (put by the gateway)."""
+    return _key(session, "controller")
+
+
+def stim(session: str) -> str:
+    """Return the key of what reached the stimulator after the safety layer (gateway)."""
+    return _key(session, "stim")
+
+
+def state(session: str) -> str:
+    """Return the key of the session phase and mode, once per change (put by the gateway)."""
+    return _key(session, "state")
+
+
+def status(session: str) -> str:
+    """Return the key of the gateway's queryable status."""
+    return _key(session, "status")
+
+
+def plant_state(session: str) -> str:
+    """Return the key of crank state from the plant simulation or an ergometer."""
+    return _key(session, "plant/state")
+
+
+def hb(session: str, node: str) -> str:
+    """Return the key of a node's heartbeat (4 Hz)."""
+    return _key(session, f"hb/{_check(node, 'node name')}")
+
+
+def heartbeats(session: str) -> str:
+    """Return the expression of every heartbeat of a session."""
+    return _key(session, "hb/*")
+
+
+def alive(session: str, node: str) -> str:
+    """Return the key of a node's liveliness token."""
+    return _key(session, f"alive/{_check(node, 'node name')}")
+
+
+def alive_all(session: str) -> str:
+    """Return the expression of every liveliness token of a session."""
+    return _key(session, "alive/*")
