@@ -229,19 +229,23 @@ class GazeCalibrator(BaseEstimator):
         k = max(1, min(self.n_neighbors, int(min(counts))))
         self.k_ = k
         self.knn_ = KNeighborsClassifier(n_neighbors=k).fit(self.X_seed_, self.y_)
-        self.lda_ = LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto").fit(
-            self.X_strong_, self.y_)
+        try:  # too few trials per class can defeat the covariance estimate: then no LDA
+            self.lda_: LinearDiscriminantAnalysis | None = LinearDiscriminantAnalysis(
+                solver="lsqr", shrinkage="auto").fit(self.X_strong_, self.y_)
+        except ValueError:
+            self.lda_ = None
         folds = min(self.cv_folds, int(min(counts)))
         seed_acc = strong_acc = float("nan")
         if folds >= 2:
             cv = StratifiedKFold(folds, shuffle=True, random_state=0)
-            seed_acc = float(cross_val_score(KNeighborsClassifier(n_neighbors=min(
-                k, max(1, int(min(counts)) - 1))), self.X_seed_, self.y_, cv=cv).mean())
-            strong_acc = float(cross_val_score(LinearDiscriminantAnalysis(
-                solver="lsqr", shrinkage="auto"), self.X_strong_, self.y_, cv=cv).mean())
+            seed_acc = _cv(KNeighborsClassifier(n_neighbors=min(k, max(1, int(min(counts)) - 1))),
+                           self.X_seed_, self.y_, cv)
+            if self.lda_ is not None:
+                strong_acc = _cv(LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto"),
+                                 self.X_strong_, self.y_, cv)
         better = np.isfinite(strong_acc) and strong_acc > seed_acc + 1.0 / len(labels)
-        self.model_ = "strong" if self.model == "strong" or (self.model == "auto" and better) \
-            else "seed"
+        wants_strong = self.model == "strong" or (self.model == "auto" and better)
+        self.model_ = "strong" if wants_strong and self.lda_ is not None else "seed"
         self.quality_ = {"n_trials": len(labels), "classes": self.classes_,
                          "cv_accuracy_seed_knn": seed_acc, "cv_accuracy_strong_lda": strong_acc,
                          "model": self.model_, "k": k, "blink_model": (
@@ -262,7 +266,7 @@ class GazeCalibrator(BaseEstimator):
             floor = self.class_norm_ * (1.0 if self.blink_.is_return(e) else AFTER_BLINK_FRACTION)
         if e.peak_norm < floor or self.blink_.is_blink(e):
             return None
-        if self.model_ == "strong":
+        if self.model_ == "strong" and self.lda_ is not None:
             label = str(self.lda_.predict(np.array([e.extended()]))[0])
         else:
             label = str(self.knn_.predict(np.array([e.centroid]))[0])
@@ -318,6 +322,14 @@ class GazeCalibrator(BaseEstimator):
         self.class_norm_ = self.min_norm_ / REST_FRACTION
         self.fs_hz_, self.noise_, self.model_ = float(d["fs_hz"]), float(d["noise"]), d["model"]
         return self
+
+
+def _cv(model: Any, x: Array, y: Any, cv: StratifiedKFold) -> float:
+    """Mean cross-validated accuracy, NaN when the folds are too small to fit the model."""
+    try:
+        return float(cross_val_score(model, x, y, cv=cv, error_score="raise").mean())
+    except ValueError:
+        return float("nan")
 
 
 def _coupling_tau(gazes: list[Excursion]) -> float:

@@ -1,0 +1,98 @@
+"""zenoh node helpers: configuration, liveliness, heartbeats, numbered puts (``contracts.md``).
+
+Every fesgate node (bci, eog, replay, console, plant) declares ``alive/<node>``, puts
+``hb/<node>`` at 4 Hz, and numbers its puts per key (``epoch`` = its start time in ns, ``seq``
+increasing per key). Sessions are opened by the caller with ``with zenoh.open(conf)``; a
+:class:`Node` is itself a context manager that undeclares everything it declared.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import zenoh
+
+from gateway import keys
+from gateway.messages import Heartbeat, Message
+
+__all__ = ["Node", "zenoh_config"]
+
+log = logging.getLogger(__name__)
+
+
+def zenoh_config(*, mode: str = "peer", listen: Sequence[str] = (),
+                 connect: Sequence[str] = (), multicast: bool = False,
+                 lease_ms: int = 1000) -> zenoh.Config:
+    """Return a zenoh configuration (explicit endpoints, multicast scouting off by default).
+
+    ``lease_ms`` is the transport lease: a hung peer is declared gone after about that long
+    (``domain.md`` section 6).
+    """
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
+    conf.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
+    return conf
+
+
+class Node:
+    """A named node of one session on an open zenoh session."""
+
+    def __init__(self, session: zenoh.Session, session_id: str, name: str, *,
+                 heartbeat_period_s: float = 0.25) -> None:
+        self.session = session
+        self.session_id = session_id
+        self.name = name
+        self.epoch = time.time_ns()
+        self._t0 = time.monotonic()
+        self._seq: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._pubs: dict[str, Any] = {}
+        self._token = session.liveliness().declare_token(keys.alive(session_id, name))
+        self._stop = threading.Event()
+        self._period = heartbeat_period_s
+        self._beat = threading.Thread(target=self._beat_loop, name=f"hb:{name}", daemon=True)
+        self._beat.start()
+
+    def put(self, key: str, msg_type: type[Message], **fields: Any) -> Message:
+        """Build the next message on ``key`` (numbered) and put it."""
+        with self._lock:
+            seq = self._seq.get(key, 0) + 1
+            self._seq[key] = seq
+            pub = self._pubs.get(key)
+            if pub is None:
+                pub = self._pubs[key] = self.session.declare_publisher(key)
+        msg = msg_type(self.name, self.epoch, seq, **fields)
+        pub.put(msg.to_bytes())
+        return msg
+
+    def _beat_loop(self) -> None:
+        key = keys.hb(self.session_id, self.name)
+        due = time.monotonic()
+        while not self._stop.is_set():
+            self.put(key, Heartbeat, t_s=round(time.monotonic() - self._t0, 6))
+            due += self._period  # absolute due times: no drift
+            self._stop.wait(max(0.0, due - time.monotonic()))
+
+    def close(self) -> None:
+        """Stop the heartbeat and undeclare the token and publishers (idempotent)."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        self._beat.join(timeout=2.0)
+        for pub in self._pubs.values():
+            pub.undeclare()
+        self._token.undeclare()
+
+    def __enter__(self) -> Node:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
