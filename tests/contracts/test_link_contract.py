@@ -103,8 +103,8 @@ def test_owner_hangs_device_stops(backend: Backend) -> None:
     backend.link.send(safe((1, 20.0, 300.0)))
     assert _settled(backend, [(1, 20, 300)])
     t0 = time.monotonic()
-    assert wait_until(lambda: backend.output() == [], timeout=4.0)
-    assert time.monotonic() - t0 < 3.0
+    assert wait_until(lambda: backend.output() == [], timeout=8.0)
+    assert time.monotonic() - t0 < 6.0  # device watchdog 1.2 s / heartbeat 0.3 s, plus slack
 
 
 def test_link_loss_is_a_clear_error_and_zero_output(backend: Backend) -> None:

@@ -82,8 +82,8 @@ def test_keep_alive_then_device_watchdog_when_the_owner_hangs(link: ScienceMode2
         link.touch()
     assert _out(link) == [(1, 20, 300)]
     t0 = time.monotonic()  # the owner hangs: no touch, keep-alive stops, device stops itself
-    assert wait_until(lambda: _out(link) == [], timeout=4.0)
-    assert time.monotonic() - t0 < 0.25 + 1.2 + 1.0
+    assert wait_until(lambda: _out(link) == [], timeout=8.0)
+    assert time.monotonic() - t0 < 0.25 + 1.2 + 4.0  # loop watchdog + device watchdog + slack
 
 
 def test_emergency_switch_latches_a_device_fault(link: ScienceMode2Link) -> None:

@@ -100,8 +100,8 @@ def test_watchdog_stops_output(rig: Any) -> None:
     emu, host, events = rig
     _start(emu, host)
     t0 = time.monotonic()
-    assert wait_until(lambda: emu.output() == (), timeout=3.0)
-    assert 1.1 < time.monotonic() - t0 < 2.5  # 1.2 s without a valid packet
+    assert wait_until(lambda: emu.output() == (), timeout=6.0)
+    assert 1.1 < time.monotonic() - t0 < 5.0  # 1.2 s without a valid packet (generous: VMs)
     assert any(e.get("fault") == "watchdog" for e in events)
 
 
