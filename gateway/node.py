@@ -68,7 +68,11 @@ class Node:
             self._seq[key] = seq
             pub = self._pubs.get(key)
             if pub is None:
-                pub = self._pubs[key] = self.session.declare_publisher(key)
+                # reliable and blocking: nothing is dropped under load (contracts.md, replay),
+                # and a command (a stop) is never dropped either
+                pub = self._pubs[key] = self.session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE)
         msg = msg_type(self.name, self.epoch, seq, **fields)
         pub.put(msg.to_bytes())
         return msg
