@@ -127,29 +127,12 @@ def erds(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """``run``: the brain switch as a zenoh node until SIGTERM/SIGINT."""
-    import signal
-    import threading
-
-    import zenoh
-
     from bci.node import BciNode
-    from gateway.node import Node, zenoh_config
+    from gateway.node import serve
 
     cal = load_calibration(args)
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
-    conf = zenoh_config(mode="client", connect=[args.connect])
-    with zenoh.open(conf) as session, Node(session, args.session, args.name) as node:
-        bci = BciNode(node, cal, args.derivation)
-        sys.stderr.write(f"bci node {args.name!r} on session {args.session!r} via "
-                         f"{args.connect}\n")
-        try:
-            while not done.wait(0.2):
-                pass
-        except KeyboardInterrupt:
-            pass
-        bci.close()
-    return 0
+    return serve(args.session, args.name, args.connect,
+                 lambda node: BciNode(node, cal, args.derivation))
 
 
 def synth(args: argparse.Namespace) -> int:

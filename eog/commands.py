@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -86,29 +85,11 @@ def plot(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """``run``: cue-free gaze commands as a zenoh node until SIGTERM/SIGINT."""
-    import signal
-    import threading
-
-    import zenoh
-
     from eog.node import EogNode
-    from gateway.node import Node, zenoh_config
+    from gateway.node import serve
 
     cal = load_calibration(args)
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
-    with zenoh.open(zenoh_config(mode="client", connect=[args.connect])) as session, \
-            Node(session, args.session, args.name) as node:
-        eog = EogNode(node, cal)
-        sys.stderr.write(f"eog node {args.name!r} on session {args.session!r} via "
-                         f"{args.connect}\n")
-        try:
-            while not done.wait(0.2):
-                pass
-        except KeyboardInterrupt:
-            pass
-        eog.close()
-    return 0
+    return serve(args.session, args.name, args.connect, lambda node: EogNode(node, cal))
 
 
 def synth(args: argparse.Namespace) -> int:

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
@@ -20,7 +21,7 @@ import zenoh
 from gateway import keys
 from gateway.messages import Heartbeat, Message
 
-__all__ = ["Node", "zenoh_config"]
+__all__ = ["Node", "serve", "zenoh_config"]
 
 log = logging.getLogger(__name__)
 
@@ -100,3 +101,23 @@ class Node:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def serve(session_id: str, name: str, connect: str, attach: Callable[[Node], Any]) -> int:
+    """Run a node until SIGTERM/SIGINT: open a client session, ``attach`` the work, clean up.
+
+    ``attach(node)`` returns an object with ``close()`` (e.g. a subscriber-owning node).
+    """
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    with zenoh.open(zenoh_config(mode="client", connect=[connect])) as session, \
+            Node(session, session_id, name) as node:
+        work = attach(node)
+        log.info("node %r on session %r via %s", name, session_id, connect)
+        try:
+            while not done.wait(0.2):
+                pass
+        except KeyboardInterrupt:
+            pass
+        work.close()
+    return 0
