@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData
-from bci.metrics import Event, score
+from bci.metrics import chance_tpr, score
 from bci.online import BrainSwitchDetector
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.recordings import Recording, read_recording, write_recording
@@ -76,23 +76,10 @@ def evaluate(args: argparse.Namespace) -> int:
     found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s)
     events = list(CalibrationData.from_recording(rec, args.derivation, args.target_label).events)
     metrics: dict[str, Any] = dict(score(found, events, rec.duration_s).as_dict())
-    metrics["chance_tpr"] = _chance(found, events, rec.duration_s, args.seed)
+    metrics["chance_tpr"] = round(chance_tpr(found, events, rec.duration_s, args.seed), 4)
     emit(args, {"detections_s": [round(d, 6) for d in found], "calibration": _public(cal),
                  "metrics": metrics})
     return 0
-
-
-def _chance(found: list[float], events: list[Event], duration_s: float, seed: int) -> float:
-    """Mean TPR of the same detections against events at shuffled times."""
-    if not events:
-        return 0.0
-    rng = np.random.default_rng(seed)
-    tprs = []
-    for _ in range(200):
-        onsets = rng.uniform(0, max(duration_s - 8.0, 1.0), len(events))
-        tprs.append(score(found, [Event(float(o), e.duration_s) for o, e in
-                                  zip(onsets, events, strict=True)], duration_s).tpr)
-    return round(float(np.mean(tprs)), 4)
 
 
 def calibrate(args: argparse.Namespace) -> int:

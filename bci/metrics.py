@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["DEFAULT_EVENT_S", "HIT_AFTER_S", "HIT_BEFORE_S", "Event", "Metrics", "score"]
+__all__ = ["DEFAULT_EVENT_S", "HIT_AFTER_S", "HIT_BEFORE_S", "Event", "Metrics", "chance_tpr",
+           "score"]
 
 HIT_AFTER_S = 0.5
 """A detection earlier than onset + 0.5 s is too early to be a response [s]."""
@@ -113,3 +114,17 @@ def _covered_s(windows: Sequence[tuple[float, float]], lo: float, hi: float) -> 
     if cur_a is not None and cur_b is not None:
         total += cur_b - cur_a
     return total
+
+
+def chance_tpr(detections_s: Sequence[float], events: Sequence[Event], duration_s: float,
+               seed: int = 0, n_shuffles: int = 200) -> float:
+    """Mean TPR of the same detections against the events placed at random times (chance)."""
+    if not events:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    tprs = []
+    for _ in range(n_shuffles):
+        onsets = rng.uniform(0, max(duration_s - 8.0, 1.0), len(events))
+        tprs.append(score(detections_s, [Event(float(o), e.duration_s) for o, e in
+                                         zip(onsets, events, strict=True)], duration_s).tpr)
+    return float(np.mean(tprs))

@@ -24,7 +24,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from eog.classify import AFTER_BLINK_FRACTION, GazeCalibrator
+from eog.classify import GazeCalibrator
 from eog.deblink import remove_blink
 from eog.directions import Direction, GazeClass, Size
 from eog.dsp import EOGFilter, SpeedFilter, speed
@@ -187,8 +187,7 @@ class GazeDetector:
             if e.peak_norm >= self.cal.min_norm_:
                 self._await = None
             return None
-        floor = AFTER_BLINK_FRACTION * self.cal.class_norm_ if after_blink else None
-        gaze = self.cal.predict_excursion(e, after_blink=floor is not None)
+        gaze = self.cal.predict_excursion(e, after_blink=after_blink)
         if gaze is None:
             return None
         self._await = (e.centroid_h, e.centroid_v, t + RETURN_WINDOW_S)

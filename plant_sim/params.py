@@ -10,7 +10,7 @@ joint, radius of gyration 0.323 L (thigh) and 0.416 L (shank + foot), I = m (Rg 
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -83,16 +83,6 @@ class BodyParams:
         d = asdict(self)
         d["crank_center_m"] = list(self.crank_center_m)
         return d
-
-    def scaled(self, *, mass: float = 1.0, length: float = 1.0) -> BodyParams:
-        """Return a body with masses x ``mass`` and lengths x ``length`` (inertias follow)."""
-        return replace(self, thigh_length_m=self.thigh_length_m * length,
-                       shank_length_m=self.shank_length_m * length,
-                       thigh_mass_kg=self.thigh_mass_kg * mass,
-                       shank_mass_kg=self.shank_mass_kg * mass,
-                       thigh_com_m=self.thigh_com_m * length, shank_com_m=self.shank_com_m * length,
-                       thigh_inertia_kg_m2=self.thigh_inertia_kg_m2 * mass * length**2,
-                       shank_inertia_kg_m2=self.shank_inertia_kg_m2 * mass * length**2)
 
 
 @dataclass(frozen=True)

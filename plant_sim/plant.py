@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from plant_sim.mechanics import reduced_terms
+from plant_sim.mechanics import potential_energy, reduced_terms
 from plant_sim.muscles import activation_pattern, torque_gains
 from plant_sim.params import BodyParams, ErgometerParams, MuscleParams
 
@@ -85,8 +85,6 @@ class PlantTables:
 
     def energy(self, q: float, dq: float, body: BodyParams) -> float:
         """Kinetic + potential energy [J] (exact terms)."""
-        from plant_sim.mechanics import potential_energy
-
         m = float(reduced_terms(q, body).inertia_kg_m2[0]) + self.ergometer.inertia_kg_m2
         return 0.5 * m * dq * dq + float(potential_energy(q, body)[0])
 

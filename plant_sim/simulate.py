@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -112,7 +113,7 @@ def simulate(cfg: SimConfig = SimConfig(), tables: PlantTables | None = None) ->
                     fat += h * ((mp.fatigue_min - fat) * act / mp.fatigue_tau_s
                                 + (1 - fat) * (1 - act) / mp.recovery_tau_s)
                 torque = tab.activation_torque(q, act * fat) * U_SATURATION
-                q, dq = _rk4_const(tab, q, dq, h, torque)
+                q, dq = _rk4(tab, q, dq, h, _held(torque))
             else:
                 q, dq = _rk4_seed(tab, q, dq, h, u)
     return SimResult(out["t"], out["q"], out["dq"], out["qd"], out["dqd"], out["u"], out["mA"],
@@ -131,29 +132,25 @@ def _record(out: dict[str, Array], k: int, t: float, q: float, dq: float, u: flo
         else 0.0
 
 
+def _rk4(tab: PlantTables, q: float, dq: float, h: float,
+         torque_at: Callable[[float], float]) -> tuple[float, float]:
+    """One RK4 step of the crank with a muscle torque that depends on the angle only."""
+    f = tab.accel
+    k1v = f(q, dq, torque_at(q))
+    q2, v2 = q + 0.5 * h * dq, dq + 0.5 * h * k1v
+    k2v = f(q2, v2, torque_at(q2))
+    q3, v3 = q + 0.5 * h * v2, dq + 0.5 * h * k2v
+    k3v = f(q3, v3, torque_at(q3))
+    q4, v4 = q + h * v3, dq + h * k3v
+    k4v = f(q4, v4, torque_at(q4))
+    return (q + h / 6 * (dq + 2 * v2 + 2 * v3 + v4), dq + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
+
+
+def _held(torque: float) -> Callable[[float], float]:
+    """Return a torque held over the step, whatever the angle."""
+    return lambda _q: torque
+
+
 def _rk4_seed(tab: PlantTables, q: float, dq: float, h: float, u: float) -> tuple[float, float]:
     """One RK4 step with the seed's angle-dependent torque gain(q) * u."""
-    f = tab.accel
-    g = tab.seed_torque
-    k1v = f(q, dq, g(q, u))
-    q2, v2 = q + 0.5 * h * dq, dq + 0.5 * h * k1v
-    k2v = f(q2, v2, g(q2, u))
-    q3, v3 = q + 0.5 * h * v2, dq + 0.5 * h * k2v
-    k3v = f(q3, v3, g(q3, u))
-    q4, v4 = q + h * v3, dq + h * k3v
-    k4v = f(q4, v4, g(q4, u))
-    return (q + h / 6 * (dq + 2 * v2 + 2 * v3 + v4), dq + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
-
-
-def _rk4_const(tab: PlantTables, q: float, dq: float, h: float, torque: float
-               ) -> tuple[float, float]:
-    """One RK4 step with a torque held over the step."""
-    f = tab.accel
-    k1v = f(q, dq, torque)
-    v2 = dq + 0.5 * h * k1v
-    k2v = f(q + 0.5 * h * dq, v2, torque)
-    v3 = dq + 0.5 * h * k2v
-    k3v = f(q + 0.5 * h * v2, v3, torque)
-    v4 = dq + h * k3v
-    k4v = f(q + h * v3, v4, torque)
-    return (q + h / 6 * (dq + 2 * v2 + 2 * v3 + v4), dq + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
+    return _rk4(tab, q, dq, h, lambda x: tab.seed_torque(x, u))

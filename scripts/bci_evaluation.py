@@ -19,7 +19,7 @@ import numpy as np
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData
 from bci.commands import run_detector
-from bci.metrics import Event, score
+from bci.metrics import Event, chance_tpr, score
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.recordings import Recording, read_recording
 
@@ -30,14 +30,6 @@ def _events(rec: Recording, label: str) -> list[Event]:
     return list(CalibrationData.from_recording(rec, "Cz" if rec.has_channel("Cz") and not
                                                rec.has_channel("FCz") else "Cz-FCz",
                                                label).events)
-
-
-def _chance(found: list[float], events: list[Event], duration_s: float, seed: int = 0) -> float:
-    rng = np.random.default_rng(seed)
-    tprs = [score(found, [Event(float(o), e.duration_s) for o, e in zip(
-        rng.uniform(0, max(duration_s - 8, 1), len(events)), events, strict=True)],
-        duration_s).tpr for _ in range(200)]
-    return float(np.mean(tprs)) if events else 0.0
 
 
 def synthetic_case(kind: str, seed: int) -> dict[str, Any]:
@@ -81,7 +73,7 @@ def real_case(name: str, cal_path: str, cal_crop: tuple[float, float | None] | N
                                      if crop else ""), "tpr": m.tpr, "hits": m.hits,
                      "n": m.n_events, "fp_per_min": m.fp_per_min, "fp": m.false_positives,
                      "minutes": m.minutes_outside, "latency": m.median_latency_s,
-                     "chance": _chance(found, ev, t.duration_s) if ev else None})
+                     "chance": chance_tpr(found, ev, t.duration_s) if ev else None})
     return {"name": name, "usable": cal.usable_, "quality": cal.quality_, "band": cal.band_hz_,
             "dwell": cal.dwell_s_, "rows": rows}
 
