@@ -62,11 +62,8 @@ class Node:
         self._beat = threading.Thread(target=self._beat_loop, name=f"hb:{name}", daemon=True)
         self._beat.start()
 
-    def put(self, key: str, msg_type: type[Message], **fields: Any) -> Message:
-        """Build the next message on ``key`` (numbered) and put it."""
+    def _publisher(self, key: str) -> Any:
         with self._lock:
-            seq = self._seq.get(key, 0) + 1
-            self._seq[key] = seq
             pub = self._pubs.get(key)
             if pub is None:
                 # reliable and blocking: nothing is dropped under load (contracts.md, replay),
@@ -74,6 +71,24 @@ class Node:
                 pub = self._pubs[key] = self.session.declare_publisher(
                     key, congestion_control=zenoh.CongestionControl.BLOCK,
                     reliability=zenoh.Reliability.RELIABLE)
+            return pub
+
+    def wait_matching(self, key: str, timeout_s: float = 10.0) -> bool:
+        """Wait until a subscriber matches ``key``: puts before that can be lost (domain.md)."""
+        pub = self._publisher(key)
+        deadline = time.monotonic() + timeout_s
+        while not pub.matching_status.matching:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def put(self, key: str, msg_type: type[Message], **fields: Any) -> Message:
+        """Build the next message on ``key`` (numbered) and put it."""
+        pub = self._publisher(key)
+        with self._lock:
+            seq = self._seq.get(key, 0) + 1
+            self._seq[key] = seq
         msg = msg_type(self.name, self.epoch, seq, **fields)
         pub.put(msg.to_bytes())
         return msg

@@ -50,6 +50,7 @@ def test_bci_node_over_zenoh() -> None:
         with Node(bci_session, "t", "bci") as bci_node, Node(replay_session, "t", "replay") as rp:
             node = BciNode(bci_node, cal)
             assert wait_until(lambda: "fes/t/alive/bci" in _alive(router, "t"), timeout=30.0)
+            assert rp.wait_matching(keys.signal_eeg("t"), timeout_s=30.0)
             n = 8  # 32 ms chunks at 250 Hz
             data = rec.data
             rp.put(keys.signal_eeg("t"), SignalChunk, t0_s=0.0, fs_hz=rec.fs_hz,
@@ -94,6 +95,7 @@ def test_eog_node_over_zenoh() -> None:
         with Node(eog_session, "t", "eog") as eog_node, Node(replay_session, "t", "rp") as rp:
             node = EogNode(eog_node, cal)
             assert wait_until(lambda: "fes/t/alive/eog" in _alive(router, "t"), timeout=30.0)
+            assert rp.wait_matching(keys.signal_eog("t"), timeout_s=30.0)
             for i in range(0, rec.n_samples, 8):
                 rp.put(keys.signal_eog("t"), SignalChunk, t0_s=i / rec.fs_hz, fs_hz=rec.fs_hz,
                        labels=list(rec.labels), data=rec.data[:, i:i + 8].tolist())
