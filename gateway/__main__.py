@@ -1,11 +1,11 @@
-"""``python -m gateway``: the service, replay, console and the offline demo."""
+"""``python -m gateway``: the service, console, replay, journal and the offline demo."""
 
 from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
 
-from gateway import demo
+from gateway import console, demo, journal_cli, replay, run_cli
 from safety.cli import make_parser, run_main
 
 PROG = "python -m gateway"
@@ -15,6 +15,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the gateway CLI; return the exit status."""
     parser = make_parser(PROG, "fesgate gateway: session control over zenoh.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    run_cli.add_parser(sub)
+    console.add_parser(sub)
+    replay.add_parser(sub)
+    journal_cli.add_parser(sub)
     demo.add_parser(sub)
     return run_main(parser, argv, PROG)
 

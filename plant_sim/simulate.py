@@ -23,7 +23,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.cycling.rise import RiseController, RiseGains, desired_angle, desired_cadence
+from gateway.cycling.rise import (
+    U_SATURATION,
+    RiseController,
+    RiseGains,
+    desired_angle,
+    desired_cadence,
+)
 from plant_sim.params import BodyParams, ErgometerParams, MuscleParams
 from plant_sim.plant import PlantTables
 
@@ -31,8 +37,6 @@ __all__ = ["SimConfig", "SimResult", "simulate"]
 
 Array = NDArray[np.float64]
 RPM_PER_RAD_S = 60.0 / (2 * math.pi)
-U_SATURATION = 0.5
-"""Seed input at which stimulation reaches saturation (reporting and physiological mode)."""
 
 
 @dataclass(frozen=True)

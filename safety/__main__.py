@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 
 from safety.cli import make_parser, print_json, run_main
 from safety.errors import error_tree
-from safety.journal import read_journal
+from safety.journal import print_journal
 from safety.limits import StimLimits, limits_markdown
 
 PROG = "python -m safety"
@@ -25,17 +24,7 @@ def _limits(args: argparse.Namespace) -> int:
 
 
 def _journal(args: argparse.Namespace) -> int:
-    records = read_journal(args.file)
-    if args.kind:
-        records = [r for r in records if r.get("kind") in args.kind]
-    if args.json:
-        for r in records:
-            sys.stdout.write(json.dumps(r) + "\n")
-        return 0
-    for r in records:
-        extra = {k: v for k, v in r.items() if k not in ("seq", "wall", "mono_ns", "kind")}
-        text = " ".join(f"{k}={v}" for k, v in extra.items() if v is not None)
-        sys.stdout.write(f"{r.get('wall', '?'):<32} {r.get('kind', '?'):<15} {text}\n")
+    print_journal(args.file, kinds=args.kind, as_json=args.json)
     return 0
 
 

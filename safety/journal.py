@@ -16,6 +16,7 @@ import datetime as _dt
 import json
 import logging
 import os
+import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,7 +25,7 @@ from typing import Any, TextIO
 from safety.clock import SYSTEM_CLOCK, Clock
 from safety.errors import ConfigError
 
-__all__ = ["Journal", "read_journal"]
+__all__ = ["Journal", "format_record", "print_journal", "read_journal"]
 
 log = logging.getLogger(__name__)
 
@@ -163,3 +164,21 @@ def iter_journal(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
                 log.warning("%s: last line incomplete (cut by a crash), skipped", p)
             else:
                 log.warning("%s: line %d is not JSON, skipped", p, i + 1)
+
+
+def format_record(record: dict[str, Any]) -> str:
+    """Return one journal record as a readable line (wall time, kind, fields)."""
+    extra = {k: v for k, v in record.items() if k not in ("seq", "wall", "mono_ns", "kind")}
+    text = " ".join(f"{k}={v}" for k, v in extra.items() if v is not None)
+    return f"{record.get('wall', '?'):<32} {record.get('kind', '?'):<15} {text}"
+
+
+def print_journal(path: str | os.PathLike[str], *, kinds: list[str] | None = None,
+                  as_json: bool = False, stream: TextIO | None = None) -> int:
+    """Print a journal (readable lines, or JSON lines); return the number of records."""
+    out = stream if stream is not None else sys.stdout
+    records = [r for r in read_journal(path) if not kinds or r.get("kind") in kinds]
+    for r in records:
+        out.write((json.dumps(r) if as_json else format_record(r)) + "\n")
+    out.flush()
+    return len(records)

@@ -71,6 +71,8 @@ class Supervisor:
         for node in self.required_nodes:
             self.dogs.add(f"hb/{node}", round(limits.heartbeat_timeout_s * 1e9))
         self.last_command: SafeStimCommand = zero(clock.monotonic_ns())
+        self.last_transition: Transition | None = None
+        """The last transition that changed the phase (its reason is the state's reason)."""
         self.counters: dict[str, int] = {"steps": 0, "clamped": 0, "rejected": 0}
 
     @property
@@ -96,6 +98,7 @@ class Supervisor:
             else:
                 tr = self._phases.request(event, reason, crank_fresh=fresh)
             if tr.changed:
+                self.last_transition = tr
                 self._guard = self._guard.stopped(t)
                 self._emit(zero(t))
                 self._record("phase", event=event.value, before=tr.before.value,

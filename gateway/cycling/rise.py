@@ -4,8 +4,9 @@
     u  = -(ks + 1)(e2 - e2(0)) - nu,  nu' = (ks + 1) alpha2 e2 + beta sgn(e2).
 
 The desired cadence of eq. 55, qd'(t) = -5.0265 (1 - exp(-t / 4)) rad/s (48 rpm, backwards sign
-as the seed), is :func:`desired_cadence`. The controller is a pure step function of the time,
-the measured state and its own state; it holds no clock.
+as the seed), is :func:`desired_cadence`; the gateway also ramps from a non-zero cadence when the
+patient changes the target while pedalling (``start_rad_s``). The controller is a pure step
+function of the time, the measured state and its own state; it holds no clock.
 """
 
 from __future__ import annotations
@@ -13,21 +14,27 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["RiseController", "RiseGains", "RiseState", "desired_angle", "desired_cadence"]
+__all__ = ["U_SATURATION", "RiseController", "RiseGains", "RiseState", "desired_angle",
+           "desired_cadence"]
 
 TARGET_RAD_S = -5.0265
 """Seed 000 eq. 55: 48 rpm, negative = forward pedalling."""
 RAMP_S = 4.0
+U_SATURATION = 0.5
+"""Seed input u at which stimulation reaches saturation (normalised intensity 1)."""
 
 
-def desired_cadence(t_s: float, target_rad_s: float = TARGET_RAD_S) -> float:
-    """Return qd'(t) [rad/s] (eq. 55)."""
-    return target_rad_s * (1.0 - math.exp(-t_s / RAMP_S))
+def desired_cadence(t_s: float, target_rad_s: float = TARGET_RAD_S,
+                    start_rad_s: float = 0.0) -> float:
+    """Return qd'(t) [rad/s]: eq. 55, ramping from ``start_rad_s`` (0 in the seed)."""
+    return target_rad_s + (start_rad_s - target_rad_s) * math.exp(-t_s / RAMP_S)
 
 
-def desired_angle(t_s: float, q0_rad: float = 0.0, target_rad_s: float = TARGET_RAD_S) -> float:
+def desired_angle(t_s: float, q0_rad: float = 0.0, target_rad_s: float = TARGET_RAD_S,
+                  start_rad_s: float = 0.0) -> float:
     """Return qd(t) [rad], the integral of :func:`desired_cadence` from ``q0_rad``."""
-    return q0_rad + target_rad_s * (t_s - RAMP_S * (1.0 - math.exp(-t_s / RAMP_S)))
+    return (q0_rad + target_rad_s * t_s
+            + (start_rad_s - target_rad_s) * RAMP_S * (1.0 - math.exp(-t_s / RAMP_S)))
 
 
 @dataclass(frozen=True)
@@ -52,10 +59,11 @@ class RiseController:
     """The RISE law as a step function at the control rate."""
 
     def __init__(self, gains: RiseGains = RiseGains(), *, q0_rad: float = 0.0,
-                 target_rad_s: float = TARGET_RAD_S) -> None:
+                 target_rad_s: float = TARGET_RAD_S, start_rad_s: float = 0.0) -> None:
         self.gains = gains
         self.q0_rad = q0_rad
         self.target_rad_s = target_rad_s
+        self.start_rad_s = start_rad_s
         self.state = RiseState()
 
     def reset(self) -> None:
@@ -65,8 +73,8 @@ class RiseController:
     def step(self, t_s: float, q_rad: float, dq_rad_s: float, dt_s: float) -> float:
         """Return the control input u at time ``t_s`` and advance nu by ``dt_s``."""
         g = self.gains
-        e1 = desired_angle(t_s, self.q0_rad, self.target_rad_s) - q_rad
-        de1 = desired_cadence(t_s, self.target_rad_s) - dq_rad_s
+        e1 = desired_angle(t_s, self.q0_rad, self.target_rad_s, self.start_rad_s) - q_rad
+        de1 = desired_cadence(t_s, self.target_rad_s, self.start_rad_s) - dq_rad_s
         e2 = de1 + g.alpha1 * e1
         e2_0 = e2 if self.state.e2_0 is None else self.state.e2_0
         u = -(g.ks + 1.0) * (e2 - e2_0) - self.state.nu

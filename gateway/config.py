@@ -1,0 +1,324 @@
+"""The gateway configuration: TOML, ``--set KEY=VALUE`` overrides, validation (``contracts.md``).
+
+Top-level keys configure the zenoh node and the first session; ``[sessions.<id>]`` tables add
+sessions with the same keys (a key a table leaves out is taken from the top level, except the
+link of a real device, which two sessions cannot share). Relative paths in the file are relative
+to the file; relative paths given with ``--set`` are relative to the working directory.
+Everything is checked at start: an unknown key, a bad value, a profile above the limits or a
+start policy the menu cannot complete is a :class:`~safety.errors.ConfigError`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gateway import keys
+from gateway.cycling.controllers import CONTROLLERS, Mode
+from gateway.messages import DIRECTIONS
+from gateway.profile import StimProfile
+from safety.errors import ConfigError
+from safety.limits import StimLimits
+
+__all__ = ["ACTIONS", "START_POLICIES", "GatewayConfig", "SecurityConfig", "SessionConfig",
+           "apply_overrides", "load_config"]
+
+START_POLICIES = ("switch", "switch+confirm", "double_switch")
+ACTIONS = ("confirm", "cancel", "cadence_up", "cadence_down", "intensity_up", "intensity_down",
+           "pause", "resume", "controller_next")
+ALLOWED_KEYS = ("cmd/bci", "cmd/eog", "cmd/clinician", "plant/state", "hb")
+"""Key tails that ``allowed_nodes`` may restrict."""
+NODE_KEYS = {"mode", "listen", "connect", "journal_dir", "security", "sessions"}
+SESSION_KEYS = {"session", "link", "limits", "profile", "required_nodes", "allowed_nodes",
+                "start_policy", "confirm_window_s", "menu", "cadence_step_rpm", "intensity_step",
+                "controllers", "controller", "cadence_target_rpm", "intensity",
+                "cadence_min_rpm", "cadence_max_rpm"}
+SECURITY_KEYS = {"tls_root_ca", "tls_cert", "tls_key", "mtls", "usrpwd_dictionary", "user",
+                 "password", "access_control"}
+PATH_KEYS = {"limits", "profile", "journal_dir", "tls_root_ca", "tls_cert", "tls_key",
+             "usrpwd_dictionary", "access_control"}
+DEFAULT_JOURNAL_DIR = Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) \
+    / "fesgate" / "journal"
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """One session: its link, limits, profile, nodes, start policy, menu and initial mode."""
+
+    session: str
+    link: str
+    limits: StimLimits
+    profile: StimProfile
+    required_nodes: tuple[str, ...] = ()
+    allowed_nodes: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    start_policy: str = "switch+confirm"
+    confirm_window_s: float = 3.0
+    menu: Mapping[str, str] = field(default_factory=dict)
+    cadence_step_rpm: float = 5.0
+    intensity_step: float = 0.05
+    controllers: tuple[str, ...] = ("rise", "open_loop")
+    mode: Mode = Mode()
+    cadence_min_rpm: float = 10.0
+    cadence_max_rpm: float = 60.0
+
+    def action(self, direction: str, size: str | None) -> str | None:
+        """Return the menu action of a gaze command (``DIR:SIZE`` first, then ``DIR``)."""
+        if size is not None and f"{direction}:{size}" in self.menu:
+            return self.menu[f"{direction}:{size}"]
+        return self.menu.get(direction)
+
+
+@dataclass(frozen=True)
+class SecurityConfig:
+    """TLS / mTLS files, user/password authentication and the access-control file."""
+
+    tls_root_ca: Path | None = None
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    mtls: bool = False
+    usrpwd_dictionary: Path | None = None
+    user: str | None = None
+    password: str | None = None
+    access_control: Path | None = None
+
+
+@dataclass(frozen=True)
+class GatewayConfig:
+    """The zenoh node (mode, endpoints, security), the journal folder and the sessions."""
+
+    sessions: tuple[SessionConfig, ...]
+    mode: str = "router"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    journal_dir: Path = DEFAULT_JOURNAL_DIR
+    security: SecurityConfig = SecurityConfig()
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(doc: dict[str, Any], overrides: Sequence[str],
+                    base: Path | None = None) -> dict[str, Any]:
+    """Apply ``KEY=VALUE`` overrides in place and return ``doc``.
+
+    KEY is a path of table keys split on ``.`` only (``menu.UR:long``); VALUE is read as a TOML
+    value when it parses as one, else as a string. Relative paths of path keys are resolved
+    against ``base`` (default: the working directory).
+    """
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set needs KEY=VALUE, got {item!r}")
+        parts = key.split(".")
+        table = doc
+        for p in parts[:-1]:
+            nxt = table.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"--set {key}: {p!r} is not a table")
+            table = nxt
+        value = _parse_value(text)
+        if parts[-1] in PATH_KEYS and isinstance(value, str):
+            value = str(_resolve(value, base or Path.cwd()))
+        table[parts[-1]] = value
+    return doc
+
+
+def _resolve(value: str, base: Path) -> Path:
+    p = Path(value).expanduser()
+    return p if p.is_absolute() else (base / p).resolve()
+
+
+def _resolve_paths(doc: dict[str, Any], base: Path) -> None:
+    for table in [doc, doc.get("security", {}), *doc.get("sessions", {}).values()]:
+        if isinstance(table, dict):
+            for k in PATH_KEYS & set(table):
+                if isinstance(table[k], str):
+                    table[k] = str(_resolve(table[k], base))
+
+
+def load_config(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> GatewayConfig:
+    """Read a gateway TOML file, apply ``--set`` overrides and check everything."""
+    p = Path(path)
+    try:
+        doc = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise ConfigError(f"configuration file not found: {p}") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: not valid TOML: {err}") from err
+    _resolve_paths(doc, p.parent.resolve())
+    apply_overrides(doc, overrides)
+    try:
+        return build_config(doc)
+    except ConfigError as err:
+        raise ConfigError(f"{p}: {err}") from err
+
+
+def build_config(doc: Mapping[str, Any]) -> GatewayConfig:
+    """Check a configuration mapping (paths already absolute) and build the configuration."""
+    unknown = sorted(set(doc) - NODE_KEYS - SESSION_KEYS)
+    if unknown:
+        raise ConfigError(f"unknown key(s) {unknown}; known: {sorted(NODE_KEYS | SESSION_KEYS)}")
+    top = {k: v for k, v in doc.items() if k in SESSION_KEYS}
+    sessions = [_session(top, "top level")]
+    extra = doc.get("sessions", {})
+    if not isinstance(extra, Mapping):
+        raise ConfigError("sessions must be a table of [sessions.<id>] tables")
+    for sid, table in extra.items():
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"sessions.{sid} must be a table")
+        bad = sorted(set(table) - SESSION_KEYS)
+        if bad:
+            raise ConfigError(f"sessions.{sid}: unknown key(s) {bad}")
+        merged = {**{k: v for k, v in top.items() if k != "link"}, "session": sid, **table}
+        if "link" not in table and "+emulator" in str(top.get("link", "")):
+            merged["link"] = top["link"]
+        sessions.append(_session(merged, f"sessions.{sid}"))
+    _check_unique(sessions)
+    mode = _choice(doc.get("mode", "router"), ("router", "peer", "client"), "mode")
+    listen = _names(doc.get("listen", ["tcp/127.0.0.1:7447"]), "listen", check=False)
+    connect = _names(doc.get("connect", []), "connect", check=False)
+    if mode == "client" and not connect:
+        raise ConfigError("mode client needs connect endpoints")
+    journal = Path(doc["journal_dir"]) if "journal_dir" in doc else DEFAULT_JOURNAL_DIR
+    return GatewayConfig(tuple(sessions), mode, listen, connect, journal,
+                         _security(doc.get("security", {})))
+
+
+def _check_unique(sessions: list[SessionConfig]) -> None:
+    ids = [s.session for s in sessions]
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"session ids repeat: {ids}")
+    real = [s.link for s in sessions if "+emulator" not in s.link]
+    if len(set(real)) != len(real):
+        raise ConfigError(f"two sessions share one stimulator link: {real}")
+
+
+def _session(d: Mapping[str, Any], where: str) -> SessionConfig:
+    try:
+        return _session_unchecked(d)
+    except ConfigError as err:
+        raise ConfigError(f"{where}: {err}") from err
+
+
+def _session_unchecked(d: Mapping[str, Any]) -> SessionConfig:
+    for need in ("session", "link", "profile"):
+        if need not in d:
+            raise ConfigError(f"missing key {need!r}")
+    sid = str(d["session"])
+    keys.session_prefix(sid)
+    link = d["link"]
+    if not isinstance(link, str) or "://" not in link:
+        raise ConfigError(f"link must be a URL such as sciencemode2:///dev/ttyUSB0, got {link!r}")
+    limits = StimLimits.from_toml(d["limits"]) if "limits" in d else StimLimits()
+    profile = StimProfile.from_toml(d["profile"], limits)
+    policy = _choice(d.get("start_policy", "switch+confirm"), START_POLICIES, "start_policy")
+    menu = _menu(d.get("menu", {}))
+    if policy == "switch+confirm" and "confirm" not in menu.values():
+        raise ConfigError("start_policy switch+confirm needs a confirm action in [menu]")
+    controllers = _names(d.get("controllers", ["rise", "open_loop"]), "controllers", check=False)
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ConfigError(f"unknown controller {c!r}: known {sorted(CONTROLLERS)}")
+    lo = _positive(d.get("cadence_min_rpm", 10.0), "cadence_min_rpm")
+    hi = _positive(d.get("cadence_max_rpm", 60.0), "cadence_max_rpm")
+    target = _positive(d.get("cadence_target_rpm", 48.0), "cadence_target_rpm")
+    if not lo <= target <= hi:
+        raise ConfigError(f"cadence_target_rpm {target} outside [{lo}, {hi}]")
+    intensity = _number(d.get("intensity", 0.5), "intensity")
+    if not 0.0 <= intensity <= 1.0:
+        raise ConfigError(f"intensity {intensity} outside [0, 1]")
+    step = _positive(d.get("intensity_step", 0.05), "intensity_step")
+    controller = _choice(d.get("controller", controllers[0]), controllers, "controller")
+    return SessionConfig(
+        session=sid, link=link, limits=limits, profile=profile,
+        required_nodes=_names(d.get("required_nodes", []), "required_nodes"),
+        allowed_nodes=_allowed(d.get("allowed_nodes", {})), start_policy=policy,
+        confirm_window_s=_positive(d.get("confirm_window_s", 3.0), "confirm_window_s"),
+        menu=menu, cadence_step_rpm=_positive(d.get("cadence_step_rpm", 5.0), "cadence_step_rpm"),
+        intensity_step=min(step, 1.0), controllers=controllers,
+        mode=Mode(controller, target, intensity), cadence_min_rpm=lo, cadence_max_rpm=hi)
+
+
+def _number(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ConfigError(f"{what} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _positive(value: Any, what: str) -> float:
+    x = _number(value, what)
+    if x <= 0:
+        raise ConfigError(f"{what} must be > 0, got {x}")
+    return x
+
+
+def _choice(value: Any, allowed: Sequence[str], what: str) -> str:
+    if value not in allowed:
+        raise ConfigError(f"{what} must be one of {list(allowed)}, got {value!r}")
+    return str(value)
+
+
+def _names(value: Any, what: str, *, check: bool = True) -> tuple[str, ...]:
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{what} must be a list of strings, got {value!r}")
+    if check:
+        for v in value:
+            keys.alive("x", v)
+    return tuple(value)
+
+
+def _menu(value: Any) -> dict[str, str]:
+    if not isinstance(value, Mapping):
+        raise ConfigError("menu must be a table of \"<DIR>[:<SIZE>]\" = action")
+    out = {}
+    for key, action in value.items():
+        direction, _, size = str(key).partition(":")
+        if direction not in DIRECTIONS or size not in ("", "short", "long"):
+            raise ConfigError(f"menu key {key!r}: need <DIR> or <DIR>:<SIZE>, DIR in "
+                              f"{list(DIRECTIONS)}, SIZE short or long")
+        out[str(key)] = _choice(action, ACTIONS, f"menu action of {key!r}")
+    return out
+
+
+def _allowed(value: Any) -> dict[str, tuple[str, ...]]:
+    if not isinstance(value, Mapping):
+        raise ConfigError("allowed_nodes must be a table of key -> [node names]")
+    out = {}
+    for key, names in value.items():
+        if key not in ALLOWED_KEYS:
+            raise ConfigError(f"allowed_nodes key {key!r} not in {list(ALLOWED_KEYS)}")
+        out[key] = _names(names, f"allowed_nodes.{key}")
+    return out
+
+
+def _security(value: Any) -> SecurityConfig:
+    if not isinstance(value, Mapping):
+        raise ConfigError("security must be a table")
+    bad = sorted(set(value) - SECURITY_KEYS)
+    if bad:
+        raise ConfigError(f"security: unknown key(s) {bad}; known {sorted(SECURITY_KEYS)}")
+    paths = {}
+    for k in PATH_KEYS & SECURITY_KEYS:
+        if k in value:
+            p = Path(value[k])
+            if not p.is_file():
+                raise ConfigError(f"security.{k}: file not found: {p}")
+            paths[k] = p
+    tls = [k for k in ("tls_root_ca", "tls_cert", "tls_key") if k in paths]
+    if tls and len(tls) != 3:
+        raise ConfigError("security: TLS needs tls_root_ca, tls_cert and tls_key")
+    if ("user" in value) != ("password" in value):
+        raise ConfigError("security: user and password go together")
+    return SecurityConfig(mtls=bool(value.get("mtls", False)), user=value.get("user"),
+                          password=value.get("password"), **paths)

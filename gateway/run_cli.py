@@ -1,0 +1,50 @@
+"""``python -m gateway run``: start the service from a configuration file until a signal."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+from typing import Any
+
+import zenoh
+
+from gateway.config import load_config
+from gateway.service import Gateway, gateway_zenoh_config
+
+__all__ = ["add_parser", "run"]
+
+log = logging.getLogger(__name__)
+
+
+def add_parser(sub: Any) -> None:
+    """Register the ``run`` subcommand."""
+    p = sub.add_parser("run", help="run the gateway service (zenoh router by default)")
+    p.add_argument("--config", required=True, help="gateway TOML (see examples/gateway.toml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a configuration value by key path (repeatable)")
+    p.add_argument("--check", action="store_true",
+                   help="only load and check the configuration, print the sessions and exit")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run until SIGTERM / SIGINT; every session ends with zero output."""
+    cfg = load_config(args.config, args.set)
+    if args.check:
+        for s in cfg.sessions:
+            print(f"session {s.session}: link {s.link}, policy {s.start_policy}, "
+                  f"{len(s.profile.channels)} channels at {s.profile.frequency_hz:g} Hz, "
+                  f"required nodes {list(s.required_nodes)}")
+        return 0
+    done = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: done.set())
+    with zenoh.open(gateway_zenoh_config(cfg)) as z, Gateway(cfg, z):
+        log.warning("gateway %s on %s: sessions %s (journal in %s)", cfg.mode,
+                    ", ".join(cfg.listen), [s.session for s in cfg.sessions], cfg.journal_dir)
+        while not done.wait(0.2):
+            pass
+    log.warning("gateway stopped")
+    return 0

@@ -1,0 +1,321 @@
+"""``python -m gateway run``: the zenoh service serving one or more sessions.
+
+Per session: a safety journal, the stimulator link, a :class:`~safety.supervisor.Supervisor`
+whose output sink is the link, a :class:`~gateway.session.Session`, an
+:class:`~gateway.intake.Intake` on callback subscribers (``cmd/**``, ``plant/state``,
+``hb/*``, liveliness ``alive/*``), the ``status`` queryable, and a control thread stepping at
+the profile's stimulation frequency. One monitor thread checks every loop's watchdog and every
+link's latched fault. The gateway node (``alive/gateway``, ``hb/gateway``) is declared last,
+when the session is ready for commands.
+
+Link errors never raise through the supervisor: the sink records them and the control or
+monitor thread turns them into ``link_error`` / ``device_error`` (estop) within one period.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from gateway import keys
+from gateway.config import GatewayConfig, SecurityConfig, SessionConfig
+from gateway.intake import Intake
+from gateway.journal_cli import journal_path
+from gateway.links.base import StimLink, open_link
+from gateway.messages import ControllerMsg, StateMsg, StimMsg
+from gateway.node import Node, zenoh_config
+from gateway.session import Outbox, Session
+from safety.command import SafeStimCommand
+from safety.errors import DeviceFault, FesError, LinkError
+from safety.journal import Journal
+from safety.phases import Event
+from safety.supervisor import Supervisor
+
+__all__ = ["Gateway", "gateway_zenoh_config"]
+
+log = logging.getLogger(__name__)
+
+LINK_LOST = ("port lost", "bus lost", "node heartbeat lost")
+"""Latched link faults that mean the connection, not the device, failed (-> link_error)."""
+MONITOR_PERIOD_S = 0.01
+
+
+def gateway_zenoh_config(cfg: GatewayConfig) -> zenoh.Config:
+    """Return the zenoh configuration: mode, endpoints, TLS, user/password, access control."""
+    conf = zenoh_config(mode=cfg.mode, listen=cfg.listen, connect=cfg.connect)
+    _apply_security(conf, cfg.security)
+    return conf
+
+
+def _apply_security(conf: zenoh.Config, sec: SecurityConfig) -> None:
+    if sec.tls_root_ca is not None:
+        tls = {"root_ca_certificate": str(sec.tls_root_ca),
+               "listen_certificate": str(sec.tls_cert), "listen_private_key": str(sec.tls_key),
+               "connect_certificate": str(sec.tls_cert), "connect_private_key": str(sec.tls_key),
+               "enable_mtls": sec.mtls}
+        for k, v in tls.items():
+            conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
+    if sec.usrpwd_dictionary is not None:
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file",
+                          json.dumps(str(sec.usrpwd_dictionary)))
+    if sec.user is not None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(sec.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(sec.password))
+    if sec.access_control is not None:
+        conf.insert_json5("access_control", sec.access_control.read_text(encoding="utf-8"))
+
+
+class ZenohOutbox(Outbox):
+    """Publishes a session's ``state``, ``controller`` and ``stim`` through its gateway node."""
+
+    def __init__(self, session_id: str) -> None:
+        self.sid = session_id
+        self.node: Node | None = None
+        self._pending: list[tuple[str, type, dict[str, Any]]] = []
+
+    def _put(self, key: str, cls: type, **fields: Any) -> None:
+        if self.node is None:  # before the node exists (start-up): keep for later
+            self._pending.append((key, cls, fields))
+            return
+        self.node.put(key, cls, **fields)
+
+    def attach(self, node: Node) -> None:
+        """Start publishing through ``node`` (what came before goes out first)."""
+        self.node = node
+        for key, cls, fields in self._pending:
+            node.put(key, cls, **fields)
+        self._pending.clear()
+
+    def state(self, t_s: float, phase: str, mode: dict[str, Any], reason: str) -> None:
+        """Put ``state``."""
+        self._put(keys.state(self.sid), StateMsg, t_s=t_s, phase=phase, mode=mode, reason=reason)
+
+    def controller(self, on: bool, mode: dict[str, Any]) -> None:
+        """Put ``controller``."""
+        self._put(keys.controller(self.sid), ControllerMsg, on=on, mode=mode)
+
+    def stim(self, t_s: float, command: SafeStimCommand) -> None:
+        """Put ``stim``."""
+        chans = [{"ch": o.ch, "amplitude_mA": round(o.amplitude_mA, 3),
+                  "pulse_width_us": round(o.pulse_width_us, 1)} for o in command.channels]
+        self._put(keys.stim(self.sid), StimMsg, t_s=t_s, frequency_hz=command.frequency_hz,
+                  channels=chans)
+
+
+@dataclass
+class _LinkFailure:
+    event: Event
+    reason: str
+
+
+class SessionRuntime:
+    """Everything one session owns while the gateway runs."""
+
+    def __init__(self, cfg: SessionConfig, gw: GatewayConfig) -> None:
+        self.cfg = cfg
+        self.journal = Journal(journal_path(cfg.session, gw.journal_dir))
+        self._failure: _LinkFailure | None = None
+        self._failure_reported = False
+        try:
+            self.link: StimLink = open_link(cfg.link, cfg.limits, **self._link_kwargs())
+        except BaseException:
+            self.journal.close()
+            raise
+        self.journal.record("session_start", session=cfg.session, link=self.link.name,
+                            start_policy=cfg.start_policy, limits=cfg.limits.as_dict(),
+                            profile=cfg.profile.as_dict())
+        self.outbox = ZenohOutbox(cfg.session)
+        self.sup = Supervisor(cfg.limits, output=self._sink, journal=self.journal,
+                              required_nodes=cfg.required_nodes)
+        self.session = Session(cfg, self.sup, self.outbox, self.journal)
+        self.intake = Intake(self.session, cfg.allowed_nodes)
+        self._stop = threading.Event()
+        self._decls: list[Any] = []
+        self.node: Node | None = None
+        self._thread = threading.Thread(target=self._loop, name=f"control:{cfg.session}",
+                                        daemon=True)
+        self.overruns = 0
+
+    def _link_kwargs(self) -> dict[str, Any]:
+        if "+emulator" in self.cfg.link:
+            return {"on_event": lambda ev: log.debug("emulator %s: %s", self.cfg.session, ev)}
+        return {}
+
+    # --- output ---------------------------------------------------------------------
+    def _sink(self, command: SafeStimCommand) -> None:
+        """Send to the link (the supervisor output, under its lock); record failures."""
+        if self._failure is not None and not command.is_zero:
+            return
+        try:
+            self.link.send(command)
+        except DeviceFault as err:
+            self._failure = self._failure or _LinkFailure(Event.DEVICE_ERROR, str(err))
+        except (LinkError, OSError) as err:
+            self._failure = self._failure or _LinkFailure(Event.LINK_ERROR, str(err))
+        except FesError as err:  # a SafetyViolation from verify(): never bytes
+            self._failure = self._failure or _LinkFailure(Event.DEVICE_ERROR, str(err))
+
+    def check_link(self) -> None:
+        """Turn a recorded or latched link failure into estop (once)."""
+        if self._failure is None and self.link.fault is not None:
+            fault = self.link.fault
+            event = Event.LINK_ERROR if fault.startswith(LINK_LOST) else Event.DEVICE_ERROR
+            self._failure = _LinkFailure(event, f"{self.link.name}: {fault}")
+        if self._failure is not None and not self._failure_reported:
+            self._failure_reported = True
+            self.session.fault(self._failure.event, self._failure.reason)
+
+    # --- zenoh ----------------------------------------------------------------------
+    def declare(self, z: zenoh.Session) -> None:
+        """Declare subscribers, the queryable and then the gateway node (ready)."""
+        sid = self.cfg.session
+        self._decls = [
+            z.declare_subscriber(keys.commands(sid), self._on_sample),
+            z.declare_subscriber(keys.plant_state(sid), self._on_sample),
+            z.declare_subscriber(keys.heartbeats(sid), self._on_sample),
+            z.liveliness().declare_subscriber(keys.alive_all(sid), self._on_alive, history=True),
+            z.declare_queryable(keys.status(sid), self._on_query),
+        ]
+        self.session.publish_initial()
+        self.node = Node(z, sid, "gateway", heartbeat_period_s=self.cfg.limits.heartbeat_period_s)
+        self.outbox.attach(self.node)
+        self._thread.start()
+        log.info("session %r ready: link %s, policy %s, required nodes %s", sid,
+                 self.link.name, self.cfg.start_policy, list(self.cfg.required_nodes))
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            self.intake.on_sample(str(sample.key_expr), bytes(sample.payload.to_bytes()))
+        except Exception:  # a callback must never die silently
+            log.exception("intake failed on %s", sample.key_expr)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        node = str(sample.key_expr).rsplit("/", 1)[-1]
+        if node == "gateway":
+            return
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.session.node_alive(node)
+            log.info("node %r alive on %r", node, self.cfg.session)
+        else:
+            log.warning("node %r gone from %r", node, self.cfg.session)
+            self.session.node_gone(node)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            query.reply(keys.status(self.cfg.session), json.dumps(self.status()).encode())
+        except Exception:
+            log.exception("status query failed")
+
+    def status(self) -> dict[str, Any]:
+        """``status``: the state fields, limits, link health and counters."""
+        node = self.node
+        return {"v": 1, "node": "gateway", "epoch": node.epoch if node else 0, "seq": 0,
+                **self.session.status(), "limits": self.cfg.limits.as_dict(),
+                "link": self.link.health(), "counters": self.intake.counters(),
+                "loop_overruns": self.overruns}
+
+    # --- control loop ---------------------------------------------------------------
+    def _loop(self) -> None:
+        period = 1.0 / self.cfg.profile.frequency_hz
+        due = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self.session.control_step()
+                self.check_link()
+            except Exception:
+                log.exception("control step failed on %r", self.cfg.session)
+                self.session.fault(Event.LOOP_OVERRUN, "control step failed (see the log)")
+            due += period
+            delay = due - time.monotonic()
+            if delay < -period:  # late by more than a period: do not try to catch up
+                self.overruns += 1
+                due = time.monotonic()
+                delay = 0.0
+            self._stop.wait(max(delay, 0.0))
+
+    def monitor(self) -> None:
+        """Independent checks: the loop watchdog and the link's latched fault."""
+        tr = self.sup.check_loop()
+        if tr is not None:
+            self.session.fault(Event.LOOP_OVERRUN, tr.reason)
+        self.check_link()
+
+    def close(self) -> None:
+        """Zero the output, stop the loop, undeclare, close the link and the journal."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        if self.sup.phase.value != "idle":
+            self.session.fault(Event.ESTOP, "gateway shutdown")
+        for d in self._decls:
+            d.undeclare()
+        if self.node is not None:
+            self.node.close()
+        self.link.close()
+        self.journal.record("session_end", session=self.cfg.session)
+        self.journal.close()
+
+
+class Gateway:
+    """The service over one open zenoh session (see the module docstring).
+
+    Use as ``with zenoh.open(conf) as z, Gateway(cfg, z) as gw: gw.wait(stop_event)``.
+    """
+
+    def __init__(self, cfg: GatewayConfig, z: zenoh.Session) -> None:
+        self.cfg = cfg
+        self.z = z
+        self.runtimes: list[SessionRuntime] = []
+        self._stop = threading.Event()
+        try:
+            for s in cfg.sessions:
+                self.runtimes.append(SessionRuntime(s, cfg))
+            for rt in self.runtimes:
+                rt.declare(z)
+        except BaseException:
+            self.close()
+            raise
+        self._monitor = threading.Thread(target=self._monitor_loop, name="gateway-monitor",
+                                         daemon=True)
+        self._monitor.start()
+
+    def _monitor_loop(self) -> None:
+        while not self._stop.wait(MONITOR_PERIOD_S):
+            for rt in self.runtimes:
+                try:
+                    rt.monitor()
+                except Exception:
+                    log.exception("monitor failed on %r", rt.cfg.session)
+
+    def runtime(self, session_id: str) -> SessionRuntime:
+        """Return the runtime of a session."""
+        for rt in self.runtimes:
+            if rt.cfg.session == session_id:
+                return rt
+        raise KeyError(session_id)
+
+    def close(self) -> None:
+        """Shut every session down (zero output first); idempotent."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        monitor = getattr(self, "_monitor", None)
+        if monitor is not None:
+            monitor.join(timeout=2.0)
+        for rt in self.runtimes:
+            try:
+                rt.close()
+            except Exception:
+                log.exception("closing session %r", rt.cfg.session)
+
+    def __enter__(self) -> Gateway:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

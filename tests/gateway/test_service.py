@@ -1,0 +1,150 @@
+"""The gateway service in this process over real zenoh (router + clients on 127.0.0.1) and a
+RehaStim2 emulator on a pty: the full command path, status, every rejection, the shutdown."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from gateway import keys
+from gateway.config import build_config
+from gateway.console import console, query_status
+from gateway.messages import BciCommand, EogCommand, PlantState
+from gateway.node import Node, zenoh_config
+from gateway.service import Gateway, gateway_zenoh_config
+from tests.gateway.helpers import EXAMPLES, free_port
+from tests.waiting import wait_until
+
+MENU = {"U": "confirm", "DL": "pause", "DR": "resume", "R:short": "cadence_up"}
+
+
+class Ergometer:
+    """Publishes crank state at 100 Hz from its own session, forward at 48 rpm."""
+
+    def __init__(self, z: zenoh.Session, sid: str) -> None:
+        self.node = Node(z, sid, "ergo")
+        self.key = keys.plant_state(sid)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        angle, cadence, k = 0.0, -48 * 2 * math.pi / 60, 0
+        while not self.stop.wait(0.01):
+            k += 1
+            angle = (angle + cadence * 0.01) % (2 * math.pi)
+            self.node.put(self.key, PlantState, t_s=k * 0.01, crank_angle_rad=angle,
+                          cadence_rad_s=cadence)
+
+    def __enter__(self) -> Ergometer:
+        assert self.node.wait_matching(self.key, 30.0)
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+        self.node.close()
+
+
+@contextmanager
+def running_gateway(tmp_path: Path, **extra: Any) -> Iterator[tuple[Gateway, str]]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    doc = {"session": "s", "link": "sciencemode2+emulator://", "listen": [endpoint],
+           "profile": str(EXAMPLES / "profile.toml"), "menu": MENU,
+           "journal_dir": str(tmp_path / "journal"), "intensity": 1.0,
+           "controller": "open_loop", **extra}
+    cfg = build_config(doc)
+    with zenoh.open(gateway_zenoh_config(cfg)) as z, Gateway(cfg, z) as gw:
+        yield gw, endpoint
+
+
+def _states(z: zenoh.Session, sid: str) -> tuple[list[dict[str, Any]], Any]:
+    got: list[dict[str, Any]] = []
+    sub = z.declare_subscriber(keys.state(sid), lambda s: got.append(
+        json.loads(bytes(s.payload.to_bytes()))))
+    return got, sub
+
+
+def test_full_command_path(tmp_path: Path) -> None:
+    with running_gateway(tmp_path) as (gw, endpoint), \
+            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
+        rt = gw.runtime("s")
+        emu = rt.link.emulator
+        alive = {str(r.ok.key_expr) for r in z.liveliness().get(keys.alive_all("s"))
+                 if r.ok is not None}
+        assert "fes/s/alive/gateway" in alive
+        states, sub = _states(z, "s")
+        stims: list[dict[str, Any]] = []
+        sub2 = z.declare_subscriber(keys.stim("s"), lambda s: stims.append(
+            json.loads(bytes(s.payload.to_bytes()))))
+        assert console(z, "s", "arm", "dr")["phase"] == "armed"
+        with Ergometer(z, "s"), Node(z, "s", "bci") as bci, Node(z, "s", "eog") as eog:
+            assert bci.wait_matching(keys.cmd_bci("s"), 30) and \
+                eog.wait_matching(keys.cmd_eog("s"), 30)
+            bci.put(keys.cmd_bci("s"), BciCommand, t_s=10.0, kind="switch")
+            assert not wait_until(lambda: rt.sup.phase.value == "running", 0.3)  # no confirm
+            eog.put(keys.cmd_eog("s"), EogCommand, t_s=11.0, onset_s=10.8, direction="U",
+                    size="short")
+            assert wait_until(lambda: rt.sup.phase.value == "running", 10)
+            assert wait_until(lambda: len(emu.output()) > 0, 10)  # bytes reached the device
+            assert wait_until(lambda: any(m["channels"] for m in stims), 10)
+            eog.put(keys.cmd_eog("s"), EogCommand, t_s=12.0, onset_s=11.9, direction="R",
+                    size="short")
+            assert wait_until(lambda: any(m["mode"]["cadence_target_rpm"] == 53.0
+                                          for m in states), 10)
+            bci.put(keys.cmd_bci("s"), BciCommand, t_s=20.0, kind="switch")
+            assert wait_until(lambda: rt.sup.phase.value == "armed", 10)
+            assert wait_until(lambda: emu.output() == (), 10)
+            assert wait_until(lambda: stims and not stims[-1]["channels"], 10)
+        st = query_status(z, "s")
+        sub.undeclare()
+        sub2.undeclare()
+    phases = [m["phase"] for m in states]
+    assert "running" in phases and phases[-1] == "armed"
+    assert st["phase"] == "armed" and st["link"]["fault"] is None
+    assert st["counters"]["accepted"]["cmd/bci"] == 2 and st["limits"]["device_cap_mA"] == 130
+    on = [m for m in stims if m["channels"]]
+    assert all(c["amplitude_mA"] <= 60.0 and c["pulse_width_us"] <= 300 for m in on
+               for c in m["channels"])
+    journal = (tmp_path / "journal" / "s.jsonl").read_text()
+    assert '"kind": "phase"' in journal and "session_end" in journal
+
+
+def test_rejected_messages_change_nothing(tmp_path: Path) -> None:
+    with running_gateway(tmp_path, start_policy="switch",
+                         allowed_nodes={"cmd/bci": ["bci"]}) as (gw, endpoint), \
+            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
+        rt = gw.runtime("s")
+        assert console(z, "s", "arm", "dr")["phase"] == "armed"
+        with Ergometer(z, "s"):
+            key = keys.cmd_bci("s")
+            pub = z.declare_publisher(key)
+            assert wait_until(lambda: pub.matching_status.matching, 30)
+            good = BciCommand("bci", 7, 5, 1.0, "switch")
+            bad = [b"not json", b'{"v": 2, "node": "bci", "epoch": 7, "seq": 9, "t_s": 1.0, '
+                   b'"kind": "switch"}',
+                   b'{"v": 1, "node": "bci", "epoch": 7, "seq": 9, "t_s": NaN, "kind": "switch"}',
+                   BciCommand("intruder", 7, 9, 1.0, "switch").to_bytes()]
+            for payload in bad:
+                pub.put(payload)
+            assert wait_until(lambda: rt.intake.rejected.total() >= 4, 10)
+            assert rt.sup.phase.value == "armed"
+            pub.put(good.to_bytes())
+            assert wait_until(lambda: rt.sup.phase.value == "running", 10)
+            pub.put(good.to_bytes())  # the same seq again: rejected, no stop
+            pub.put(BciCommand("bci", 7, 4, 2.0, "switch").to_bytes())  # older seq
+            assert wait_until(lambda: rt.intake.rejected["seq"] == 2, 10)
+            assert rt.sup.phase.value == "running"
+            pub.put(BciCommand("bci", 7, 6, 3.0, "switch").to_bytes())  # next: a stop
+            assert wait_until(lambda: rt.sup.phase.value == "armed", 10)
+            pub.undeclare()
+        st = query_status(z, "s")
+    rej = st["counters"]["rejected"]
+    assert rej == {"malformed": 2, "version": 1, "not_allowed": 1, "seq": 2}
