@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from bci import commands
+from gateway.node import add_client_arguments
 from safety.cli import make_parser, run_main
 
 PROG = "python -m bci"
@@ -60,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration-crop", metavar="START:STOP")
     p.add_argument("--derivation", default="Cz-FCz")
     p.add_argument("--target-label", default="feet")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="zenoh endpoint")
+    add_client_arguments(p)
     p.add_argument("--name", default="bci", help="node name")
     p.set_defaults(func=commands.run)
     p = sub.add_parser("synth", help="write synthetic EEG with foot-imagery trials (EDF+)")

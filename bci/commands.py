@@ -115,10 +115,10 @@ def erds(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     """``run``: the brain switch as a zenoh node until SIGTERM/SIGINT."""
     from bci.node import BciNode
-    from gateway.node import serve
+    from gateway.node import client_config, serve
 
     cal = load_calibration(args)
-    return serve(args.session, args.name, args.connect,
+    return serve(args.session, args.name, client_config(args),
                  lambda node: BciNode(node, cal, args.derivation))
 
 

@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from eog import commands
+from gateway.node import add_client_arguments
 from safety.cli import make_parser, run_main
 
 PROG = "python -m eog"
@@ -44,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="cue-free gaze commands as a zenoh node (signal/eog -> cmd/eog)")
     p.add_argument("--session", required=True, help="session id")
     p.add_argument("--calibration", required=True, help="calibration JSON or recording")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="zenoh endpoint")
+    add_client_arguments(p)
     p.add_argument("--name", default="eog", help="node name")
     _channels(p)
     p.set_defaults(func=commands.run)

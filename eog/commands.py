@@ -86,10 +86,10 @@ def plot(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     """``run``: cue-free gaze commands as a zenoh node until SIGTERM/SIGINT."""
     from eog.node import EogNode
-    from gateway.node import serve
+    from gateway.node import client_config, serve
 
     cal = load_calibration(args)
-    return serve(args.session, args.name, args.connect, lambda node: EogNode(node, cal))
+    return serve(args.session, args.name, client_config(args), lambda node: EogNode(node, cal))
 
 
 def synth(args: argparse.Namespace) -> int:

@@ -17,7 +17,7 @@ import zenoh
 
 from gateway import keys
 from gateway.messages import ClinicianCommand, StateMsg
-from gateway.node import Node, zenoh_config
+from gateway.node import Node, add_client_arguments, client_config
 from safety.cli import print_json
 from safety.errors import LinkTimeout, PhaseError
 
@@ -32,7 +32,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("action", choices=sorted(EXPECTED))
     p.add_argument("--session", required=True, help="session id")
     p.add_argument("--user", default="clinician", help="who acts (journaled)")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="gateway endpoint")
+    add_client_arguments(p)
     p.add_argument("--node", default="console", help="node name of this console")
     p.add_argument("--timeout-s", type=float, default=5.0, help="wait for the state [s]")
     p.add_argument("--json", action="store_true", help="print the resulting state as JSON")
@@ -91,8 +91,7 @@ def console(z: zenoh.Session, session_id: str, action: str, user: str = "clinici
 
 
 def _main(args: argparse.Namespace) -> int:
-    conf = zenoh_config(mode="client", connect=[args.connect])
-    with zenoh.open(conf) as z:
+    with zenoh.open(client_config(args)) as z:
         state = console(z, args.session, args.action, args.user, node_name=args.node,
                         timeout_s=args.timeout_s)
     if args.json:

@@ -8,6 +8,7 @@ increasing per key). Sessions are opened by the caller with ``with zenoh.open(co
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import signal
@@ -20,27 +21,53 @@ import zenoh
 
 from gateway import keys
 from gateway.messages import Heartbeat, Message
+from safety.errors import ConfigError
 
-__all__ = ["Node", "serve", "zenoh_config"]
+__all__ = ["Node", "add_client_arguments", "client_config", "serve", "zenoh_config"]
 
 log = logging.getLogger(__name__)
 
 
 def zenoh_config(*, mode: str = "peer", listen: Sequence[str] = (),
                  connect: Sequence[str] = (), multicast: bool = False,
-                 lease_ms: int = 1000) -> zenoh.Config:
+                 lease_ms: int = 1000, base_file: str | None = None,
+                 connect_timeout_s: float = 10.0) -> zenoh.Config:
     """Return a zenoh configuration (explicit endpoints, multicast scouting off by default).
 
     ``lease_ms`` is the transport lease: a hung peer is declared gone after about that long
-    (``domain.md`` section 6).
+    (``domain.md`` section 6). ``base_file`` is a zenoh JSON5 configuration to start from
+    (TLS certificates, user/password: ``docs/security.md``); the arguments override it. A
+    client keeps trying to reach its router for ``connect_timeout_s`` before ``zenoh.open``
+    fails (nodes may start before the gateway).
     """
-    conf = zenoh.Config()
+    if base_file is not None:
+        try:
+            conf = zenoh.Config.from_file(base_file)
+        except Exception as err:  # zenoh raises its own ZError for a missing or bad file
+            raise ConfigError(f"zenoh configuration {base_file}: {err}") from err
+    else:
+        conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
     conf.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
+    if mode == "client":
+        conf.insert_json5("connect/timeout_ms", json.dumps(round(connect_timeout_s * 1000)))
     return conf
+
+
+def add_client_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--connect`` and ``--zenoh-config`` (the options of every client node)."""
+    parser.add_argument("--connect", default="tcp/127.0.0.1:7447",
+                        help="gateway endpoint (default tcp/127.0.0.1:7447; tls/... if secured)")
+    parser.add_argument("--zenoh-config", metavar="JSON5",
+                        help="zenoh client configuration (certificates, user/password)")
+
+
+def client_config(args: argparse.Namespace) -> zenoh.Config:
+    """Return the client configuration of :func:`add_client_arguments`' options."""
+    return zenoh_config(mode="client", connect=[args.connect], base_file=args.zenoh_config)
 
 
 class Node:
@@ -118,17 +145,16 @@ class Node:
         self.close()
 
 
-def serve(session_id: str, name: str, connect: str, attach: Callable[[Node], Any]) -> int:
+def serve(session_id: str, name: str, conf: zenoh.Config, attach: Callable[[Node], Any]) -> int:
     """Run a node until SIGTERM/SIGINT: open a client session, ``attach`` the work, clean up.
 
     ``attach(node)`` returns an object with ``close()`` (e.g. a subscriber-owning node).
     """
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
-    with zenoh.open(zenoh_config(mode="client", connect=[connect])) as session, \
-            Node(session, session_id, name) as node:
+    with zenoh.open(conf) as session, Node(session, session_id, name) as node:
         work = attach(node)
-        log.info("node %r on session %r via %s", name, session_id, connect)
+        log.info("node %r on session %r", name, session_id)
         try:
             while not done.wait(0.2):
                 pass

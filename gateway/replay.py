@@ -24,7 +24,7 @@ import zenoh
 
 from gateway import keys
 from gateway.messages import SignalChunk
-from gateway.node import Node, zenoh_config
+from gateway.node import Node, add_client_arguments, client_config
 from gateway.recordings import Recording, read_recording
 from safety.cli import print_json
 from safety.errors import ConfigError, LinkTimeout
@@ -113,7 +113,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--speed", default="1", help="1 (real time), any factor, or max")
     p.add_argument("--eeg-channels", help="comma-separated EEG labels to send (default: all)")
     p.add_argument("--eog-channels", help="comma-separated EOG labels to send (default: all)")
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="gateway endpoint")
+    add_client_arguments(p)
     p.add_argument("--node", default="replay", help="node name (default: replay)")
     p.add_argument("--wait-s", type=float, default=10.0, help="wait for subscribers [s]")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -152,7 +152,7 @@ def _main(args: argparse.Namespace) -> int:
                              f"({pct:5.1f} %)\n")
 
     t0 = time.monotonic()
-    with zenoh.open(zenoh_config(mode="client", connect=[args.connect])) as z, \
+    with zenoh.open(client_config(args)) as z, \
             Node(z, args.session, args.node) as node:
         counts = replay(node, streams, speed=speed, wait_s=args.wait_s, progress=show)
     summary = {"chunks": {k.rsplit("/", 1)[-1]: v for k, v in counts.items()},

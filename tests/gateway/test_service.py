@@ -4,8 +4,6 @@ RehaStim2 emulator on a pty: the full command path, status, every rejection, the
 from __future__ import annotations
 
 import json
-import math
-import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -16,41 +14,13 @@ import zenoh
 from gateway import keys
 from gateway.config import build_config
 from gateway.console import console, query_status
-from gateway.messages import BciCommand, EogCommand, PlantState
+from gateway.messages import BciCommand, EogCommand
 from gateway.node import Node, zenoh_config
 from gateway.service import Gateway, gateway_zenoh_config
-from tests.gateway.helpers import EXAMPLES, free_port
+from tests.gateway.helpers import EXAMPLES, Ergometer, free_port
 from tests.waiting import wait_until
 
 MENU = {"U": "confirm", "DL": "pause", "DR": "resume", "R:short": "cadence_up"}
-
-
-class Ergometer:
-    """Publishes crank state at 100 Hz from its own session, forward at 48 rpm."""
-
-    def __init__(self, z: zenoh.Session, sid: str) -> None:
-        self.node = Node(z, sid, "ergo")
-        self.key = keys.plant_state(sid)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        angle, cadence, k = 0.0, -48 * 2 * math.pi / 60, 0
-        while not self.stop.wait(0.01):
-            k += 1
-            angle = (angle + cadence * 0.01) % (2 * math.pi)
-            self.node.put(self.key, PlantState, t_s=k * 0.01, crank_angle_rad=angle,
-                          cadence_rad_s=cadence)
-
-    def __enter__(self) -> Ergometer:
-        assert self.node.wait_matching(self.key, 30.0)
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(timeout=5)
-        self.node.close()
 
 
 @contextmanager
