@@ -4,7 +4,8 @@ EEG and EOG recordings (EDF+/BDF+, GDF with the ``formats`` extra) are cut into 
 32 ms (``design.md``) and put on ``signal/eeg`` and ``signal/eog`` in stream-time order (each
 recording starts at 0), at real time (``--speed 1``), any factor, or as fast as possible
 (``max``). Publishers are reliable with congestion control BLOCK and the first put waits until
-a subscriber matches, so nothing is dropped at any speed. NaN samples travel as ``null``.
+a subscriber matches, so nothing is dropped at any speed. (Recordings hold no NaN: a reader
+refuses them; a live amplifier node would send a missing sample as ``null``.)
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from gateway import keys
@@ -44,15 +44,13 @@ class Stream:
 
 
 def chunks(rec: Recording, chunk_s: float = CHUNK_S) -> Iterator[tuple[float, dict[str, Any]]]:
-    """Yield ``(t0_s, fields)`` of the chunks of a recording (samples in uV, NaN -> None)."""
+    """Yield ``(t0_s, fields)`` of the chunks of a recording (samples in uV)."""
     n = max(1, round(rec.fs_hz * chunk_s))
     labels = list(rec.labels)
     for start in range(0, rec.n_samples, n):
-        block = rec.data[:, start:start + n]
-        rows = [[None if math.isnan(v) else v for v in row] for row in block.tolist()] \
-            if np.isnan(block).any() else block.tolist()
         t0 = start / rec.fs_hz
-        yield t0, {"t0_s": t0, "fs_hz": rec.fs_hz, "labels": labels, "data": rows}
+        yield t0, {"t0_s": t0, "fs_hz": rec.fs_hz, "labels": labels,
+                   "data": rec.data[:, start:start + n].tolist()}
 
 
 def replay(node: Node, streams: Sequence[Stream], *, speed: float = math.inf,
@@ -80,8 +78,8 @@ def replay(node: Node, streams: Sequence[Stream], *, speed: float = math.inf,
             raise LinkTimeout(f"no subscriber on {s.key} within {wait_s} s "
                               "(is the bci / eog node running?)")
     total = max(s.recording.duration_s for s in streams)
-    merged = heapq.merge(*[((t0, i, f) for t0, f in chunks(s.recording))
-                           for i, s in enumerate(streams)], key=lambda x: (x[0], x[1]))
+    merged = heapq.merge(*[_tagged(i, s.recording) for i, s in enumerate(streams)],
+                         key=lambda x: (x[0], x[1]))
     counts = {s.key: 0 for s in streams}
     start = time.monotonic()
     last_progress = start
@@ -102,6 +100,11 @@ def replay(node: Node, streams: Sequence[Stream], *, speed: float = math.inf,
     if progress is not None:
         progress(total, total)
     return counts
+
+
+def _tagged(i: int, rec: Recording) -> Iterator[tuple[float, int, dict[str, Any]]]:
+    for t0, fields in chunks(rec):
+        yield t0, i, fields
 
 
 def add_parser(sub: Any) -> None:

@@ -1,0 +1,108 @@
+"""Replay: EDF+/BDF+ recordings published as a live acquisition node, nothing lost at max."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from bci.calibrate import BrainSwitchCalibrator
+from bci.commands import run_detector
+from bci.node import BciNode
+from bci.synthetic import EEGUser, make_eeg_session
+from gateway import keys
+from gateway.node import Node, zenoh_config
+from gateway.recordings import Recording, read_recording, write_recording
+from gateway.replay import Stream, chunks, replay
+from tests.gateway.helpers import ROOT, free_port
+from tests.waiting import wait_until
+
+
+def test_chunks_cover_the_recording() -> None:
+    data = np.arange(2 * 1000, dtype=float).reshape(2, 1000)
+    rec = Recording(data, 1000.0, ("A", "B"))
+    parts = list(chunks(rec))
+    assert len(parts) == math.ceil(1000 / 32) and parts[1][0] == 0.032
+    joined = np.concatenate([np.array(p["data"], dtype=float) for _, p in parts], axis=1)
+    assert np.array_equal(joined, data)
+
+
+def test_replay_cli_publishes_every_chunk_at_max_speed(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    eeg = make_eeg_session(rng, EEGUser(), fs_hz=1000.0, n_trials=2, lead_s=5.0)
+    eog = Recording(rng.normal(size=(2, int(eeg.duration_s * 250))), 250.0, ("HEOG", "VEOG"))
+    write_recording(tmp_path / "eeg.bdf", eeg)
+    write_recording(tmp_path / "eog.edf", eog)
+    eeg_back, eog_back = read_recording(tmp_path / "eeg.bdf"), read_recording(tmp_path / "eog.edf")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    got: dict[str, list[dict[str, Any]]] = {"eeg": [], "eog": []}
+    lock = threading.Lock()
+
+    def on(sample: zenoh.Sample) -> None:
+        msg = json.loads(bytes(sample.payload.to_bytes()))
+        with lock:
+            got[str(sample.key_expr).rsplit("/", 1)[-1]].append(msg)
+
+    with zenoh.open(zenoh_config(mode="router", listen=[endpoint])) as router:
+        subs = [router.declare_subscriber(keys.signal_eeg("r"), on),
+                router.declare_subscriber(keys.signal_eog("r"), on)]
+        out = subprocess.run([sys.executable, "-m", "gateway", "replay", "--eeg",
+                              str(tmp_path / "eeg.bdf"), "--eog", str(tmp_path / "eog.edf"),
+                              "--session", "r", "--speed", "max", "--connect", endpoint,
+                              "--json"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        summary = json.loads(out.stdout)
+        n_eeg, n_eog = (math.ceil(r.n_samples / round(r.fs_hz * 0.032))
+                        for r in (eeg_back, eog_back))
+        assert wait_until(lambda: len(got["eeg"]) == n_eeg and len(got["eog"]) == n_eog, 30)
+        for s in subs:
+            s.undeclare()
+    assert summary["chunks"] == {"eeg": n_eeg, "eog": n_eog}
+    for kind, rec in (("eeg", eeg_back), ("eog", eog_back)):
+        msgs = got[kind]
+        assert [m["seq"] for m in msgs] == list(range(1, len(msgs) + 1))  # none lost, in order
+        joined = np.concatenate([np.array(m["data"], dtype=float) for m in msgs], axis=1)
+        assert np.array_equal(joined, rec.data)
+        assert msgs[0]["labels"] == list(rec.labels) and msgs[0]["node"] == "replay"
+
+
+def test_replay_drives_the_bci_node_like_offline() -> None:
+    rng = np.random.default_rng(8)
+    cal = BrainSwitchCalibrator().fit(make_eeg_session(rng, EEGUser(), n_trials=12))
+    rec = make_eeg_session(rng, EEGUser(), n_trials=0, imagery_at_s=[12.0, 30.0],
+                           duration_s=45.0, lead_s=5.0)
+    offline = run_detector(cal.detector(), rec.derivation("Cz-FCz"), rec.fs_hz)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    got: list[float] = []
+    with zenoh.open(zenoh_config(mode="router", listen=[endpoint])) as router, \
+            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as zb, \
+            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as zr:
+        sub = router.declare_subscriber(keys.cmd_bci("b"), lambda s: got.append(
+            json.loads(bytes(s.payload.to_bytes()))["t_s"]))
+        with Node(zb, "b", "bci") as bn, Node(zr, "b", "replay") as rn:
+            node = BciNode(bn, cal)
+            counts = replay(rn, [Stream(keys.signal_eeg("b"), rec)], wait_s=30.0)
+            assert wait_until(lambda: node.counters["chunks"] == counts[keys.signal_eeg("b")],
+                              60)
+            assert wait_until(lambda: len(got) >= len(offline), 30)
+            node.close()
+        sub.undeclare()
+    assert len(offline) >= 2
+    assert [round(t, 3) for t in got] == [round(t, 3) for t in offline]
+
+
+def test_replay_errors() -> None:
+    out = subprocess.run([sys.executable, "-m", "gateway", "replay", "--session", "r"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and "--eeg" in out.stderr
+    out = subprocess.run([sys.executable, "-m", "gateway", "replay", "--session", "r", "--eeg",
+                          "/nonexistent.edf"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 1 and "nonexistent" in out.stderr
