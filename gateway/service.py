@@ -18,6 +18,7 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,6 +45,8 @@ log = logging.getLogger(__name__)
 LINK_LOST = ("port lost", "bus lost", "node heartbeat lost")
 """Latched link faults that mean the connection, not the device, failed (-> link_error)."""
 MONITOR_PERIOD_S = 0.01
+DeviceEvents = Callable[[str, dict[str, Any]], None]
+"""Hook for an in-process emulator's events: (session id, event) (benchmarks, the demo)."""
 
 
 def gateway_zenoh_config(cfg: GatewayConfig) -> zenoh.Config:
@@ -117,8 +120,10 @@ class _LinkFailure:
 class SessionRuntime:
     """Everything one session owns while the gateway runs."""
 
-    def __init__(self, cfg: SessionConfig, gw: GatewayConfig) -> None:
+    def __init__(self, cfg: SessionConfig, gw: GatewayConfig,
+                 device_events: DeviceEvents | None = None) -> None:
         self.cfg = cfg
+        self._device_events = device_events
         self.journal = Journal(journal_path(cfg.session, gw.journal_dir))
         self._failure: _LinkFailure | None = None
         self._failure_reported = False
@@ -143,9 +148,16 @@ class SessionRuntime:
         self.overruns = 0
 
     def _link_kwargs(self) -> dict[str, Any]:
-        if "+emulator" in self.cfg.link:
-            return {"on_event": lambda ev: log.debug("emulator %s: %s", self.cfg.session, ev)}
-        return {}
+        if "+emulator" not in self.cfg.link:
+            return {}
+        sid, hook = self.cfg.session, self._device_events
+
+        def on_event(ev: dict[str, Any]) -> None:
+            log.debug("emulator %s: %s", sid, ev)
+            if hook is not None:
+                hook(sid, ev)
+
+        return {"on_event": on_event}
 
     # --- output ---------------------------------------------------------------------
     def _sink(self, command: SafeStimCommand) -> None:
@@ -203,7 +215,8 @@ class SessionRuntime:
             self.session.node_alive(node)
             log.info("node %r alive on %r", node, self.cfg.session)
         else:
-            log.warning("node %r gone from %r", node, self.cfg.session)
+            level = logging.WARNING if node in self.cfg.required_nodes else logging.INFO
+            log.log(level, "node %r gone from %r", node, self.cfg.session)
             self.session.node_gone(node)
 
     def _on_query(self, query: zenoh.Query) -> None:
@@ -265,17 +278,19 @@ class SessionRuntime:
 class Gateway:
     """The service over one open zenoh session (see the module docstring).
 
-    Use as ``with zenoh.open(conf) as z, Gateway(cfg, z) as gw: gw.wait(stop_event)``.
+    Use as ``with zenoh.open(conf) as z, Gateway(cfg, z) as gw: ...``; ``device_events``
+    receives the events of in-process emulators (``sciencemode2+emulator://``).
     """
 
-    def __init__(self, cfg: GatewayConfig, z: zenoh.Session) -> None:
+    def __init__(self, cfg: GatewayConfig, z: zenoh.Session, *,
+                 device_events: DeviceEvents | None = None) -> None:
         self.cfg = cfg
         self.z = z
         self.runtimes: list[SessionRuntime] = []
         self._stop = threading.Event()
         try:
             for s in cfg.sessions:
-                self.runtimes.append(SessionRuntime(s, cfg))
+                self.runtimes.append(SessionRuntime(s, cfg, device_events))
             for rt in self.runtimes:
                 rt.declare(z)
         except BaseException:

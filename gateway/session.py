@@ -17,7 +17,8 @@ Rules (``contracts.md``, Phases):
   are journaled durably, then published.
 - ``state`` is published once per change of phase or mode, after the journal has it;
   ``controller`` once per change of on/off or mode; ``stim`` with every non-zero command and
-  once when the output returns to zero.
+  once when the output returns to zero (at once when a transition zeroed it), never out of
+  order with what the link was sent.
 """
 
 from __future__ import annotations
@@ -181,10 +182,14 @@ class Session:
         command = self.sup.step(request)  # outside the session lock: a stop never waits on it
         with self._lock:
             self._sync()
-            if not command.is_zero or self._stim_nonzero:
-                self.outbox.stim(self.t_s(command.t_ns), command)
-            self._stim_nonzero = not command.is_zero
+            if command is self.sup.last_command:  # else a transition has zeroed it since
+                self._publish_stim(command)
         return command
+
+    def _publish_stim(self, command: SafeStimCommand) -> None:
+        if not command.is_zero or self._stim_nonzero:
+            self.outbox.stim(self.t_s(command.t_ns), command)
+        self._stim_nonzero = not command.is_zero
 
     def _request(self, now: int) -> StimRequest | None:
         dt = 1.0 / self.cfg.profile.frequency_hz
@@ -276,6 +281,8 @@ class Session:
         if not tr.accepted:
             self._refuse(tr.event.value, tr.reason)
         self._sync()
+        if self._stim_nonzero and self.sup.last_command.is_zero:
+            self._publish_stim(self.sup.last_command)  # the zero the transition sent
 
     def _refuse(self, what: str, reason: str, **info: Any) -> None:
         self.counters["refused"] += 1

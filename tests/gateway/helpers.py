@@ -2,19 +2,13 @@
 
 from __future__ import annotations
 
-import math
 import socket
-import threading
 from pathlib import Path
 from typing import Any
 
-import zenoh
-
-from gateway import keys
 from gateway.config import SessionConfig, build_config
-from gateway.messages import PlantState
-from gateway.node import Node
 from gateway.session import Outbox
+from plant_sim.ergometer import ConstantCrank
 from safety.command import SafeStimCommand
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -70,29 +64,4 @@ class RecordingOutbox(Outbox):
         return [s["phase"] for s in self.states]
 
 
-class Ergometer:
-    """Publishes crank state at 100 Hz from its own session, forward at 48 rpm."""
-
-    def __init__(self, z: zenoh.Session, sid: str) -> None:
-        self.node = Node(z, sid, "ergo")
-        self.key = keys.plant_state(sid)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        angle, cadence, k = 0.0, -48 * 2 * math.pi / 60, 0
-        while not self.stop.wait(0.01):
-            k += 1
-            angle = (angle + cadence * 0.01) % (2 * math.pi)
-            self.node.put(self.key, PlantState, t_s=k * 0.01, crank_angle_rad=angle,
-                          cadence_rad_s=cadence)
-
-    def __enter__(self) -> Ergometer:
-        assert self.node.wait_matching(self.key, 30.0)
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(timeout=5)
-        self.node.close()
+Ergometer = ConstantCrank
