@@ -128,6 +128,61 @@ def _links(out: TextIO) -> None:
                   f"output {shown} (ch, mA, us), after stop {list(emu.output())}\n")
 
 
+def _gateway(out: TextIO, folder: Path) -> None:
+    """Run the gateway service over zenoh: arm, switch + gaze confirm, stimulate, stop."""
+    import json
+    import socket
+    import time
+
+    import zenoh
+
+    from gateway import keys
+    from gateway.config import load_config
+    from gateway.console import console, query_status
+    from gateway.messages import BciCommand, EogCommand
+    from gateway.node import Node, zenoh_config
+    from gateway.service import Gateway, gateway_zenoh_config
+    from plant_sim.ergometer import ConstantCrank
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    cfg = load_config(Path(__file__).resolve().parents[1] / "examples" / "gateway.toml",
+                      [f"listen=[\"{endpoint}\"]", f"journal_dir={folder.resolve()}/journal"])
+    phases: list[str] = []
+    peak = [0.0]
+
+    def on_state(sample: zenoh.Sample) -> None:
+        phases.append(json.loads(bytes(sample.payload.to_bytes()))["phase"])
+
+    def on_stim(sample: zenoh.Sample) -> None:
+        for c in json.loads(bytes(sample.payload.to_bytes()))["channels"]:
+            peak[0] = max(peak[0], c["amplitude_mA"])
+
+    with zenoh.open(gateway_zenoh_config(cfg)) as router, Gateway(cfg, router), \
+            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
+        subs = [z.declare_subscriber(keys.state("demo"), on_state),
+                z.declare_subscriber(keys.stim("demo"), on_stim)]
+        console(z, "demo", "arm", "therapist")
+        with ConstantCrank(z, "demo"), Node(z, "demo", "bci") as bci, \
+                Node(z, "demo", "eog") as eog:
+            bci.wait_matching(keys.cmd_bci("demo"))
+            eog.wait_matching(keys.cmd_eog("demo"))
+            time.sleep(0.3)  # a start needs fresh crank state
+            bci.put(keys.cmd_bci("demo"), BciCommand, t_s=5.0, kind="switch")
+            eog.put(keys.cmd_eog("demo"), EogCommand, t_s=6.0, onset_s=5.8, direction="U",
+                    size="short")
+            time.sleep(3.0)
+            bci.put(keys.cmd_bci("demo"), BciCommand, t_s=9.0, kind="switch")
+            time.sleep(0.3)
+        st = query_status(z, "demo")
+        for sub in subs:
+            sub.undeclare()
+    out.write(f"[gateway] zenoh router {endpoint}, session demo, {st['link']['link']}: "
+              f"phases {' -> '.join(phases)}; peak {peak[0]:.1f} mA (slew 10 mA/s); "
+              f"commands accepted {st['counters']['accepted']}; journal in {folder}/journal\n")
+
+
 def _plant(out: TextIO, folder: Path) -> None:
     from plant_sim.report import write_outputs
     from plant_sim.simulate import SimConfig, simulate
@@ -145,13 +200,14 @@ def run(args: argparse.Namespace) -> int:
     """Run the demo steps that exist; say which are still to come."""
     out = sys.stdout
     out.write("fesgate offline demo\n"
-              "The closed loop (the zenoh gateway joining the parts) is not built yet;\n"
-              "this demo runs each part that exists on its own.\n\n")
+              "The closed loop (biosignal nodes -> gateway -> stimulator -> plant) is not "
+              "joined yet;\nthis demo runs each part that exists.\n\n")
     folder = Path(args.out)
     for step in (_recordings, _bci, _eog, _safety, _links):
         step(out)
+    _gateway(out, folder)
     _plant(out, folder)
-    out.write("\nStill to come: the zenoh gateway (#7), more controllers (#9), the patient "
-              "workflow (#10), the closed loop (#11).\n")
+    out.write("\nStill to come: more controllers (#9), the patient workflow (#10), the closed "
+              "loop end to end (#11).\n")
     out.write(f"{folder.resolve()}\n")
     return 0

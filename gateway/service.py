@@ -42,8 +42,6 @@ __all__ = ["Gateway", "gateway_zenoh_config"]
 
 log = logging.getLogger(__name__)
 
-LINK_LOST = ("port lost", "bus lost", "node heartbeat lost")
-"""Latched link faults that mean the connection, not the device, failed (-> link_error)."""
 MONITOR_PERIOD_S = 0.01
 DeviceEvents = Callable[[str, dict[str, Any]], None]
 """Hook for an in-process emulator's events: (session id, event) (benchmarks, the demo)."""
@@ -127,6 +125,7 @@ class SessionRuntime:
         self.journal = Journal(journal_path(cfg.session, gw.journal_dir))
         self._failure: _LinkFailure | None = None
         self._failure_reported = False
+        self._failure_lock = threading.Lock()
         try:
             self.link: StimLink = open_link(cfg.link, cfg.limits, **self._link_kwargs())
         except BaseException:
@@ -175,13 +174,15 @@ class SessionRuntime:
 
     def check_link(self) -> None:
         """Turn a recorded or latched link failure into estop (once)."""
-        if self._failure is None and self.link.fault is not None:
-            fault = self.link.fault
-            event = Event.LINK_ERROR if fault.startswith(LINK_LOST) else Event.DEVICE_ERROR
-            self._failure = _LinkFailure(event, f"{self.link.name}: {fault}")
-        if self._failure is not None and not self._failure_reported:
+        with self._failure_lock:  # the control and the monitor thread both call this
+            if self._failure is None and self.link.fault is not None:
+                event = Event.LINK_ERROR if self.link.link_lost else Event.DEVICE_ERROR
+                self._failure = _LinkFailure(event, f"{self.link.name}: {self.link.fault}")
+            if self._failure is None or self._failure_reported:
+                return
             self._failure_reported = True
-            self.session.fault(self._failure.event, self._failure.reason)
+            failure = self._failure
+        self.session.fault(failure.event, failure.reason)
 
     # --- zenoh ----------------------------------------------------------------------
     def declare(self, z: zenoh.Session) -> None:
@@ -264,8 +265,7 @@ class SessionRuntime:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
-        if self.sup.phase.value != "idle":
-            self.session.fault(Event.ESTOP, "gateway shutdown")
+        self.session.shutdown()
         for d in self._decls:
             d.undeclare()
         if self.node is not None:

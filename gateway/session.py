@@ -34,7 +34,7 @@ from gateway.config import SessionConfig
 from gateway.cycling.controllers import CyclingController, Mode, make_controller
 from safety.command import SafeStimCommand, StimRequest
 from safety.journal import Journal
-from safety.phases import Event, Phase, Transition
+from safety.phases import TRANSITIONS, Event, Phase, Transition
 from safety.supervisor import Supervisor
 
 __all__ = ["CLINICIAN_EVENTS", "Outbox", "Session"]
@@ -169,6 +169,14 @@ class Session:
             if tr is not None:
                 self._after(tr)
 
+    def shutdown(self, reason: str = "gateway shutdown") -> None:
+        """End the session cleanly: stop (zero output) and disarm; estop stays latched."""
+        with self._lock:
+            self._pending_s = None
+            for event in (Event.STOP, Event.DISARM):
+                if (self.sup.phase, event) in TRANSITIONS:
+                    self._after(self.sup.request(event, reason))
+
     def fault(self, event: Event, reason: str) -> None:
         """Report a link or device error (latches estop)."""
         with self._lock:
@@ -268,8 +276,6 @@ class Session:
         tr = self.sup.request(Event.START, why, node=node)
         if tr.changed:
             self._restart_controller()
-        else:
-            self._refuse("start", tr.reason)
         self._after(tr)
         return tr
 
@@ -278,16 +284,17 @@ class Session:
         self._ctrl.reset(self.t_s(), angle, cadence, self.mode)
 
     def _after(self, tr: Transition) -> None:
-        if not tr.accepted:
-            self._refuse(tr.event.value, tr.reason)
+        if not tr.accepted:  # the supervisor journaled the refusal
+            self._refuse(tr.event.value, tr.reason, journal=False)
         self._sync()
         if self._stim_nonzero and self.sup.last_command.is_zero:
             self._publish_stim(self.sup.last_command)  # the zero the transition sent
 
-    def _refuse(self, what: str, reason: str, **info: Any) -> None:
+    def _refuse(self, what: str, reason: str, *, journal: bool = True, **info: Any) -> None:
         self.counters["refused"] += 1
         self.last_refusal = {"what": what, "reason": reason}
-        self._note("refused", what=what, reason=reason, **info)
+        if journal:
+            self._note("refused", what=what, reason=reason, **info)
         log.info("refused %s: %s", what, reason)
 
     def _note(self, kind: str, **fields: Any) -> None:

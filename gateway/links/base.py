@@ -19,7 +19,10 @@ from safety.command import SafeStimCommand, verify
 from safety.errors import DeviceFault, LinkClosed, LinkConfigError
 from safety.limits import StimLimits
 
-__all__ = ["BACKENDS", "StimLink", "open_link"]
+__all__ = ["BACKENDS", "LINK_LOST", "StimLink", "open_link"]
+
+LINK_LOST = ("port lost", "bus lost", "node heartbeat lost")
+"""Prefixes of latched faults that mean the connection failed, not the device (LinkClosed)."""
 
 BACKENDS: dict[str, tuple[str, str]] = {
     "sciencemode2": ("gateway.links.sciencemode2", "ScienceMode2Link"),
@@ -47,8 +50,15 @@ class StimLink(ABC):
             if self._closed:
                 raise LinkClosed(f"{self.name} is closed")
             if self._fault is not None:
+                if self.link_lost:
+                    raise LinkClosed(f"{self.name}: {self._fault}")
                 raise DeviceFault(f"{self.name}: device fault latched: {self._fault}")
             self._send(command)
+
+    @property
+    def link_lost(self) -> bool:
+        """Whether the latched fault is a lost connection (port, bus, node heartbeat)."""
+        return self._fault is not None and self._fault.startswith(LINK_LOST)
 
     @property
     def fault(self) -> str | None:

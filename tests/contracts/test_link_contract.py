@@ -120,6 +120,9 @@ def test_link_loss_is_a_clear_error_and_zero_output(backend: Backend) -> None:
     with pytest.raises(LinkError):
         keep_sending()
     assert wait_until(lambda: backend.output() == [], timeout=3.0)
+    assert wait_until(lambda: backend.link.link_lost, timeout=3.0)
+    with pytest.raises(LinkClosed):  # a lost link, not a device fault, however often asked
+        backend.link.send(zero(0))
 
 
 def test_device_fault_latches(backend: Backend) -> None:

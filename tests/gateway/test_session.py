@@ -193,3 +193,18 @@ def test_fault_and_clinician_estop() -> None:
     r.s.clinician("arm", "dr")
     r.s.clinician("estop", "dr")
     assert r.out.phases == ["idle", "armed", "running", "estop", "idle", "armed", "estop"]
+
+
+@pytest.mark.parametrize(("start", "end"), [("running", "idle"), ("armed", "idle"),
+                                            ("estop", "estop"), ("idle", "idle")])
+def test_shutdown_zeroes_and_disarms(start: str, end: str) -> None:
+    r = Rig(start_policy="switch").armed()
+    if start == "running":
+        r.s.switch(1.0)
+        r.tick(40)
+    elif start == "estop":
+        r.s.clinician("estop", "dr")
+    elif start == "idle":
+        r.s.clinician("disarm", "dr")
+    r.s.shutdown()
+    assert r.phase.value == end and r.sent[-1].is_zero
