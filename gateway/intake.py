@@ -4,7 +4,8 @@ Runs on zenoh's callback threads (non-blocking callbacks, never an undrained FIF
 always gets through). A message is acted on only when it parses, has ``v`` = 1, comes from a
 node ``allowed_nodes`` admits for its key, and has a ``seq`` above the last one of its node,
 epoch and key; anything else is rejected, logged and counted by reason, and changes no state
-(not even the last accepted ``seq``).
+(not even the last accepted ``seq``). Accepted commands and rejections are journaled (batched;
+a flood only by its first ten and then every thousandth per reason).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import logging
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
+from dataclasses import asdict
 from typing import Any
 
 from gateway import keys
@@ -27,6 +29,7 @@ from gateway.messages import (
 )
 from gateway.session import Session
 from safety.errors import MessageError
+from safety.journal import Journal
 
 __all__ = ["Intake"]
 
@@ -41,8 +44,10 @@ class Intake:
     """Validate and dispatch the messages of one session (see the module docstring)."""
 
     def __init__(self, session: Session, allowed: Mapping[str, tuple[str, ...]],
-                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 journal: Journal | None = None) -> None:
         self.session = session
+        self.journal = journal
         self.allowed = allowed
         self._clock_ns = clock_ns
         self._prefix = keys.session_prefix(session.cfg.session) + "/"
@@ -76,6 +81,8 @@ class Intake:
             return self._reject("seq", key, f"seq {msg.seq} of {msg.node!r} (epoch {msg.epoch}) "
                                 "not above the last one")
         self.accepted[tail] += 1
+        if tail.startswith("cmd/") and self.journal is not None:
+            self.journal.record_async("command", key=tail, message=asdict(msg))
         self._dispatch(msg, t_ns)
         return True
 
@@ -95,8 +102,11 @@ class Intake:
     def _reject(self, reason: str, key: str, text: str) -> bool:
         self.rejected[reason] += 1
         n = self.rejected[reason]
-        if n <= 10 or n % 1000 == 0:  # a flood must not flood the log too
+        if n <= 10 or n % 1000 == 0:  # a flood must not flood the log (or the journal) too
             log.warning("rejected on %s (%s, #%d): %s", key, reason, n, text)
+            if self.journal is not None:
+                self.journal.record_async("rejected", key=key, reason=reason, count=n,
+                                          text=text[:200])
         return False
 
     def counters(self) -> dict[str, Any]:

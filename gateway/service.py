@@ -138,7 +138,7 @@ class SessionRuntime:
         self.sup = Supervisor(cfg.limits, output=self._sink, journal=self.journal,
                               required_nodes=cfg.required_nodes)
         self.session = Session(cfg, self.sup, self.outbox, self.journal)
-        self.intake = Intake(self.session, cfg.allowed_nodes)
+        self.intake = Intake(self.session, cfg.allowed_nodes, journal=self.journal)
         self._stop = threading.Event()
         self._decls: list[Any] = []
         self.node: Node | None = None

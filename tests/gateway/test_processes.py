@@ -41,6 +41,16 @@ class Emulator:
     def outputs(self) -> list[tuple[float, list[Any]]]:
         return [(t, m["output"]) for t, m in list(self.lines) if "output" in m]
 
+    def zero_since(self, t0: float) -> float | None:
+        """Time after ``t0`` from which the output stayed zero (None if it is not zero)."""
+        outs = [(t, out) for t, out in self.outputs() if t > t0]
+        if not outs or outs[-1][1]:
+            return None
+        k = len(outs) - 1
+        while k > 0 and not outs[k - 1][1]:
+            k -= 1
+        return outs[k][0]
+
     def inject(self, fault: str) -> None:
         assert self.proc.stdin is not None
         self.proc.stdin.write(json.dumps({"inject": fault}) + "\n")
@@ -134,7 +144,9 @@ def _running_session(z: zenoh.Session, emu: Emulator, bci: subprocess.Popen[str]
     assert wait_until(lambda: _phase(z) == "armed", 30)
     _say(bci, "switch 1.0")
     assert wait_until(lambda: _phase(z) == "running", 30)
-    assert wait_until(lambda: any(out for _, out in emu.outputs()), 30)
+    # past the start-up ramp (10 mA/s): no channel switches on below 1 mA any more
+    assert wait_until(lambda: any(o["amplitude_mA"] >= 10 for _, out in emu.outputs()
+                                  for o in out), 30)
 
 
 def test_kill_9_of_the_bci_node_stops_stimulation(tmp_path: Path) -> None:
@@ -147,11 +159,11 @@ def test_kill_9_of_the_bci_node_stops_stimulation(tmp_path: Path) -> None:
             _running_session(z, emu, bci)
             t_kill = time.monotonic()
             os.kill(bci.pid, signal.SIGKILL)
-            assert wait_until(lambda: any(t > t_kill and out == [] for t, out in emu.outputs()),
-                              10)
-            t_zero = next(t for t, out in emu.outputs() if t > t_kill and out == [])
             assert wait_until(lambda: _phase(z) == "estop", 10)
+            t_zero = emu.zero_since(t_kill)
+            assert t_zero is not None
             st = query_status(z, "p")
+        print("kill -9: zero output after", t_zero - t_kill)
         assert t_zero - t_kill < 1.0  # design.md: 100 ms (liveliness ~2 ms + one period)
         assert "bci" in st["reason"]
     journal = (tmp_path / "journal" / "p.jsonl").read_text()
@@ -207,3 +219,33 @@ def test_clean_shutdown_on_signals(tmp_path: Path, sig: int) -> None:
         assert wait_until(lambda: "gateway" in _alive(z), 60)
         gw.send_signal(sig)
         assert gw.wait(timeout=30) == 0
+
+
+def test_a_hung_bci_node_pauses_then_its_lease_latches_estop(tmp_path: Path) -> None:
+    """SIGSTOP: the token lives on until the lease (1 s) ends; the heartbeat stops at once."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
+                                    "start_policy=switch", "required_nodes=[\"bci\"]") as gw, \
+            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
+        assert wait_until(lambda: "gateway" in _alive(z), 60), gw.stderr
+        states: list[tuple[float, str]] = []
+        sub = z.declare_subscriber(keys.state("p"), lambda s: states.append(
+            (time.monotonic(), json.loads(bytes(s.payload.to_bytes()))["phase"])))
+        with Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
+            _running_session(z, emu, bci)
+            t_stop = time.monotonic()
+            os.kill(bci.pid, signal.SIGSTOP)
+            try:
+                assert wait_until(lambda: any(p == "estop" for _, p in states), 20)
+            finally:
+                os.kill(bci.pid, signal.SIGCONT)
+            t_zero = emu.zero_since(t_stop)
+        sub.undeclare()
+    assert t_zero is not None
+    after = [(t - t_stop, p) for t, p in states if t > t_stop]
+    print("hung node: state after", after, "zero after", t_zero - t_stop)
+    # heartbeat silence (1 s) pauses, the lease (1 s) latches estop: whichever comes first
+    phases = [p for _, p in after]
+    assert phases[-1] == "estop" and set(phases) <= {"paused", "estop"}
+    assert t_zero - t_stop < 10 * 1.025  # heartbeat timeout 1 s + one period (design.md)
+    assert after[-1][0] < 10 * 2.0  # lease 1 s after the last message, and the check

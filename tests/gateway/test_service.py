@@ -83,8 +83,13 @@ def test_full_command_path(tmp_path: Path) -> None:
     on = [m for m in stims if m["channels"]]
     assert all(c["amplitude_mA"] <= 60.0 and c["pulse_width_us"] <= 300 for m in on
                for c in m["channels"])
-    journal = (tmp_path / "journal" / "s.jsonl").read_text()
-    assert '"kind": "phase"' in journal and "session_end" in journal
+    journal = [json.loads(x) for x in (tmp_path / "journal" / "s.jsonl").read_text().split("\n")
+               if x]
+    kinds = [r["kind"] for r in journal]
+    assert "phase" in kinds and kinds[-1] == "session_end"
+    commands = [r for r in journal if r["kind"] == "command"]
+    assert [r["key"] for r in commands] == ["cmd/clinician", "cmd/bci", "cmd/eog", "cmd/eog",
+                                            "cmd/bci"]
 
 
 def test_rejected_messages_change_nothing(tmp_path: Path) -> None:
@@ -118,3 +123,5 @@ def test_rejected_messages_change_nothing(tmp_path: Path) -> None:
         st = query_status(z, "s")
     rej = st["counters"]["rejected"]
     assert rej == {"malformed": 2, "version": 1, "not_allowed": 1, "seq": 2}
+    journal = (tmp_path / "journal" / "s.jsonl").read_text()
+    assert journal.count('"kind": "rejected"') == 6
