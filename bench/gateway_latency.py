@@ -3,7 +3,8 @@
 One process: the gateway (router) with a RehaStim2 emulator on a pty, a client session that
 publishes crank state at 100 Hz and the brain switch, and a bare-put baseline over the same
 router. A start is measured to the first StartChannelListMode the device parses (the next
-control period, up to 25 ms later, is part of it); a stop to the StopChannelListMode.
+control step, 0-25 ms later, is part of it: each cycle starts at a random phase of the control
+period); a stop to the StopChannelListMode, which the stop's own callback sends.
 
 Usage: ``.venv/bin/python bench/gateway_latency.py [--n 100] [--json]``.
 """
@@ -126,6 +127,7 @@ def main() -> None:
             console(z, "b", "arm", "bench")
             start = {"stim": [], "bytes": []}
             stop = {"stim": [], "bytes": []}
+            rng = np.random.default_rng(0)
             with ConstantCrank(z, "b"), Node(z, "b", "bci") as bci:
                 bci.wait_matching(keys.cmd_bci("b"))
                 time.sleep(0.5)
@@ -136,7 +138,8 @@ def main() -> None:
                         cmd = "StartChannelListMode" if kind == "on" else "StopChannelListMode"
                         out["bytes"].append((events.wait(cmd, t) - t) / 1e3)
                         out["stim"].append((events.wait(f"stim_{kind}", t) - t) / 1e3)
-                        time.sleep(0.15 if kind == "on" else 0.1)
+                        # random phase against the 25 ms control period
+                        time.sleep((0.15 if kind == "on" else 0.1) + rng.uniform(0, 0.025))
             sub.undeclare()
     result = {"bare_put_to_callback": _stats(base),
               "start_to_stim_msg": _stats(start["stim"]), "start_to_bytes": _stats(start["bytes"]),
