@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from gateway import keys
-from gateway.cycling.controllers import CONTROLLERS, Mode
+from gateway.cycling.controllers import Mode
+from gateway.cycling.registry import CONTROLLERS
 from gateway.messages import DIRECTIONS
 from gateway.profile import StimProfile
 from safety.errors import ConfigError

@@ -31,7 +31,8 @@ from dataclasses import replace
 from typing import Any
 
 from gateway.config import SessionConfig
-from gateway.cycling.controllers import CyclingController, Mode, make_controller
+from gateway.cycling.controllers import CyclingController, Mode
+from gateway.cycling.registry import ControllerContext, make_controller
 from safety.command import SafeStimCommand, StimRequest
 from safety.journal import Journal
 from safety.phases import TRANSITIONS, Event, Phase, Transition
@@ -83,8 +84,9 @@ class Session:
         self.outbox = outbox
         self.journal = journal
         self.mode: Mode = cfg.mode
-        self._ctrl: CyclingController = make_controller(self.mode.controller)
         self._pattern = cfg.profile.pattern
+        self._context = ControllerContext(self._pattern)
+        self._ctrl: CyclingController = make_controller(self.mode.controller, self._context)
         self._lock = threading.RLock()
         self._t0_ns = supervisor.now_ns()
         self._pending_s: float | None = None
@@ -208,9 +210,9 @@ class Session:
             return None
         t_ns, angle, cadence = self._crank
         angle = (angle + cadence * max(now - t_ns, 0) / 1e9) % (2 * math.pi)
-        level = self._ctrl.step(self.t_s(now), angle, cadence, dt, self.mode)
-        weights = self._pattern.weights(angle, cadence)
-        return self.cfg.profile.request(now, {ch: level * w for ch, w in weights.items()})
+        levels = self._ctrl.intensities(self.t_s(now), angle, cadence, dt, self.mode,
+                                        self._pattern)
+        return self.cfg.profile.request(now, levels)
 
     # --- menu -----------------------------------------------------------------------
     def _act(self, action: str, t_s: float, node: str) -> Transition | None:
@@ -252,7 +254,7 @@ class Session:
             self._refuse("mode", f"{why}: already at its bound")
             return
         if mode.controller != self.mode.controller:
-            self._ctrl = make_controller(mode.controller)
+            self._ctrl = make_controller(mode.controller, self._context)
         self.mode = mode
         if self.sup.phase is Phase.RUNNING and self._crank is not None:
             self._restart_controller()

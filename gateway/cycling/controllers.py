@@ -9,6 +9,9 @@ the ceiling of the level for closed-loop controllers (the clinician's "not stron
 - ``rise``: seed 000's RISE cadence tracking (:mod:`gateway.cycling.rise`), re-based on every
   start and target change so that the desired cadence ramps (4 s) from the present cadence.
 - ``open_loop``: a constant level (the classic fixed-pattern FES cycling).
+- ``pid``: PID on the cadence error, the baseline.
+- ``fuzzy`` (:mod:`gateway.cycling.fuzzy`, seed 002) and ``c2c``, ``c2c_fixed``, ``c2c_pid``
+  (:mod:`gateway.cycling.c2c`, seed 001 adapted to cycling) decide per channel.
 """
 
 from __future__ import annotations
@@ -18,11 +21,10 @@ from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from gateway.cycling.pattern import StimPattern
 from gateway.cycling.rise import U_SATURATION, RiseController, RiseGains
-from safety.errors import ConfigError
 
-__all__ = ["CONTROLLERS", "CyclingController", "Mode", "OpenLoop", "RiseCycling",
-           "make_controller"]
+__all__ = ["CyclingController", "Mode", "OpenLoop", "PidCadence", "RiseCycling"]
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
@@ -41,7 +43,12 @@ class Mode:
 
 
 class CyclingController(ABC):
-    """A cycling control law at the control rate."""
+    """A cycling control law at the control rate.
+
+    Scalar controllers implement :meth:`step` (one level, spread over the channels by the
+    crank-angle pattern); pattern-free ones (seed 002's allocation, cycle-to-cycle) override
+    :meth:`intensities` and return a level per channel.
+    """
 
     name = "controller"
 
@@ -53,6 +60,12 @@ class CyclingController(ABC):
     def step(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
              mode: Mode) -> float:
         """Return the stimulation level in [0, 1] at ``t_s`` [s]."""
+
+    def intensities(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
+                    mode: Mode, pattern: StimPattern) -> dict[int, float]:
+        """Return the intensity in [0, 1] of every channel of ``pattern`` at ``t_s`` [s]."""
+        level = self.step(t_s, angle_rad, cadence_rad_s, dt_s, mode)
+        return {ch: level * w for ch, w in pattern.weights(angle_rad, cadence_rad_s).items()}
 
 
 class OpenLoop(CyclingController):
@@ -67,6 +80,43 @@ class OpenLoop(CyclingController):
              mode: Mode) -> float:
         """Return ``mode.intensity`` clipped to [0, 1]."""
         return min(max(mode.intensity, 0.0), 1.0)
+
+
+class PidCadence(CyclingController):
+    """PID on the cadence error [rpm] (the baseline everyone knows), with anti-windup.
+
+    level = kp e + ki integral(e) + kd de/dt, e = target - forward cadence [rpm]; the derivative
+    is of the filtered measurement (no kick on a target change); the integrator stops while the
+    output is saturated in the direction of the error. Gains from a scan on the reference subject
+    (docs/results/controllers.md).
+    """
+
+    name = "pid"
+
+    def __init__(self, kp: float = 0.02, ki: float = 0.02, kd: float = 0.0,
+                 derivative_tau_s: float = 0.1) -> None:
+        self.kp, self.ki, self.kd, self.tau = kp, ki, kd, derivative_tau_s
+        self._integral = 0.0
+        self._filtered: float | None = None
+
+    def reset(self, t_s: float, angle_rad: float, cadence_rad_s: float, mode: Mode) -> None:
+        """Forget the integrator and the derivative filter."""
+        self._integral, self._filtered = 0.0, None
+
+    def step(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
+             mode: Mode) -> float:
+        """Return the level for the present cadence."""
+        rpm = -cadence_rad_s * RPM_PER_RAD_S
+        e = mode.cadence_target_rpm - rpm
+        prev = rpm if self._filtered is None else self._filtered
+        a = dt_s / (self.tau + dt_s) if dt_s > 0 else 1.0
+        self._filtered = prev + a * (rpm - prev)
+        d = -(self._filtered - prev) / dt_s if dt_s > 0 else 0.0
+        ceiling = min(max(mode.intensity, 0.0), 1.0)
+        raw = self.kp * e + self.ki * (self._integral + e * dt_s) + self.kd * d
+        if not ((raw >= ceiling and e > 0) or (raw <= 0.0 and e < 0)):
+            self._integral += e * dt_s
+        return min(max(self.kp * e + self.ki * self._integral + self.kd * d, 0.0), ceiling)
 
 
 class RiseCycling(CyclingController):
@@ -115,15 +165,3 @@ class RiseCycling(CyclingController):
         u = self._law.step(t_s - self._t0_s, self._unwrap(angle_rad), cadence_rad_s, dt_s)
         level = min(max(u, 0.0), U_SATURATION) / U_SATURATION
         return min(level, max(mode.intensity, 0.0))
-
-
-CONTROLLERS: dict[str, type[CyclingController]] = {"rise": RiseCycling, "open_loop": OpenLoop}
-"""Controller name -> class (``[menu]`` ``controller_next`` cycles through the configured ones)."""
-
-
-def make_controller(name: str) -> CyclingController:
-    """Return a new controller by name; raise :class:`ConfigError` for an unknown one."""
-    try:
-        return CONTROLLERS[name]()
-    except KeyError:
-        raise ConfigError(f"unknown controller {name!r}: known {sorted(CONTROLLERS)}") from None

@@ -72,7 +72,7 @@ def test_more_sessions_inherit_the_top_level() -> None:
     ("menu={}", "needs a confirm"),
     ("session=a/b", "session id"),
     ("link=ttyUSB0", "URL"),
-    ("controller=fuzzy", "controller"),
+    ("controller=lqr", "controller"),
     ("cadence_target_rpm=90", "outside"),
     ("intensity=1.5", "outside"),
     ("required_nodes=[\"b c\"]", "node name"),

@@ -9,8 +9,9 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from gateway.cycling.controllers import Mode, OpenLoop, RiseCycling, make_controller
-from gateway.cycling.pattern import Arc, in_arc
+from gateway.cycling.controllers import Mode, OpenLoop, RiseCycling
+from gateway.cycling.pattern import Arc, StimPattern, in_arc
+from gateway.cycling.registry import ControllerContext, make_controller
 from gateway.cycling.rise import RiseController
 from gateway.profile import StimProfile
 from safety.errors import ConfigError
@@ -94,6 +95,7 @@ def test_rise_cycling_unwraps_and_caps_at_the_intensity() -> None:
 
 def test_open_loop_and_registry() -> None:
     assert OpenLoop().step(0, 0, 0, 0.025, Mode("open_loop", 48, 0.7)) == 0.7
-    assert isinstance(make_controller("rise"), RiseCycling)
+    ctx = ControllerContext(StimPattern({1: Arc(0.0, 180.0)}))
+    assert isinstance(make_controller("rise", ctx), RiseCycling)
     with pytest.raises(ConfigError, match="unknown controller"):
-        make_controller("pid")
+        make_controller("lqr", ctx)

@@ -1,0 +1,232 @@
+"""Seed 002 (Li, Hou et al.): adaptive fuzzy torque control, composite inner loop, allocation.
+
+- Outer loop (eq. 11-17): a fuzzy system with product inference, singleton fuzzifier and
+  centre-average defuzzifier, ``u_D = w^T xi(x)``, x = (e, e') the forward crank-angle tracking
+  error and its rate, 8 rules (4 Gaussian sets on e x 2 on e'); Lyapunov-based adaptation
+  ``w' = gamma e^T P b xi(x)`` with ``Lambda^T P + P Lambda = -Q``, ``Lambda = [0, -k1; 1, -k2]``,
+  ``Q = kq I`` (Table 1: gamma 100, k1 1, k2 10, kq 150), ``w`` projected onto ``|w| <= w_max``
+  (Wang 1994's projection: the seed states boundedness, not how). ``tau_d = u_D``.
+- Inner loop (eq. 23-25): Han's tracking differentiator for tau_d and its derivatives,
+  ``T_u = kg (kp e + ki int e + kd e') + b2 tau_d'' + b1 tau_d' + tau_d`` with e = tau_d -
+  tau_r (Table 1: kg 200, kp 0.08, ki 1, kd 0.0016), then activation-delay compensation
+  ``u = T_del T_u' + T_u``. tau_r is not measured on an ergometer: it is estimated from the
+  commanded intensities through first-order activation (T_del) and the torque map.
+- Allocation (eq. 26-29): ``T = u M / (M^T M)``, clipped to [0, t_max] (0.9), re-solved over
+  the channels left free until nothing changes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from gateway.cycling.controllers import RPM_PER_RAD_S, CyclingController, Mode
+from gateway.cycling.pattern import StimPattern
+from gateway.cycling.rise import RAMP_S
+from gateway.cycling.torque_map import TorqueMap
+
+__all__ = ["AdaptiveFuzzy", "FuzzyCycling", "FuzzyGains", "TrackingDifferentiator", "allocate"]
+
+Array = NDArray[np.float64]
+
+
+def allocate(u: float, gains: Array, t_max: float = 0.9, max_iter: int = 20) -> Array:
+    """Min-norm intensities T >= 0 with ``gains . T = u``, clipped to [0, t_max], re-solved.
+
+    Parameters
+    ----------
+    u : float
+        Torque to produce [N m].
+    gains : ndarray (n,)
+        Torque of each channel at full intensity at this angle [N m].
+    """
+    t = np.zeros_like(gains)
+    free = np.ones(gains.size, dtype=bool)
+    for _ in range(max_iter):
+        g = gains[free]
+        rest = u - float(gains[~free] @ t[~free])
+        norm = float(g @ g)
+        if norm <= 1e-12:
+            break
+        t[free] = rest * g / norm
+        low, high = t < 0.0, t > t_max
+        if not (low | high).any():
+            break
+        t = np.clip(t, 0.0, t_max)
+        free &= ~(low | high)
+        if not free.any():
+            break
+    return np.clip(t, 0.0, t_max)
+
+
+class TrackingDifferentiator:
+    """Han's discrete tracking differentiator (fhan): x1 follows v, x2 ~ v', a ~ v''."""
+
+    def __init__(self, r: float = 400.0) -> None:
+        self.r = r
+        self.x1: float | None = None
+        self.x2 = 0.0
+        self.accel = 0.0
+
+    def reset(self) -> None:
+        """Forget the state."""
+        self.x1, self.x2, self.accel = None, 0.0, 0.0
+
+    @staticmethod
+    def fhan(x1: float, x2: float, r: float, h: float) -> float:
+        """Han's time-optimal synthesis function."""
+        d = r * h
+        d0 = h * d
+        y = x1 + h * x2
+        a0 = math.sqrt(d * d + 8.0 * r * abs(y))
+        a = x2 + (a0 - d) / 2.0 * math.copysign(1.0, y) if abs(y) > d0 else x2 + y / h
+        return -r * math.copysign(1.0, a) if abs(a) > d else -r * a / d
+
+    def update(self, v: float, h: float) -> tuple[float, float, float]:
+        """Track ``v`` over a step ``h`` [s]; return (value, rate, acceleration)."""
+        if self.x1 is None:
+            self.x1 = v
+        if h <= 0:
+            return self.x1, self.x2, self.accel
+        self.accel = self.fhan(self.x1 - v, self.x2, self.r, h)
+        self.x1 += h * self.x2
+        self.x2 += h * self.accel
+        return self.x1, self.x2, self.accel
+
+
+@dataclass(frozen=True)
+class FuzzyGains:
+    """Table 1 of seed 002 plus what it leaves open (membership sets, bounds, T_del)."""
+
+    gamma: float = 100.0
+    k1: float = 1.0
+    k2: float = 10.0
+    kq: float = 150.0
+    kg: float = 200.0
+    kp: float = 0.08
+    ki: float = 1.0
+    kd: float = 0.0016
+    b1: float = 0.0
+    b2: float = 0.0
+    t_del_s: float = 0.26
+    t_max: float = 0.9
+    w_max_Nm: float = 40.0
+    e_centres_rad: tuple[float, ...] = (-1.0, -0.3, 0.3, 1.0)
+    e_width_rad: float = 0.4
+    de_centres_rad_s: tuple[float, ...] = (-2.0, 2.0)
+    de_width_rad_s: float = 2.0
+
+
+class AdaptiveFuzzy:
+    """The outer loop: desired forward torque from the angle tracking error (eq. 11-17)."""
+
+    def __init__(self, g: FuzzyGains = FuzzyGains()) -> None:
+        self.g = g
+        lam = np.array([[0.0, -g.k1], [1.0, -g.k2]])
+        p = scipy.linalg.solve_continuous_lyapunov(lam.T, -g.kq * np.eye(2))
+        self.pb = p @ np.array([0.0, 1.0])
+        self.w = np.zeros(len(g.e_centres_rad) * len(g.de_centres_rad_s))
+
+    def reset(self) -> None:
+        """Forget the adapted weights."""
+        self.w[:] = 0.0
+
+    def basis(self, e: float, de: float) -> Array:
+        """Fuzzy basis functions xi(x) (eq. 14): normalised products of memberships."""
+        g = self.g
+        me = np.exp(-((e - np.asarray(g.e_centres_rad)) / g.e_width_rad) ** 2)
+        md = np.exp(-((de - np.asarray(g.de_centres_rad_s)) / g.de_width_rad_s) ** 2)
+        prod = np.outer(me, md).ravel()
+        return prod / max(float(prod.sum()), 1e-12)
+
+    def step(self, e: float, de: float, dt_s: float) -> float:
+        """Return tau_d = w^T xi(x) and adapt w (projected onto |w| <= w_max)."""
+        xi = self.basis(e, de)
+        tau = float(self.w @ xi)
+        self.w += dt_s * self.g.gamma * (e * self.pb[0] + de * self.pb[1]) * xi
+        np.clip(self.w, -self.g.w_max_Nm, self.g.w_max_Nm, out=self.w)
+        return tau
+
+
+class FuzzyCycling(CyclingController):
+    """Seed 002's controller on the cadence target (pattern-free: it decides per channel)."""
+
+    name = "fuzzy"
+
+    def __init__(self, torque_map: TorqueMap, gains: FuzzyGains = FuzzyGains()) -> None:
+        self.map = torque_map
+        self.g = gains
+        self.outer = AdaptiveFuzzy(gains)
+        self.td_tau = TrackingDifferentiator()
+        self.td_u = TrackingDifferentiator()
+        self._act = np.zeros(len(torque_map.channels))
+        self._cmd = np.zeros(len(torque_map.channels))
+        self._int_e = 0.0
+        self._prev_e: float | None = None
+        self._t0 = 0.0
+        self._phi0 = 0.0
+        self._w0 = 0.0
+        self._target: float | None = None
+        self._phi = 0.0
+        self._last: float | None = None
+
+    def reset(self, t_s: float, angle_rad: float, cadence_rad_s: float, mode: Mode) -> None:
+        """Re-base the desired trajectory (ramp from the present cadence); keep the weights."""
+        self._t0, self._w0 = t_s, -cadence_rad_s
+        self._target = mode.cadence_target_rpm
+        self._last = None
+        self._phi = 0.0
+        self._phi0 = 0.0
+        self._int_e, self._prev_e = 0.0, None
+        self.td_tau.reset()
+        self.td_u.reset()
+
+    def _forward_angle(self, angle_rad: float) -> float:
+        if self._last is not None:
+            d = -(angle_rad - self._last)
+            self._phi += (d + math.pi) % (2 * math.pi) - math.pi
+        self._last = angle_rad
+        return self._phi
+
+    def _desired(self, t: float, target_rad_s: float) -> tuple[float, float]:
+        k = math.exp(-t / RAMP_S)
+        w = target_rad_s + (self._w0 - target_rad_s) * k
+        phi = self._phi0 + target_rad_s * t + (self._w0 - target_rad_s) * RAMP_S * (1 - k)
+        return phi, w
+
+    def step(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
+             mode: Mode) -> float:
+        """Return the mean channel intensity (for a single-level view; see intensities)."""
+        out = self.intensities(t_s, angle_rad, cadence_rad_s, dt_s, mode, StimPattern({}))
+        return float(np.mean(list(out.values()))) if out else 0.0
+
+    def intensities(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
+                    mode: Mode, pattern: StimPattern) -> dict[int, float]:
+        """Outer fuzzy torque -> inner composite -> allocation over the channels."""
+        if self._target is None or mode.cadence_target_rpm != self._target:
+            self.reset(t_s, angle_rad, cadence_rad_s, mode)
+        g = self.g
+        phi = self._forward_angle(angle_rad)
+        phid, wd = self._desired(t_s - self._t0, mode.cadence_target_rpm / RPM_PER_RAD_S)
+        tau_d = self.outer.step(phid - phi, wd + cadence_rad_s, dt_s)
+        td, dtd, ddtd = self.td_tau.update(tau_d, dt_s)
+        gains = self.map.at(angle_rad)
+        if dt_s > 0:
+            self._act += dt_s * (self._cmd - self._act) / g.t_del_s
+        e = td - float(gains @ self._act)
+        self._int_e += e * dt_s
+        de = 0.0 if self._prev_e is None or dt_s <= 0 else (e - self._prev_e) / dt_s
+        self._prev_e = e
+        t_u = g.kg * (g.kp * e + g.ki * self._int_e + g.kd * de) + g.b2 * ddtd + g.b1 * dtd + td
+        tu_f, dtu, _ = self.td_u.update(t_u, dt_s)
+        u = g.t_del_s * dtu + tu_f
+        ceiling = min(max(mode.intensity, 0.0), 1.0)
+        t = np.minimum(allocate(u, gains, min(g.t_max, ceiling)), ceiling)
+        if float(gains @ t) < u and self._int_e > 0:  # saturated: stop the integral winding up
+            self._int_e -= e * dt_s
+        self._cmd = t
+        return {ch: float(x) for ch, x in zip(self.map.channels, t, strict=True)}

@@ -1,0 +1,48 @@
+"""Every cycling controller by name, built from what the session knows (pattern, torque map)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from gateway.cycling.c2c import C2CFuzzy, C2CPid
+from gateway.cycling.controllers import CyclingController, OpenLoop, PidCadence, RiseCycling
+from gateway.cycling.fuzzy import FuzzyCycling
+from gateway.cycling.pattern import StimPattern
+from gateway.cycling.torque_map import TorqueMap
+from safety.errors import ConfigError
+
+__all__ = ["CONTROLLERS", "ControllerContext", "make_controller"]
+
+
+@dataclass(frozen=True)
+class ControllerContext:
+    """What a controller may be built from: the pattern and, if known, a torque map."""
+
+    pattern: StimPattern
+    torque_map: TorqueMap | None = None
+
+    def torques(self) -> TorqueMap:
+        """Return the model's torque map, or one from the pattern (``TorqueMap.from_pattern``)."""
+        return self.torque_map or TorqueMap.from_pattern(self.pattern)
+
+
+CONTROLLERS: dict[str, Callable[[ControllerContext], CyclingController]] = {
+    "rise": lambda c: RiseCycling(),
+    "open_loop": lambda c: OpenLoop(),
+    "pid": lambda c: PidCadence(),
+    "fuzzy": lambda c: FuzzyCycling(c.torques()),
+    "c2c": lambda c: C2CFuzzy(c.pattern, adjust=True),
+    "c2c_fixed": lambda c: C2CFuzzy(c.pattern, adjust=False),
+    "c2c_pid": lambda c: C2CPid(c.pattern),
+}
+"""Controller name -> factory (``[menu]`` ``controller_next`` walks the configured ones)."""
+
+
+def make_controller(name: str, context: ControllerContext) -> CyclingController:
+    """Return a new controller by name; raise :class:`ConfigError` for an unknown one."""
+    try:
+        factory = CONTROLLERS[name]
+    except KeyError:
+        raise ConfigError(f"unknown controller {name!r}: known {sorted(CONTROLLERS)}") from None
+    return factory(context)
