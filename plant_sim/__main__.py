@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from plant_sim import emulate_cli
+from plant_sim import benchmark, emulate_cli
 from plant_sim.mechanics import reduced_terms
 from plant_sim.params import BodyParams
 from plant_sim.simulate import SimConfig, simulate
@@ -16,7 +16,7 @@ from safety.cli import emit, make_parser, run_main
 from safety.errors import ConfigError
 
 PROG = "python -m plant_sim"
-CONTROLLERS = ("rise", "pid", "fuzzy", "c2c")
+CONTROLLERS = ("rise", "pid", "fuzzy", "c2c", "c2c_fixed", "c2c_pid", "open_loop")
 
 
 def _model(args: argparse.Namespace) -> int:
@@ -35,18 +35,40 @@ def _model(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.controller != "rise":
-        raise ConfigError(f"controller {args.controller!r} is not built yet (issue #9); "
-                          "available: rise")
-    if args.subject not in (None, 0):
-        raise ConfigError("the subject population is not built yet (issue #9); use subject 0")
+    if args.controller != "rise" or args.subject not in (None, 0) or args.physiological:
+        return _run_loop(args)
     cfg = SimConfig(duration_s=args.duration_s, target_rpm=args.target_rpm)
     res = simulate(cfg)
-    summary = res.summary()
+    summary = {"plant": "seed", **res.summary()}
     if args.out:
         from plant_sim.report import write_outputs
 
         summary["files"] = [str(p) for p in write_outputs(res, cfg.body, args.out)]
+    emit(args, summary)
+    return 0
+
+
+def _run_loop(args: argparse.Namespace) -> int:
+    """Any controller through the gateway's chain on the physiological plant."""
+    from pathlib import Path
+
+    from gateway.profile import StimProfile
+    from plant_sim.closed_loop import LoopConfig, run_loop
+    from plant_sim.population import population
+    from plant_sim.report import write_loop_outputs
+    from safety.limits import StimLimits
+
+    subjects = population(max(20, args.subject or 0))
+    if not 0 <= (args.subject or 0) < len(subjects):
+        raise ConfigError(f"--subject must be 0-{len(subjects) - 1}")
+    prof = StimProfile.from_toml(Path(__file__).resolve().parents[1] / "examples" /
+                                 "profile.toml", StimLimits())
+    res = run_loop(LoopConfig(args.controller, prof, subjects[args.subject or 0],
+                              duration_s=args.duration_s, target_rpm=args.target_rpm))
+    summary = {"plant": "physiological", "controller": args.controller,
+               **subjects[args.subject or 0].as_dict(), **res.summary()}
+    if args.out:
+        summary["files"] = [str(p) for p in write_loop_outputs(res, args.out)]
     emit(args, summary)
     return 0
 
@@ -64,11 +86,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=CONTROLLERS, default="rise")
     p.add_argument("--duration-s", type=float, default=60.0)
     p.add_argument("--target-rpm", type=float, default=48.0)
-    p.add_argument("--subject", type=int)
+    p.add_argument("--subject", type=int, help="0 = reference, 1-20 the population")
+    p.add_argument("--physiological", action="store_true",
+                   help="rise too through profile, guard and muscle model (others always are)")
     p.add_argument("--out", help="folder for timeseries.csv and PNG plots")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_run)
     emulate_cli.add_parser(sub)
+    benchmark.add_parser(sub)
     return parser
 
 

@@ -9,11 +9,12 @@ from pathlib import Path
 import numpy as np
 
 from gateway.plots import pyplot, save_figure
+from plant_sim.closed_loop import LoopResult
 from plant_sim.mechanics import leg_angles
 from plant_sim.params import BodyParams
 from plant_sim.simulate import SimResult
 
-__all__ = ["write_outputs"]
+__all__ = ["write_loop_outputs", "write_outputs"]
 
 
 def write_outputs(res: SimResult, body: BodyParams, out: str | os.PathLike[str]) -> list[Path]:
@@ -56,3 +57,29 @@ def _strip(body: BodyParams, path: Path, plt: object) -> Path:
         ax.set(aspect="equal", title=f"q = {np.degrees(q):.0f} deg", xlim=(-0.1, 0.95))
         ax.axis("off")
     return save_figure(fig, path, dpi=90)
+
+
+def write_loop_outputs(res: LoopResult, out: str | os.PathLike[str]) -> list[Path]:
+    """Write ``timeseries.csv`` and ``cadence.png`` / ``stimulation.png`` of a closed loop."""
+    plt = pyplot()
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = [folder / "timeseries.csv"]
+    n_ch = res.amplitude_mA.shape[1]
+    with open(paths[0], "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "q_rad", "dq_rad_s", *[f"mA_{k + 1}" for k in range(n_ch)]])
+        for k in range(res.t_s.size):
+            w.writerow([f"{v:.6g}" for v in (res.t_s[k], res.q_rad[k], res.dq_rad_s[k],
+                                              *res.amplitude_mA[k])])
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(res.t_s, -res.dq_rad_s * 60 / (2 * np.pi), lw=1, label="cadence")
+    ax.axhline(res.target_rpm, color="k", ls="--", lw=0.8, label="target")
+    ax.set(xlabel="time [s]", ylabel="cadence [rpm]")
+    ax.legend()
+    paths.append(save_figure(fig, folder / "cadence.png", dpi=100))
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(res.t_s, res.amplitude_mA, lw=0.6)
+    ax.set(xlabel="time [s]", ylabel="amplitude after the guard [mA]")
+    paths.append(save_figure(fig, folder / "stimulation.png", dpi=100))
+    return paths

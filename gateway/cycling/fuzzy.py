@@ -3,9 +3,13 @@
 - Outer loop (eq. 11-17): a fuzzy system with product inference, singleton fuzzifier and
   centre-average defuzzifier, ``u_D = w^T xi(x)``, x = (e, e') the forward crank-angle tracking
   error and its rate, 8 rules (4 Gaussian sets on e x 2 on e'); Lyapunov-based adaptation
-  ``w' = gamma e^T P b xi(x)`` with ``Lambda^T P + P Lambda = -Q``, ``Lambda = [0, -k1; 1, -k2]``,
-  ``Q = kq I`` (Table 1: gamma 100, k1 1, k2 10, kq 150), ``w`` projected onto ``|w| <= w_max``
-  (Wang 1994's projection: the seed states boundedness, not how). ``tau_d = u_D``.
+  ``w' = gamma e^T P b xi(x)`` with ``Lambda^T P + P Lambda = -Q``, ``Q = kq I`` (Table 1:
+  gamma 100, k1 1, k2 10, kq 150), ``w`` projected onto ``|w| <= w_max`` (Wang 1994's
+  projection: the seed states boundedness, not how). ``tau_d = u_D``. Table 1's note writes
+  ``Lambda = [0, -k1; 1, -k2]``; read literally with x = (e, e') it gives ``P b = (-75, 15)``,
+  an adaptation that *lowers* the torque when the crank falls behind. It is the transpose of the
+  companion form of eq. 9 (``[0, 1; -k1, -k2]``, polynomial s^2 + 10 s + 1), which is used here
+  (``P b = (75, 15)``).
 - Inner loop (eq. 23-25): Han's tracking differentiator for tau_d and its derivatives,
   ``T_u = kg (kp e + ki int e + kd e') + b2 tau_d'' + b1 tau_d' + tau_d`` with e = tau_d -
   tau_r (Table 1: kg 200, kp 0.08, ki 1, kd 0.0016), then activation-delay compensation
@@ -13,6 +17,15 @@
   commanded intensities through first-order activation (T_del) and the torque map.
 - Allocation (eq. 26-29): ``T = u M / (M^T M)``, clipped to [0, t_max] (0.9), re-solved over
   the channels left free until nothing changes.
+
+Choices the seed leaves open or that cycling patients need: the fuzzy inputs are limited to
+the universe of discourse (beyond the outer sets every membership underflows and the output
+would collapse to 0 exactly when the error is largest), and the reference angle is dragged
+along when the crank is more than that behind or ahead (a patient who lost half a revolution
+must not be driven to win it back); the inner integrator is bounded (``w_max`` of torque); the
+torque asked of the muscles is never negative (the seed's allocation would brake with
+antagonists; on an ergometer the load slows the crank, and braking contractions only fatigue
+the patient).
 """
 
 from __future__ import annotations
@@ -114,7 +127,7 @@ class FuzzyGains:
     b2: float = 0.0
     t_del_s: float = 0.26
     t_max: float = 0.9
-    w_max_Nm: float = 40.0
+    w_max_Nm: float = 15.0
     e_centres_rad: tuple[float, ...] = (-1.0, -0.3, 0.3, 1.0)
     e_width_rad: float = 0.4
     de_centres_rad_s: tuple[float, ...] = (-2.0, 2.0)
@@ -126,7 +139,7 @@ class AdaptiveFuzzy:
 
     def __init__(self, g: FuzzyGains = FuzzyGains()) -> None:
         self.g = g
-        lam = np.array([[0.0, -g.k1], [1.0, -g.k2]])
+        lam = np.array([[0.0, -g.k1], [1.0, -g.k2]]).T  # the companion form: see the module
         p = scipy.linalg.solve_continuous_lyapunov(lam.T, -g.kq * np.eye(2))
         self.pb = p @ np.array([0.0, 1.0])
         self.w = np.zeros(len(g.e_centres_rad) * len(g.de_centres_rad_s))
@@ -138,6 +151,8 @@ class AdaptiveFuzzy:
     def basis(self, e: float, de: float) -> Array:
         """Fuzzy basis functions xi(x) (eq. 14): normalised products of memberships."""
         g = self.g
+        e = min(max(e, g.e_centres_rad[0]), g.e_centres_rad[-1])  # the universe of discourse:
+        de = min(max(de, g.de_centres_rad_s[0]), g.de_centres_rad_s[-1])  # edge rules fire
         me = np.exp(-((e - np.asarray(g.e_centres_rad)) / g.e_width_rad) ** 2)
         md = np.exp(-((de - np.asarray(g.de_centres_rad_s)) / g.de_width_rad_s) ** 2)
         prod = np.outer(me, md).ravel()
@@ -212,21 +227,25 @@ class FuzzyCycling(CyclingController):
         g = self.g
         phi = self._forward_angle(angle_rad)
         phid, wd = self._desired(t_s - self._t0, mode.cadence_target_rpm / RPM_PER_RAD_S)
+        e_max = g.e_centres_rad[-1]
+        if abs(phid - phi) > e_max:  # drag the reference: never chase lost revolutions
+            shift = phid - phi - math.copysign(e_max, phid - phi)
+            self._phi0 -= shift
+            phid -= shift
         tau_d = self.outer.step(phid - phi, wd + cadence_rad_s, dt_s)
         td, dtd, ddtd = self.td_tau.update(tau_d, dt_s)
         gains = self.map.at(angle_rad)
         if dt_s > 0:
             self._act += dt_s * (self._cmd - self._act) / g.t_del_s
         e = td - float(gains @ self._act)
-        self._int_e += e * dt_s
+        bound = g.w_max_Nm / (g.kg * g.ki)  # a bounded integrator: at most w_max of torque
+        self._int_e = min(max(self._int_e + e * dt_s, -bound), bound)
         de = 0.0 if self._prev_e is None or dt_s <= 0 else (e - self._prev_e) / dt_s
         self._prev_e = e
         t_u = g.kg * (g.kp * e + g.ki * self._int_e + g.kd * de) + g.b2 * ddtd + g.b1 * dtd + td
         tu_f, dtu, _ = self.td_u.update(t_u, dt_s)
-        u = g.t_del_s * dtu + tu_f
+        u = max(g.t_del_s * dtu + tu_f, 0.0)  # no braking with antagonists (see the module)
         ceiling = min(max(mode.intensity, 0.0), 1.0)
         t = np.minimum(allocate(u, gains, min(g.t_max, ceiling)), ceiling)
-        if float(gains @ t) < u and self._int_e > 0:  # saturated: stop the integral winding up
-            self._int_e -= e * dt_s
         self._cmd = t
         return {ch: float(x) for ch, x in zip(self.map.channels, t, strict=True)}
