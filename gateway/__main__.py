@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from gateway import console, demo, journal_cli, replay, run_cli
+from gateway import console, demo, journal_cli, lsl_node, replay, run_cli
 from safety.cli import make_parser, run_main
 
 PROG = "python -m gateway"
@@ -19,6 +19,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     console.add_parser(sub)
     replay.add_parser(sub)
     journal_cli.add_parser(sub)
+    lsl_node.add_parser(sub)
     demo.add_parser(sub)
     return run_main(parser, argv, PROG)
 

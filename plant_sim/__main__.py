@@ -58,7 +58,7 @@ def _run_loop(args: argparse.Namespace) -> int:
     from plant_sim.report import write_loop_outputs
     from safety.limits import StimLimits
 
-    subjects = population(max(20, args.subject or 0))
+    subjects = population(20)
     if not 0 <= (args.subject or 0) < len(subjects):
         raise ConfigError(f"--subject must be 0-{len(subjects) - 1}")
     prof = StimProfile.from_toml(Path(__file__).resolve().parents[1] / "examples" /

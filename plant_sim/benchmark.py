@@ -136,6 +136,19 @@ def claims(records: list[dict[str, Any]]) -> list[str]:
         return [r for r in records if r["controller"] == c and r["condition"] == cond]
 
     out = []
+    for cond in CONDITIONS:
+        rows = [r for r in records if r["condition"] == cond]
+        if not rows:
+            continue
+        names = list(dict.fromkeys(r["controller"] for r in rows))
+        score = {c: float(np.mean([r["cadence_rmse_rpm"] for r in rows if r["controller"] == c]))
+                 for c in names}
+        going = {c: sum(r["cadence_mean_rpm_last_10s"] > 0.5 * TARGET_RPM for r in rows
+                        if r["controller"] == c) for c in names}
+        n = len({r["subject"] for r in rows})
+        best = sorted(names, key=lambda c: score[c])
+        text = ", ".join(f"{c} {score[c]:.1f} rpm ({going[c]}/{n} pedalling)" for c in best)
+        out.append(f"- {cond}: lowest mean RMS error first: {text}.")
     fz, pid = pick("c2c", "fresh"), pick("c2c_pid", "fresh")
     if fz and pid:
         out.append(f"- Seed 001, fuzzy settles faster than PID (cycle-to-cycle, fresh): fuzzy "
@@ -171,6 +184,9 @@ def write_report(records: list[dict[str, Any]], out: Path, wall_s: float) -> Pat
     plt = pyplot()
     fig, axes = plt.subplots(1, len(CONDITIONS), figsize=(15, 4), sharey=True)
     for ax, cond in zip(np.atleast_1d(axes), CONDITIONS, strict=True):
+        if not any(r["condition"] == cond for r in records):
+            ax.set_visible(False)
+            continue
         names = list(dict.fromkeys(r["controller"] for r in records))
         data = [[r["cadence_rmse_rpm"] for r in records
                  if r["controller"] == c and r["condition"] == cond] for c in names]
@@ -179,12 +195,14 @@ def write_report(records: list[dict[str, Any]], out: Path, wall_s: float) -> Pat
         ax.tick_params(axis="x", rotation=45)
     save_figure(fig, out / "controllers_rmse.png", dpi=90)
     fig, ax = plt.subplots(figsize=(9, 4))
+    present = [c for c in CONDITIONS if any(r["condition"] == c for r in records)]
+    shown = "fatigue_cycles" if "fatigue_cycles" in present else present[0]
     for r in records:
-        if r["subject"] == 0 and r["condition"] == "fatigue_cycles":
+        if r["subject"] == 0 and r["condition"] == shown:
             ax.plot(r["trace"]["rev_end_s"], r["trace"]["rev_rpm"], label=r["controller"])
     ax.axhline(TARGET_RPM, color="k", lw=0.8, ls="--")
     ax.set(xlabel="time [s]", ylabel="revolution mean cadence [rpm]",
-           title="reference subject, seed 001 fatigue after revolution 20")
+           title=f"reference subject, {shown}")
     ax.legend(fontsize=8)
     save_figure(fig, out / "controllers_reference.png", dpi=90)
     subjects = sorted({r["subject"] for r in records})

@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from gateway.cycling.pattern import StimPattern
-from gateway.cycling.rise import U_SATURATION, RiseController, RiseGains
+from gateway.cycling.rise import U_SATURATION, RiseController, RiseGains, desired_angle
 
 __all__ = ["CyclingController", "Mode", "OpenLoop", "PidCadence", "RiseCycling"]
 
@@ -124,12 +124,16 @@ class RiseCycling(CyclingController):
 
     The crank angle arrives wrapped to [0, 2 pi); RISE needs it continuous, so it is unwrapped
     here (steps of less than half a turn per control period, i.e. below 800 rpm at 40 Hz).
+    The desired angle is dragged along when the crank is more than ``max_angle_error_rad``
+    behind or ahead (a start-up assist, a pause, a stall): seed 000's law tracks an angle, and
+    a patient who lost half a revolution must not be driven to win it back.
     """
 
     name = "rise"
 
-    def __init__(self, gains: RiseGains = RiseGains()) -> None:
+    def __init__(self, gains: RiseGains = RiseGains(), max_angle_error_rad: float = 1.0) -> None:
         self.gains = gains
+        self.max_angle_error_rad = max_angle_error_rad
         self._law: RiseController | None = None
         self._t0_s = 0.0
         self._target_rpm: float | None = None
@@ -162,6 +166,11 @@ class RiseCycling(CyclingController):
         if self._law is None or mode.cadence_target_rpm != self._target_rpm:
             self.reset(t_s, angle_rad, cadence_rad_s, mode)
         assert self._law is not None
-        u = self._law.step(t_s - self._t0_s, self._unwrap(angle_rad), cadence_rad_s, dt_s)
+        q = self._unwrap(angle_rad)
+        law, t = self._law, t_s - self._t0_s
+        e1 = desired_angle(t, law.q0_rad, law.target_rad_s, law.start_rad_s) - q
+        if abs(e1) > self.max_angle_error_rad:  # drag the reference: never chase lost turns
+            law.q0_rad -= e1 - math.copysign(self.max_angle_error_rad, e1)
+        u = law.step(t, q, cadence_rad_s, dt_s)
         level = min(max(u, 0.0), U_SATURATION) / U_SATURATION
         return min(level, max(mode.intensity, 0.0))
