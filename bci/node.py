@@ -3,8 +3,9 @@
 Chunks arrive on ``fes/<session>/signal/eeg`` (``contracts.md``: labels, data in uV, ``null``
 = missing); the node takes the calibration's derivation from the labels, feeds the streaming
 detector (stream time from ``t0_s``, so replay at any speed gives the same detections) and puts
-one ``cmd/bci`` ``{"t_s", "kind": "switch"}`` per detection. Malformed chunks are rejected,
-logged and counted, never fed to the detector.
+one ``cmd/bci`` ``{"t_s", "kind": "switch"}`` per detection, and about ten ``feedback/bci``
+per second of stream time (band power, threshold, dwell, refractory: the patient's bar).
+Malformed chunks are rejected, logged and counted, never fed to the detector.
 """
 
 from __future__ import annotations
@@ -16,9 +17,10 @@ from typing import Any
 import numpy as np
 
 from bci.calibrate import BrainSwitchCalibrator
-from bci.online import BrainSwitchDetector
+from bci.online import BrainSwitchDetector, DetectorOutput
+from bci.switch import SwitchMode
 from gateway import keys
-from gateway.messages import BciCommand, SeqTracker, SignalChunk
+from gateway.messages import BciCommand, BciFeedback, SeqTracker, SignalChunk
 from gateway.node import Node
 from gateway.recordings import normalise_label
 from safety.errors import FesError, MessageError, RecordingError
@@ -42,6 +44,9 @@ class BciNode:
         self.counters = {"chunks": 0, "rejected": 0, "detections": 0}
         key = keys.signal_eeg(node.session_id)
         self._out = keys.cmd_bci(node.session_id)
+        self._fb = keys.feedback_bci(node.session_id)
+        self.feedback_period_s = 0.1
+        self._last_feedback_s = -np.inf
         self._sub = node.session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, sample: Any) -> None:
@@ -58,11 +63,34 @@ class BciNode:
         with self._lock:
             if self._detector is None or self._detector.params.fs_hz != chunk.fs_hz:
                 self._detector = self.cal.detector(chunk.fs_hz)
-            found = self._detector.update(x, chunk.t0_s).detections_s
+            out = self._detector.update(x, chunk.t0_s)
             self.counters["chunks"] += 1
-        for t in found:
+            feedback = self._feedback(out)
+        for t in out.detections_s:
             self.counters["detections"] += 1
             self.node.put(self._out, BciCommand, t_s=round(t, 6), kind="switch")
+        if feedback is not None:
+            self.node.put(self._fb, BciFeedback, **feedback)
+
+    def _feedback(self, out: DetectorOutput) -> dict[str, Any] | None:
+        """Return what the patient's bar shows, at most every ``feedback_period_s`` [s]."""
+        if not out.t_s.size or self._detector is None:
+            return None
+        t = float(out.t_s[-1])
+        if t - self._last_feedback_s < self.feedback_period_s:
+            return None
+        self._last_feedback_s = t
+        p = self._detector.params
+        st = self._detector.switch_state
+        finite = out.power[np.isfinite(out.power)]
+        dwell = (min(max((t - st.since_s) / p.dwell_s, 0.0), 1.0)
+                 if st.mode is SwitchMode.DWELL and p.dwell_s > 0 else 0.0)
+        return {"t_s": round(t, 6), "power": float(finite[-1]) if finite.size else None,
+                "threshold": float(p.threshold), "mode": st.mode.value,
+                "dwell_progress": round(dwell, 4),
+                "refractory_left_s": round(max(st.until_s - t, 0.0), 4)
+                if st.mode is SwitchMode.REFRACTORY else 0.0,
+                "gated": bool(out.gated.size and out.gated[-1])}
 
     def _derive(self, chunk: SignalChunk) -> np.ndarray:
         data = np.array([[np.nan if v is None else v for v in row] for row in chunk.data],

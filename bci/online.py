@@ -132,6 +132,11 @@ class BrainSwitchDetector:
         self._in_gap = True
 
     @property
+    def switch_state(self) -> SwitchState:
+        """The dwell/refractory state after the last chunk (for live feedback)."""
+        return self._state
+
+    @property
     def next_t_s(self) -> float | None:
         """Time the next sample is expected at [s] (``None`` before the first chunk)."""
         return None if self._t_origin is None else self._t_origin + self._count / self.params.fs_hz

@@ -6,6 +6,7 @@ import sys
 from collections.abc import Sequence
 
 from gateway import console, demo, journal_cli, lsl_node, replay, run_cli
+from gateway.web import server as web_server
 from safety.cli import make_parser, run_main
 
 PROG = "python -m gateway"
@@ -20,6 +21,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     replay.add_parser(sub)
     journal_cli.add_parser(sub)
     lsl_node.add_parser(sub)
+    web_server.add_parser(sub)
     demo.add_parser(sub)
     return run_main(parser, argv, PROG)
 

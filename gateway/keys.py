@@ -15,6 +15,8 @@ __all__ = [
     "cmd_eog",
     "commands",
     "controller",
+    "cue",
+    "feedback_bci",
     "hb",
     "heartbeats",
     "plant_state",
@@ -74,6 +76,16 @@ def cmd_clinician(session: str) -> str:
 def commands(session: str) -> str:
     """Return the expression of every command key of a session (``cmd/**``)."""
     return _key(session, "cmd/**")
+
+
+def feedback_bci(session: str) -> str:
+    """Return the key of the brain switch's live state (band power, threshold, dwell)."""
+    return _key(session, "feedback/bci")
+
+
+def cue(session: str) -> str:
+    """Return the key of calibration cues (what the patient is asked to do now)."""
+    return _key(session, "cue")
 
 
 def controller(session: str) -> str:

@@ -17,9 +17,23 @@ from typing import Any, ClassVar, TypeVar
 
 from safety.errors import MessageError
 
-__all__ = ["VERSION", "BciCommand", "ClinicianCommand", "ControllerMsg", "EogCommand",
-           "Heartbeat", "Message", "PlantState", "SeqTracker", "SignalChunk", "StateMsg",
-           "StimMsg", "decode"]
+__all__ = [
+    "VERSION",
+    "BciCommand",
+    "BciFeedback",
+    "ClinicianCommand",
+    "ControllerMsg",
+    "Cue",
+    "EogCommand",
+    "Heartbeat",
+    "Message",
+    "PlantState",
+    "SeqTracker",
+    "SignalChunk",
+    "StateMsg",
+    "StimMsg",
+    "decode",
+]
 
 VERSION = 1
 M = TypeVar("M", bound="Message")
@@ -216,6 +230,51 @@ class PlantState(Message):
     crank_angle_rad: float
     cadence_rad_s: float
     KIND: ClassVar[str] = "plant/state"
+
+
+@dataclass(frozen=True)
+class BciFeedback(Message):
+    """``feedback/bci`` (extension): the switch as the patient sees it, about 10 per second.
+
+    ``power`` and ``threshold`` in uV^2; ``mode`` idle | dwell | refractory; ``dwell_progress``
+    in [0, 1]; ``refractory_left_s`` [s]; ``gated`` when the EMG gate holds the switch.
+    """
+
+    t_s: float
+    power: float | None
+    threshold: float
+    mode: str
+    dwell_progress: float
+    refractory_left_s: float
+    gated: bool
+    KIND: ClassVar[str] = "feedback/bci"
+
+
+@dataclass(frozen=True)
+class Cue(Message):
+    """``cue`` (extension): a calibration cue at stream time ``t_s``.
+
+    ``kind`` is ``feet`` (imagine moving both feet), ``rest``, ``gaze`` (look at the target
+    ``direction`` / ``size`` and back), ``blink``, ``done``; ``duration_s`` how long it lasts.
+    """
+
+    t_s: float
+    kind: str
+    duration_s: float
+    direction: str | None
+    size: str | None
+    trial: int
+    KIND: ClassVar[str] = "cue"
+
+    def validate(self) -> None:
+        """Known kinds; a gaze cue names a direction."""
+        if self.kind not in CUE_KINDS:
+            raise MessageError(f"cue: kind {self.kind!r} not in {CUE_KINDS}")
+        if self.kind == "gaze" and self.direction not in DIRECTIONS:
+            raise MessageError(f"cue: gaze direction {self.direction!r} not in {DIRECTIONS}")
+
+
+CUE_KINDS = ("feet", "rest", "gaze", "blink", "done")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,1 @@
+"""The patient's and therapist's live page, served locally and fed from zenoh (SSE)."""
