@@ -7,6 +7,7 @@ JavaScript in it, which is what the page tests need.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -112,10 +113,8 @@ class Browser:
 
     def close(self) -> None:
         """End the browser."""
-        try:
+        with contextlib.suppress(OSError, RuntimeError, TimeoutError, ConnectionError):
             self._send("Browser.close")
-        except (OSError, RuntimeError, TimeoutError, ConnectionError):
-            pass
         try:
             self.proc.wait(timeout=10)
         except subprocess.TimeoutExpired:

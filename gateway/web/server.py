@@ -74,7 +74,7 @@ class FeedbackHub:
                 self._clients.remove(q)
 
     def page(self) -> bytes:
-        """The HTML page with the current snapshot in it."""
+        """Return the HTML page with the current snapshot in it."""
         with self._lock:
             snap = json.dumps(self.snapshot)
         html = (PAGE.read_text(encoding="utf-8").replace("__SESSION__", self.session_id)
