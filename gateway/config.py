@@ -34,17 +34,18 @@ ACTIONS = ("confirm", "cancel", "cadence_up", "cadence_down", "intensity_up", "i
            "pause", "resume", "controller_next")
 ALLOWED_KEYS = ("cmd/bci", "cmd/eog", "cmd/clinician", "plant/state", "hb")
 """Key tails that ``allowed_nodes`` may restrict."""
-NODE_KEYS = {"mode", "listen", "connect", "journal_dir", "security", "sessions"}
+NODE_KEYS = {"mode", "listen", "connect", "journal_dir", "record_dir", "security", "sessions"}
 SESSION_KEYS = {"session", "link", "limits", "profile", "required_nodes", "allowed_nodes",
                 "start_policy", "confirm_window_s", "menu", "cadence_step_rpm", "intensity_step",
                 "controllers", "controller", "cadence_target_rpm", "intensity",
-                "cadence_min_rpm", "cadence_max_rpm"}
+                "cadence_min_rpm", "cadence_max_rpm", "record"}
 SECURITY_KEYS = {"tls_root_ca", "tls_cert", "tls_key", "mtls", "usrpwd_dictionary", "user",
                  "password", "access_control"}
-PATH_KEYS = {"limits", "profile", "journal_dir", "tls_root_ca", "tls_cert", "tls_key",
+PATH_KEYS = {"limits", "profile", "journal_dir", "record_dir", "tls_root_ca", "tls_cert", "tls_key",
              "usrpwd_dictionary", "access_control"}
-DEFAULT_JOURNAL_DIR = Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) \
-    / "fesgate" / "journal"
+STATE_DIR = Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) / "fesgate"
+DEFAULT_JOURNAL_DIR = STATE_DIR / "journal"
+DEFAULT_RECORD_DIR = STATE_DIR / "recordings"
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,7 @@ class SessionConfig:
     mode: Mode = Mode()
     cadence_min_rpm: float = 10.0
     cadence_max_rpm: float = 60.0
+    record: bool = True
 
     def action(self, direction: str, size: str | None) -> str | None:
         """Return the menu action of a gaze command (``DIR:SIZE`` first, then ``DIR``)."""
@@ -98,6 +100,7 @@ class GatewayConfig:
     connect: tuple[str, ...] = ()
     journal_dir: Path = DEFAULT_JOURNAL_DIR
     security: SecurityConfig = SecurityConfig()
+    record_dir: Path = DEFAULT_RECORD_DIR
 
 
 def _parse_value(text: str) -> Any:
@@ -190,8 +193,10 @@ def build_config(doc: Mapping[str, Any]) -> GatewayConfig:
     if mode == "client" and not connect:
         raise ConfigError("mode client needs connect endpoints")
     journal = Path(doc["journal_dir"]) if "journal_dir" in doc else DEFAULT_JOURNAL_DIR
+    # default: beside the journal folder (a test's tmp journal keeps its recordings too)
+    record = Path(doc["record_dir"]) if "record_dir" in doc else journal.parent / "recordings"
     return GatewayConfig(tuple(sessions), mode, listen, connect, journal,
-                         _security(doc.get("security", {})))
+                         _security(doc.get("security", {})), record)
 
 
 def _check_unique(sessions: list[SessionConfig]) -> None:
@@ -246,13 +251,20 @@ def _session_unchecked(d: Mapping[str, Any]) -> SessionConfig:
         confirm_window_s=_positive(d.get("confirm_window_s", 3.0), "confirm_window_s"),
         menu=menu, cadence_step_rpm=_positive(d.get("cadence_step_rpm", 5.0), "cadence_step_rpm"),
         intensity_step=min(step, 1.0), controllers=controllers,
-        mode=Mode(controller, target, intensity), cadence_min_rpm=lo, cadence_max_rpm=hi)
+        mode=Mode(controller, target, intensity), cadence_min_rpm=lo, cadence_max_rpm=hi,
+        record=_flag(d.get("record", True), "record"))
 
 
 def _number(value: Any, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ConfigError(f"{what} must be a finite number, got {value!r}")
     return float(value)
+
+
+def _flag(value: Any, what: str) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{what} must be true or false, got {value!r}")
+    return value
 
 
 def _positive(value: Any, what: str) -> float:

@@ -254,12 +254,14 @@ def _read_edf(path: Path, channels: Sequence[str] | None, allow_truncated: bool)
     try:
         reader = pyedflib.EdfReader(str(path))
     except OSError as err:
-        if allow_truncated and "Filesize" in str(err):
+        cut = "Filesize" in str(err) or "Number of Datarecords" in str(err)
+        if allow_truncated and cut:
             return _read_truncated_edf(path, channels)
         hint = ""
-        if "Filesize" in str(err):
-            hint = (" (the file is shorter than its header says: truncated? read it with "
-                    "allow_truncated=True to keep the complete records)")
+        if cut:
+            hint = (" (the file is shorter than its header says, or was never closed: "
+                    "truncated? read it with allow_truncated=True to keep the complete "
+                    "records)")
         raise RecordingError(f"cannot read {path} as EDF+/BDF+: {err}{hint}") from err
     try:
         return _recording_from_reader(reader, path, channels)

@@ -29,11 +29,12 @@ from gateway.config import GatewayConfig, SecurityConfig, SessionConfig
 from gateway.intake import Intake
 from gateway.journal_cli import journal_path
 from gateway.links.base import StimLink, open_link
-from gateway.messages import ControllerMsg, StateMsg, StimMsg
+from gateway.messages import ControllerMsg, SeqTracker, SignalChunk, StateMsg, StimMsg
 from gateway.node import Node, zenoh_config
+from gateway.recorder import SessionRecorder
 from gateway.session import Outbox, Session
 from safety.command import SafeStimCommand
-from safety.errors import DeviceFault, FesError, LinkError
+from safety.errors import DeviceFault, FesError, LinkError, MessageError
 from safety.journal import Journal
 from safety.phases import Event
 from safety.supervisor import Supervisor
@@ -139,7 +140,11 @@ class SessionRuntime:
                               required_nodes=cfg.required_nodes)
         self.session = Session(cfg, self.sup, self.outbox, self.journal)
         self.intake = Intake(self.session, cfg.allowed_nodes, journal=self.journal)
+        self.recorder = SessionRecorder(gw.record_dir, cfg.session) if cfg.record else None
+        if self.recorder is not None:
+            self.journal.add_listener(self.recorder.on_journal)
         self._stop = threading.Event()
+        self._signal_seq = SeqTracker()
         self._decls: list[Any] = []
         self.node: Node | None = None
         self._thread = threading.Thread(target=self._loop, name=f"control:{cfg.session}",
@@ -195,6 +200,9 @@ class SessionRuntime:
             z.liveliness().declare_subscriber(keys.alive_all(sid), self._on_alive, history=True),
             z.declare_queryable(keys.status(sid), self._on_query),
         ]
+        if self.recorder is not None:
+            self._decls += [z.declare_subscriber(keys.signal_eeg(sid), self._on_signal),
+                            z.declare_subscriber(keys.signal_eog(sid), self._on_signal)]
         self.session.publish_initial()
         self.node = Node(z, sid, "gateway", heartbeat_period_s=self.cfg.limits.heartbeat_period_s)
         self.outbox.attach(self.node)
@@ -207,6 +215,21 @@ class SessionRuntime:
             self.intake.on_sample(str(sample.key_expr), bytes(sample.payload.to_bytes()))
         except Exception:  # a callback must never die silently
             log.exception("intake failed on %s", sample.key_expr)
+
+    def _on_signal(self, sample: zenoh.Sample) -> None:
+        """Record a signal chunk (never acted on: the bci / eog nodes decide)."""
+        key = str(sample.key_expr)
+        try:
+            chunk = SignalChunk.from_bytes(bytes(sample.payload.to_bytes()))
+            if not self._signal_seq.accept(key, chunk):
+                raise MessageError(f"repeated or old seq {chunk.seq} from {chunk.node}")
+            assert self.recorder is not None
+            self.recorder.chunk(key.rsplit("/", 1)[-1], chunk)
+        except MessageError as err:
+            self.intake.rejected["signal"] += 1
+            log.warning("signal chunk not recorded: %s", err)
+        except Exception:
+            log.exception("recording failed on %s", key)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         node = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -271,6 +294,9 @@ class SessionRuntime:
         if self.node is not None:
             self.node.close()
         self.link.close()
+        if self.recorder is not None:
+            files = self.recorder.close()
+            self.journal.record("recording", files=[str(f) for f in files])
         self.journal.record("session_end", session=self.cfg.session)
         self.journal.close()
 

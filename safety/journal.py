@@ -18,7 +18,7 @@ import logging
 import os
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -57,6 +57,7 @@ class Journal:
         self._cond = threading.Condition()
         self._seq = 0
         self._closed = False
+        self._listeners: list[Callable[[str, dict[str, Any]], None]] = []
         self._writer = threading.Thread(target=self._write_loop, name=f"journal:{self.path.name}",
                                         daemon=True)
         self._writer.start()
@@ -67,7 +68,16 @@ class Journal:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def add_listener(self, listener: Callable[[str, dict[str, Any]], None]) -> None:
+        """Also hand every record to ``listener(kind, fields)`` (cheap, must not raise)."""
+        self._listeners.append(listener)
+
     def _line(self, kind: str, fields: dict[str, Any]) -> str:
+        for listener in self._listeners:
+            try:
+                listener(kind, fields)
+            except Exception:  # a listener never costs a journal record
+                log.exception("journal listener failed")
         with self._lock:
             self._seq += 1
             seq = self._seq
