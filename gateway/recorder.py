@@ -7,8 +7,9 @@ holds every complete record (``read_recording(..., allow_truncated=True)``). Ann
 the session's commands, phase changes, mode changes, refusals, rejections and safety decisions,
 at their stream time (a command's own ``t_s``; otherwise the time of the last sample received),
 in the BDF+ file at close (40 characters each: edflib's limit) and, whole and durable at once,
-in ``<...>-events.jsonl`` beside it (edflib writes annotations only when the file closes). ``gateway replay`` of the recorded files gives
-the same decisions: the same samples, to 0.0006 uV (24 bit over +/- 5 mV), in the same order.
+in ``<...>-events.jsonl`` beside it (edflib writes annotations only when the file closes).
+``gateway replay`` of the recorded files gives the same decisions: the same samples, to
+0.0006 uV (24 bit over +/- 5 mV), in the same order.
 """
 
 from __future__ import annotations

@@ -1,0 +1,284 @@
+"""``python -m gateway calibrate``: a calibration session for a new patient, live.
+
+The tool follows a cue schedule in *stream time* (the live ``signal/*`` stream's own clock, so
+it works the same with an amplifier, an LSL node or a replay at any speed):
+
+- ``bci``: the seed's protocol: a rest lead, then trials of foot imagery (cue ``feet``, 4 s)
+  each followed by rest (8-12 s, jittered);
+- ``eog``: gaze targets at 5 deg (``short``) and 10 deg (``long``) in 8 directions, each shown
+  for 2 s with a return to centre (2 s), in shuffled order, plus deliberate blink and rest
+  trials (they teach the blink model and the rest threshold).
+
+It publishes each cue on ``cue`` when the stream reaches it (the page of ``gateway web`` shows
+it to the patient; ``--page PORT`` serves that page from this process), records the stream,
+writes it with the cues as annotations to EDF+ (``feet``; ``gaze:DIR:SIZE``, ``blink``,
+``rest``), fits the calibration (:class:`bci.calibrate.BrainSwitchCalibrator` or
+:class:`eog.classify.GazeCalibrator`), saves it as JSON, and tells the therapist plainly whether
+the patient can use it yet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from gateway import keys
+from gateway.messages import DIRECTIONS, Cue, SeqTracker, SignalChunk
+from gateway.node import Node, add_client_arguments, client_config
+from gateway.recordings import Annotation, Recording, write_recording
+from safety.cli import print_json
+from safety.errors import ConfigError, LinkTimeout, MessageError
+
+__all__ = ["CalibrationSession", "CueSpec", "add_parser", "bci_schedule", "eog_schedule"]
+
+log = logging.getLogger(__name__)
+EOG_USABLE_ACCURACY = 0.8
+"""Cross-validated accuracy below which the gaze menu is not offered to the patient."""
+
+
+@dataclass(frozen=True)
+class CueSpec:
+    """One cue of a schedule: onset and duration [s, stream time]."""
+
+    onset_s: float
+    kind: str
+    duration_s: float
+    direction: str | None = None
+    size: str | None = None
+    trial: int = 0
+
+    @property
+    def annotation(self) -> str | None:
+        """The annotation text the calibrators read (None for a between-trials rest)."""
+        if self.kind == "feet":
+            return "feet"
+        if self.kind == "gaze":
+            return f"gaze:{self.direction}:{self.size}"
+        if self.kind in ("blink", "rest") and self.trial > 0:
+            return self.kind
+        return None
+
+
+def bci_schedule(n_trials: int = 20, *, imagery_s: float = 4.0,
+                 rest_s: tuple[float, float] = (8.0, 12.0), lead_s: float = 10.0,
+                 seed: int = 0) -> list[CueSpec]:
+    """Foot-imagery cues with jittered rests (the seed's protocol); ends with ``done``."""
+    rng = np.random.default_rng(seed)
+    out = [CueSpec(0.0, "rest", lead_s)]
+    t = lead_s
+    for k in range(1, n_trials + 1):
+        rest = float(rng.uniform(*rest_s))
+        out += [CueSpec(round(t, 3), "feet", imagery_s, trial=k),
+                CueSpec(round(t + imagery_s, 3), "rest", rest)]
+        t += imagery_s + rest
+    return [*out, CueSpec(round(t, 3), "done", 0.0)]
+
+
+def eog_schedule(n_per_class: int = 3, *, target_s: float = 2.0, centre_s: float = 2.0,
+                 n_blink: int = 5, n_rest: int = 5, lead_s: float = 3.0,
+                 seed: int = 0) -> list[CueSpec]:
+    """16 gaze classes x ``n_per_class``, blink and rest trials, shuffled; ends with ``done``."""
+    rng = np.random.default_rng(seed)
+    trials: list[tuple[str, str | None, str | None]] = [
+        ("gaze", d, s) for d in DIRECTIONS for s in ("short", "long") for _ in range(n_per_class)]
+    trials += [("blink", None, None)] * n_blink + [("rest", None, None)] * n_rest
+    order = rng.permutation(len(trials))
+    out = [CueSpec(0.0, "rest", lead_s)]
+    t = lead_s
+    for k, i in enumerate(order, 1):
+        kind, d, s = trials[int(i)]
+        out += [CueSpec(round(t, 3), kind, target_s, d, s, trial=k),
+                CueSpec(round(t + target_s, 3), "rest", centre_s)]
+        t += target_s + centre_s
+    return [*out, CueSpec(round(t, 3), "done", 0.0)]
+
+
+class CalibrationSession:
+    """Follow a schedule on a live stream: publish cues, record, then build the recording."""
+
+    def __init__(self, node: Node, kind: str, schedule: list[CueSpec]) -> None:
+        if kind not in ("bci", "eog"):
+            raise ConfigError(f"calibration kind must be bci or eog, got {kind!r}")
+        self.node = node
+        self.kind = kind
+        self.schedule = schedule
+        self.key = (keys.signal_eeg if kind == "bci" else keys.signal_eog)(node.session_id)
+        self._cue_key = keys.cue(node.session_id)
+        self._seq = SeqTracker()
+        self._lock = threading.Lock()
+        self._blocks: list[np.ndarray] = []
+        self._labels: list[str] | None = None
+        self._fs: float | None = None
+        self._t0: float | None = None
+        self._n = 0
+        self._next = 0
+        self.done = threading.Event()
+        self.rejected = 0
+        self._sub = node.session.declare_subscriber(self.key, self._on_chunk)
+
+    @property
+    def end_s(self) -> float:
+        """Stream time at which the schedule is over [s]."""
+        return self.schedule[-1].onset_s
+
+    def _on_chunk(self, sample: zenoh.Sample) -> None:
+        try:
+            chunk = SignalChunk.from_bytes(bytes(sample.payload.to_bytes()))
+            if not self._seq.accept(str(sample.key_expr), chunk):
+                raise MessageError(f"repeated or old seq {chunk.seq}")
+            with self._lock:
+                self._add(chunk)
+                cues = self._due()
+        except MessageError as err:
+            self.rejected += 1
+            log.warning("calibration chunk rejected: %s", err)
+            return
+        for c in cues:
+            self.node.put(self._cue_key, Cue, t_s=c.onset_s, kind=c.kind,
+                          duration_s=c.duration_s, direction=c.direction, size=c.size,
+                          trial=c.trial)
+        if self._now() >= self.end_s:
+            self.done.set()
+
+    def _add(self, chunk: SignalChunk) -> None:
+        if self._labels is None:
+            self._labels, self._fs, self._t0 = list(chunk.labels), chunk.fs_hz, chunk.t0_s
+        elif chunk.labels != self._labels or chunk.fs_hz != self._fs:
+            raise MessageError("labels or rate changed during the calibration")
+        x = np.array([[np.nan if v is None else v for v in row] for row in chunk.data])
+        self._blocks.append(x)
+        self._n += x.shape[1]
+
+    def _now(self) -> float:
+        return -1.0 if self._fs is None else (self._t0 or 0.0) + self._n / self._fs
+
+    def _due(self) -> list[CueSpec]:
+        now, out = self._now(), []
+        while self._next < len(self.schedule) and self.schedule[self._next].onset_s <= now:
+            out.append(self.schedule[self._next])
+            self._next += 1
+        return out
+
+    def recording(self) -> Recording:
+        """Return the recorded stream (from stream time 0) with the schedule's annotations."""
+        with self._lock:
+            if self._labels is None or self._fs is None:
+                raise LinkTimeout(f"no {self.key} chunk arrived")
+            data = np.concatenate(self._blocks, axis=1)
+            t0 = self._t0 or 0.0
+        bad = ~np.isfinite(data)
+        if bad.any():  # a few missing samples: hold the last value (calibration data, logged)
+            log.warning("%d missing samples held in the calibration recording", int(bad.sum()))
+            for r in range(data.shape[0]):
+                row = data[r]
+                idx = np.where(np.isfinite(row), np.arange(row.size), 0)
+                np.maximum.accumulate(idx, out=idx)
+                data[r] = row[idx]
+        ann = tuple(Annotation(round(c.onset_s - t0, 6), c.duration_s, c.annotation)
+                    for c in self.schedule if c.annotation is not None)
+        return Recording(data, self._fs, tuple(self._labels), annotations=ann,
+                         source=f"calibration:{self.key}")
+
+    def close(self) -> None:
+        """Undeclare the subscriber."""
+        self._sub.undeclare()
+
+
+def fit(kind: str, rec: Recording, derivation: str = "Cz-FCz",
+        horizontal: str = "EOG H", vertical: str = "EOG V") -> Any:
+    """Fit the calibration of ``kind`` on a calibration recording."""
+    if kind == "bci":
+        from bci.calibrate import BrainSwitchCalibrator
+
+        return BrainSwitchCalibrator(derivation=derivation, target_label="feet").fit(rec)
+    from eog.classify import GazeCalibrator
+
+    return GazeCalibrator(horizontal=horizontal, vertical=vertical).fit(rec)
+
+
+def verdict(kind: str, cal: Any) -> tuple[bool, str]:
+    """Return (usable, the therapist's sentence)."""
+    if kind == "bci":
+        q = cal.quality_
+        return bool(cal.usable_), str(q.get("verdict", ""))
+    q = cal.quality_
+    acc = q["cv_accuracy_strong_lda"] if q["model"] == "strong" else q["cv_accuracy_seed_knn"]
+    n = len(cal.classes_)
+    if not np.isfinite(acc) or acc < EOG_USABLE_ACCURACY:
+        return False, (f"gaze commands were recognised in {acc:.0%} of the calibration trials "
+                       f"({n} classes; {EOG_USABLE_ACCURACY:.0%} needed): check the electrodes "
+                       "and calibrate again, or use a menu of fewer, larger targets")
+    return True, (f"{n} gaze classes, recognised in {acc:.0%} of the calibration trials "
+                  f"(cross-validated, {q['model']} model)")
+
+
+def add_parser(sub: Any) -> None:
+    """Register ``calibrate``."""
+    p = sub.add_parser("calibrate", help="a calibration session: cues, recording, fit, verdict")
+    p.add_argument("--session", required=True)
+    p.add_argument("--kind", choices=("bci", "eog"), required=True)
+    p.add_argument("--trials", type=int, help="bci: imagery trials (20); eog: per class (3)")
+    p.add_argument("--seed", type=int, default=0, help="jitter / order of the cues")
+    p.add_argument("--out", default=".", help="folder for the EDF+ and the JSON calibration")
+    p.add_argument("--derivation", default="Cz-FCz")
+    p.add_argument("--horizontal", default="EOG H")
+    p.add_argument("--vertical", default="EOG V")
+    p.add_argument("--page", type=int, metavar="PORT", help="also serve the cue page here")
+    p.add_argument("--timeout-s", type=float, default=3600.0, help="give up after [s, wall]")
+    p.add_argument("--json", action="store_true")
+    add_client_arguments(p)
+    p.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    schedule = (bci_schedule(args.trials or 20, seed=args.seed) if args.kind == "bci"
+                else eog_schedule(args.trials or 3, seed=args.seed))
+    with zenoh.open(client_config(args)) as z, Node(z, args.session, "calib") as node:
+        page = None
+        if args.page:
+            from gateway.web.server import FeedbackHub, serve_page
+
+            hub = FeedbackHub(args.session)
+            subs = hub.declare(z)
+            page = (serve_page(hub, args.page), subs)
+            log.warning("cue page on http://127.0.0.1:%d/", args.page)
+        cal_session = CalibrationSession(node, args.kind, schedule)
+        log.warning("calibration %s: %d cues over %.0f s of stream time; waiting for %s",
+                    args.kind, len(schedule), cal_session.end_s, cal_session.key)
+        try:
+            finished = cal_session.done.wait(args.timeout_s)
+        finally:
+            cal_session.close()
+            if page is not None:
+                (server, stop), subs = page
+                stop.set()
+                server.shutdown()
+                server.server_close()
+                for s in subs:
+                    s.undeclare()
+        if not finished:
+            raise LinkTimeout(f"the stream did not reach the end of the schedule "
+                              f"({cal_session.end_s:.0f} s) within {args.timeout_s} s")
+        rec = cal_session.recording()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    edf = write_recording(out / f"{args.session}-{args.kind}-calibration.edf", rec)
+    cal = fit(args.kind, rec, args.derivation, args.horizontal, args.vertical)
+    path = cal.save(out / f"{args.session}-{args.kind}.json")
+    usable, text = verdict(args.kind, cal)
+    summary = {"recording": str(edf), "calibration": str(path), "usable": usable,
+               "verdict": text}
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"recording: {edf}\ncalibration: {path}")
+        print(("usable: yes - " if usable else "NOT USABLE YET - ") + text)
+    return 0
+
