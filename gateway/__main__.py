@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from gateway import calibrate, console, demo, journal_cli, lsl_node, replay, run_cli
+from gateway import calibrate, console, demo, journal_cli, lsl_node, replay, run_cli, threshold
 from gateway.web import server as web_server
 from safety.cli import make_parser, run_main
 
@@ -19,6 +19,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     run_cli.add_parser(sub)
     console.add_parser(sub)
     calibrate.add_parser(sub)
+    threshold.add_parser(sub)
     replay.add_parser(sub)
     journal_cli.add_parser(sub)
     lsl_node.add_parser(sub)

@@ -31,7 +31,8 @@ from enum import Enum
 from safety.command import ChannelOutput, ChannelRequest, SafeStimCommand, StimRequest, _build
 from safety.limits import N_CHANNELS, StimLimits
 
-__all__ = ["ChannelState", "Decision", "Finding", "GuardState", "Verdict", "check", "zero"]
+__all__ = ["ChannelState", "Decision", "Finding", "GuardState", "Verdict", "check", "check_pulse",
+           "zero"]
 
 _RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
@@ -168,6 +169,32 @@ def check(request: StimRequest | None, state: GuardState, limits: StimLimits, t_
     new_state = GuardState(tuple(channels), t_ns, moved)
     return Decision(command, Verdict.CLAMP if findings else Verdict.ALLOW, tuple(findings),
                     new_state)
+
+
+def check_pulse(request: StimRequest | None, state: GuardState, limits: StimLimits,
+                t_ns: int) -> Decision:
+    """Decide one single pulse of one channel (the motor-threshold search).
+
+    A single pulse is not a train: the gating ramp, the burst, duty and stall rules (which bound
+    trains) do not apply, and the channel is off again after it. Everything else does: caps,
+    pulse-width range, charge per phase, and the set-point slew between successive pulses
+    (at most ``slew_up_mA_per_s x ramp_credit_max_s`` per pulse; a larger step is clamped and
+    reported). A request with another number of channels than one is rejected.
+    """
+    if request is None or len(request.channels) != 1:
+        new = replace(state, channels=tuple(c.off() for c in state.channels), last_t_ns=t_ns)
+        return Decision(zero(t_ns), Verdict.REJECT, (Finding("single_pulse_needs_one_channel"),),
+                        new)
+    ch = request.channels[0].ch
+    primed = state
+    if isinstance(ch, int) and 1 <= ch <= N_CHANNELS:
+        chans = list(state.channels)
+        chans[ch - 1] = replace(chans[ch - 1], on_steps=limits.gating_ramp_pulses,
+                                run_start_ns=t_ns, stall_since_ns=None, runs=())
+        primed = replace(state, channels=tuple(chans))
+    d = check(request, primed, limits, t_ns, running=True, cadence_rad_s=None)
+    after = replace(d.state, channels=tuple(c.off() for c in d.state.channels))
+    return Decision(d.command, d.verdict, d.findings, after)
 
 
 def _positive(x: float) -> bool:

@@ -264,6 +264,8 @@ class RehaStim2Emulator:
             return -3, b""
         if len(data) != 4 or data[0] > 7 or ((data[1] << 8) | data[2]) > 500 or data[3] > 130:
             return -2, b""
+        self._event(pulse={"ch": data[0] + 1, "pulse_width_us": (data[1] << 8) | data[2],
+                           "amplitude_mA": data[3]})
         return 0, b""
 
     def _set_output(self, outs: tuple[ChannelOutput, ...], reason: str | None) -> None:
