@@ -166,5 +166,5 @@ def test_run_cli_contract(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
         assert key in s
     assert (tmp_path / "timeseries.csv").read_text().startswith("t_s,q_rad")
     assert (tmp_path / "fig9_cadence.png").read_bytes()[:4] == b"\x89PNG"
-    assert main(["run", "--controller", "pid", "--json"]) == 1
-    assert "issue #9" in capsys.readouterr().err
+    assert main(["run", "--controller", "pid", "--subject", "21", "--json"]) == 1
+    assert "subject" in capsys.readouterr().err
