@@ -207,7 +207,6 @@ def run(args: argparse.Namespace) -> int:
         step(out)
     _gateway(out, folder)
     _plant(out, folder)
-    out.write("\nStill to come: the patient workflow (#10), the closed "
-              "loop end to end (#11).\n")
+    out.write("\nStill to come: the closed loop end to end as separate processes (#11).\n")
     out.write(f"{folder.resolve()}\n")
     return 0
