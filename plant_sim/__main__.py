@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from plant_sim import benchmark, emulate_cli
+from plant_sim import benchmark, emulate_cli, serve
 from plant_sim.mechanics import reduced_terms
 from plant_sim.params import BodyParams
 from plant_sim.simulate import SimConfig, simulate
@@ -94,6 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_run)
     emulate_cli.add_parser(sub)
     benchmark.add_parser(sub)
+    serve.add_parser(sub)
     return parser
 
 
