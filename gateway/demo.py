@@ -30,8 +30,12 @@ def data_dir() -> Path:
 
 def add_parser(sub: Any) -> None:
     """Register the ``demo`` subcommand."""
-    p = sub.add_parser("demo", help="run the offline demo (the parts that exist)")
+    p = sub.add_parser("demo", help="the offline patient session end to end (processes)")
     p.add_argument("--out", default="out", help="output folder (default: out)")
+    p.add_argument("--device", choices=("rehastim2", "canopen"), default="rehastim2",
+                   help="stimulator link: ScienceMode2 on a pty, or CANopen over slcan")
+    p.add_argument("--tour", action="store_true",
+                   help="instead: run each part on its own, in this process (quick)")
     p.set_defaults(func=run)
 
 
@@ -197,16 +201,27 @@ def _plant(out: TextIO, folder: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the demo steps that exist; say which are still to come."""
+    """Run the closed-loop patient session (or, with ``--tour``, each part on its own)."""
     out = sys.stdout
-    out.write("fesgate offline demo\n"
-              "The closed loop (biosignal nodes -> gateway -> stimulator -> plant) is not "
-              "joined yet;\nthis demo runs each part that exists.\n\n")
     folder = Path(args.out)
+    if not args.tour:
+        from gateway.e2e import run_scenario
+
+        out.write("fesgate offline demo: a patient session end to end, every part its own "
+                  "process over zenoh on 127.0.0.1\n")
+        out.flush()
+
+        def say(text: str) -> None:
+            out.write(text + "\n")
+            out.flush()
+
+        page = run_scenario(folder, args.device, say=say)
+        out.write(f"{page}\n")
+        return 0
+    out.write("fesgate offline demo (tour): each part on its own\n\n")
     for step in (_recordings, _bci, _eog, _safety, _links):
         step(out)
     _gateway(out, folder)
     _plant(out, folder)
-    out.write("\nStill to come: the closed loop end to end as separate processes (#11).\n")
     out.write(f"{folder.resolve()}\n")
     return 0

@@ -30,11 +30,12 @@ def test_cli_bad_input_is_one_line(tmp_path: Path) -> None:
     assert run_command("tool", boom) == 1
 
 
-def test_demo_runs_and_says_what_exists() -> None:
-    proc = subprocess.run([sys.executable, "-m", "gateway", "demo"], capture_output=True,
-                          text=True, timeout=120, cwd=ROOT, env={**os.environ})
+def test_demo_tour_runs_every_part(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "gateway", "demo", "--tour", "--out",
+                           str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                          env={**os.environ})
     assert proc.returncode == 0, proc.stderr
-    assert "fesgate offline demo" in proc.stdout
+    assert "fesgate offline demo" in proc.stdout and "[gateway]" in proc.stdout
 
 
 def test_error_tree_inherits_builtins() -> None:

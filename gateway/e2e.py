@@ -1,0 +1,257 @@
+"""The offline patient session end to end, as separate processes over zenoh on 127.0.0.1.
+
+``python -m gateway demo`` (the README's main command) runs it:
+
+1. A synthetic patient: calibration sessions (EEG with foot imagery, EOG gaze targets), then
+   the session's EEG (foot imagery at 8 s to start, at 50 s to stop) and EOG (a look up at
+   11.5 s to confirm the start, a short look right at 22 s to raise the cadence target, a blink
+   storm at 30-38 s, spontaneous blinks), written to EDF+.
+2. Processes: ``plant_sim serve`` (the plant and its RehaStim2 on a pty, or ``--device
+   canopen``), ``gateway run`` (router; ScienceMode2 link to that pty, or CANopen over slcan),
+   ``bci run``, ``eog run``, the clinician's ``gateway console arm``, and ``gateway replay`` of
+   the patient's recordings at real time.
+3. The scripted fault: at 62 s the stimulator link is lost (serial unplug, or the CANopen node's
+   heartbeat stops): zero output and estop.
+4. A summary, and the session report (``<out>/report/index.html``), whose path is the last line.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import zenoh
+
+from gateway import keys
+from gateway.node import zenoh_config
+from gateway.recordings import read_recording, write_recording
+
+__all__ = ["run_scenario"]
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+SESSION = "demo"
+DURATION_S = 75.0
+FAULT_AT_S = 62.0
+LOGGED = {"state": keys.state, "stim": keys.stim, "plant/state": keys.plant_state,
+          "cmd/bci": keys.cmd_bci, "cmd/eog": keys.cmd_eog, "cmd/clinician": keys.cmd_clinician,
+          "feedback/bci": keys.feedback_bci, "controller": keys.controller}
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def make_patient(folder: Path, seed: int = 2) -> dict[str, Path]:
+    """Write the synthetic patient's calibration and session recordings; fit calibrations."""
+    from bci.calibrate import BrainSwitchCalibrator
+    from bci.synthetic import EEGUser, make_eeg_session
+    from eog.classify import GazeCalibrator
+    from eog.directions import Direction, Size
+    from eog.synthetic import Trial, make_eog_session
+
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    user = EEGUser()
+    bci_cal = BrainSwitchCalibrator().fit(make_eeg_session(rng, user, n_trials=20))
+    bci_cal.save(folder / "bci-calibration.json")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        eog_cal = GazeCalibrator().fit(make_eog_session(rng, n_per_class=3))
+    eog_cal.save(folder / "eog-calibration.json")
+    eeg = make_eeg_session(rng, user, n_trials=0, imagery_at_s=[8.0, 50.0],
+                           duration_s=DURATION_S)
+    storm = [Trial(30.0 + k, "blink") for k in range(9)]
+    eog = make_eog_session(rng, trials=[Trial(11.5, "gaze", Direction.U, Size.SHORT),
+                                        Trial(22.0, "gaze", Direction.R, Size.SHORT), *storm],
+                           blinks_per_min=6.0, duration_s=DURATION_S)
+    write_recording(folder / "session-eeg.edf", eeg)
+    write_recording(folder / "session-eog.edf", eog)
+    return {"bci": folder / "bci-calibration.json", "eog": folder / "eog-calibration.json",
+            "eeg": folder / "session-eeg.edf", "eog_rec": folder / "session-eog.edf"}
+
+
+class _Procs:
+    """The scenario's processes: started in order, logs in files, ended in reverse."""
+
+    def __init__(self, logs: Path) -> None:
+        self.logs = logs
+        self.procs: list[tuple[str, subprocess.Popen[str], IO[str]]] = []
+
+    def start(self, name: str, *args: str, stdin: bool = False,
+              stdout: bool = False) -> subprocess.Popen[str]:
+        log = open(self.logs / f"{name}.log", "w", encoding="utf-8")  # noqa: SIM115
+        p = subprocess.Popen([PY, *args], cwd=ROOT, stderr=log, text=True,
+                             stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+                             stdout=subprocess.PIPE if stdout else log)
+        self.procs.append((name, p, log))
+        return p
+
+    def stop(self) -> dict[str, int | None]:
+        codes: dict[str, int | None] = {}
+        for name, p, log in reversed(self.procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(timeout=10)
+            for s in (p.stdin, p.stdout):
+                if s:
+                    s.close()
+            log.close()
+            codes[name] = p.returncode
+        return codes
+
+
+def _alive(z: zenoh.Session) -> set[str]:
+    return {str(r.ok.key_expr).rsplit("/", 1)[-1]
+            for r in z.liveliness().get(keys.alive_all(SESSION)) if r.ok is not None}
+
+
+def _wait(pred: Any, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the demo waited {timeout_s:.0f} s for {what}")
+        time.sleep(0.1)
+
+
+def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> Path:
+    """Run the scenario (see the module docstring); return the report's path."""
+    out = out.resolve()
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    say(f"[patient] synthetic calibration and session recordings in {out / 'patient'}")
+    files = make_patient(out / "patient")
+    endpoint = f"tcp/127.0.0.1:{_port()}"
+    log: dict[str, list[dict[str, Any]]] = {k: [] for k in LOGGED}
+    lock = threading.Lock()
+    t0 = [time.monotonic()]
+    procs = _Procs(logs)
+    try:
+        serve = procs.start("plant_sim-serve", "-m", "plant_sim", "serve", "--session", SESSION,
+                            "--device", device, "--connect", endpoint, stdin=True, stdout=True)
+        assert serve.stdout is not None and serve.stdin is not None
+        first = json.loads(serve.stdout.readline())
+        port = first["port"]
+        threading.Thread(target=lambda: [None for _ in serve.stdout or []],
+                         daemon=True).start()  # drain the emulator's event lines
+        link = (f"sciencemode2://{port}" if device == "rehastim2"
+                else f"canopen+slcan://{port}?node={first['node']}")
+        say(f"[plant] simulated patient on the ergometer, {device} emulator on {port}")
+        procs.start("gateway", "-m", "gateway", "run", "--config",
+                    str(ROOT / "examples" / "gateway.toml"), "--set", f"session={SESSION}",
+                    "--set", f'listen=["{endpoint}"]', "--set", f"link={link}",
+                    "--set", f"journal_dir={out / 'journal'}",
+                    "--set", f"record_dir={out / 'recordings'}",
+                    "--set", 'required_nodes=["bci", "eog"]')
+        with zenoh.open(zenoh_config(mode="client", connect=[endpoint],
+                                     connect_timeout_s=60)) as z:
+            subs = [z.declare_subscriber(fn(SESSION), _logger(name, log, lock, t0))
+                    for name, fn in LOGGED.items()]
+            _wait(lambda: "gateway" in _alive(z), 60, "the gateway")
+            say(f"[gateway] router on {endpoint}, link {link}")
+            for kind, cal in (("bci", files["bci"]), ("eog", files["eog"])):
+                procs.start(f"{kind}-run", "-m", kind, "run", "--session", SESSION,
+                            "--calibration", str(cal), "--connect", endpoint)
+            _wait(lambda: {"bci", "eog", "ergo"} <= _alive(z), 60, "the bci, eog and plant")
+            time.sleep(1.5)  # heartbeats of the required nodes reach the gateway
+            _console(endpoint, "arm", say)
+            t0[0] = time.monotonic()
+            replay = procs.start("replay", "-m", "gateway", "-q", "replay", "--session",
+                                 SESSION, "--eeg", str(files["eeg"]), "--eog",
+                                 str(files["eog_rec"]), "--speed", "1", "--connect", endpoint)
+            say(f"[replay] the patient's EEG and EOG at real time ({DURATION_S:.0f} s): "
+                "imagery at 8 s (start) and 50 s (stop), gaze up at 11.5 s (confirm), right "
+                "at 22 s (cadence up), blink storm 30-38 s")
+            _wait(lambda: time.monotonic() - t0[0] >= FAULT_AT_S, DURATION_S, "the fault time")
+            fault = "unplug" if device == "rehastim2" else "heartbeat_stop"
+            serve.stdin.write(json.dumps({"inject": fault}) + "\n")
+            serve.stdin.flush()
+            say(f"[fault] {fault} injected into the stimulator at {FAULT_AT_S:.0f} s")
+            _wait(lambda: any(s["phase"] == "estop" for s in log["state"]), 20, "estop")
+            replay.wait(timeout=DURATION_S + 60)
+            time.sleep(0.5)
+            for s in subs:
+                s.undeclare()
+    finally:
+        codes = procs.stop()
+    return _finish(out, files, log, codes, say)
+
+
+def _logger(name: str, log: dict[str, list[dict[str, Any]]], lock: threading.Lock,
+            t0: list[float]) -> Any:
+    def on(sample: zenoh.Sample) -> None:
+        try:
+            msg = json.loads(bytes(sample.payload.to_bytes()))
+        except ValueError:
+            return
+        msg["t"] = round(time.monotonic() - t0[0], 4)
+        with lock:
+            log[name].append(msg)
+    return on
+
+
+def _console(endpoint: str, action: str, say: Any) -> None:
+    out = subprocess.run([PY, "-m", "gateway", "console", "--session", SESSION, action,
+                          "--user", "therapist", "--connect", endpoint], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    say(f"[console] {action}: {out.stdout.strip() or out.stderr.strip()}")
+
+
+def _finish(out: Path, files: dict[str, Path], log: dict[str, list[dict[str, Any]]],
+            codes: dict[str, int | None], say: Any) -> Path:
+    from gateway.profile import StimProfile
+    from gateway.report import write_report
+    from safety.journal import read_journal
+    from safety.limits import StimLimits
+
+    journal = read_journal(out / "journal" / f"{SESSION}.jsonl")
+    phases = [s["phase"] for s in log["state"]]
+    running = [m for m in log["plant/state"]
+               if _phase_at(log["state"], m["t"]) == "running" and m["t"] > 0]
+    cadence = (float(np.mean([-m["cadence_rad_s"] * 60 / (2 * np.pi) for m in running]))
+               if running else None)
+    peak = max((c["amplitude_mA"] for m in log["stim"] for c in m["channels"]), default=0.0)
+    last = log["state"][-1] if log["state"] else {}
+    targets = sorted({s["mode"]["cadence_target_rpm"] for s in log["state"]})
+    summary = {
+        "phases": " -> ".join(p for k, p in enumerate(phases) if k == 0 or phases[k - 1] != p),
+        "brain switch events [s]": [round(m["t_s"], 2) for m in log["cmd/bci"]],
+        "gaze commands": [f"{m['direction']}:{m['size']}@{m['t_s']:.1f}s"
+                          for m in log["cmd/eog"]],
+        "cadence targets [rpm]": targets,
+        "mean cadence while running [rpm]": None if cadence is None else round(cadence, 1),
+        "peak amplitude [mA]": round(peak, 1),
+        "final": f"{last.get('phase')} ({last.get('reason')})",
+        "zero output after the fault": not (log["stim"] and log["stim"][-1]["channels"]),
+        "exit codes": codes,
+    }
+    eog = read_recording(files["eog_rec"])
+    profile = StimProfile.from_toml(ROOT / "examples" / "profile.toml", StimLimits())
+    (out / "session-log.json").write_text(json.dumps(log))
+    page = write_report(out / "report", log, journal, summary, profile, StimLimits(), eog)
+    for k, v in summary.items():
+        say(f"  {k}: {v}")
+    return page
+
+
+def _phase_at(states: list[dict[str, Any]], t: float) -> str | None:
+    phase = None
+    for s in states:
+        if s["t"] <= t:
+            phase = s["phase"]
+    return phase

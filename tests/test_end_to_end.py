@@ -1,0 +1,63 @@
+"""The README's main command: the patient session end to end, as processes, and its report.
+
+Runs ``python -m gateway demo`` (about 90 s: the session is replayed at real time) with each
+stimulator link and checks the scenario from the outside: the brain switch starts (with the gaze
+confirmation) and stops the session, the gaze raises the cadence target, the blink storm
+changes nothing, the injected link fault ends in zero output and estop, every phase change the
+gateway published is in the journal, and the report opens in headless Chromium with every plot.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from safety.journal import read_journal
+from tests.browser import Browser, chromium_path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.timeout(400)
+@pytest.mark.parametrize("device", ["rehastim2", "canopen"])
+def test_demo_session_end_to_end(tmp_path: Path, device: str) -> None:
+    proc = subprocess.run([sys.executable, "-m", "gateway", "demo", "--out", str(tmp_path),
+                           "--device", device], cwd=ROOT, capture_output=True, text=True,
+                          timeout=380, env={**os.environ})
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    page = Path(lines[-1])
+    assert page == tmp_path.resolve() / "report" / "index.html" and page.is_file()
+    log = json.loads((tmp_path / "session-log.json").read_text())
+    phases = [s["phase"] for s in log["state"]]
+    changes = [p for k, p in enumerate(phases) if k == 0 or phases[k - 1] != p]
+    assert changes == ["idle", "armed", "running", "armed", "estop"], changes
+    targets = [s["mode"]["cadence_target_rpm"] for s in log["state"]]
+    assert targets[0] == 48.0 and targets[-1] == 53.0  # the gaze raised the target once
+    assert not log["stim"][-1]["channels"]  # zero output at the end
+    assert max(c["amplitude_mA"] for m in log["stim"] for c in m["channels"]) <= 60.0
+    fault = "port lost" if device == "rehastim2" else "heartbeat lost"
+    assert fault in log["state"][-1]["reason"]
+    storm = [m for m in log["cmd/eog"] if 29.0 <= m["t_s"] <= 40.0]
+    assert storm == []  # nine deliberate blinks: no gaze command
+    journal = read_journal(tmp_path / "journal" / "demo.jsonl")
+    recorded = [r["after"] for r in journal if r["kind"] == "phase"]
+    assert recorded[-len(changes) + 1:] == changes[1:]  # nothing published before journaled
+    assert list((tmp_path / "recordings").glob("demo-*-eeg.bdf"))
+    if chromium_path() is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing: ./run test installs it with apt")
+        pytest.skip("chromium not installed")
+    with Browser(page.as_uri()) as b:
+        n = b.evaluate("document.images.length")
+        ok = b.evaluate("Array.from(document.images).every(i => i.complete && i.naturalWidth)")
+        sections = b.evaluate("document.querySelectorAll('section h2').length")
+        decisions = b.evaluate("document.querySelectorAll('#decisions tr').length")
+        text = b.evaluate("document.getElementById('summary').textContent")
+    assert n == 5 and ok and sections == 7 and decisions >= 1
+    assert "estop" in text
