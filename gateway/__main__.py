@@ -5,7 +5,17 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from gateway import calibrate, console, demo, journal_cli, lsl_node, replay, run_cli, threshold
+from gateway import (
+    calibrate,
+    console,
+    demo,
+    journal_cli,
+    lsl_node,
+    monitor,
+    replay,
+    run_cli,
+    threshold,
+)
 from gateway.web import server as web_server
 from safety.cli import make_parser, run_main
 
@@ -22,6 +32,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     threshold.add_parser(sub)
     replay.add_parser(sub)
     journal_cli.add_parser(sub)
+    monitor.add_parser(sub)
     lsl_node.add_parser(sub)
     web_server.add_parser(sub)
     demo.add_parser(sub)

@@ -1,0 +1,130 @@
+"""``python -m gateway monitor --session S``: a live terminal view for the clinician.
+
+Redraws, a few times a second: the phase and why, the mode, the cadence, every channel's
+output as a bar against its cap, the last commands and the link's health (from ``status``).
+``--once`` prints one frame after ``--after-s`` and exits (for scripts and tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import zenoh
+
+from gateway import keys
+from gateway.console import query_status
+from gateway.node import add_client_arguments, client_config
+
+__all__ = ["Monitor", "add_parser"]
+
+RPM = 60.0 / 6.283185307179586
+
+
+class Monitor:
+    """What the view shows, updated from zenoh callbacks."""
+
+    def __init__(self, session_id: str) -> None:
+        self.sid = session_id
+        self.state: dict[str, Any] = {}
+        self.cadence_rpm: float | None = None
+        self.stim: list[dict[str, Any]] = []
+        self.commands: deque[str] = deque(maxlen=6)
+        self.status: dict[str, Any] = {}
+        self._lock = threading.Lock()
+
+    def declare(self, z: zenoh.Session) -> list[Any]:
+        """Subscribe; return the subscribers."""
+        def on(kind: str) -> Any:
+            def cb(sample: zenoh.Sample) -> None:
+                try:
+                    m = json.loads(bytes(sample.payload.to_bytes()))
+                except ValueError:
+                    return
+                with self._lock:
+                    self._take(kind, m)
+            return cb
+
+        return [z.declare_subscriber(keys.state(self.sid), on("state")),
+                z.declare_subscriber(keys.plant_state(self.sid), on("plant")),
+                z.declare_subscriber(keys.stim(self.sid), on("stim")),
+                z.declare_subscriber(keys.commands(self.sid), on("cmd"))]
+
+    def _take(self, kind: str, m: dict[str, Any]) -> None:
+        if kind == "state":
+            self.state = m
+        elif kind == "plant":
+            self.cadence_rpm = -float(m["cadence_rad_s"]) * RPM
+        elif kind == "stim":
+            self.stim = list(m.get("channels", []))
+        else:
+            what = (m.get("action") or (f"{m.get('direction')}:{m.get('size')}"
+                                        if "direction" in m else m.get("kind")))
+            self.commands.appendleft(f"{time.strftime('%H:%M:%S')} {m.get('node')}: {what}")
+
+    def frame(self, width: int = 60) -> str:
+        """Return the view as text."""
+        with self._lock:
+            st, mode = self.state, self.state.get("mode", {})
+            cad = "-" if self.cadence_rpm is None else f"{self.cadence_rpm:5.1f} rpm"
+            caps = self.status.get("limits", {}).get("channel_cap_mA", [100.0] * 8)
+            out = {c["ch"]: c for c in self.stim}
+            lines = [f"fesgate session {self.sid}",
+                     f"phase   {st.get('phase', '?'):<8} {st.get('reason', '')}"[:width + 20],
+                     f"mode    {mode.get('controller', '-')}, target "
+                     f"{mode.get('cadence_target_rpm', '-')} rpm, intensity "
+                     f"{mode.get('intensity', '-')}",
+                     f"cadence {cad}", "output"]
+            for ch in range(1, 9):
+                c = out.get(ch)
+                a = float(c["amplitude_mA"]) if c else 0.0
+                n = round(30 * a / max(float(caps[ch - 1]), 1.0))
+                lines.append(f"  ch{ch} {'#' * n:<30} {a:5.1f} mA")
+            link = self.status.get("link", {})
+            lines.append(f"link    {link.get('link', '-')} fault={link.get('fault')}")
+            lines.append("last commands")
+            lines += [f"  {c}" for c in self.commands] or ["  -"]
+            return "\n".join(lines)
+
+
+def add_parser(sub: Any) -> None:
+    """Register ``monitor``."""
+    p = sub.add_parser("monitor", help="live terminal view of a session (clinician)")
+    p.add_argument("--session", required=True)
+    p.add_argument("--period-s", type=float, default=0.5, help="redraw period [s]")
+    p.add_argument("--once", action="store_true", help="print one frame and exit")
+    p.add_argument("--after-s", type=float, default=1.0, help="with --once: wait this long")
+    add_client_arguments(p)
+    p.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    mon = Monitor(args.session)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    with zenoh.open(client_config(args)) as z:
+        subs = mon.declare(z)
+        try:
+            mon.status = query_status(z, args.session, 2.0)
+            mon.state = {k: mon.status[k] for k in ("phase", "mode", "reason")}
+        except Exception as err:  # no gateway yet: the view says so and keeps waiting
+            mon.state = {"phase": "?", "reason": f"no status: {err}"}
+        try:
+            if args.once:
+                done.wait(args.after_s)
+                sys.stdout.write(mon.frame() + "\n")
+            else:
+                while not done.wait(args.period_s):
+                    sys.stdout.write("\x1b[H\x1b[2J" + mon.frame() + "\n")
+                    sys.stdout.flush()
+        except KeyboardInterrupt:
+            pass
+        for s in subs:
+            s.undeclare()
+    return 0
