@@ -10,7 +10,6 @@ start policy the menu cannot complete is a :class:`~safety.errors.ConfigError`.
 
 from __future__ import annotations
 
-import math
 import os
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -22,7 +21,7 @@ from gateway import keys
 from gateway.cycling.controllers import Mode
 from gateway.cycling.registry import CONTROLLERS
 from gateway.messages import DIRECTIONS
-from gateway.profile import StimProfile
+from gateway.profile import StimProfile, finite_number
 from safety.errors import ConfigError
 from safety.limits import StimLimits
 
@@ -239,7 +238,7 @@ def _session_unchecked(d: Mapping[str, Any]) -> SessionConfig:
     target = _positive(d.get("cadence_target_rpm", 48.0), "cadence_target_rpm")
     if not lo <= target <= hi:
         raise ConfigError(f"cadence_target_rpm {target} outside [{lo}, {hi}]")
-    intensity = _number(d.get("intensity", 0.5), "intensity")
+    intensity = finite_number(d.get("intensity", 0.5), "intensity")
     if not 0.0 <= intensity <= 1.0:
         raise ConfigError(f"intensity {intensity} outside [0, 1]")
     step = _positive(d.get("intensity_step", 0.05), "intensity_step")
@@ -255,12 +254,6 @@ def _session_unchecked(d: Mapping[str, Any]) -> SessionConfig:
         record=_flag(d.get("record", True), "record"))
 
 
-def _number(value: Any, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ConfigError(f"{what} must be a finite number, got {value!r}")
-    return float(value)
-
-
 def _flag(value: Any, what: str) -> bool:
     if not isinstance(value, bool):
         raise ConfigError(f"{what} must be true or false, got {value!r}")
@@ -268,7 +261,7 @@ def _flag(value: Any, what: str) -> bool:
 
 
 def _positive(value: Any, what: str) -> float:
-    x = _number(value, what)
+    x = finite_number(value, what)
     if x <= 0:
         raise ConfigError(f"{what} must be > 0, got {x}")
     return x

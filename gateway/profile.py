@@ -35,7 +35,7 @@ from safety.command import ChannelRequest, StimRequest
 from safety.errors import ConfigError
 from safety.limits import N_CHANNELS, StimLimits
 
-__all__ = ["ChannelProfile", "StimProfile"]
+__all__ = ["ChannelProfile", "StimProfile", "finite_number"]
 
 _CHANNEL_KEYS = {"muscle", "threshold_mA", "max_mA", "pulse_width_us", "on_deg", "off_deg"}
 
@@ -94,11 +94,11 @@ class StimProfile:
         unknown = sorted(set(data) - {"frequency_hz", "lead_s", "channels"})
         if unknown:
             raise ConfigError(f"{where}: unknown key(s) {unknown}")
-        f = _number(data.get("frequency_hz", 40.0), f"{where}: frequency_hz")
+        f = finite_number(data.get("frequency_hz", 40.0), f"{where}: frequency_hz")
         if not limits.frequency_min_hz <= f <= limits.frequency_max_hz:
             raise ConfigError(f"{where}: frequency_hz {f} outside the limits "
                               f"[{limits.frequency_min_hz}, {limits.frequency_max_hz}] Hz")
-        lead = _number(data.get("lead_s", 0.0), f"{where}: lead_s")
+        lead = finite_number(data.get("lead_s", 0.0), f"{where}: lead_s")
         if not 0.0 <= lead <= 0.5:
             raise ConfigError(f"{where}: lead_s {lead} outside [0, 0.5] s")
         table = data.get("channels")
@@ -123,7 +123,8 @@ class StimProfile:
         return cls.from_mapping(data, limits, str(p))
 
 
-def _number(value: Any, what: str) -> float:
+def finite_number(value: Any, what: str) -> float:
+    """Return ``value`` as a float if it is a finite number (not a bool), else ConfigError."""
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ConfigError(f"{what} must be a finite number, got {value!r}")
     return float(value)
@@ -140,7 +141,7 @@ def _channel(key: str, spec: Any, limits: StimLimits, where: str) -> ChannelProf
     missing = sorted(_CHANNEL_KEYS - set(spec))
     if unknown or missing:
         raise ConfigError(f"{w}: unknown key(s) {unknown}, missing key(s) {missing}")
-    thr, mx, pw = (_number(spec[k], f"{w}: {k}") for k in
+    thr, mx, pw = (finite_number(spec[k], f"{w}: {k}") for k in
                    ("threshold_mA", "max_mA", "pulse_width_us"))
     if not 0.0 <= thr < mx:
         raise ConfigError(f"{w}: need 0 <= threshold_mA < max_mA, got {thr} and {mx}")
@@ -154,6 +155,6 @@ def _channel(key: str, spec: Any, limits: StimLimits, where: str) -> ChannelProf
                           f"{limits.charge_per_phase_max_uC} uC per phase")
     if not isinstance(spec["muscle"], str) or not spec["muscle"]:
         raise ConfigError(f"{w}: muscle must be a non-empty string")
-    arc = Arc(_number(spec["on_deg"], f"{w}: on_deg") % 360.0,
-              _number(spec["off_deg"], f"{w}: off_deg") % 360.0)
+    arc = Arc(finite_number(spec["on_deg"], f"{w}: on_deg") % 360.0,
+              finite_number(spec["off_deg"], f"{w}: off_deg") % 360.0)
     return ChannelProfile(ch, spec["muscle"], thr, mx, pw, arc)

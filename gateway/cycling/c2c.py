@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from abc import abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -180,8 +181,9 @@ class _CycleController(CyclingController):
             c.rpm_sum, c.n, c.rpm_min = 0.0, 0, math.inf
         self._all_sum, self._all_n = 0.0, 0
 
+    @abstractmethod
     def _correct(self, c: _Channel, mode: Mode, range_rpm: float) -> None:
-        raise NotImplementedError
+        """Change ``c.level`` from the errors of the cycles so far."""
 
 
 class C2CFuzzy(_CycleController):
