@@ -57,7 +57,9 @@ def test_kill_9_of_the_eog_node_and_of_a_non_required_node(tmp_path: Path) -> No
             os.kill(eog.pid, signal.SIGKILL)
             assert wait_until(lambda: _phase(z) == "estop", 10)
             t_zero = emu.zero_since(t_kill)
-    assert t_zero is not None and t_zero - t_kill < 1.0  # bound 100 ms
+    assert t_zero is not None
+    print(f"drill kill -9 eog: zero output after {t_zero - t_kill:.4f} s")
+    assert t_zero - t_kill < 1.0  # bound 100 ms
     assert _journal_phases(tmp_path)[-1] == "estop"
 
 
@@ -78,8 +80,9 @@ def test_kill_9_of_the_plant_pauses_on_stale_crank(tmp_path: Path) -> None:
                 st = query_status(z, "p")
             finally:
                 crank.close()
-    assert "crank" in st["reason"]
-    assert t_zero is not None and t_zero - t_stop < 10 * (0.2 + 0.025)  # stale 200 ms + period
+    assert "crank" in st["reason"] and t_zero is not None
+    print(f"drill plant silent: zero output after {t_zero - t_stop:.4f} s")
+    assert t_zero - t_stop < 10 * (0.2 + 0.025)  # stale 200 ms + period
 
 
 def test_kill_9_of_the_gateway_the_device_stops_by_itself(tmp_path: Path) -> None:
@@ -94,7 +97,9 @@ def test_kill_9_of_the_gateway_the_device_stops_by_itself(tmp_path: Path) -> Non
             os.kill(gw.pid, signal.SIGKILL)
             assert wait_until(lambda: emu.zero_since(t_kill) is not None, 10)
             t_zero = emu.zero_since(t_kill)
-    assert t_zero is not None and t_zero - t_kill < 10 * 1.2  # the RehaStim2 watchdog, 1.2 s
+    assert t_zero is not None
+    print(f"drill kill -9 gateway: device output zero after {t_zero - t_kill:.3f} s")
+    assert t_zero - t_kill < 10 * 1.2  # the RehaStim2 watchdog, 1.2 s
     assert any(m.get("fault") == "watchdog" for _, m in emu.lines)
     assert _journal_phases(tmp_path)[-1] == "running"  # every record up to the kill is there
 
@@ -129,7 +134,10 @@ def test_a_flood_of_malformed_messages_does_not_delay_a_stop(tmp_path: Path) -> 
             t.join()
             pub.undeclare()
             st = query_status(z, "p")
-    assert t_zero is not None and t_zero - t_stop < 10 * 0.025 + 1.0
+    assert t_zero is not None
+    print(f"drill flood: stop -> zero output after {t_zero - t_stop:.4f} s, rejected "
+          f"{st['counters']['rejected_total']}")
+    assert t_zero - t_stop < 10 * 0.025 + 1.0
     assert st["counters"]["rejected"]["malformed"] > 100
     assert st["counters"]["rejected"]["not_allowed"] > 100
 
@@ -166,7 +174,9 @@ def test_a_stuck_crank_is_a_stall_and_the_guard_stops_the_channels(tmp_path: Pat
             finally:
                 halt.set()
                 th.join()
-    assert t_zero is not None and t_zero - t_stuck < 10 * 2.0  # stall 2 s
+    assert t_zero is not None
+    print(f"drill stuck crank: zero output after {t_zero - t_stuck:.3f} s")
+    assert t_zero - t_stuck < 10 * 2.0  # stall 2 s
     assert phase == "running"  # a guard decision, not a phase change
     journal = read_journal(tmp_path / "journal" / "p.jsonl")
     assert any(r["kind"] == "decision_start" and r.get("reason") == "stall" for r in journal)
@@ -195,3 +205,44 @@ def test_stream_time_jumps_do_not_confirm_a_start(tmp_path: Path) -> None:
                     size="short")
             assert wait_until(lambda: _phase(z) == "running", 10)
             assert emu.proc.poll() is None
+
+
+def test_kill_9_of_plant_sim_serve_device_and_plant_gone(tmp_path: Path) -> None:
+    """The simulated ergometer with its stimulator dies: link lost -> estop; nothing restarts."""
+    import json
+    import subprocess
+    import sys
+
+    from tests.gateway.helpers import ROOT
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    serve = subprocess.Popen([sys.executable, "-m", "plant_sim", "serve", "--session", "p",
+                              "--connect", endpoint], cwd=ROOT, stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert serve.stdout is not None
+        port = json.loads(serve.stdout.readline())["port"]
+        with gateway(tmp_path, endpoint, f"sciencemode2://{port}", "start_policy=switch"), \
+                zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
+            assert wait_until(lambda: "gateway" in _alive(z), 60)
+            with command_node(endpoint, "bci") as bci:
+                assert wait_until(lambda: "ergo" in _alive(z), 30)
+                _say(bci, "clinician arm")
+                assert wait_until(lambda: _phase(z) == "armed", 30)
+                _say(bci, "switch 1.0")
+                assert wait_until(lambda: _phase(z) == "running", 30)
+                t_kill = time.monotonic()
+                os.kill(serve.pid, signal.SIGKILL)
+                assert wait_until(lambda: _phase(z) == "estop", 10)
+                t_estop = time.monotonic()
+                st = query_status(z, "p")
+    finally:
+        if serve.poll() is None:
+            serve.kill()
+        serve.wait(timeout=30)
+        for s in (serve.stdin, serve.stdout):
+            if s:
+                s.close()
+    print(f"drill kill -9 plant_sim serve: estop seen after {t_estop - t_kill:.3f} s")
+    assert "port lost" in st["reason"] and st["link"]["fault"] is not None
+    assert _journal_phases(tmp_path)[-1] == "estop"
