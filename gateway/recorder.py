@@ -6,8 +6,10 @@ stream (``<session>-<UTC time>-eeg.bdf``, ``-eog.bdf``; 24 bit, uV), written one
 holds every complete record (``read_recording(..., allow_truncated=True)``). Annotations carry
 the session's commands, phase changes, mode changes, refusals, rejections and safety decisions,
 at their stream time (a command's own ``t_s``; otherwise the time of the last sample received),
-in the BDF+ file at close (40 characters each: edflib's limit) and, whole and durable at once,
-in ``<...>-events.jsonl`` beside it (edflib writes annotations only when the file closes).
+in the BDF+ file at close (40 characters each: edflib's limit) and, whole, in
+``<...>-events.jsonl`` beside it (edflib writes annotations only when the file closes): flushed
+at once, so a killed process loses none; fsynced every second and at close (the safety journal
+is the durable record of the same events).
 ``gateway replay`` of the recorded files gives the same decisions: the same samples, to
 0.0006 uV (24 bit over +/- 5 mV), in the same order.
 """
@@ -20,6 +22,7 @@ import logging
 import math
 import os
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +35,8 @@ from safety.errors import MessageError
 __all__ = ["SessionRecorder", "annotation_text"]
 
 log = logging.getLogger(__name__)
+EVENTS_FSYNC_S = 1.0
+"""Longest time an annotation waits in the page cache before fsync [s]."""
 PHYS_UV = 5000.0
 """Physical range +/- of the recorded channels [uV]: 0.0006 uV per step at 24 bit, finer than
 any amplifier's LSB; samples beyond it are clipped and the clipping is annotated."""
@@ -142,6 +147,7 @@ class SessionRecorder:
         self._events = open(f"{self.base}-events.jsonl", "a", encoding="utf-8")  # noqa: SIM115
         self._lock = threading.Lock()
         self._closed = False
+        self._synced = time.monotonic()
 
     def chunk(self, kind: str, chunk: SignalChunk) -> None:
         """Record a validated chunk of stream ``kind`` (``eeg`` or ``eog``)."""
@@ -154,6 +160,10 @@ class SessionRecorder:
                                                    chunk.labels, chunk.fs_hz)
                 log.info("recording %s to %s", kind, f.path)
             f.add(chunk)
+            now = time.monotonic()
+            if now - self._synced >= EVENTS_FSYNC_S:
+                self._synced = now
+                os.fsync(self._events.fileno())
 
     def position_s(self) -> float:
         """Stream time of the newest sample of any stream [s] (0 before any)."""
@@ -172,9 +182,10 @@ class SessionRecorder:
             onset = float(t) if isinstance(t, int | float) and math.isfinite(t) \
                 else self.position_s()
             self.annotations.append((onset, text))
+            # flushed at once (a killed process loses nothing); fsynced from the chunk path
+            # and at close, never here: this runs inside the supervisor's lock
             self._events.write(json.dumps({"onset_s": round(onset, 6), "text": text}) + "\n")
             self._events.flush()
-            os.fsync(self._events.fileno())
 
     def close(self) -> list[Path]:
         """Close every file (annotations written); return the files."""
@@ -189,5 +200,7 @@ class SessionRecorder:
                     out.append(f.path)
                 except Exception:
                     log.exception("closing %s", f.path)
+            self._events.flush()
+            os.fsync(self._events.fileno())
             self._events.close()
             return [*out, Path(f"{self.base}-events.jsonl")]
