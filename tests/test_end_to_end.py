@@ -38,7 +38,7 @@ def test_demo_session_end_to_end(tmp_path: Path, device: str) -> None:
     changes = [p for k, p in enumerate(phases) if k == 0 or phases[k - 1] != p]
     assert changes == ["idle", "armed", "running", "armed", "estop"], changes
     targets = [s["mode"]["cadence_target_rpm"] for s in log["state"]]
-    assert targets[0] == 48.0 and targets[-1] == 53.0  # the gaze raised the target once
+    assert targets[0] == 35.0 and targets[-1] == 40.0  # the gaze raised the target once
     assert not log["stim"][-1]["channels"]  # zero output at the end
     assert max(c["amplitude_mA"] for m in log["stim"] for c in m["channels"]) <= 60.0
     fault = "port lost" if device == "rehastim2" else "heartbeat lost"
