@@ -25,6 +25,7 @@ from safety.journal import read_journal
 from tests.gateway.helpers import Ergometer, free_port
 from tests.gateway.test_processes import (
     _alive,
+    _crank_fresh,
     _phase,
     _running_session,
     _say,
@@ -227,6 +228,7 @@ def test_kill_9_of_plant_sim_serve_device_and_plant_gone(tmp_path: Path) -> None
             assert wait_until(lambda: "gateway" in _alive(z), 60)
             with command_node(endpoint, "bci") as bci:
                 assert wait_until(lambda: "ergo" in _alive(z), 30)
+                assert wait_until(lambda: _crank_fresh(z), 30)
                 _say(bci, "clinician arm")
                 assert wait_until(lambda: _phase(z) == "armed", 30)
                 _say(bci, "switch 1.0")

@@ -138,8 +138,14 @@ def _phase(z: zenoh.Session) -> str:
         return "?"
 
 
+def _crank_fresh(z: zenoh.Session) -> bool:
+    age = query_status(z, "p")["supervisor"]["watchdog_age_s"].get("crank")
+    return age is not None and age < 0.2
+
+
 def _running_session(z: zenoh.Session, emu: Emulator, bci: subprocess.Popen[str]) -> None:
     assert wait_until(lambda: "bci" in query_status(z, "p")["alive_nodes"], 30)
+    assert wait_until(lambda: _crank_fresh(z), 30)  # a start needs fresh crank state
     _say(bci, "clinician arm")
     assert wait_until(lambda: _phase(z) == "armed", 30)
     _say(bci, "switch 1.0")

@@ -72,6 +72,7 @@ def test_only_named_identities_may_command(tmp_path: Path) -> None:
             query_status(zi, "s", 1.0)  # no rights: not even status
         assert console(zc, "s", "arm", "dr")["phase"] == "armed"
         with Ergometer(zg, "s"), Node(ze, "s", "bci") as fake_bci, Node(zb, "s", "bci") as bci:
+            assert wait_until(rt.sup.crank_fresh, 30)
             fake_bci.put(keys.cmd_bci("s"), BciCommand, t_s=1.0, kind="switch")  # eog's cert
             ze.put(keys.cmd_clinician("s"), ClinicianCommand("eog", 1, 1, "estop", "eog")
                    .to_bytes())

@@ -56,6 +56,7 @@ def test_full_command_path(tmp_path: Path) -> None:
             json.loads(bytes(s.payload.to_bytes()))))
         assert console(z, "s", "arm", "dr")["phase"] == "armed"
         with Ergometer(z, "s"), Node(z, "s", "bci") as bci, Node(z, "s", "eog") as eog:
+            assert wait_until(rt.sup.crank_fresh, 30)  # a start needs fresh crank state
             assert bci.wait_matching(keys.cmd_bci("s"), 30) and \
                 eog.wait_matching(keys.cmd_eog("s"), 30)
             bci.put(keys.cmd_bci("s"), BciCommand, t_s=10.0, kind="switch")
@@ -99,6 +100,7 @@ def test_rejected_messages_change_nothing(tmp_path: Path) -> None:
         rt = gw.runtime("s")
         assert console(z, "s", "arm", "dr")["phase"] == "armed"
         with Ergometer(z, "s"):
+            assert wait_until(rt.sup.crank_fresh, 30)
             key = keys.cmd_bci("s")
             pub = z.declare_publisher(key)
             assert wait_until(lambda: pub.matching_status.matching, 30)
