@@ -22,6 +22,7 @@ from gateway.cycling.controllers import Mode
 from gateway.cycling.registry import CONTROLLERS
 from gateway.messages import DIRECTIONS
 from gateway.profile import StimProfile, finite_number
+from safety.cli import read_toml_file
 from safety.errors import ConfigError
 from safety.limits import StimLimits
 
@@ -151,12 +152,7 @@ def _resolve_paths(doc: dict[str, Any], base: Path) -> None:
 def load_config(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> GatewayConfig:
     """Read a gateway TOML file, apply ``--set`` overrides and check everything."""
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise ConfigError(f"configuration file not found: {p}") from err
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p}: not valid TOML: {err}") from err
+    doc = read_toml_file(p, "configuration file")
     _resolve_paths(doc, p.parent.resolve())
     apply_overrides(doc, overrides)
     try:

@@ -116,6 +116,12 @@ class _Procs:
         return codes
 
 
+def _drain(stream: IO[str]) -> None:
+    """Read and drop the emulator's event lines (its stdout must not fill up)."""
+    for _ in stream:
+        pass
+
+
 def _alive(z: zenoh.Session) -> set[str]:
     return {str(r.ok.key_expr).rsplit("/", 1)[-1]
             for r in z.liveliness().get(keys.alive_all(SESSION)) if r.ok is not None}
@@ -147,8 +153,7 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
         assert serve.stdout is not None and serve.stdin is not None
         first = json.loads(serve.stdout.readline())
         port = first["port"]
-        threading.Thread(target=lambda: [None for _ in serve.stdout or []],
-                         daemon=True).start()  # drain the emulator's event lines
+        threading.Thread(target=_drain, args=(serve.stdout,), daemon=True).start()
         link = (f"sciencemode2://{port}" if device == "rehastim2"
                 else f"canopen+slcan://{port}?node={first['node']}")
         say(f"[plant] simulated patient on the ergometer, {device} emulator on {port}")

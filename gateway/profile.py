@@ -24,13 +24,13 @@ TOML layout::
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from gateway.cycling.pattern import Arc, StimPattern
+from safety.cli import read_toml_file
 from safety.command import ChannelRequest, StimRequest
 from safety.errors import ConfigError
 from safety.limits import N_CHANNELS, StimLimits
@@ -113,14 +113,7 @@ class StimProfile:
     @classmethod
     def from_toml(cls, path: str | Path, limits: StimLimits) -> StimProfile:
         """Load and check a profile TOML file."""
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError as err:
-            raise ConfigError(f"profile file not found: {p}") from err
-        except tomllib.TOMLDecodeError as err:
-            raise ConfigError(f"{p}: not valid TOML: {err}") from err
-        return cls.from_mapping(data, limits, str(p))
+        return cls.from_mapping(read_toml_file(path, "profile file"), limits, str(path))
 
 
 def finite_number(value: Any, what: str) -> float:

@@ -101,12 +101,15 @@ class _StreamFile:
             self.t0_s = chunk.t0_s
         x = np.array([[np.nan if v is None else v for v in row] for row in chunk.data],
                      dtype=np.float64)
-        for k in range(x.shape[1]):  # a missing sample keeps the last value (annotated)
-            bad = np.isnan(x[:, k])
-            if bad.any():
-                self.gaps += 1
-                x[bad, k] = self.last[bad]
-            self.last = x[:, k]
+        if np.isnan(x).any():  # a missing sample keeps the last value (annotated)
+            for k in range(x.shape[1]):
+                bad = np.isnan(x[:, k])
+                if bad.any():
+                    self.gaps += 1
+                    x[bad, k] = self.last[bad]
+                self.last = x[:, k]
+        elif x.shape[1]:
+            self.last = x[:, -1]
         if np.abs(x).max(initial=0.0) > PHYS_UV:
             self.clipped += 1
         self.buf = np.concatenate([self.buf, np.clip(x, -PHYS_UV, PHYS_UV)], axis=1)

@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import sys
+import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
@@ -107,6 +108,17 @@ def emit(args: argparse.Namespace, obj: dict[str, Any]) -> None:
     else:
         for k, v in obj.items():
             sys.stdout.write(f"{k}: {v}\n")
+
+
+def read_toml_file(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
+    """Read a TOML file; a missing or malformed file is a :class:`ConfigError`."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise ConfigError(f"{what} not found: {p}") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: not valid TOML: {err}") from err
 
 
 def read_json_file(path: str | os.PathLike[str], what: str) -> Any:

@@ -13,11 +13,11 @@ practice (100 mA, 300 us, 35-60 Hz); fesgate choices where no source gives a num
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from safety.cli import read_toml_file
 from safety.errors import ConfigError
 
 __all__ = ["LIMIT_FIELDS", "N_CHANNELS", "LimitSpec", "StimLimits", "limits_markdown"]
@@ -186,12 +186,7 @@ class StimLimits:
     def from_toml(cls, path: str | Path) -> StimLimits:
         """Load limits from a TOML file (keys at top level or in a ``[limits]`` table)."""
         p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError as err:
-            raise ConfigError(f"limits file not found: {p}") from err
-        except tomllib.TOMLDecodeError as err:
-            raise ConfigError(f"{p}: not valid TOML: {err}") from err
+        data = read_toml_file(p, "limits file")
         table = data.get("limits", data)
         try:
             return cls.from_mapping(dict(table))
