@@ -15,7 +15,13 @@
 The quality report holds the AUC, the cross-validated (blocked, selection repeated in each
 fold) TPR, FP/min and latency, the calibration-set scores, and the chance TPR with shuffled
 events. ``usable_`` is true only when ``cv_tpr >= usable_tpr`` and
-``cv_fp_per_min <= usable_fp_per_min`` (the contract's rule: 0.5 and 1/min).
+``cv_fp_per_min <= usable_fp_per_min`` (the contract's rule: 0.5 and 1/min) and, stricter
+than the contract (as it allows), the held-out hits are more than chance would give: the
+binomial probability of as many hits at the chance TPR of the held-out detections (events
+shuffled) is at most ``usable_alpha`` (0.01: a switch wrongly called usable starts and
+stops stimulation at random, a switch wrongly called not yet usable costs a calibration
+run). A few trials cannot show control (5 held-out trials at a chance TPR of 0.3 need all
+5 hits); the report says so rather than call a coin toss usable.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import stats
 from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
@@ -127,6 +134,8 @@ class BrainSwitchCalibrator(BaseEstimator):
         Fewer target events is an error.
     usable_tpr, usable_fp_per_min : float
         The ``usable`` rule on the cross-validated scores.
+    usable_alpha : float
+        Largest chance probability of the held-out hits still called usable.
     random_state : int
         Seed of the event shuffling for the chance level.
     """
@@ -139,7 +148,8 @@ class BrainSwitchCalibrator(BaseEstimator):
                  refractory_s: float | None = None, target_fp_per_min: float = 0.3,
                  mains_hz: tuple[float, ...] = (50.0, 60.0),
                  cv_folds: int = 5, min_events: int = 3, usable_tpr: float = 0.5,
-                 usable_fp_per_min: float = 1.0, random_state: int = 0) -> None:
+                 usable_fp_per_min: float = 1.0, usable_alpha: float = 0.01,
+                 random_state: int = 0) -> None:
         self.derivation = derivation
         self.target_label = target_label
         self.band_range_hz = band_range_hz
@@ -154,6 +164,7 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.min_events = min_events
         self.usable_tpr = usable_tpr
         self.usable_fp_per_min = usable_fp_per_min
+        self.usable_alpha = usable_alpha
         self.random_state = random_state
 
     def _data(self, X: Recording | CalibrationData) -> CalibrationData:
@@ -184,9 +195,12 @@ class BrainSwitchCalibrator(BaseEstimator):
         kw: dict[str, Any] = {"dwell_grid_s": self.dwell_grid_s, "refractory_s": refractory,
                               "target_fp_per_min": self.target_fp_per_min}
         choice = choose(traces, events, spans, **kw)
-        cv = cross_validate(traces, events, spans, folds=min(self.cv_folds, len(events)), **kw)
+        cv, cv_found = cross_validate(traces, events, spans,
+                                      folds=min(self.cv_folds, len(events)), **kw)
         tr = next(t for t in traces if t.band_hz == choice.band_hz)
-        chance = self._chance_tpr(tr, choice, refractory, events, data)
+        chance = self._chance_tpr(
+            detections(tr, choice.threshold, choice.dwell_s, refractory, spans), events, spans)
+        cv_chance = self._chance_tpr(cv_found, events, spans)
         self.fs_hz_ = data.fs_hz
         self.band_hz_ = choice.band_hz
         self.threshold_ = choice.threshold
@@ -194,24 +208,27 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.refractory_s_ = refractory
         self.reference_band_hz_ = tr.reference_band_hz
         self.gate_threshold_ = tr.gate_for(choice.threshold)
-        self.usable_ = bool(cv.tpr >= self.usable_tpr and cv.fp_per_min <= self.usable_fp_per_min)
+        p_chance = float(stats.binom.sf(cv.hits - 1, cv.n_events, cv_chance))
+        ok = self._passes(cv.tpr, cv.fp_per_min, p_chance)
+        self.usable_ = ok
         self.quality_ = {
             "auc": round(choice.auc, 4), "cv_tpr": round(cv.tpr, 4),
             "cv_fp_per_min": round(cv.fp_per_min, 4), "cv_median_latency_s": cv.median_latency_s,
             "cv_folds": min(self.cv_folds, len(events)), "calibration_tpr": choice.metrics.tpr,
             "calibration_fp_per_min": round(choice.metrics.fp_per_min, 4),
-            "chance_tpr": round(chance, 4), "n_events": len(events),
-            "rule": f"cv_tpr >= {self.usable_tpr} and cv_fp_per_min <= {self.usable_fp_per_min}",
-            "verdict": self._verdict(cv.tpr, cv.fp_per_min, chance),
+            "chance_tpr": round(chance, 4), "cv_hits": cv.hits, "n_events": len(events),
+            "cv_chance_tpr": round(cv_chance, 4), "cv_chance_p": round(p_chance, 4),
+            "rule": (f"cv_tpr >= {self.usable_tpr} and cv_fp_per_min <= "
+                     f"{self.usable_fp_per_min} and cv_chance_p <= {self.usable_alpha} "
+                     "(binomial probability of the held-out hits at cv_chance_tpr)"),
+            "verdict": self._verdict(cv.tpr, cv.fp_per_min, cv_chance, p_chance, ok),
         }
         return self
 
-    def _chance_tpr(self, tr: Any, choice: Any, refractory: float, events: list[Event],
-                    data: CalibrationData) -> float:
-        """TPR of the chosen switch against events at shuffled times (chance level)."""
+    def _chance_tpr(self, found: list[float], events: list[Event],
+                    spans: list[tuple[float, float]]) -> float:
+        """TPR of ``found`` against events at shuffled times in ``spans`` (chance level)."""
         rng = np.random.default_rng(self.random_state)
-        spans = data.used_spans
-        found = detections(tr, choice.threshold, choice.dwell_s, refractory, spans)
         tprs = []
         for _ in range(50):
             a, b = spans[int(rng.integers(len(spans)))]
@@ -220,13 +237,20 @@ class BrainSwitchCalibrator(BaseEstimator):
             onsets = rng.uniform(a, b - 8.0, len(events))
             fake = [Event(float(o), e.duration_s) for o, e in zip(onsets, events, strict=True)]
             tprs.append(score_spans(found, fake, spans).tpr)
-        if not tprs:
-            return 0.0
-        return float(np.mean(tprs))
+        return float(np.mean(tprs)) if tprs else 0.0
 
-    def _verdict(self, tpr: float, fp: float, chance: float) -> str:
-        if tpr >= self.usable_tpr and fp <= self.usable_fp_per_min:
+    def _passes(self, tpr: float, fp: float, p_chance: float) -> bool:
+        return bool(tpr >= self.usable_tpr and fp <= self.usable_fp_per_min
+                    and p_chance <= self.usable_alpha)
+
+    def _verdict(self, tpr: float, fp: float, chance: float, p_chance: float, ok: bool) -> str:
+        if ok:
             return "usable: the switch detects imagery in held-out calibration trials"
+        if tpr >= self.usable_tpr and fp <= self.usable_fp_per_min:
+            return (f"not usable yet: held-out TPR {tpr:.2f} at {fp:.2f} FP/min, but chance "
+                    f"alone (TPR {chance:.2f}) gives as many hits with probability "
+                    f"{p_chance:.2f} (> {self.usable_alpha}): too few trials to show control."
+                    " Record more calibration trials.")
         return (f"not usable yet: held-out TPR {tpr:.2f} (chance {chance:.2f}) at {fp:.2f} "
                 f"FP/min; needs TPR >= {self.usable_tpr} at <= {self.usable_fp_per_min} FP/min."
                 " More training with feedback, or another band or derivation, may help.")

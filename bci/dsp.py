@@ -91,10 +91,14 @@ def moving_average(x: Array, n: int) -> Array:
     """
     if n < 1:
         raise SignalError(f"moving average needs n >= 1, got {n}")
-    c = np.concatenate(([0.0], np.cumsum(x, dtype=np.float64)))
-    k = np.arange(1, x.size + 1)
-    lo = np.maximum(k - n, 0)
-    return (c[k] - c[lo]) / (k - lo)
+    c = np.zeros(x.size + 1)
+    np.cumsum(x, dtype=np.float64, out=c[1:])
+    head = min(n - 1, x.size)
+    out = np.empty(x.size)
+    out[:head] = c[1:head + 1] / np.arange(1, head + 1)
+    if x.size > head:
+        out[head:] = (c[n:] - c[:x.size - n + 1]) / n
+    return out
 
 
 def band_power(x: Array, fs_hz: float, band_hz: tuple[float, float], *,
@@ -121,11 +125,19 @@ def band_power(x: Array, fs_hz: float, band_hz: tuple[float, float], *,
     -------
     ndarray, shape (n_samples,)
         Band power [uV^2], causal: sample ``k`` depends on samples ``<= k`` only.
+
+    Notes
+    -----
+    The filters start in the steady state of the first sample (``scipy.signal.sosfilt_zi``),
+    as the streaming filters do: a DC offset does not ring through the band-pass as a step.
     """
     x = np.asarray(x, dtype=np.float64)
     if x.ndim != 1:
         raise SignalError(f"band_power expects a 1-D signal, got shape {x.shape}")
-    y = signal.sosfilt(chain_sos(fs_hz, band_hz, mains_hz, order), x)
+    if x.size == 0:
+        return np.zeros(0)
+    sos = chain_sos(fs_hz, band_hz, mains_hz, order)
+    y, _ = signal.sosfilt(sos, x, zi=signal.sosfilt_zi(sos) * x[0])
     return moving_average(y * y, max(1, round(average_s * fs_hz)))
 
 

@@ -9,7 +9,8 @@ them (the user's band and the EMG reference band), a validity gate and the switc
 Invalid input never fires the switch: NaN samples (``null`` in a chunk), a flat line
 (``flat_s`` of identical samples), a chunk that does not continue the previous one in time,
 and reference-band power above the EMG gate are *gaps*: the filters restart after a gap
-and the switch is held for ``settle_s``.
+(in the steady state of their first sample, :mod:`bci.sosfilter`) and the switch is held
+for ``settle_s``.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from bci.dsp import chain_sos, design_notches
+from bci.sosfilter import SosFilter
 from bci.switch import SwitchState, switch_events
 from safety.errors import SignalError
 
@@ -49,26 +50,32 @@ class StreamingBandPower:
                  mains_hz: Sequence[float] = (50.0, 60.0)) -> None:
         self.fs_hz = float(fs_hz)
         self.band_hz = (float(band_hz[0]), float(band_hz[1]))
-        self._sos = chain_sos(fs_hz, band_hz, mains_hz)
+        self._filter = SosFilter(chain_sos(fs_hz, band_hz, mains_hz))
         self._n = max(1, round(average_s * fs_hz))
         self.reset()
 
     def reset(self) -> None:
         """Forget all history (as at the start of a recording)."""
-        self._zi = np.zeros((self._sos.shape[0], 2))
+        self._filter.reset()
         self._tail = np.zeros(0)
 
     def update(self, x: Array) -> Array:
         """Return the band power [uV^2] of the samples of ``x`` (1-D, finite)."""
         if x.size == 0:
             return np.zeros(0)
-        y, self._zi = signal.sosfilt(self._sos, x, zi=self._zi)
+        y = self._filter(x)
+        n, m, held = self._n, y.size, self._tail.size
         buf = np.concatenate((self._tail, y * y))
-        c = np.concatenate(([0.0], np.cumsum(buf)))
-        k = np.arange(self._tail.size + 1, buf.size + 1)
-        lo = np.maximum(k - self._n, 0)
-        self._tail = buf[buf.size - min(buf.size, self._n - 1):] if self._n > 1 else buf[:0]
-        return (c[k] - c[lo]) / (k - lo)
+        c = np.zeros(buf.size + 1)
+        np.cumsum(buf, out=c[1:])
+        if held == n - 1:  # steady state: a full window behind every new sample
+            out = (c[n:] - c[:m]) / n
+        else:  # the first second of a stream: fewer samples in the window
+            k = np.arange(held + 1, buf.size + 1)
+            lo = np.maximum(k - n, 0)
+            out = (c[k] - c[lo]) / (k - lo)
+        self._tail = buf[buf.size - min(buf.size, n - 1):] if n > 1 else buf[:0]
+        return out
 
 
 @dataclass(frozen=True)
@@ -108,7 +115,7 @@ class BrainSwitchDetector:
             raise SignalError(f"threshold must be a positive number, got {params.threshold}")
         self.params = params
         # the notches run once and feed both bands (same arithmetic as the one-pass cascade)
-        self._notch = design_notches(params.fs_hz, params.mains_hz)
+        self._notch = SosFilter(design_notches(params.fs_hz, params.mains_hz))
         self._main = StreamingBandPower(params.fs_hz, params.band_hz,
                                         average_s=params.average_s, mains_hz=())
         self._ref = (StreamingBandPower(params.fs_hz, params.reference_band_hz,
@@ -119,7 +126,7 @@ class BrainSwitchDetector:
 
     def reset(self) -> None:
         """Forget all history and the time anchor."""
-        self._notch_zi = np.zeros((self._notch.shape[0], 2))
+        self._notch.reset()
         self._main.reset()
         if self._ref is not None:
             self._ref.reset()
@@ -167,9 +174,7 @@ class BrainSwitchDetector:
             if self._in_gap:
                 self._restart(float(t[a]))
             held[a:b] = t[a:b] < self._hold_until
-            y = x[a:b]
-            if self._notch.size:
-                y, self._notch_zi = signal.sosfilt(self._notch, y, zi=self._notch_zi)
+            y = self._notch(x[a:b])
             power[a:b] = self._main.update(y)
             if self._ref is not None:
                 ref[a:b] = self._ref.update(y)
@@ -200,13 +205,16 @@ class BrainSwitchDetector:
             return finite
         prev = np.concatenate(([np.nan if self._last_x is None else self._last_x], x[:-1]))
         same = finite & (x == prev)
+        self._last_x = float(x[-1]) if finite[-1] else None
+        if not same.any():  # the usual chunk: no repeated sample, no flat line
+            self._flat_run = 0
+            return finite
         run = _run_lengths(same, self._flat_run)
         self._flat_run = int(run[-1])
-        self._last_x = float(x[-1]) if finite[-1] else None
         return finite & (run + 1 < self._flat_n)
 
     def _restart(self, t_s: float) -> None:
-        self._notch_zi = np.zeros((self._notch.shape[0], 2))
+        self._notch.reset()
         self._main.reset()
         if self._ref is not None:
             self._ref.reset()
@@ -215,6 +223,8 @@ class BrainSwitchDetector:
 
 def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
     """Return the [start, stop) index pairs of the True runs of ``mask``."""
+    if mask.all():
+        return [(0, mask.size)] if mask.size else []
     edges = np.diff(mask.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
     return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
                     strict=True))

@@ -67,7 +67,6 @@ class Choice:
     auc: float
     metrics: Metrics
     fp_per_min_hat: float = 0.0
-    threshold_ratio: float = 1.0
 
 
 def candidate_bands(lo_hz: float, hi_hz: float, widths_hz: Sequence[float], step_hz: float,
@@ -179,13 +178,12 @@ def choose(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence
             expected = smoothed_false_positives(thresholds, [m.false_positives for m in row])
             for thr, m, fp_hat in zip(thresholds, row, expected, strict=True):
                 rate = fp_hat / max(m.minutes_outside, 1e-9)
-                results.append(Choice(tr.band_hz, float(thr), dwell, band_auc, m, rate,
-                                      float(thr) / max(tr.band_median, 1e-12)))
+                results.append(Choice(tr.band_hz, float(thr), dwell, band_auc, m, rate))
     if not results:
         tr = traces[scored[0][1]]
         peak = float(np.nanmax(tr.power)) if np.isfinite(np.nanmax(tr.power)) else 1e11
         return Choice(tr.band_hz, peak * 10, dwell_grid_s[-1], scored[0][0],
-                      score_spans([], events, spans), 0.0, 10.0)
+                      score_spans([], events, spans), 0.0)
     return _pick(results, target_fp_per_min)
 
 
@@ -219,23 +217,48 @@ def _pick(results: Sequence[Choice], target_fp_per_min: float) -> Choice:
     rate, and the longer dwell wins): the most conservative tie would miss weak trials on new
     data, the least conservative would overshoot the target. When the data are too short to
     resolve the target (less rest than one false positive at the target rate would need) or
-    to certify it for any choice, a miss and a false positive weigh the same: the most
-    hits minus false positives wins (then fewer false positives, then the more conservative
-    threshold and dwell), and cross-validation reports what that is worth.
+    to certify it for any choice, a miss and a false positive weigh the same
+    (:func:`_widest_plateau`), and cross-validation reports what that is worth.
     """
     minutes = results[0].metrics.minutes_outside
     resolvable = minutes * target_fp_per_min >= 1.0
     feasible = [c for c in results if c.fp_per_min_hat <= target_fp_per_min] if resolvable \
         else []
     if not feasible:
-        return max(results, key=lambda c: (c.metrics.hits - c.metrics.false_positives,
-                                            -c.metrics.false_positives, c.threshold_ratio,
-                                            c.dwell_s))
+        return _widest_plateau(results)
     best = max(c.metrics.tpr for c in feasible)
     aim = 0.5 * target_fp_per_min
     return min((c for c in feasible if c.metrics.tpr >= best - 1e-12),
                key=lambda c: (abs(np.log(max(c.fp_per_min_hat, 1e-3) / aim)), -c.auc,
                               c.dwell_s if c.fp_per_min_hat > 0 else -c.dwell_s))
+
+
+def _widest_plateau(results: Sequence[Choice]) -> Choice:
+    """Best hits minus false positives, from the band and dwell that keep it longest.
+
+    The score is hits minus false positives (then fewer false positives). For each band and
+    dwell, the thresholds that reach it span a range (a plateau) between the highest rest
+    excursion and the weakest trial; a configuration that reaches the score at a single
+    threshold is fragile, so the widest plateau (in log power; then the higher AUC, then
+    the longer dwell) wins. Its highest threshold is taken: with too little rest to count
+    false positives, the conservative edge (a false start or stop of stimulation costs more
+    than a missed command, which the patient can repeat).
+    """
+    def rank(c: Choice) -> tuple[int, int]:
+        return (c.metrics.hits - c.metrics.false_positives, -c.metrics.false_positives)
+
+    top = max(rank(c) for c in results)
+    groups: dict[tuple[tuple[float, float], float], list[Choice]] = {}
+    for c in results:
+        if rank(c) == top:
+            groups.setdefault((c.band_hz, c.dwell_s), []).append(c)
+
+    def width(g: list[Choice]) -> float:
+        thr = [c.threshold for c in g]
+        return float(np.log(max(thr) / min(thr)))
+
+    group = max(groups.values(), key=lambda g: (width(g), g[0].auc, g[0].dwell_s))
+    return max(group, key=lambda c: c.threshold)
 
 
 def blocks(events: Sequence[Event], spans: Sequence[Span], k: int) -> list[list[Span]]:
@@ -255,8 +278,11 @@ def blocks(events: Sequence[Event], spans: Sequence[Span], k: int) -> list[list[
 
 def cross_validate(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence[Span],
                    *, folds: int, dwell_grid_s: Sequence[float], refractory_s: float,
-                   target_fp_per_min: float) -> Metrics:
-    """Blocked cross-validation of the whole selection; pooled held-out metrics."""
+                   target_fp_per_min: float) -> tuple[Metrics, list[float]]:
+    """Blocked cross-validation of the whole selection.
+
+    Returns the pooled held-out metrics and the held-out detections [s].
+    """
     parts = blocks(events, spans, folds)
     found: list[float] = []
     for i, test in enumerate(parts):
@@ -265,4 +291,4 @@ def cross_validate(traces: Sequence[BandTrace], events: Sequence[Event], spans: 
                    target_fp_per_min=target_fp_per_min)
         tr = next(t for t in traces if t.band_hz == c.band_hz)
         found.extend(detections(tr, c.threshold, c.dwell_s, refractory_s, test))
-    return score_spans(found, events, [s for part in parts for s in part])
+    return score_spans(found, events, [s for part in parts for s in part]), found

@@ -90,7 +90,7 @@ def tie_fighter_loo(i: int) -> dict[str, Any]:
     inside = [d for d in found if block[0] <= d < block[1]]
     m = score(inside, [data.events[i]], block[1] - block[0], block[0])
     return {"trial": i, "hit": m.hits, "fp": m.false_positives, "minutes": m.minutes_outside,
-            "latency": m.median_latency_s}
+            "latency": m.median_latency_s, "usable": cal.usable_}
 
 
 def _jobs() -> list[tuple[Any, tuple[Any, ...]]]:

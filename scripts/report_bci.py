@@ -45,15 +45,18 @@ def _real(rows: list[dict[str, Any]]) -> list[str]:
            "OpenViBE tie-fighter: derivation `Cz`, events `33282` (no duration: 3 s), "
            "calibrate on the 5 executed movements (0-62 s), test on the 5 imagined ones. "
            "Chance = mean TPR of the same detections against 200 random event placements.", "",
-           "| subject | band [Hz] | dwell [s] | AUC | CV TPR | CV FP/min | usable | test | TPR "
-           "(hits/n) | FP/min | median latency [s] | chance TPR |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "CV p = binomial probability of the held-out hits at the chance TPR of the held-out "
+           "detections.", "",
+           "| subject | band [Hz] | dwell [s] | AUC | CV TPR | CV FP/min | CV p | usable | test | "
+           "TPR (hits/n) | FP/min | median latency [s] | chance TPR |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         q = r["quality"]
         for k, t in enumerate(r["rows"]):
             head = (f"| {r['name']} | {r['band'][0]:g}-{r['band'][1]:g} | {r['dwell']:g} | "
                     f"{q['auc']:.2f} | {q['cv_tpr']:.2f} | {q['cv_fp_per_min']:.2f} | "
-                    f"{'yes' if r['usable'] else 'no'} |") if k == 0 else "| | | | | | | |"
+                    f"{q['cv_chance_p']:.2f} | {'yes' if r['usable'] else 'no'} |") if k == 0 \
+                else "| | | | | | | | |"
             tpr = f"{t['tpr']:.2f} ({t['hits']}/{t['n']})" if t["n"] else "(idle)"
             out.append(f"{head} {t['test']} | {tpr} | {t['fp_per_min']:.2f} | "
                        f"{_f(t['latency'])} | {_f(t['chance'])} |")
@@ -72,7 +75,9 @@ def _loo(rows: list[dict[str, Any]]) -> list[str]:
             f"- hits: {hits}/10 (trials hit: {[r['trial'] for r in rows if r['hit']]})",
             f"- false positives: {fp} in {minutes:.2f} min outside the hit windows "
             f"({fp / minutes:.2f}/min)",
-            f"- median latency: {_f(lat[len(lat) // 2] if lat else None)} s", ""]
+            f"- median latency: {_f(lat[len(lat) // 2] if lat else None)} s",
+            f"- calibrations (9 trials each) called usable: {sum(r['usable'] for r in rows)}/10",
+            ""]
 
 
 def write_report(path: Path, results: list[Any], wall_s: float) -> None:
@@ -84,7 +89,9 @@ def write_report(path: Path, results: list[Any], wall_s: float) -> None:
             f"({wall_s:.0f} s on this machine's 2 cores). Scoring as in `contracts.md`: a hit "
             "is a detection in [onset + 0.5 s, onset + duration + 3 s], one per event; other "
             "detections are false positives per minute outside the windows. `usable` = "
-            "cross-validated TPR >= 0.5 at <= 1 FP/min on the calibration data.", "",
+            "cross-validated TPR >= 0.5 at <= 1 FP/min on the calibration data, and held-out "
+            "hits that chance gives with probability <= 0.01 (binomial at the chance TPR; "
+            "stricter than the contract, as it allows).", "",
             *_synthetic(syn), *_real(real), *_loo(loo)]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(text) + "\n")

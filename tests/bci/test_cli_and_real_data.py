@@ -128,9 +128,8 @@ def test_tie_fighter_positive_control(data_dir: Path, capsys: pytest.CaptureFixt
     m = out["metrics"]
     assert m["hits"] >= 4  # target: >= 4 of the 5 imagined movements
     assert m["tpr"] > m["chance_tpr"] + 0.3
-    # target <= 1 FP/min: only 0.63 min are scored here, so one FP is 1.6/min; the current
-    # method makes one (docs/results/bci.md). Guard against more.
-    assert m["false_positives"] <= 1
+    # target <= 1 FP/min: only 0.63 min are scored here, so one FP would be 1.6/min
+    assert m["fp_per_min"] <= 1.0
 
 
 def test_eegmmidb_pipeline_runs(data_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -141,4 +140,5 @@ def test_eegmmidb_pipeline_runs(data_dir: Path, capsys: pytest.CaptureFixture[st
     q = out["calibration"]["quality"]
     assert q["n_events"] == 7  # 8 T2 events; the last one's hit window runs past the end
     # the verdict must agree with the held-out metrics it is built from
-    assert out["calibration"]["usable"] == (q["cv_tpr"] >= 0.5 and q["cv_fp_per_min"] <= 1.0)
+    assert out["calibration"]["usable"] == (q["cv_tpr"] >= 0.5 and q["cv_fp_per_min"] <= 1.0
+                                            and q["cv_chance_p"] <= 0.01)

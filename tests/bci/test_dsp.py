@@ -13,13 +13,23 @@ def test_band_power_against_brute_force_oracle() -> None:
     rng = np.random.default_rng(3)
     fs, x = 160.0, rng.normal(0, 10, 800)
     sos = chain_sos(fs, (20.0, 30.0))
-    y = x.copy()
-    for sec in sos:  # cascade, one section at a time, direct form
-        y = signal.lfilter(sec[:3], sec[3:], y)
+    y, level = x.copy(), x[0]
+    for sec in sos:  # cascade, one section at a time, direct form, each in steady state
+        b, a = sec[:3], sec[3:]
+        y, _ = signal.lfilter(b, a, y, zi=signal.lfilter_zi(b, a) * level)
+        level *= b.sum() / a.sum()  # the next section's steady input
     sq = y * y
     n = 160
     want = np.array([sq[max(0, k - n + 1): k + 1].mean() for k in range(sq.size)])
     np.testing.assert_allclose(band_power(x, fs, (20.0, 30.0)), want, rtol=1e-8, atol=1e-10)
+
+
+def test_a_dc_offset_does_not_ring_through_the_band_pass() -> None:
+    fs = 250.0
+    x = 5000.0 + np.random.default_rng(1).normal(0, 10, int(10 * fs))  # 5 mV electrode offset
+    p = band_power(x, fs, (20.0, 30.0))
+    settled = np.median(p[int(3 * fs):])
+    assert p.max() < 3 * settled  # from the first second on: the noise's power, no step
 
 
 def test_sinusoid_in_band_has_half_its_squared_amplitude() -> None:
