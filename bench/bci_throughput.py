@@ -21,6 +21,7 @@ from scipy import signal
 
 from bci.dsp import design_bandpass, design_notches, moving_average
 from bci.online import BrainSwitchDetector, SwitchParams
+from bci.sosfilter import kernel_name
 
 FS = 1000.0
 PARAMS = SwitchParams(FS, (24.0, 30.0), threshold=8.0, dwell_s=0.5, refractory_s=7.0,
@@ -47,7 +48,7 @@ def offline(hours: float) -> dict[str, float]:
         y = signal.sosfilt(design_bandpass(FS, band), notched)
         moving_average(y * y, avg)
     t_onepass = time.perf_counter() - t0
-    return {"hours": hours, "stream_s": t_stream, "onepass_scipy_s": t_onepass,
+    return {"hours": hours, "kernel": kernel_name(), "stream_s": t_stream, "onepass_scipy_s": t_onepass,
             "real_time_factor": hours * 3600 / t_stream, "ratio_to_onepass": t_stream / t_onepass}
 
 

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ def test_responder_is_usable(fitted: BrainSwitchCalibrator) -> None:
     q = fitted.quality_
     assert q["auc"] > 0.75 and q["cv_tpr"] >= 0.5 and q["cv_fp_per_min"] <= 1.0
     assert q["chance_tpr"] < q["cv_tpr"]
+    assert q["cv_chance_p"] <= 0.01 and 0 < q["cv_chance_tpr"] < q["cv_tpr"]
     assert fitted.refractory_s_ == pytest.approx(7.0)
 
 
@@ -28,6 +30,17 @@ def test_non_responder_is_not_usable() -> None:
     cal = BrainSwitchCalibrator().fit(rec)
     assert not cal.usable_
     assert "not usable" in cal.quality_["verdict"]
+
+
+def test_few_trials_cannot_show_control() -> None:
+    cal = BrainSwitchCalibrator()
+    # 3 of 5 held-out hits at a chance TPR of 0.32: the contract's rule passes, chance does not
+    p = 1.0 - sum(math.comb(5, k) * 0.32**k * 0.68**(5 - k) for k in range(3))
+    assert not cal._passes(0.6, 0.0, p)
+    assert cal._passes(0.6, 0.0, 0.005)
+    assert not cal._passes(0.4, 0.0, 0.001) and not cal._passes(0.9, 1.5, 0.001)
+    text = cal._verdict(0.6, 0.0, 0.32, p, False)
+    assert "too few trials" in text and f"{p:.2f}" in text
 
 
 def test_json_round_trip(fitted: BrainSwitchCalibrator, tmp_path: Path) -> None:

@@ -2,7 +2,8 @@ from __future__ import annotations
 
 import pytest
 
-from bci.metrics import Event, score
+from bci.metrics import Event, Metrics, score
+from bci.selection import Choice, _pick
 
 
 def test_hit_window_and_counting_rules() -> None:
@@ -25,3 +26,16 @@ def test_overlapping_windows_take_the_first_free_event() -> None:
 def test_no_detections() -> None:
     m = score([], [Event(5.0)], 30.0)
     assert m.tpr == 0.0 and m.median_latency_s is None and m.fp_per_min == 0.0
+
+
+def test_unresolvable_choice_takes_the_widest_plateau_at_its_top() -> None:
+    def m(hits: int, fp: int) -> Metrics:
+        return Metrics(hits / 5, fp / 0.5, 4.0, hits, 5, fp, 0.5)
+
+    narrow = [Choice((21.0, 25.0), t, 0.25, 0.75, m(5, 0 if t == 10.0 else 1)) for t in
+              (8.0, 9.0, 10.0)]
+    wide = [Choice((22.0, 26.0), t, 0.25, 0.70, m(5, 0 if 4.0 <= t <= 7.0 else 2)) for t in
+            (3.0, 4.0, 5.0, 6.0, 7.0, 11.0)]
+    worse = [Choice((14.0, 24.0), t, 0.5, 0.80, m(4, 0)) for t in (2.0, 20.0)]
+    got = _pick([*narrow, *wide, *worse], target_fp_per_min=0.3)  # 0.5 min: unresolvable
+    assert (got.band_hz, got.threshold) == ((22.0, 26.0), 7.0)

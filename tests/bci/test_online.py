@@ -59,6 +59,19 @@ def test_gaps_never_detect() -> None:
     assert det.size >= 5
 
 
+def test_an_electrode_offset_at_the_start_or_after_a_gap_never_fires() -> None:
+    rng = np.random.default_rng(4)
+    x = rng.normal(0, 2, int(20 * FS))
+    x[: int(10 * FS)] += 4000.0  # 4 mV offset from the first sample
+    x[int(10 * FS):] -= 2500.0  # and another after the gap
+    x[int(10 * FS): int(10.1 * FS)] = np.nan
+    params = _params(threshold=2.0)  # rest power of this noise in 24-30 Hz: about 0.2 uV^2
+    out = BrainSwitchDetector(params).update(x, 0.0)
+    assert out.detections_s == []
+    settled = out.valid & (out.t_s > 1.0)
+    assert np.nanmax(out.power[settled]) < params.threshold
+
+
 def test_time_gap_between_chunks_is_a_gap() -> None:
     d = BrainSwitchDetector(_params())
     d.update(np.zeros(100) + np.random.default_rng(0).normal(size=100), 0.0)
