@@ -237,8 +237,8 @@ def _widest_plateau(results: Sequence[Choice]) -> Choice:
     """Best hits minus false positives, from the band and dwell that keep it longest.
 
     The score is hits minus false positives (then fewer false positives). For each band and
-    dwell, the thresholds that reach it span a range (a plateau) between the highest rest
-    excursion and the weakest trial; a configuration that reaches the score at a single
+    dwell, the consecutive grid thresholds that reach it form a plateau between the highest
+    rest excursion and the weakest trial; a configuration that reaches the score at a single
     threshold is fragile, so the widest plateau (in log power; then the higher AUC, then
     the longer dwell) wins. Its highest threshold is taken: with too little rest to count
     false positives, the conservative edge (a false start or stop of stimulation costs more
@@ -248,17 +248,26 @@ def _widest_plateau(results: Sequence[Choice]) -> Choice:
         return (c.metrics.hits - c.metrics.false_positives, -c.metrics.false_positives)
 
     top = max(rank(c) for c in results)
-    groups: dict[tuple[tuple[float, float], float], list[Choice]] = {}
+    rows: dict[tuple[tuple[float, float], float], list[Choice]] = {}
     for c in results:
-        if rank(c) == top:
-            groups.setdefault((c.band_hz, c.dwell_s), []).append(c)
+        rows.setdefault((c.band_hz, c.dwell_s), []).append(c)
+    plateaus: list[list[Choice]] = []
+    for row in rows.values():
+        run: list[Choice] = []
+        for c in sorted(row, key=lambda c: c.threshold):
+            if rank(c) == top:
+                run.append(c)
+                continue
+            if run:
+                plateaus.append(run)
+            run = []
+        if run:
+            plateaus.append(run)
 
-    def width(g: list[Choice]) -> float:
-        thr = [c.threshold for c in g]
-        return float(np.log(max(thr) / min(thr)))
+    def width(p: list[Choice]) -> float:
+        return float(np.log(p[-1].threshold / p[0].threshold))
 
-    group = max(groups.values(), key=lambda g: (width(g), g[0].auc, g[0].dwell_s))
-    return max(group, key=lambda c: c.threshold)
+    return max(plateaus, key=lambda p: (width(p), p[0].auc, p[0].dwell_s))[-1]
 
 
 def blocks(events: Sequence[Event], spans: Sequence[Span], k: int) -> list[list[Span]]:

@@ -48,8 +48,9 @@ def offline(hours: float) -> dict[str, float]:
         y = signal.sosfilt(design_bandpass(FS, band), notched)
         moving_average(y * y, avg)
     t_onepass = time.perf_counter() - t0
-    return {"hours": hours, "kernel": kernel_name(), "stream_s": t_stream, "onepass_scipy_s": t_onepass,
-            "real_time_factor": hours * 3600 / t_stream, "ratio_to_onepass": t_stream / t_onepass}
+    return {"hours": hours, "kernel": kernel_name(), "stream_s": t_stream,
+            "onepass_scipy_s": t_onepass, "real_time_factor": hours * 3600 / t_stream,
+            "ratio_to_onepass": t_stream / t_onepass}
 
 
 def online(n_chunks: int = 20000) -> dict[str, float]:

@@ -34,8 +34,8 @@ def test_unresolvable_choice_takes_the_widest_plateau_at_its_top() -> None:
 
     narrow = [Choice((21.0, 25.0), t, 0.25, 0.75, m(5, 0 if t == 10.0 else 1)) for t in
               (8.0, 9.0, 10.0)]
-    wide = [Choice((22.0, 26.0), t, 0.25, 0.70, m(5, 0 if 4.0 <= t <= 7.0 else 2)) for t in
-            (3.0, 4.0, 5.0, 6.0, 7.0, 11.0)]
+    wide = [Choice((22.0, 26.0), t, 0.25, 0.70, m(5, 0 if 4.0 <= t <= 7.0 or t == 12.0 else 2))
+            for t in (3.0, 4.0, 5.0, 6.0, 7.0, 11.0, 12.0)]  # 12: an island, not the plateau
     worse = [Choice((14.0, 24.0), t, 0.5, 0.80, m(4, 0)) for t in (2.0, 20.0)]
     got = _pick([*narrow, *wide, *worse], target_fp_per_min=0.3)  # 0.5 min: unresolvable
     assert (got.band_hz, got.threshold) == ((22.0, 26.0), 7.0)
