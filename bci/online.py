@@ -64,14 +64,14 @@ class StreamingBandPower:
         if x.size == 0:
             return np.zeros(0)
         y = self._filter(x)
-        n, m, held = self._n, y.size, self._tail.size
+        n, m, n_tail = self._n, y.size, self._tail.size
         buf = np.concatenate((self._tail, y * y))
         c = np.zeros(buf.size + 1)
         np.cumsum(buf, out=c[1:])
-        if held == n - 1:  # steady state: a full window behind every new sample
+        if n_tail == n - 1:  # steady state: a full window behind every new sample
             out = (c[n:] - c[:m]) / n
         else:  # the first second of a stream: fewer samples in the window
-            k = np.arange(held + 1, buf.size + 1)
+            k = np.arange(n_tail + 1, buf.size + 1)
             lo = np.maximum(k - n, 0)
             out = (c[k] - c[lo]) / (k - lo)
         self._tail = buf[buf.size - min(buf.size, n - 1):] if n > 1 else buf[:0]
