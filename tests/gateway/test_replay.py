@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import subprocess
@@ -34,6 +35,17 @@ def test_chunks_cover_the_recording() -> None:
     assert np.array_equal(joined, data)
 
 
+def _received(got: dict[str, list[dict[str, Any]]], want: dict[str, int]) -> str:
+    """Which chunks arrived (count, first and last seq, gaps), for a failure message."""
+    parts = []
+    for kind, msgs in got.items():
+        seqs = sorted(m["seq"] for m in msgs)
+        gaps = [(a, b) for a, b in itertools.pairwise(seqs) if b != a + 1]
+        parts.append(f"{kind}: {len(seqs)}/{want[kind]} seq {seqs[:1]}..{seqs[-1:]} "
+                     f"gaps {gaps[:5]}")
+    return "; ".join(parts)
+
+
 def test_replay_cli_publishes_every_chunk_at_max_speed(tmp_path: Path) -> None:
     rng = np.random.default_rng(3)
     eeg = make_eeg_session(rng, EEGUser(), fs_hz=1000.0, n_trials=2, lead_s=5.0)
@@ -61,7 +73,8 @@ def test_replay_cli_publishes_every_chunk_at_max_speed(tmp_path: Path) -> None:
         summary = json.loads(out.stdout)
         n_eeg, n_eog = (math.ceil(r.n_samples / round(r.fs_hz * 0.032))
                         for r in (eeg_back, eog_back))
-        assert wait_until(lambda: len(got["eeg"]) == n_eeg and len(got["eog"]) == n_eog, 30)
+        assert wait_until(lambda: len(got["eeg"]) == n_eeg and len(got["eog"]) == n_eog, 30), \
+            _received(got, {"eeg": n_eeg, "eog": n_eog})
         for s in subs:
             s.undeclare()
     assert summary["chunks"] == {"eeg": n_eeg, "eog": n_eog}
