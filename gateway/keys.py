@@ -10,6 +10,7 @@ __all__ = [
     "PREFIX",
     "alive",
     "alive_all",
+    "barrier",
     "cmd_bci",
     "cmd_clinician",
     "cmd_eog",
@@ -111,6 +112,11 @@ def status(session: str) -> str:
 def plant_state(session: str) -> str:
     """Return the key of crank state from the plant simulation or an ergometer."""
     return _key(session, "plant/state")
+
+
+def barrier(session: str, node: str) -> str:
+    """Return the key a node queries before it closes (nobody serves it, see ``Node.flush``)."""
+    return _key(session, f"barrier/{_check(node, 'node name')}")
 
 
 def hb(session: str, node: str) -> str:

@@ -128,12 +128,34 @@ class Node:
             due += self._period  # absolute due times: no drift
             self._stop.wait(max(0.0, due - time.monotonic()))
 
+    def flush(self, timeout_s: float = 5.0) -> bool:
+        """Wait until the router has taken every message put so far; False on a timeout.
+
+        zenoh has no flush, and closing a session drops what still waits in its transmit
+        queue (a replay at max speed lost its last 58 chunks to a slow subscriber). A query
+        on :func:`gateway.keys.barrier` (served by nobody) goes out behind the puts, at their
+        priority and with their congestion control; the router answers it, empty, once it has
+        taken everything queued before it. Without a router it returns at once.
+        """
+        t0 = time.monotonic()
+        replies = self.session.get(keys.barrier(self.session_id, self.name), timeout=timeout_s,
+                                   congestion_control=zenoh.CongestionControl.BLOCK,
+                                   priority=zenoh.Priority.DATA)
+        for _ in replies:
+            pass
+        done = time.monotonic() - t0 < timeout_s
+        if not done:
+            log.warning("node %r: the router did not confirm delivery within %.1f s",
+                        self.name, timeout_s)
+        return done
+
     def close(self) -> None:
-        """Stop the heartbeat and undeclare the token and publishers (idempotent)."""
+        """Stop the heartbeat, flush, undeclare the token and publishers (idempotent)."""
         if self._stop.is_set():
             return
         self._stop.set()
         self._beat.join(timeout=2.0)
+        self.flush()
         for pub in self._pubs.values():
             pub.undeclare()
         self._token.undeclare()

@@ -8,6 +8,7 @@ import math
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,30 @@ from gateway.recordings import Recording, read_recording, write_recording
 from gateway.replay import Stream, chunks, replay
 from tests.gateway.helpers import ROOT, free_port
 from tests.waiting import wait_until
+
+
+def test_a_replay_that_exits_delivers_its_tail_to_a_slow_subscriber(tmp_path: Path) -> None:
+    # a process that closes its session and exits drops what is still queued: Node.flush
+    rec = Recording(np.random.default_rng(5).normal(size=(2, 32000)), 1000.0, ("Cz", "FCz"))
+    write_recording(tmp_path / "eeg.bdf", rec)
+    n = math.ceil(read_recording(tmp_path / "eeg.bdf").n_samples / 32)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    seqs: list[int] = []
+
+    def slow(sample: zenoh.Sample) -> None:
+        seqs.append(json.loads(bytes(sample.payload.to_bytes()))["seq"])
+        time.sleep(0.003)  # slower than the replay: a backlog builds behind it
+
+    with zenoh.open(zenoh_config(mode="router", listen=[endpoint])) as router:
+        sub = router.declare_subscriber(keys.signal_eeg("t"), slow)
+        out = subprocess.run([sys.executable, "-m", "gateway", "replay", "--eeg",
+                              str(tmp_path / "eeg.bdf"), "--session", "t", "--speed", "max",
+                              "--connect", endpoint], cwd=ROOT, capture_output=True, text=True,
+                             timeout=120)
+        assert out.returncode == 0, out.stderr
+        assert wait_until(lambda: len(seqs) == n, 20), f"{len(seqs)}/{n} chunks delivered"
+        sub.undeclare()
+    assert seqs == list(range(1, n + 1))
 
 
 def test_chunks_cover_the_recording() -> None:
