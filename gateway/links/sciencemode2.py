@@ -181,8 +181,9 @@ class ScienceMode2Link(StimLink):
         try:
             self._ser.write(frame)
         except (serial.SerialException, OSError) as err:
-            self._fault = self._fault or "port lost"
-            raise LinkClosed(f"{self.port}: write failed: {err}") from err
+            why = f"port lost: write failed: {err}"
+            self._lost(why)  # latched under the lock, ack waiters woken, as the reader does
+            raise LinkClosed(f"{self.port}: {why}") from err
 
     def _wait_ack(self, command: int, pn: int) -> bytes | None:
         with self._cond:

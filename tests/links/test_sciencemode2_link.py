@@ -117,6 +117,20 @@ def test_unplug_is_link_closed(link: ScienceMode2Link) -> None:
         keep_sending()
 
 
+def test_a_failed_write_is_a_lost_port_like_a_failed_read(link: ScienceMode2Link,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    # the drills saw either side first when the emulator died: both must say "port lost"
+    link.send(safe((1, 20.0, 300.0)))
+
+    def eio(_frame: bytes) -> int:
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(link._ser, "write", eio)
+    with pytest.raises(LinkClosed, match="port lost: write failed"):
+        link.send(safe((1, 21.0, 300.0)))
+    assert link.link_lost
+
+
 def test_new_link_starts_idle_and_close_is_idempotent() -> None:
     lk = open_link("sciencemode2+emulator://", FAST)
     assert lk.emulator.output() == ()
