@@ -219,13 +219,16 @@ def _session_unchecked(d: Mapping[str, Any]) -> SessionConfig:
     link = d["link"]
     if not isinstance(link, str) or "://" not in link:
         raise ConfigError(f"link must be a URL such as sciencemode2:///dev/ttyUSB0, got {link!r}")
-    limits = StimLimits.from_toml(d["limits"]) if "limits" in d else StimLimits()
+    limits = _limits(d.get("limits"))
     profile = StimProfile.from_toml(d["profile"], limits)
     policy = _choice(d.get("start_policy", "switch+confirm"), START_POLICIES, "start_policy")
     menu = _menu(d.get("menu", {}))
     if policy == "switch+confirm" and "confirm" not in menu.values():
         raise ConfigError("start_policy switch+confirm needs a confirm action in [menu]")
     controllers = _names(d.get("controllers", ["rise", "open_loop"]), "controllers", check=False)
+    if not controllers:
+        raise ConfigError("controllers must name at least one controller: known "
+                          f"{sorted(CONTROLLERS)}")
     for c in controllers:
         if c not in CONTROLLERS:
             raise ConfigError(f"unknown controller {c!r}: known {sorted(CONTROLLERS)}")
@@ -243,11 +246,34 @@ def _session_unchecked(d: Mapping[str, Any]) -> SessionConfig:
         session=sid, link=link, limits=limits, profile=profile,
         required_nodes=_names(d.get("required_nodes", []), "required_nodes"),
         allowed_nodes=_allowed(d.get("allowed_nodes", {})), start_policy=policy,
-        confirm_window_s=_positive(d.get("confirm_window_s", 3.0), "confirm_window_s"),
+        confirm_window_s=_bounded(d.get("confirm_window_s", 3.0), "confirm_window_s",
+                                  CONFIRM_WINDOW_MAX_S),
         menu=menu, cadence_step_rpm=_positive(d.get("cadence_step_rpm", 5.0), "cadence_step_rpm"),
         intensity_step=min(step, 1.0), controllers=controllers,
         mode=Mode(controller, target, intensity), cadence_min_rpm=lo, cadence_max_rpm=hi,
         record=_flag(d.get("record", True), "record"))
+
+
+CONFIRM_WINDOW_MAX_S = 10.0
+"""Longest ``confirm_window_s`` [s]: a confirmation later than that is not of that switch."""
+
+
+def _limits(value: Any) -> StimLimits:
+    """Load the limits: a TOML file's path, an inline table (``--set limits.X=...``), defaults."""
+    if value is None:
+        return StimLimits()
+    if isinstance(value, Mapping):
+        return StimLimits.from_mapping(dict(value))
+    if isinstance(value, str):
+        return StimLimits.from_toml(value).check_ranges()
+    raise ConfigError(f"limits must be a path or a table of limits, got {value!r}")
+
+
+def _bounded(value: Any, what: str, high: float) -> float:
+    x = _positive(value, what)
+    if x > high:
+        raise ConfigError(f"{what} must be at most {high:g}, got {x:g}")
+    return x
 
 
 def _flag(value: Any, what: str) -> bool:
@@ -301,6 +327,11 @@ def _allowed(value: Any) -> dict[str, tuple[str, ...]]:
         if key not in ALLOWED_KEYS:
             raise ConfigError(f"allowed_nodes key {key!r} not in {list(ALLOWED_KEYS)}")
         out[key] = _names(names, f"allowed_nodes.{key}")
+        if not out[key]:
+            raise ConfigError(f"allowed_nodes.{key} is empty: nobody could put {key} "
+                              + ("(no stop or estop could ever be accepted)"
+                                 if key in ("cmd/clinician", "cmd/bci") else "")
+                              + "; leave the key out to admit any node")
     return out
 
 

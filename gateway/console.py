@@ -1,8 +1,10 @@
 """``python -m gateway console``: the clinician's arm / disarm / estop / reset.
 
 Publishes ``cmd/clinician`` as the node ``console`` (or ``--node``), then waits for the
-resulting ``state``. A refused action (e.g. ``arm`` while running) changes no state: the
-console then asks ``status`` and reports why, exiting 1.
+gateway's ``ack/<node>`` that names this very message (its epoch and seq) and reports its
+fate: ``applied`` (exit 0, with the resulting phase), ``refused`` by the session or
+``rejected`` by the intake (exit 1, with the gateway's reason for *this* message, not the
+session's last refusal). A gateway that sends no acks (an older one) is asked ``status``.
 """
 
 from __future__ import annotations
@@ -10,13 +12,12 @@ from __future__ import annotations
 import argparse
 import json
 import threading
-import time
 from typing import Any
 
 import zenoh
 
 from gateway import keys
-from gateway.messages import ClinicianCommand, StateMsg
+from gateway.messages import Ack, ClinicianCommand, StateMsg
 from gateway.node import Node, add_client_arguments, client_config
 from safety.cli import print_json
 from safety.errors import LinkTimeout, PhaseError
@@ -50,9 +51,27 @@ def query_status(z: zenoh.Session, session_id: str, timeout_s: float = 2.0) -> d
 
 def console(z: zenoh.Session, session_id: str, action: str, user: str = "clinician", *,
             node_name: str = "console", timeout_s: float = 5.0) -> dict[str, Any]:
-    """Send one clinician action and return the resulting state (raise if it was refused)."""
-    got: list[StateMsg] = []
+    """Send one clinician action and return its fate and the resulting state.
+
+    Raises
+    ------
+    PhaseError
+        If the gateway refused or rejected this message (its reason in the text).
+    LinkTimeout
+        If no gateway subscribes, or none answered.
+    """
+    acks: list[Ack] = []
+    states: list[StateMsg] = []
     cond = threading.Condition()
+
+    def on_ack(sample: zenoh.Sample) -> None:
+        try:
+            msg = Ack.from_bytes(bytes(sample.payload.to_bytes()))
+        except ValueError:
+            return
+        with cond:
+            acks.append(msg)
+            cond.notify_all()
 
     def on_state(sample: zenoh.Sample) -> None:
         try:
@@ -60,34 +79,54 @@ def console(z: zenoh.Session, session_id: str, action: str, user: str = "clinici
         except ValueError:
             return
         with cond:
-            got.append(msg)
+            states.append(msg)
             cond.notify_all()
 
-    sub = z.declare_subscriber(keys.state(session_id), on_state)
-    try:
-        with Node(z, session_id, node_name) as node:
+    with Node(z, session_id, node_name) as node:
+        subs = [z.declare_subscriber(keys.ack(session_id, node_name), on_ack),
+                z.declare_subscriber(keys.state(session_id), on_state)]
+        try:
             key = keys.cmd_clinician(session_id)
             if not node.wait_matching(key, timeout_s):
                 raise LinkTimeout(f"no gateway subscribes to {key} (is it running?)")
-            node.put(key, ClinicianCommand, action=action, user=user)
-            deadline = time.monotonic() + min(timeout_s, 1.0)
+            sent = node.put(key, ClinicianCommand, action=action, user=user)
+
+            def mine() -> Ack | None:
+                return next((a for a in acks if a.of_epoch == sent.epoch
+                             and a.of_seq == sent.seq), None)
+
             with cond:
-                while not any(m.phase == EXPECTED[action] for m in got):
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        break
-                    cond.wait(left)
-                done = [m for m in got if m.phase == EXPECTED[action]]
+                cond.wait_for(lambda: mine() is not None, timeout=timeout_s)
+                ack = mine()
+            if ack is None:
+                return _from_status(z, session_id, action, timeout_s)
+            if ack.fate != "applied":
+                raise PhaseError(f"{action} {ack.fate} by the gateway: {ack.reason} "
+                                 f"(phase {ack.phase})")
+            with cond:  # the state put after the journal record, if the phase changed
+                cond.wait_for(lambda: any(m.phase == ack.phase for m in states),
+                              timeout=min(timeout_s, 1.0))
+                done = [m for m in states if m.phase == ack.phase]
             if done:
                 m = done[-1]
-                return {"t_s": m.t_s, "phase": m.phase, "mode": m.mode, "reason": m.reason}
+                return {"t_s": m.t_s, "phase": m.phase, "mode": m.mode, "reason": m.reason,
+                        "fate": ack.fate}
             st = query_status(z, session_id, timeout_s)
-            why = (st.get("last_refusal") or {}).get("reason", "no change")
-            if st.get("phase") == EXPECTED[action]:
-                return {k: st[k] for k in ("t_s", "phase", "mode", "reason")}
-            raise PhaseError(f"{action} refused: phase stays {st.get('phase')} ({why})")
-    finally:
-        sub.undeclare()
+            return {**{k: st[k] for k in ("t_s", "phase", "mode", "reason")},
+                    "fate": ack.fate}
+        finally:
+            for sub in subs:
+                sub.undeclare()
+
+
+def _from_status(z: zenoh.Session, session_id: str, action: str,
+                 timeout_s: float) -> dict[str, Any]:
+    """No ack (a gateway without them): judge by the phase the status query reports."""
+    st = query_status(z, session_id, timeout_s)
+    if st.get("phase") == EXPECTED[action]:
+        return {**{k: st[k] for k in ("t_s", "phase", "mode", "reason")}, "fate": "unknown"}
+    raise PhaseError(f"{action}: no answer from the gateway for this message; phase is "
+                     f"{st.get('phase')}")
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -97,5 +136,6 @@ def _main(args: argparse.Namespace) -> int:
     if args.json:
         print_json(state)
     else:
-        print(f"{args.session}: {state['phase']} ({state['reason']})")
+        print(f"{args.session}: {args.action} {state['fate']}: {state['phase']} "
+              f"({state['reason']})")
     return 0

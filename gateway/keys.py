@@ -8,6 +8,7 @@ from safety.errors import ConfigError
 
 __all__ = [
     "PREFIX",
+    "ack",
     "alive",
     "alive_all",
     "barrier",
@@ -20,6 +21,8 @@ __all__ = [
     "feedback_bci",
     "hb",
     "heartbeats",
+    "instance",
+    "instances",
     "plant_state",
     "session_prefix",
     "signal_eeg",
@@ -137,3 +140,18 @@ def alive(session: str, node: str) -> str:
 def alive_all(session: str) -> str:
     """Return the expression of every liveliness token of a session."""
     return _key(session, "alive/*")
+
+
+def instance(session: str, node: str, epoch: int) -> str:
+    """Return the liveliness key of one instance (epoch) of a node (extension)."""
+    return _key(session, f"instance/{_check(node, 'node name')}/{int(epoch)}")
+
+
+def instances(session: str) -> str:
+    """Return the expression of every node instance's liveliness token of a session."""
+    return _key(session, "instance/*/*")
+
+
+def ack(session: str, node: str) -> str:
+    """Return the key on which the gateway tells ``node`` the fate of its commands (extension)."""
+    return _key(session, f"ack/{_check(node, 'node name')}")

@@ -1,24 +1,30 @@
 """Versioned zenoh payloads of ``contracts.md``: frozen dataclasses with to_bytes / from_bytes.
 
 Every payload is a JSON object (UTF-8) with ``v`` (= 1), ``node``, ``epoch`` and ``seq``.
-:func:`decode` rejects, with :class:`MessageError`, anything that does not parse, has another
-``v``, lacks a field, holds a wrong type or a non-finite number (JSON's NaN/Infinity included);
-fields it does not know are ignored. :class:`SeqTracker` rejects a ``seq`` not above the last
-one of the same node, epoch and key, accepts a new epoch (a restart), and leaves its state
-untouched by a rejected message.
+:func:`decode` rejects, with :class:`MessageError`, anything larger than its kind's byte bound
+(before parsing), that does not parse (nesting and number size included), has another ``v``
+(``true`` and ``1.0`` are not 1), lacks a field, holds a wrong type, a non-finite number
+(JSON's NaN/Infinity included), a string longer than :data:`MAX_TEXT`, an ``epoch``/``seq``
+outside [0, 2^63) or a value outside its physical range; fields it does not know are ignored.
+:class:`SeqTracker` rejects a ``seq`` not above the last one of the same node, epoch and key,
+accepts a new epoch (a restart; epochs are identities, not times, so a clock that is wrong
+cannot lock a node out), and leaves its state untouched by a rejected message.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, fields
+import re
+from collections import OrderedDict
+from dataclasses import dataclass, fields
 from typing import Any, ClassVar, TypeVar
 
 from safety.errors import MessageError
 
 __all__ = [
     "VERSION",
+    "Ack",
     "BciCommand",
     "BciFeedback",
     "ClinicianCommand",
@@ -38,6 +44,24 @@ __all__ = [
 VERSION = 1
 M = TypeVar("M", bound="Message")
 
+MAX_TEXT = 256
+"""Longest string field [characters] (a node name: :data:`MAX_NODE_NAME`)."""
+MAX_NODE_NAME = 64
+"""Longest node name [characters]; node names use the key alphabet of :mod:`gateway.keys`."""
+MAX_PAYLOAD_BYTES = 16_384
+"""Largest payload of a command, heartbeat or crank state [bytes], refused before parsing."""
+MAX_SIGNAL_BYTES = 4_194_304
+"""Largest signal chunk payload [bytes] (64 channels x 2000 samples fit)."""
+MAX_INT = 2**63
+"""``epoch`` and ``seq`` lie in [0, MAX_INT)."""
+MAX_STREAM_S = 1.0e7
+"""Largest stream time [s] (about 115 days): later is a broken clock, not a session."""
+MAX_CADENCE_RAD_S = 150.0 * 2.0 * math.pi / 60.0
+"""Fastest cadence an ergometer reports [rad/s] (150 rpm, far above any FES cycling)."""
+MAX_SAMPLE_UV = 1.0e7
+"""Largest sample magnitude [uV] (10 V: beyond any amplifier's range)."""
+_NAME = re.compile(rf"^[A-Za-z0-9_.\-]{{1,{MAX_NODE_NAME}}}$")
+
 
 def _no_constants(name: str) -> float:
     raise MessageError(f"non-finite number {name} in payload")
@@ -55,40 +79,77 @@ class Message:
 
     def to_bytes(self) -> bytes:
         """JSON, UTF-8, with ``v`` first."""
-        return json.dumps({"v": VERSION, **asdict(self)}, allow_nan=False,
+        return json.dumps({"v": VERSION, **self.as_fields()}, allow_nan=False,
                           separators=(",", ":")).encode()
+
+    def as_fields(self) -> dict[str, Any]:
+        """Return the fields as a (shallow) dict: what ``asdict`` gives, without deep copies."""
+        return {name: getattr(self, name) for name, _ in _fields_of(type(self))}
 
     @classmethod
     def from_bytes(cls: type[M], payload: bytes) -> M:
         """Parse and validate; raise :class:`MessageError` if invalid."""
         return decode(cls, payload)
 
+    MAX_BYTES: ClassVar[int] = MAX_PAYLOAD_BYTES
+
     def validate(self) -> None:
         """Type-specific checks (subclasses extend)."""
 
 
+_FIELDS: dict[type, tuple[tuple[str, str], ...]] = {}
+
+
+def _fields_of(cls: type) -> tuple[tuple[str, str], ...]:
+    """Return (name, type text) of a message class's fields (computed once per class)."""
+    got = _FIELDS.get(cls)
+    if got is None:
+        got = _FIELDS[cls] = tuple((f.name, str(f.type)) for f in fields(cls))
+    return got
+
+
+def _in_range(kind: str, name: str, value: float, lo: float, hi: float) -> None:
+    if not lo <= value <= hi:
+        raise MessageError(f"{kind}: {name} {value!r} outside its range [{lo:g}, {hi:g}]")
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def decode(cls: type[M], payload: bytes) -> M:
     """Parse ``payload`` as a ``cls`` message (see the module docstring)."""
+    if len(payload) > cls.MAX_BYTES:
+        raise MessageError(f"{cls.KIND}: payload of {len(payload)} bytes above the bound of "
+                           f"{cls.MAX_BYTES}")
     try:
         obj = json.loads(payload.decode("utf-8"), parse_constant=_no_constants)
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise MessageError(f"{cls.KIND}: payload is not JSON: {err}") from err
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:
+        # ValueError: JSONDecodeError, and integers of more than 4300 digits
+        raise MessageError(f"{cls.KIND}: payload is not JSON: {str(err)[:120]}") from None
     if not isinstance(obj, dict):
         raise MessageError(f"{cls.KIND}: payload is not a JSON object")
-    if obj.get("v") != VERSION:
-        raise MessageError(f"{cls.KIND}: unknown version v={obj.get('v')!r} (expected {VERSION})")
+    version = obj.get("v")
+    if type(version) is not int or version != VERSION:
+        raise MessageError(f"{cls.KIND}: unknown version v={_shown(version)} "
+                           f"(expected {VERSION})")
     values: dict[str, Any] = {}
-    for f in fields(cls):
-        if f.name not in obj:
-            raise MessageError(f"{cls.KIND}: missing field {f.name!r}")
-        values[f.name] = _coerce(cls.KIND, f.name, f.type, obj[f.name])
+    for name, typ in _fields_of(cls):
+        if name not in obj:
+            raise MessageError(f"{cls.KIND}: missing field {name!r}")
+        values[name] = _coerce(cls.KIND, name, typ, obj[name])
     msg = cls(**values)
+    if not _NAME.fullmatch(msg.node):
+        raise MessageError(f"{cls.KIND}: node name {_shown(msg.node)} is not 1-{MAX_NODE_NAME} "
+                           "letters, digits, '_', '.' or '-'")
+    _in_range(cls.KIND, "epoch", msg.epoch, 0, MAX_INT - 1)
+    _in_range(cls.KIND, "seq", msg.seq, 0, MAX_INT - 1)
     msg.validate()
     return msg
 
 
-def _coerce(kind: str, name: str, typ: Any, value: Any) -> Any:
-    t = str(typ)
+def _coerce(kind: str, name: str, t: str, value: Any) -> Any:
     optional = "None" in t
     if value is None:
         if optional:
@@ -96,16 +157,19 @@ def _coerce(kind: str, name: str, typ: Any, value: Any) -> Any:
         raise MessageError(f"{kind}: field {name!r} must not be null")
     if t.startswith("int"):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise MessageError(f"{kind}: field {name!r} must be an integer, got {value!r}")
+            raise MessageError(f"{kind}: field {name!r} must be an integer, got {_shown(value)}")
         return value
     if t.startswith("float"):
         if isinstance(value, bool) or not isinstance(value, int | float) or \
                 not math.isfinite(value):
-            raise MessageError(f"{kind}: field {name!r} must be a finite number, got {value!r}")
+            raise MessageError(f"{kind}: field {name!r} must be a finite number, "
+                               f"got {_shown(value)}")
         return float(value)
     if t.startswith("str"):
         if not isinstance(value, str):
-            raise MessageError(f"{kind}: field {name!r} must be a string, got {value!r}")
+            raise MessageError(f"{kind}: field {name!r} must be a string, got {_shown(value)}")
+        if len(value) > MAX_TEXT:
+            raise MessageError(f"{kind}: field {name!r} longer than {MAX_TEXT} characters")
         return value
     if t.startswith("bool"):
         if not isinstance(value, bool):
@@ -123,11 +187,15 @@ class SignalChunk(Message):
     labels: list[str]
     data: list[list[float | None]]
     KIND: ClassVar[str] = "signal"
+    MAX_BYTES: ClassVar[int] = MAX_SIGNAL_BYTES
 
     def validate(self) -> None:
-        """Shapes and values: one finite row per label, equal lengths, rate 100 Hz-2 kHz."""
-        if not (isinstance(self.labels, list) and all(isinstance(x, str) for x in self.labels)):
-            raise MessageError("signal: labels must be a list of strings")
+        """Shapes and values: one finite row per label, equal lengths, rate 1 Hz-100 kHz."""
+        if not (isinstance(self.labels, list) and 0 < len(self.labels) <= 256
+                and all(isinstance(x, str) and 0 < len(x) <= 64 for x in self.labels)):
+            raise MessageError("signal: labels must be a list of 1-256 strings of 1-64 "
+                               "characters")
+        _in_range("signal", "t0_s", self.t0_s, 0.0, MAX_STREAM_S)
         if not isinstance(self.data, list) or len(self.data) != len(self.labels):
             raise MessageError(f"signal: {len(self.labels)} labels but "
                                f"{len(self.data) if isinstance(self.data, list) else '?'} rows")
@@ -137,8 +205,9 @@ class SignalChunk(Message):
         for row in self.data:
             for x in row:
                 if x is not None and (isinstance(x, bool) or not isinstance(x, int | float)
-                                      or not math.isfinite(x)):
-                    raise MessageError(f"signal: sample {x!r} is not a finite number or null")
+                                      or not -MAX_SAMPLE_UV <= x <= MAX_SAMPLE_UV):
+                    raise MessageError(f"signal: sample {_shown(x)} is not a finite number "
+                                       f"within +/- {MAX_SAMPLE_UV:g} uV or null")
         if not 1.0 <= self.fs_hz <= 100_000.0:
             raise MessageError(f"signal: fs_hz {self.fs_hz} out of range")
 
@@ -152,7 +221,8 @@ class BciCommand(Message):
     KIND: ClassVar[str] = "cmd/bci"
 
     def validate(self) -> None:
-        """Only ``kind: "switch"`` is defined."""
+        """Only ``kind: "switch"`` is defined; ``t_s`` in [0, MAX_STREAM_S]."""
+        _in_range(self.KIND, "t_s", self.t_s, 0.0, MAX_STREAM_S)
         if self.kind != "switch":
             raise MessageError(f"cmd/bci: unknown kind {self.kind!r} (allowed 'switch')")
 
@@ -171,7 +241,9 @@ class EogCommand(Message):
     KIND: ClassVar[str] = "cmd/eog"
 
     def validate(self) -> None:
-        """Direction in the 8 of contracts, size short/long or null."""
+        """Direction in the 8 of contracts, size short/long or null, onset before ``t_s``."""
+        _in_range(self.KIND, "t_s", self.t_s, 0.0, MAX_STREAM_S)
+        _in_range(self.KIND, "onset_s", self.onset_s, self.t_s - 60.0, self.t_s)
         if self.direction not in DIRECTIONS:
             raise MessageError(f"cmd/eog: direction {self.direction!r} not in {DIRECTIONS}")
         if self.size not in (None, "short", "long"):
@@ -231,6 +303,13 @@ class PlantState(Message):
     cadence_rad_s: float
     KIND: ClassVar[str] = "plant/state"
 
+    def validate(self) -> None:
+        """Physical ranges: angle in [0, 2 pi], |cadence| <= 150 rpm, ``t_s`` >= 0."""
+        _in_range(self.KIND, "t_s", self.t_s, 0.0, MAX_STREAM_S)
+        _in_range(self.KIND, "crank_angle_rad", self.crank_angle_rad, 0.0, 2.0 * math.pi)
+        _in_range(self.KIND, "cadence_rad_s", self.cadence_rad_s, -MAX_CADENCE_RAD_S,
+                  MAX_CADENCE_RAD_S)
+
 
 @dataclass(frozen=True)
 class BciFeedback(Message):
@@ -284,24 +363,81 @@ class Heartbeat(Message):
     t_s: float
     KIND: ClassVar[str] = "hb"
 
+    def validate(self) -> None:
+        """``t_s`` (the node's own monotonic time) in [0, 1e9] s."""
+        _in_range(self.KIND, "t_s", self.t_s, 0.0, 1.0e9)
+
+
+@dataclass(frozen=True)
+class Ack(Message):
+    """``ack/<node>`` (extension): the fate of one command of ``node`` (its own message).
+
+    ``of_key`` / ``of_epoch`` / ``of_seq`` name the command (``of_key`` its key tail, e.g.
+    ``cmd/clinician``); ``fate`` is ``applied`` (the session took it), ``refused`` (valid,
+    but the session did not allow it: ``reason`` says why) or ``rejected`` (not allowed, out
+    of order or from a second instance); ``phase`` is the phase after it.
+    """
+
+    of_key: str
+    of_epoch: int
+    of_seq: int
+    fate: str
+    reason: str
+    phase: str
+    KIND: ClassVar[str] = "ack"
+
 
 class SeqTracker:
-    """Accept each (node, epoch, key) message once, in increasing ``seq`` order."""
+    """Accept each (node, epoch, key) message once, in increasing ``seq`` order.
 
-    def __init__(self) -> None:
+    Epochs are identities, not times: a message of an epoch not seen before is a restart and
+    replaces the node's current epoch on that key, which is retired (its late messages are
+    refused); epochs are never compared by size, so a node whose clock is behind, or an epoch
+    of 2^62, cannot lock a node out. Bounded: ``max_retired`` retired epochs per node and key
+    (the oldest is forgotten) and ``max_entries`` node-key pairs (a new pair beyond that is
+    refused).
+    """
+
+    def __init__(self, *, max_entries: int = 512, max_retired: int = 8) -> None:
         self._last: dict[tuple[str, str], tuple[int, int]] = {}
+        self._retired: dict[tuple[str, str], OrderedDict[int, None]] = {}
+        self.max_entries = max_entries
+        self.max_retired = max_retired
         self.rejected = 0
 
-    def accept(self, key: str, msg: Message) -> bool:
-        """Whether ``msg`` is new; a rejection changes nothing but the counter."""
+    def verdict(self, key: str, msg: Message) -> str | None:
+        """Return why ``msg`` would be refused (``None``: it is new); changes nothing."""
         last = self._last.get((msg.node, key))
-        if last is not None:
-            epoch, seq = last
-            if msg.epoch == epoch and msg.seq <= seq:
-                self.rejected += 1
-                return False
-            if msg.epoch < epoch:
-                self.rejected += 1
-                return False
-        self._last[(msg.node, key)] = (msg.epoch, msg.seq)
+        if last is None:
+            return "too many nodes" if len(self._last) >= self.max_entries else None
+        epoch, seq = last
+        if msg.epoch == epoch:
+            return None if msg.seq > seq else f"seq {msg.seq} not above {seq}"
+        if msg.epoch in self._retired.get((msg.node, key), ()):
+            return f"epoch {msg.epoch} was replaced by a restart (epoch {epoch})"
+        return None
+
+    def commit(self, key: str, msg: Message) -> None:
+        """Record ``msg`` as the last one of its node and key (a new epoch retires the old)."""
+        k = (msg.node, key)
+        last = self._last.get(k)
+        if last is None and len(self._last) >= self.max_entries:
+            return
+        if last is not None and last[0] != msg.epoch:
+            retired = self._retired.setdefault(k, OrderedDict())
+            retired[last[0]] = None
+            retired.pop(msg.epoch, None)
+            while len(retired) > self.max_retired:
+                retired.popitem(last=False)
+        self._last[k] = (msg.epoch, msg.seq)
+
+    def accept(self, key: str, msg: Message) -> bool:
+        """Whether ``msg`` is new (and record it); a rejection changes nothing but the counter."""
+        if self.verdict(key, msg) is not None:
+            self.rejected += 1
+            return False
+        self.commit(key, msg)
         return True
+
+    def __len__(self) -> int:
+        return len(self._last)

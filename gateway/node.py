@@ -1,16 +1,22 @@
 """zenoh node helpers: configuration, liveliness, heartbeats, numbered puts (``contracts.md``).
 
-Every fesgate node (bci, eog, replay, console, plant) declares ``alive/<node>``, puts
-``hb/<node>`` at 4 Hz, and numbers its puts per key (``epoch`` = its start time in ns, ``seq``
-increasing per key). Sessions are opened by the caller with ``with zenoh.open(conf)``; a
-:class:`Node` is itself a context manager that undeclares everything it declared.
+Every fesgate node (bci, eog, replay, console, plant) declares ``alive/<node>`` and
+``instance/<node>/<epoch>`` (which instance it is: a second holder of ``alive/<node>`` cannot
+mask this one's death), puts ``hb/<node>`` at 4 Hz, and numbers its puts per key (``seq``
+increasing per key). The ``epoch`` does not come from the wall clock, which may be wrong or
+stepped back: it is a random boot id drawn once per process plus a per-process counter
+(:func:`new_epoch`), so every node instance has its own. Sessions are opened by the caller
+with ``with zenoh.open(conf)``; a :class:`Node` is itself a context manager that undeclares
+everything it declared.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
+import secrets
 import signal
 import threading
 import time
@@ -23,9 +29,19 @@ from gateway import keys
 from gateway.messages import Heartbeat, Message
 from safety.errors import ConfigError
 
-__all__ = ["Node", "add_client_arguments", "client_config", "serve", "zenoh_config"]
+__all__ = ["Node", "add_client_arguments", "client_config", "new_epoch", "serve",
+           "zenoh_config"]
 
 log = logging.getLogger(__name__)
+
+_BOOT_ID = secrets.randbits(46)
+"""Random per process: epochs of two processes differ whatever their clocks say."""
+_INSTANCES = itertools.count(1)
+
+
+def new_epoch() -> int:
+    """Return a new epoch: the process's random boot id and a per-process counter (< 2^63)."""
+    return (_BOOT_ID << 16) | (next(_INSTANCES) & 0xFFFF)
 
 
 def zenoh_config(*, mode: str = "peer", listen: Sequence[str] = (),
@@ -78,12 +94,14 @@ class Node:
         self.session = session
         self.session_id = session_id
         self.name = name
-        self.epoch = time.time_ns()
+        self.epoch = new_epoch()
         self._t0 = time.monotonic()
         self._seq: dict[str, int] = {}
         self._lock = threading.Lock()
         self._pubs: dict[str, Any] = {}
         self._token = session.liveliness().declare_token(keys.alive(session_id, name))
+        self._instance = session.liveliness().declare_token(
+            keys.instance(session_id, name, self.epoch))
         self._stop = threading.Event()
         self._period = heartbeat_period_s
         self._beat = threading.Thread(target=self._beat_loop, name=f"hb:{name}", daemon=True)
@@ -158,6 +176,7 @@ class Node:
         self.flush()
         for pub in self._pubs.values():
             pub.undeclare()
+        self._instance.undeclare()
         self._token.undeclare()
 
     def __enter__(self) -> Node:

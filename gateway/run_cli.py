@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import sys
 import threading
 from typing import Any
 
@@ -16,6 +17,9 @@ from gateway.service import Gateway, gateway_zenoh_config
 __all__ = ["add_parser", "run"]
 
 log = logging.getLogger(__name__)
+
+SWITCH_INTERVAL_S = 0.0005
+"""The interpreter's thread switch interval in the gateway process [s] (default 5 ms)."""
 
 
 def add_parser(sub: Any) -> None:
@@ -38,6 +42,9 @@ def run(args: argparse.Namespace) -> int:
                   f"{len(s.profile.channels)} channels at {s.profile.frequency_hz:g} Hz, "
                   f"required nodes {list(s.required_nodes)}")
         return 0
+    # a stop's callback must get the interpreter soon even while a flood's callbacks run:
+    # hand it over after 0.5 ms instead of Python's default 5 ms
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())

@@ -10,6 +10,9 @@ when the session is ready for commands.
 
 Link errors never raise through the supervisor: the sink records them and the control or
 monitor thread turns them into ``link_error`` / ``device_error`` (estop) within one period.
+While a failure is recorded or the link has a latched fault, the session refuses to arm,
+start or resume; a clinician's reset re-initialises the link (:meth:`StimLink.reinit`) and
+clears the failure only when the device answers again. ``stim`` reports what the link took.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from gateway.config import GatewayConfig, SecurityConfig, SessionConfig
 from gateway.intake import Intake
 from gateway.journal_cli import journal_path
 from gateway.links.base import StimLink, open_link
-from gateway.messages import ControllerMsg, SeqTracker, SignalChunk, StateMsg, StimMsg
+from gateway.messages import Ack, ControllerMsg, SeqTracker, SignalChunk, StateMsg, StimMsg
 from gateway.node import Node, zenoh_config
 from gateway.recorder import SessionRecorder
 from gateway.session import Outbox, Session
@@ -102,6 +105,10 @@ class ZenohOutbox(Outbox):
         """Put ``controller``."""
         self._put(keys.controller(self.sid), ControllerMsg, on=on, mode=mode)
 
+    def ack(self, node: str, fields: dict[str, Any]) -> None:
+        """Put ``ack/<node>``: the fate of one of that node's commands."""
+        self._put(keys.ack(self.sid, node), Ack, **fields)
+
     def stim(self, t_s: float, command: SafeStimCommand) -> None:
         """Put ``stim``."""
         chans = [{"ch": o.ch, "amplitude_mA": round(o.amplitude_mA, 3),
@@ -138,8 +145,10 @@ class SessionRuntime:
         self.outbox = ZenohOutbox(cfg.session)
         self.sup = Supervisor(cfg.limits, output=self._sink, journal=self.journal,
                               required_nodes=cfg.required_nodes)
-        self.session = Session(cfg, self.sup, self.outbox, self.journal)
-        self.intake = Intake(self.session, cfg.allowed_nodes, journal=self.journal)
+        self.session = Session(cfg, self.sup, self.outbox, self.journal,
+                               link_problem=self.link_problem, on_reset=self.reinit_link)
+        self.intake = Intake(self.session, cfg.allowed_nodes, journal=self.journal,
+                             ack=self.outbox.ack)
         self.recorder = SessionRecorder(gw.record_dir, cfg.session) if cfg.record else None
         if self.recorder is not None:
             self.journal.add_listener(self.recorder.on_journal)
@@ -164,18 +173,46 @@ class SessionRuntime:
         return {"on_event": on_event}
 
     # --- output ---------------------------------------------------------------------
-    def _sink(self, command: SafeStimCommand) -> None:
-        """Send to the link (the supervisor output, under its lock); record failures."""
+    def _sink(self, command: SafeStimCommand) -> bool:
+        """Send to the link (the supervisor output, under its lock); record failures.
+
+        Returns whether the link accepted the command.
+        """
         if self._failure is not None and not command.is_zero:
-            return
+            return False
         try:
             self.link.send(command)
+            return True
         except DeviceFault as err:
             self._failure = self._failure or _LinkFailure(Event.DEVICE_ERROR, str(err))
         except (LinkError, OSError) as err:
             self._failure = self._failure or _LinkFailure(Event.LINK_ERROR, str(err))
         except FesError as err:  # a SafetyViolation from verify(): never bytes
             self._failure = self._failure or _LinkFailure(Event.DEVICE_ERROR, str(err))
+        return False
+
+    def link_problem(self) -> str | None:
+        """Why the session may not stimulate now (a recorded failure or the link's fault)."""
+        failure = self._failure
+        if failure is not None:
+            return failure.reason
+        return self.link.problem()
+
+    def reinit_link(self) -> None:
+        """After a reset: re-initialise a faulted link; clear the failure only if it answers."""
+        if self.link_problem() is None:
+            return
+        try:
+            self.link.reinit()  # under the link's lock: no output while it runs
+        except (LinkError, OSError) as err:
+            self.journal.record("link_reinit", ok=False, reason=str(err))
+            log.warning("%s: link not re-initialised: %s", self.cfg.session, err)
+            return
+        with self._failure_lock:
+            self._failure = None
+            self._failure_reported = False
+        self.journal.record("link_reinit", ok=True, link=self.link.name)
+        log.warning("%s: link %s re-initialised", self.cfg.session, self.link.name)
 
     def check_link(self) -> None:
         """Turn a recorded or latched link failure into estop (once)."""
@@ -193,11 +230,14 @@ class SessionRuntime:
     def declare(self, z: zenoh.Session) -> None:
         """Declare subscribers, the queryable and then the gateway node (ready)."""
         sid = self.cfg.session
+        # one subscriber per key: a flood on one is delivered apart from a stop on another
         self._decls = [
-            z.declare_subscriber(keys.commands(sid), self._on_sample),
-            z.declare_subscriber(keys.plant_state(sid), self._on_sample),
-            z.declare_subscriber(keys.heartbeats(sid), self._on_sample),
+            *(z.declare_subscriber(k, self._on_sample) for k in (
+                keys.cmd_clinician(sid), keys.cmd_bci(sid), keys.cmd_eog(sid),
+                keys.plant_state(sid), keys.heartbeats(sid))),
             z.liveliness().declare_subscriber(keys.alive_all(sid), self._on_alive, history=True),
+            z.liveliness().declare_subscriber(keys.instances(sid), self._on_instance,
+                                              history=True),
             z.declare_queryable(keys.status(sid), self._on_query),
         ]
         if self.recorder is not None:
@@ -242,6 +282,22 @@ class SessionRuntime:
             level = logging.WARNING if node in self.cfg.required_nodes else logging.INFO
             log.log(level, "node %r gone from %r", node, self.cfg.session)
             self.session.node_gone(node)
+
+    def _on_instance(self, sample: zenoh.Sample) -> None:
+        *_, node, epoch_text = str(sample.key_expr).rsplit("/", 2)
+        try:
+            epoch = int(epoch_text)
+        except ValueError:
+            return
+        if node == "gateway":
+            return
+        present = sample.kind == zenoh.SampleKind.PUT
+        if self.intake.instance_token(node, epoch, present):
+            log.warning("instance %d of required node %r gone from %r", epoch, node,
+                        self.cfg.session)
+            self.session.node_gone(node)
+        elif present and self.intake.instances.bound.get(node) == epoch:
+            self.session.node_alive(node)
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
@@ -295,6 +351,7 @@ class SessionRuntime:
             self.node.close()
         self.link.close()
         if self.recorder is not None:
+            self.journal.flush()  # the last annotations reach the recording before it closes
             files = self.recorder.close()
             self.journal.record("recording", files=[str(f) for f in files])
         self.journal.record("session_end", session=self.cfg.session)

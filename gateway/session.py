@@ -10,11 +10,16 @@ Rules (``contracts.md``, Phases):
 
 - The brain switch stops a running or paused session at once (never confirmed). In an armed
   session it starts per ``start_policy``: ``switch`` at once; ``switch+confirm`` when the menu's
-  ``confirm`` gaze follows within ``confirm_window_s`` (stream time); ``double_switch`` when a
-  second switch follows within it. A start also needs every required node alive and heard
-  within its heartbeat timeout, and fresh crank state (the supervisor checks that).
+  ``confirm`` gaze follows within ``confirm_window_s``; ``double_switch`` when a second switch
+  follows within it. The window holds in stream time *and* in the gateway's monotonic time (a
+  node whose stream time restarted cannot confirm a switch made long ago). A start also needs
+  every required node alive and heard within its heartbeat timeout, fresh crank state (the
+  supervisor checks that) and a healthy link; so does an arm.
+- Stops (a switch while running or paused, the menu's ``pause``, an estop) never wait on a
+  slow operation: no fsync or device ack is made under the session lock.
 - Gaze commands act through ``[menu]``; mode changes (cadence target, intensity, controller)
-  are journaled durably, then published.
+  are journaled in the journal's next batch (one fsync for many), and published once durable.
+- A controller whose output is not finite is a fault (estop), not silence.
 - ``state`` is published once per change of phase or mode, after the journal has it;
   ``controller`` once per change of on/off or mode; ``stim`` with every non-zero command and
   once when the output returns to zero (at once when a transition zeroed it), never out of
@@ -27,6 +32,7 @@ import logging
 import math
 import threading
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -34,6 +40,7 @@ from gateway.config import SessionConfig
 from gateway.cycling.controllers import CyclingController, Mode
 from gateway.cycling.registry import ControllerContext, make_controller
 from safety.command import SafeStimCommand, StimRequest
+from safety.errors import ControllerFault
 from safety.journal import Journal
 from safety.phases import TRANSITIONS, Event, Phase, Transition
 from safety.supervisor import Supervisor
@@ -42,6 +49,8 @@ __all__ = ["CLINICIAN_EVENTS", "Outbox", "Session"]
 
 log = logging.getLogger(__name__)
 
+MAX_ALIVE_NODES = 256
+"""Most node names kept as alive (liveliness tokens are cheap to declare; memory is not)."""
 CLINICIAN_EVENTS = {"arm": Event.ARM, "disarm": Event.DISARM, "estop": Event.ESTOP,
                     "reset": Event.RESET}
 
@@ -75,21 +84,32 @@ class Session:
         Receives what is to be published.
     journal : Journal, optional
         The supervisor's journal, for mode changes and session commands.
+    link_problem : callable, optional
+        Returns why the stimulator link cannot stimulate (``None``: healthy); an arm, a start
+        and a resume are refused while it says something.
+    on_reset : callable, optional
+        Called after a clinician's reset (the service re-initialises a faulted link there).
     """
 
     def __init__(self, cfg: SessionConfig, supervisor: Supervisor, outbox: Outbox,
-                 journal: Journal | None = None) -> None:
+                 journal: Journal | None = None, *,
+                 link_problem: Callable[[], str | None] | None = None,
+                 on_reset: Callable[[], None] | None = None) -> None:
         self.cfg = cfg
         self.sup = supervisor
         self.outbox = outbox
         self.journal = journal
+        self._link_problem = link_problem
+        self._on_reset = on_reset
         self.mode: Mode = cfg.mode
+        self._durable_mode: Mode = cfg.mode
         self._pattern = cfg.profile.pattern
         self._context = ControllerContext(self._pattern)
         self._ctrl: CyclingController = make_controller(self.mode.controller, self._context)
         self._lock = threading.RLock()
         self._t0_ns = supervisor.now_ns()
         self._pending_s: float | None = None
+        self._pending_ns = 0
         self._crank: tuple[int, float, float] | None = None
         self._alive: set[str] = set()
         self._last_step_ns: int | None = None
@@ -108,24 +128,53 @@ class Session:
     # --- intake ---------------------------------------------------------------------
     def clinician(self, action: str, user: str) -> Transition:
         """Apply a clinician action (arm, disarm, estop, reset)."""
+        event = CLINICIAN_EVENTS[action]
+        why = f"clinician {action} by {user}"
+        if event is Event.ESTOP:  # first the supervisor (zero output), then the session lock
+            tr = self.sup.request(event, why, user=user)
+            with self._lock:
+                self.counters["clinician"] += 1
+                self._pending_s = None
+                self._after(tr)
+            return tr
         with self._lock:
             self.counters["clinician"] += 1
             self._pending_s = None
-            tr = self.sup.request(CLINICIAN_EVENTS[action], f"clinician {action} by {user}",
-                                  user=user)
+            problem = self._link_problem() if self._link_problem is not None else None
+            if event is Event.ARM and problem is not None:
+                tr = Transition(event, self.sup.phase, self.sup.phase, False,
+                                f"link not ready: {problem}")
+                self._refuse("arm", tr.reason, user=user)
+                return tr
+            tr = self.sup.request(event, why, user=user)
             self._after(tr)
-            return tr
+        if tr.changed and event is Event.RESET and self._on_reset is not None:
+            self._on_reset()
+        return tr
 
-    def switch(self, t_s: float, node: str = "bci") -> Transition | None:
-        """Apply a brain-switch event at stream time ``t_s`` [s]."""
+    def switch_stops(self) -> bool:
+        """Whether a brain switch now would be a stop (running or paused)."""
+        return self.sup.phase in (Phase.RUNNING, Phase.PAUSED)
+
+    def switch(self, t_s: float, node: str = "bci", *,
+               stop_only: bool = False) -> Transition | None:
+        """Apply a brain-switch event at stream time ``t_s`` [s].
+
+        ``stop_only``: the message is acted on only as a stop (it bypassed the ordering
+        rules, which a stop never needs); in an armed session it then does nothing.
+        """
+        if self.switch_stops():  # the stop goes first, before the session lock
+            tr = self.sup.request(Event.STOP, f"patient switch at {t_s:.3f} s", node=node)
+            with self._lock:
+                self.counters["switch"] += 1
+                self._pending_s = None
+                self._after(tr)
+            return tr  # meant as a stop: never turned into a start, even if refused
+        if stop_only:
+            return None
         with self._lock:
             self.counters["switch"] += 1
             phase = self.sup.phase
-            if phase in (Phase.RUNNING, Phase.PAUSED):
-                self._pending_s = None
-                tr = self.sup.request(Event.STOP, f"patient switch at {t_s:.3f} s", node=node)
-                self._after(tr)
-                return tr
             if phase is not Phase.ARMED:
                 self._refuse("switch", f"switch ignored in {phase.value}", t_s=t_s)
                 return None
@@ -133,16 +182,32 @@ class Session:
             if policy == "switch" or (policy == "double_switch" and self._within(t_s)):
                 return self._start(f"patient {policy} at {t_s:.3f} s", node)
             self._pending_s = t_s
+            self._pending_ns = self.sup.now_ns()
             self._note("start_pending", policy=policy, t_s=t_s, node=node,
                        window_s=self.cfg.confirm_window_s)
             return None
 
+    def gaze_stops(self, direction: str, size: str | None) -> bool:
+        """Whether this gaze command is the menu's ``pause`` (a stop: never ordered out)."""
+        return self.cfg.action(direction, size) == "pause"
+
     def gaze(self, t_s: float, direction: str, size: str | None,
-             node: str = "eog") -> Transition | None:
-        """Apply a gaze command through the menu; return the transition it caused, if any."""
+             node: str = "eog", *, stop_only: bool = False) -> Transition | None:
+        """Apply a gaze command through the menu; return the transition it caused, if any.
+
+        ``stop_only``: act only if the command is the menu's ``pause``.
+        """
+        action = self.cfg.action(direction, size)
+        if action == "pause":  # a stop: the supervisor first, then the session lock
+            tr = self.sup.request(Event.PAUSE, f"menu pause at {t_s:.3f} s", node=node)
+            with self._lock:
+                self.counters["gaze"] += 1
+                self._after(tr)
+            return tr
+        if stop_only:
+            return None
         with self._lock:
             self.counters["gaze"] += 1
-            action = self.cfg.action(direction, size)
             if action is None:
                 self._note("gaze_unmapped", direction=direction, size=size, t_s=t_s)
                 return None
@@ -159,9 +224,10 @@ class Session:
         self.sup.heartbeat(node, t_ns)
 
     def node_alive(self, node: str) -> None:
-        """Record that ``node`` declared its liveliness token."""
+        """Record that ``node`` declared its liveliness token (at most 256 names are kept)."""
         with self._lock:
-            self._alive.add(node)
+            if len(self._alive) < MAX_ALIVE_NODES or node in self.cfg.required_nodes:
+                self._alive.add(node)
 
     def node_gone(self, node: str) -> None:
         """Record that ``node`` lost its token; a required node latches estop."""
@@ -186,20 +252,30 @@ class Session:
 
     # --- control --------------------------------------------------------------------
     def control_step(self) -> SafeStimCommand:
-        """Run one control period: controller -> profile -> guard -> output; publish."""
+        """Run one control period: controller -> profile -> guard -> output; publish.
+
+        A non-finite controller output or state latches estop (``controller_fault``).
+        """
         with self._lock:
-            request = self._request(self.sup.now_ns())
+            try:
+                request = self._request(self.sup.now_ns())
+            except ControllerFault as err:
+                request = None
+                self._after(self.sup.request(Event.CONTROLLER_FAULT, str(err)))
         command = self.sup.step(request)  # outside the session lock: a stop never waits on it
         with self._lock:
             self._sync()
             if command is self.sup.last_command:  # else a transition has zeroed it since
-                self._publish_stim(command)
+                self._publish_stim(command, self.sup.last_delivered)
         return command
 
-    def _publish_stim(self, command: SafeStimCommand) -> None:
-        if not command.is_zero or self._stim_nonzero:
-            self.outbox.stim(self.t_s(command.t_ns), command)
-        self._stim_nonzero = not command.is_zero
+    def _publish_stim(self, command: SafeStimCommand, delivered: bool = True) -> None:
+        """Publish what the link accepted: a command it did not take counts as zero."""
+        on = delivered and not command.is_zero
+        if on or self._stim_nonzero:
+            shown = command if delivered else self.sup.zero_command(command.t_ns)
+            self.outbox.stim(self.t_s(command.t_ns), shown)
+        self._stim_nonzero = on
 
     def _request(self, now: int) -> StimRequest | None:
         dt = 1.0 / self.cfg.profile.frequency_hz
@@ -212,6 +288,9 @@ class Session:
         angle = (angle + cadence * max(now - t_ns, 0) / 1e9) % (2 * math.pi)
         levels = self._ctrl.intensities(self.t_s(now), angle, cadence, dt, self.mode,
                                         self._pattern)
+        if not all(math.isfinite(v) for v in levels.values()) or not self._ctrl.finite():
+            raise ControllerFault(f"controller {self._ctrl.name} produced a non-finite output "
+                                  f"or state at {self.t_s(now):.3f} s")
         return self.cfg.profile.request(now, levels)
 
     # --- menu -----------------------------------------------------------------------
@@ -227,9 +306,12 @@ class Session:
             self._pending_s = None
             self._note("start_cancelled", t_s=t_s, node=node)
             return None
-        if action in ("pause", "resume"):
-            event = Event.PAUSE if action == "pause" else Event.RESUME
-            tr = self.sup.request(event, f"menu {action} at {t_s:.3f} s", node=node)
+        if action == "resume":
+            problem = self._link_problem() if self._link_problem is not None else None
+            if problem is not None:
+                self._refuse("resume", f"link not ready: {problem}", t_s=t_s)
+                return None
+            tr = self.sup.request(Event.RESUME, f"menu resume at {t_s:.3f} s", node=node)
             if tr.changed and tr.after is Phase.RUNNING:
                 self._restart_controller()
             self._after(tr)
@@ -258,14 +340,25 @@ class Session:
         self.mode = mode
         if self.sup.phase is Phase.RUNNING and self._crank is not None:
             self._restart_controller()
-        if self.journal is not None:
-            self.journal.record("mode", reason=why, **mode.as_dict())
-        self._sync(why)
+        if self.journal is None:
+            self._mode_durable(mode, why)
+            return
+        self.journal.record_async("mode", on_durable=lambda: self._mode_durable(mode, why),
+                                  reason=why, **mode.as_dict())
+
+    def _mode_durable(self, mode: Mode, why: str) -> None:
+        """Publish a mode once its record is durable (the journal's writer thread calls it)."""
+        with self._lock:
+            self._durable_mode = mode
+            self._sync(why)
 
     # --- helpers --------------------------------------------------------------------
     def _within(self, t_s: float) -> bool:
+        """Whether a switch is pending within the window, in stream and in the gateway's time."""
         p = self._pending_s
-        return p is not None and 0.0 <= t_s - p <= self.cfg.confirm_window_s
+        if p is None or not 0.0 <= t_s - p <= self.cfg.confirm_window_s:
+            return False
+        return (self.sup.now_ns() - self._pending_ns) / 1e9 <= self.cfg.confirm_window_s
 
     def _start(self, why: str, node: str) -> Transition | None:
         self._pending_s = None
@@ -274,6 +367,10 @@ class Session:
                    if n not in self._alive or self.sup.dogs[f"hb/{n}"].expired(now)]
         if missing:
             self._refuse("start", f"required node(s) not alive: {', '.join(missing)}")
+            return None
+        problem = self._link_problem() if self._link_problem is not None else None
+        if problem is not None:
+            self._refuse("start", f"link not ready: {problem}")
             return None
         tr = self.sup.request(Event.START, why, node=node)
         if tr.changed:
@@ -304,8 +401,8 @@ class Session:
             self.journal.record_async(kind, **fields)
 
     def _sync(self, why: str | None = None) -> None:
-        """Publish ``state`` / ``controller`` if the phase or mode changed since last time."""
-        phase, mode = self.sup.phase, self.mode
+        """Publish ``state`` / ``controller`` if the phase or durable mode changed."""
+        phase, mode = self.sup.phase, self._durable_mode
         if self._published != (phase, mode):
             tr = self.sup.last_transition
             reason = why if why is not None else (tr.reason if tr is not None else "start-up")

@@ -8,6 +8,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from typing import Any
 
 from plant_sim.emulators.canopen_node import CanopenStimEmulator
@@ -20,6 +21,12 @@ _lock = threading.Lock()
 
 
 def _print(obj: dict[str, Any]) -> None:
+    """Write one JSON line; events also carry ``mono_s`` (monotonic clock [s], an extension).
+
+    Drills compare the device's moment of zero output with their own clock through it.
+    """
+    if "t_s" in obj:
+        obj = {**obj, "mono_s": round(time.monotonic(), 6)}
     with _lock:
         sys.stdout.write(json.dumps(obj) + "\n")
         sys.stdout.flush()

@@ -17,7 +17,8 @@ The tree (also in ``docs/errors.md``, generated from :func:`error_tree`)::
     ├── MessageError(ValueError)           malformed / unknown-version / repeated message
     ├── SafetyError
     │   ├── SafetyViolation(ValueError)    a command that breaks a limit and cannot be clamped
-    │   └── PhaseError(RuntimeError)       a transition the phase table does not allow
+    │   ├── PhaseError(RuntimeError)       a transition the phase table does not allow
+    │   └── ControllerFault(ArithmeticError)  a controller's output or state is not finite
     └── LinkError(OSError)
         ├── LinkConfigError(ValueError)    bad link URL or unknown backend
         ├── LinkTimeout(TimeoutError)      no answer within the response bound
@@ -31,6 +32,7 @@ from __future__ import annotations
 __all__ = [
     "CalibrationError",
     "ConfigError",
+    "ControllerFault",
     "DeviceFault",
     "FesError",
     "LinkClosed",
@@ -87,6 +89,10 @@ class SafetyViolation(SafetyError, ValueError):
 
 class PhaseError(SafetyError, RuntimeError):
     """A phase transition that the transition table does not allow."""
+
+
+class ControllerFault(SafetyError, ArithmeticError):
+    """A cycling controller produced a non-finite output or state (latches estop)."""
 
 
 class LinkError(FesError, OSError):

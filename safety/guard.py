@@ -75,8 +75,8 @@ class ChannelState:
 
     def stopped(self) -> ChannelState:
         """Return this channel off, with its set-point reset (the next start ramps from 0)."""
-        return replace(self, envelope_mA=0.0, target_mA=0.0, pw_envelope_us=0.0,
-                       run_start_ns=None, on_steps=0, stall_since_ns=None)
+        # built directly (not dataclasses.replace): this runs on every stop, under the lock
+        return ChannelState(rest_until_ns=self.rest_until_ns, runs=self.runs)
 
     def off(self) -> ChannelState:
         """Return this channel off for this step, keeping its set-point."""
@@ -97,8 +97,8 @@ class GuardState:
         Slew credit restarts from ``t_ns``. Forced rests and the duty-cycle history are kept:
         they protect the muscle, not the session.
         """
-        return replace(self, channels=tuple(c.stopped() for c in self.channels), moved=False,
-                       last_t_ns=t_ns)
+        return GuardState(channels=tuple(c.stopped() for c in self.channels), last_t_ns=t_ns,
+                          moved=False)
 
 
 @dataclass(frozen=True)

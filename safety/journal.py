@@ -29,6 +29,8 @@ __all__ = ["Journal", "format_record", "print_journal", "read_journal"]
 
 log = logging.getLogger(__name__)
 
+_sync = getattr(os, "fdatasync", os.fsync)
+
 
 class Journal:
     """Append-only JSON-lines journal with durable and batched records.
@@ -51,9 +53,13 @@ class Journal:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._clock = clock
         self._period_s = flush_period_s
-        self._file: TextIO = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        self._fd_open = True
         self._lock = threading.Lock()
         self._pending: list[str] = []
+        self._callbacks: list[Callable[[], None]] = []
+        self._notes: list[tuple[str, dict[str, Any]]] = []
+        self._drain_lock = threading.RLock()
         self._cond = threading.Condition()
         self._seq = 0
         self._closed = False
@@ -69,15 +75,17 @@ class Journal:
         self.close()
 
     def add_listener(self, listener: Callable[[str, dict[str, Any]], None]) -> None:
-        """Also hand every record to ``listener(kind, fields)`` (cheap, must not raise)."""
+        """Also hand every record to ``listener(kind, fields)`` (must not raise).
+
+        Listeners run on the writer thread, in record order, after the record is written:
+        never in the caller's thread (a stop does not wait for a recording's annotation).
+        """
         self._listeners.append(listener)
 
     def _line(self, kind: str, fields: dict[str, Any]) -> str:
-        for listener in self._listeners:
-            try:
-                listener(kind, fields)
-            except Exception:  # a listener never costs a journal record
-                log.exception("journal listener failed")
+        if self._listeners:
+            with self._cond:
+                self._notes.append((kind, fields))
         with self._lock:
             self._seq += 1
             seq = self._seq
@@ -90,33 +98,79 @@ class Journal:
         line = self._line(kind, fields)
         with self._cond:
             batch, self._pending = self._pending, []
+            callbacks, self._callbacks = self._callbacks, []
         with self._lock:
             self._check_open()
-            self._file.write("".join(batch) + line)
-            self._file.flush()
-            os.fsync(self._file.fileno())
+            self._append("".join(batch) + line)
+        if callbacks:  # durable now; the writer thread calls them (never under a caller's lock)
+            with self._cond:
+                self._callbacks[:0] = callbacks
+                self._cond.notify()
 
-    def record_async(self, kind: str, **fields: Any) -> None:
-        """Queue a record; the writer thread fsyncs it within ``flush_period_s``."""
+    def record_async(self, kind: str, *, on_durable: Callable[[], None] | None = None,
+                     **fields: Any) -> None:
+        """Queue a record; the writer thread fsyncs it within ``flush_period_s``.
+
+        ``on_durable`` is called by the writer thread once the record is on disk (group
+        commit: many records share one fsync); it must not block for long.
+        """
         line = self._line(kind, fields)
         with self._cond:
             self._check_open()
             self._pending.append(line)
-            self._cond.notify()
+            if on_durable is not None:
+                self._callbacks.append(on_durable)
+            # no notify: the writer gathers a period's records into one fsync, and a durable
+            # record() meanwhile takes them along (never two fsyncs racing for one file)
+
+    def _append(self, text: str) -> None:
+        """Write ``text`` with one system call and make it durable (caller holds the lock).
+
+        ``fdatasync`` where the system has it: the data and the file size (what a reader needs)
+        reach the disk, without the other metadata ``fsync`` also writes.
+        """
+        data = text.encode("utf-8")
+        while data:
+            n = os.write(self._fd, data)
+            data = data[n:]
+        _sync(self._fd)
 
     def _check_open(self) -> None:
         if self._closed:
             raise ConfigError(f"journal {self.path} is closed")
 
+    def flush(self) -> None:
+        """Write what is queued, tell the listeners and run the callbacks, in this thread.
+
+        For a clean end (the recorder's last annotations before it closes its files).
+        """
+        with self._cond:
+            self._check_open()
+        self._drain()
+
+    def _drain(self) -> None:
+        """One round of the writer's work (serialised: the writer thread or :meth:`flush`)."""
+        with self._drain_lock:
+            with self._cond:
+                batch, self._pending = self._pending, []
+                callbacks, self._callbacks = self._callbacks, []
+                notes, self._notes = self._notes, []
+            if batch:
+                self._write_batch(batch)
+            self._tell_listeners(notes)
+            for done in callbacks:
+                try:
+                    done()
+                except Exception:  # a caller's callback never stops the journal
+                    log.exception("journal callback failed")
+
     def _write_loop(self) -> None:
         while True:
             with self._cond:
-                if not self._pending and not self._closed:
+                if not (self._pending or self._callbacks or self._notes or self._closed):
                     self._cond.wait(timeout=self._period_s)
-                batch, self._pending = self._pending, []
                 closing = self._closed
-            if batch:
-                self._write_batch(batch)
+            self._drain()
             if closing:
                 return
             # let records gather for at most one period: one fsync per period at most
@@ -124,14 +178,20 @@ class Journal:
                 if not self._closed:
                     self._cond.wait(timeout=self._period_s)
 
+    def _tell_listeners(self, notes: list[tuple[str, dict[str, Any]]]) -> None:
+        for kind, fields in notes:
+            for listener in self._listeners:
+                try:
+                    listener(kind, fields)
+                except Exception:  # a listener never costs a journal record
+                    log.exception("journal listener failed")
+
     def _write_batch(self, batch: list[str]) -> None:
         with self._lock:
-            if self._file.closed:
+            if not self._fd_open:
                 return
             try:
-                self._file.write("".join(batch))
-                self._file.flush()
-                os.fsync(self._file.fileno())
+                self._append("".join(batch))
             except OSError:
                 log.exception("journal %s: write failed", self.path)
 
@@ -143,13 +203,14 @@ class Journal:
             self._closed = True
             self._cond.notify_all()
         self._writer.join(timeout=5.0)
+        with self._cond:
+            notes, self._notes = self._notes, []
+        self._tell_listeners(notes)
         with self._lock:
-            if self._pending:
-                self._file.write("".join(self._pending))
-                self._pending = []
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+            self._append("".join(self._pending))
+            self._pending = []
+            os.close(self._fd)
+            self._fd_open = False
 
 
 def read_journal(path: str | os.PathLike[str]) -> list[dict[str, Any]]:

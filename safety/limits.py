@@ -35,57 +35,88 @@ class LimitSpec:
     default: float
     source: str
     meaning: str
+    low: float = 0.0
+    """Lowest value a limits file may set (inclusive)."""
+    high: float = math.inf
+    """Highest value a limits file may set (inclusive)."""
+    range_source: str = ""
+    """Why the safe range is what it is."""
 
 
 LIMIT_FIELDS: tuple[LimitSpec, ...] = (
     LimitSpec("device_cap_mA", "mA", 130.0, "RehaStim2 manual: 0-130 mA",
-              "highest current the device can deliver"),
+              "highest current the device can deliver",
+              low=1.0, high=130.0, range_source='RehaStim2 manual: 0-130 mA'),
     LimitSpec("channel_cap_mA", "mA", 100.0, "clinical practice (domain.md 5): 100 mA",
               "per-channel current cap (a number, or a list of 8); lower per patient in the "
-              "profile"),
+              "profile",
+              low=0.0, high=130.0, range_source='at most the device cap'),
     LimitSpec("pulse_width_min_us", "us", 20.0, "RehaStim2 manual: 20-500 us",
-              "shortest pulse width"),
+              "shortest pulse width",
+              low=10.0, high=500.0, range_source='RehaStim2 manual: 20-500 us'),
     LimitSpec("pulse_width_max_us", "us", 500.0, "RehaStim2 manual: 20-500 us",
-              "longest pulse width"),
-    LimitSpec("frequency_min_hz", "Hz", 10.0, "domain.md 5: 10-50 Hz", "lowest stimulation rate"),
-    LimitSpec("frequency_max_hz", "Hz", 50.0, "domain.md 5: 10-50 Hz", "highest stimulation rate"),
+              "longest pulse width",
+              low=20.0, high=500.0, range_source='RehaStim2 manual: 20-500 us'),
+    LimitSpec("frequency_min_hz", "Hz", 10.0, "domain.md 5: 10-50 Hz", "lowest stimulation rate",
+              low=1.0, high=100.0, range_source='domain.md 5: 10-50 Hz, room either side'),
+    LimitSpec("frequency_max_hz", "Hz", 50.0, "domain.md 5: 10-50 Hz", "highest stimulation rate",
+              low=1.0, high=100.0, range_source='domain.md 5: 10-50 Hz, room either side'),
     LimitSpec("charge_per_phase_max_uC", "uC", 45.0, "domain.md 5: 100 mA x 450 us",
-              "charge of one phase (amplitude x pulse width)"),
+              "charge of one phase (amplitude x pulse width)",
+              low=1.0, high=65.0, range_source="65 uC = 130 mA x 500 us, the device's most"),
     LimitSpec("slew_up_mA_per_s", "mA/s", 10.0, "domain.md 5: set-point slew <= 10 mA/s upwards",
-              "fastest increase of a channel's set-point; decreases take effect at once"),
+              "fastest increase of a channel's set-point; decreases take effect at once",
+              low=0.5, high=20.0, range_source='domain.md 5: <= 10 mA/s; at most twice that'),
     LimitSpec("slew_up_us_per_s", "us/s", 500.0, "fesgate choice: 20 -> 300 us in 0.56 s",
-              "fastest increase of a channel's pulse width; decreases at once"),
+              "fastest increase of a channel's pulse width; decreases at once",
+              low=10.0, high=1000.0, range_source='20 -> 500 us in no less than 0.5 s'),
     LimitSpec("ramp_credit_max_s", "s", 0.1, "fesgate choice: 4 control periods at 40 Hz",
               "longest gap between guard steps that earns slew credit (a stalled or jumping "
-              "clock cannot buy a step)"),
+              "clock cannot buy a step)",
+              low=0.005, high=0.2, range_source='at most 8 control periods at 40 Hz'),
     LimitSpec("gating_ramp_pulses", "pulses", 3.0, "domain.md 5: RehaStim2 ramps over 3 pulses",
-              "pulses over which a gated channel switches on (1/3, 2/3, full)"),
+              "pulses over which a gated channel switches on (1/3, 2/3, full)",
+              low=1.0, high=10.0, range_source="RehaStim2: 3 pulses; 10 at 50 Hz is 0.2 s"),
     LimitSpec("burst_max_s", "s", 3.0, "domain.md 5: covers start-up from rest",
-              "longest continuous burst of one channel"),
+              "longest continuous burst of one channel",
+              low=0.5, high=5.0, range_source="domain.md 5: 3 s; 100 deg at 10 rpm is 1.7 s"),
     LimitSpec("stall_cadence_rpm", "rpm", 5.0, "domain.md 5: |cadence| < 5 rpm",
-              "cadence below which a stimulating channel counts as stalled"),
+              "cadence below which a stimulating channel counts as stalled",
+              low=1.0, high=15.0, range_source='domain.md 5: 5 rpm; below the slowest pedalling'),
     LimitSpec("stall_time_s", "s", 2.0, "domain.md 5: stalled for 2 s stops that channel",
-              "stall time that forces a channel off (armed once the crank has moved)"),
+              "stall time that forces a channel off (armed once the crank has moved)",
+              low=0.5, high=5.0, range_source='domain.md 5: 2 s'),
     LimitSpec("forced_rest_s", "s", 5.0, "domain.md 5: minimum rest after a forced stop",
-              "rest of a channel after a forced stop (burst, duty, stall)"),
-    LimitSpec("duty_max", "1", 0.7, "domain.md 5: <= 70 % per channel", "highest duty cycle"),
-    LimitSpec("duty_window_s", "s", 10.0, "domain.md 5: over 10 s", "window of the duty cycle"),
+              "rest of a channel after a forced stop (burst, duty, stall)",
+              low=5.0, high=120.0, range_source='domain.md 5: a minimum rest of 5 s'),
+    LimitSpec("duty_max", "1", 0.7, "domain.md 5: <= 70 % per channel", "highest duty cycle",
+              low=0.05, high=1.0, range_source='domain.md 5: <= 70 %'),
+    LimitSpec("duty_window_s", "s", 10.0, "domain.md 5: over 10 s", "window of the duty cycle",
+              low=2.0, high=60.0, range_source='domain.md 5: 10 s'),
     LimitSpec("command_stale_s", "s", 0.1, "domain.md 5: older than a few control periods",
-              "age after which a stimulation request is stale (zero output)"),
+              "age after which a stimulation request is stale (zero output)",
+              low=0.01, high=0.25, range_source='a few control periods (design.md)'),
     LimitSpec("crank_stale_s", "s", 0.2, "domain.md 5 / design.md: 200 ms",
-              "age after which crank state is stale (pause)"),
+              "age after which crank state is stale (pause)",
+              low=0.04, high=0.5, range_source='design.md: 200 ms; 0.5 s is 144 deg at 48 rpm'),
     LimitSpec("heartbeat_period_s", "s", 0.25, "contracts.md: hb/<node> at 4 Hz",
-              "heartbeat period of every node"),
+              "heartbeat period of every node",
+              low=0.05, high=1.0, range_source='contracts.md: 4 Hz'),
     LimitSpec("heartbeat_timeout_s", "s", 1.0, "domain.md 5: heartbeat silence 1 s",
-              "silence after which a required node counts as silent (pause)"),
+              "silence after which a required node counts as silent (pause)",
+              low=0.2, high=3.0, range_source='domain.md 5: 1 s of silence'),
     LimitSpec("link_ack_timeout_s", "s", 0.1, "ScienceMode2: acks within 100 ms",
-              "response bound of the stimulator link"),
+              "response bound of the stimulator link",
+              low=0.005, high=0.5, range_source='ScienceMode2: acks within 100 ms'),
     LimitSpec("device_watchdog_s", "s", 1.2, "ScienceMode2: 1.2 s device watchdog",
-              "device stops by itself after this silence"),
+              "device stops by itself after this silence",
+              low=0.2, high=2.0, range_source='ScienceMode2: 1.2 s'),
     LimitSpec("keepalive_period_s", "s", 0.3, "fesgate choice: 4 keep-alives per device watchdog",
-              "keep-alive period of the link while the gateway is healthy"),
+              "keep-alive period of the link while the gateway is healthy",
+              low=0.02, high=1.0, range_source='well inside the device watchdog'),
     LimitSpec("loop_watchdog_s", "s", 0.25, "fesgate choice: 10 control periods at 40 Hz",
-              "control-loop overrun that latches estop"),
+              "control-loop overrun that latches estop",
+              low=0.05, high=0.5, range_source='design.md: 10 control periods at 40 Hz'),
 )
 
 _SPEC = {s.name: s for s in LIMIT_FIELDS}
@@ -171,14 +202,31 @@ class StimLimits:
         """Return the current cap [mA] of channel ``ch`` (1-8)."""
         return self.channel_cap_mA[ch - 1]
 
+    def check_ranges(self) -> StimLimits:
+        """Refuse a value outside its safe range (:data:`LIMIT_FIELDS`); return ``self``.
+
+        Every limits file and mapping is checked (:meth:`from_mapping`), and so is every
+        session of the gateway. Built directly, limits may leave the ranges: unit tests and
+        benchmarks isolate one rule that way; no session accepts them.
+        """
+        for spec in LIMIT_FIELDS:
+            value = getattr(self, spec.name)
+            for v in value if isinstance(value, tuple) else (value,):
+                if not spec.low <= v <= spec.high:
+                    raise ConfigError(
+                        f"limit {spec.name} = {v:g} {spec.unit} outside its safe range "
+                        f"[{spec.low:g}, {spec.high:g}] ({spec.range_source}); is it in the "
+                        "right unit?")
+        return self
+
     @classmethod
     def from_mapping(cls, values: dict[str, Any]) -> StimLimits:
-        """Build limits from a mapping of field names; unknown keys are an error."""
+        """Build limits from a mapping; unknown keys and out-of-range values are an error."""
         unknown = sorted(set(values) - set(_SPEC))
         if unknown:
             raise ConfigError(f"unknown limit(s) {unknown}; known: {sorted(_SPEC)}")
         try:
-            return cls(**values)
+            return cls(**values).check_ranges()
         except TypeError as err:
             raise ConfigError(f"invalid limits: {err}") from err
 
@@ -202,14 +250,16 @@ class StimLimits:
 def limits_markdown(limits: StimLimits | None = None) -> str:
     """Return the Markdown table of every limit with its value, unit and source."""
     lim = limits or StimLimits()
-    rows = ["| limit | value | unit | meaning | source |", "|---|---|---|---|---|"]
+    rows = ["| limit | value | unit | meaning | source | safe range (files) |",
+            "|---|---|---|---|---|---|"]
     for spec in LIMIT_FIELDS:
         value = getattr(lim, spec.name)
         if spec.name == "channel_cap_mA":
             shown = f"{value[0]:g}" if len(set(value)) == 1 else ", ".join(f"{v:g}" for v in value)
         else:
             shown = f"{value:g}"
-        rows.append(f"| `{spec.name}` | {shown} | {spec.unit} | {spec.meaning} | {spec.source} |")
+        rows.append(f"| `{spec.name}` | {shown} | {spec.unit} | {spec.meaning} | {spec.source} "
+                    f"| {spec.low:g}-{spec.high:g} ({spec.range_source}) |")
     return "\n".join(rows) + "\n"
 
 
@@ -218,7 +268,7 @@ def _check_declaration() -> None:
     names = [f.name for f in fields(StimLimits)]
     if names != [s.name for s in LIMIT_FIELDS]:
         raise RuntimeError("LIMIT_FIELDS and StimLimits fields differ")
-    default = StimLimits()
+    default = StimLimits().check_ranges()
     for spec in LIMIT_FIELDS:
         value = getattr(default, spec.name)
         value = value[0] if isinstance(value, tuple) else value

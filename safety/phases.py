@@ -9,7 +9,7 @@
 | paused | menu resume, with fresh crank state | running |
 | paused | patient switch (stop) | armed |
 | armed, paused | clinician ``disarm`` | idle |
-| any | estop, link error, device error, node gone, loop overrun | estop (latched) |
+| any | estop, link/device error, node gone, loop overrun, controller fault | estop |
 | estop | clinician ``reset`` | idle |
 
 Output is zero in every phase but ``running`` and at every transition; :mod:`safety.supervisor`
@@ -51,11 +51,12 @@ class Event(Enum):
     DEVICE_ERROR = "device_error"
     NODE_GONE = "node_gone"
     LOOP_OVERRUN = "loop_overrun"
+    CONTROLLER_FAULT = "controller_fault"
     RESET = "reset"
 
 
 FAULT_EVENTS = frozenset({Event.ESTOP, Event.LINK_ERROR, Event.DEVICE_ERROR, Event.NODE_GONE,
-                          Event.LOOP_OVERRUN})
+                          Event.LOOP_OVERRUN, Event.CONTROLLER_FAULT})
 """Events that latch estop from any phase."""
 
 TRANSITIONS: dict[tuple[Phase, Event], Phase] = {

@@ -6,8 +6,15 @@ per control period with what the controller wants. Every output leaves through t
 supervisor's ``output`` sink *under its lock*, so a stop that arrives on another thread can
 never be overtaken by a control step already in flight: stop always wins.
 
-Order on every transition (``design.md``): the output goes to zero first, then the journal
-record is made durable, then the caller may publish the new state.
+Order on every transition (``design.md``): the output goes to zero first (the zero command is
+written to the link, which does not wait for the device's ack on this path), then the journal
+record is made durable, then the caller may publish the new state. The phase is read and
+written under one lock, so nobody sees (or publishes) a phase whose record is not yet in the
+journal, whichever thread made the transition.
+
+The ``output`` sink returns whether the link accepted the command (``False``: a failed or
+faulted link); :attr:`Supervisor.last_delivered` keeps that, so that ``stim`` reports only what
+the link accepted.
 """
 
 from __future__ import annotations
@@ -42,7 +49,8 @@ class Supervisor:
         The limits in force.
     output : callable, optional
         Called with every :class:`SafeStimCommand` that should reach the device (under the
-        supervisor's lock; it must not block for long).
+        supervisor's lock; it must not block for long); returns whether the link accepted it
+        (``None`` counts as accepted).
     journal : Journal, optional
         Where phase changes, faults and guard decisions are recorded.
     clock : Clock
@@ -52,7 +60,7 @@ class Supervisor:
     """
 
     def __init__(self, limits: StimLimits, *,
-                 output: Callable[[SafeStimCommand], None] | None = None,
+                 output: Callable[[SafeStimCommand], bool | None] | None = None,
                  journal: Journal | None = None, clock: Clock = SYSTEM_CLOCK,
                  required_nodes: Iterable[str] = ()) -> None:
         self.limits = limits
@@ -71,18 +79,25 @@ class Supervisor:
         for node in self.required_nodes:
             self.dogs.add(f"hb/{node}", round(limits.heartbeat_timeout_s * 1e9))
         self.last_command: SafeStimCommand = zero(clock.monotonic_ns())
+        self.last_delivered = True
+        """Whether the link accepted :attr:`last_command`."""
         self.last_transition: Transition | None = None
         """The last transition that changed the phase (its reason is the state's reason)."""
         self.counters: dict[str, int] = {"steps": 0, "clamped": 0, "rejected": 0}
 
     @property
     def phase(self) -> Phase:
-        """The current phase."""
-        return self._phases.phase
+        """The current phase (read under the lock: never ahead of its journal record)."""
+        with self._lock:
+            return self._phases.phase
 
     def now_ns(self) -> int:
         """Return the supervisor's clock [ns]."""
         return self._clock.monotonic_ns()
+
+    def zero_command(self, t_ns: int) -> SafeStimCommand:
+        """Return a zero-output command at ``t_ns`` [ns] (for reporting what was not sent)."""
+        return zero(t_ns)
 
     def crank_fresh(self, t_ns: int | None = None) -> bool:
         """Whether crank state arrived within ``crank_stale_s``."""
@@ -98,15 +113,16 @@ class Supervisor:
             else:
                 tr = self._phases.request(event, reason, crank_fresh=fresh)
             if tr.changed:
+                self._emit(zero(t))  # the output first
                 self.last_transition = tr
                 self._guard = self._guard.stopped(t)
-                self._emit(zero(t))
                 self._record("phase", event=event.value, before=tr.before.value,
                              after=tr.after.value, reason=tr.reason, **info)
             elif event in FAULT_EVENTS:
                 self._emit(zero(t))
-                self._record("fault", event=event.value, phase=tr.after.value,
-                             reason=reason or event.value, **info)
+                # already latched: nothing changed, so no fsync (a flood of estops stays cheap)
+                self._record_async("fault", event=event.value, phase=tr.after.value,
+                                   reason=reason or event.value, **info)
             else:
                 self._record_async("refused", event=event.value, phase=tr.before.value,
                                    reason=tr.reason, **info)
@@ -196,7 +212,7 @@ class Supervisor:
     def _emit(self, command: SafeStimCommand) -> None:
         self.last_command = command
         if self._output is not None:
-            self._output(command)
+            self.last_delivered = self._output(command) is not False
 
     def _record(self, kind: str, **fields: Any) -> None:
         if self._journal is not None:

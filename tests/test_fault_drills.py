@@ -194,6 +194,7 @@ def test_stream_time_jumps_do_not_confirm_a_start(tmp_path: Path) -> None:
             assert eog.wait_matching(keys.cmd_eog("p"), 30)
             from gateway.console import console
 
+            assert wait_until(lambda: _crank_fresh(z), 30)  # a start needs it (not the test)
             console(z, "p", "arm", "dr")
             bci.put(keys.cmd_bci("p"), BciCommand, t_s=1000.0, kind="switch")
             eog.put(keys.cmd_eog("p"), EogCommand, t_s=999.0, onset_s=998.8, direction="U",
@@ -204,7 +205,7 @@ def test_stream_time_jumps_do_not_confirm_a_start(tmp_path: Path) -> None:
             bci.put(keys.cmd_bci("p"), BciCommand, t_s=5001.0, kind="switch")
             eog.put(keys.cmd_eog("p"), EogCommand, t_s=5002.0, onset_s=5001.8, direction="U",
                     size="short")
-            assert wait_until(lambda: _phase(z) == "running", 10)
+            assert wait_until(lambda: _phase(z) == "running", 10), query_status(z, "p")
             assert emu.proc.poll() is None
 
 

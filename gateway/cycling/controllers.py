@@ -21,6 +21,8 @@ from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+
 from gateway.cycling.pattern import StimPattern
 from gateway.cycling.rise import U_SATURATION, RiseController, RiseGains, desired_angle
 
@@ -52,6 +54,14 @@ class CyclingController(ABC):
 
     name = "controller"
 
+    def finite(self) -> bool:
+        """Whether every number the controller holds is finite (a NaN state is a fault).
+
+        Looks at the instance's attributes one level deep (numbers, numpy arrays, sequences
+        and mappings of numbers, and the attributes of held objects such as RISE's state).
+        """
+        return _all_finite(vars(self), depth=2)
+
     @abstractmethod
     def reset(self, t_s: float, angle_rad: float, cadence_rad_s: float, mode: Mode) -> None:
         """Start afresh at time ``t_s`` [s] from the present crank state."""
@@ -66,6 +76,24 @@ class CyclingController(ABC):
         """Return the intensity in [0, 1] of every channel of ``pattern`` at ``t_s`` [s]."""
         level = self.step(t_s, angle_rad, cadence_rad_s, dt_s, mode)
         return {ch: level * w for ch, w in pattern.weights(angle_rad, cadence_rad_s).items()}
+
+
+def _all_finite(value: Any, depth: int) -> bool:
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return True
+    if isinstance(value, int | float):
+        return math.isfinite(value)
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind not in "fc" or bool(np.all(np.isfinite(value)))
+    if depth <= 0:
+        return True
+    if isinstance(value, dict):
+        return all(_all_finite(v, depth - 1) for v in value.values())
+    if isinstance(value, list | tuple):
+        return all(_all_finite(v, depth - 1) for v in value[:64])
+    if hasattr(value, "__dict__") and not isinstance(value, type):
+        return _all_finite(vars(value), depth - 1)
+    return True
 
 
 class OpenLoop(CyclingController):

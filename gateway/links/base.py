@@ -16,7 +16,7 @@ from typing import Any
 from urllib.parse import parse_qs, urlparse
 
 from safety.command import SafeStimCommand, verify
-from safety.errors import DeviceFault, LinkClosed, LinkConfigError
+from safety.errors import DeviceFault, LinkClosed, LinkConfigError, LinkError
 from safety.limits import StimLimits
 
 __all__ = ["BACKENDS", "LINK_LOST", "StimLink", "open_link"]
@@ -77,6 +77,35 @@ class StimLink(ABC):
     @abstractmethod
     def _close(self) -> None:
         """Backend hook: release the port or bus."""
+
+    def reinit(self) -> None:
+        """Re-initialise the link after a latched fault (a clinician's reset); raise if it fails.
+
+        Stimulation does not restart by itself: the link is left idle with zero output and its
+        fault cleared only when the device answers again.
+        """
+        with self._lock:
+            if self._closed:
+                raise LinkClosed(f"{self.name} is closed")
+            self._reinit()
+
+    def _reinit(self) -> None:
+        """Backend hook: reconnect or probe the device and clear ``_fault``; raise if it fails.
+
+        The default re-initialises nothing: it passes a link without a fault and refuses one
+        with a fault (restart the gateway).
+        """
+        if self._fault is not None:
+            raise LinkError(f"{self.name}: cannot re-initialise after {self._fault}: restart "
+                            "the gateway")
+
+    def problem(self) -> str | None:
+        """Why the link cannot stimulate now (closed or a latched fault), else ``None``."""
+        if self._closed:
+            return f"{self.name} is closed"
+        if self._fault is not None:
+            return f"{self.name}: {self._fault}"
+        return None
 
     def health(self) -> dict[str, Any]:
         """JSON-ready link health (for ``status`` queries)."""

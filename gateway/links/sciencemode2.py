@@ -4,7 +4,9 @@
   device's packet number.
 - Commands are numbered; each waits for its ack (command + 1, same packet number) within the
   response bound (100 ms). A lost ack is recovered by GetStimulationMode; if that fails too,
-  :class:`LinkTimeout`.
+  :class:`LinkTimeout`. A stop (StopChannelListMode) is written and not waited for: the stop
+  path of the gateway must not wait on the device; its ack is settled by the next command
+  (a non-zero command waits for it first) or the next zero command after the response bound.
 - Channel list: initialised once for the configured channels at the stimulation period
   t1 = 1 / f; updates send every configured channel (0 mA when gated off), so pattern gating
   needs no re-initialisation. Amplitudes and pulse widths are rounded down, never up.
@@ -28,7 +30,7 @@ from gateway.links import sm2_frames as sm2
 from gateway.links.base import StimLink
 from safety.clock import SYSTEM_CLOCK, Clock
 from safety.command import SafeStimCommand, verify
-from safety.errors import DeviceFault, LinkClosed, LinkTimeout, ProtocolError
+from safety.errors import DeviceFault, LinkClosed, LinkError, LinkTimeout, ProtocolError
 from safety.limits import StimLimits
 
 __all__ = ["ScienceMode2Link"]
@@ -64,6 +66,7 @@ class ScienceMode2Link(StimLink):
         self._stop = threading.Event()
         self._list: tuple[float, tuple[int, ...]] | None = None
         self._running = False
+        self._unacked_stop: tuple[int, int] | None = None  # (packet number, deadline ns)
         self._alive_until_ns = 0
         self.counters = {"acks_lost": 0, "recovered": 0, "frames_bad": 0}
         self._reader = threading.Thread(target=self._read_loop, name=f"sm2-read:{port}",
@@ -106,10 +109,11 @@ class ScienceMode2Link(StimLink):
     def _send(self, command: SafeStimCommand) -> None:
         self.touch()
         if command.is_zero:
+            self._settle_stop(wait=False)
             if self._running:
-                self._request(sm2.stop_channel_list_mode, sm2.Command.STOP_CHANNEL_LIST_MODE)
-                self._running = False
+                self._stop_nowait()
             return
+        self._settle_stop(wait=True)
         outs = {o.ch: o for o in command.channels}
         unknown = sorted(set(outs) - set(self.channels))
         if unknown:
@@ -148,16 +152,44 @@ class ScienceMode2Link(StimLink):
             if self._running:
                 raise ProtocolError("single pulses are refused while the channel list runs")
             self.touch()
+            self._settle_stop(wait=True)
             o = command.channels[0]
             self._request(lambda pn: sm2.single_pulse(pn, o.ch, math.floor(o.pulse_width_us),
                                                       math.floor(o.amplitude_mA)),
                           sm2.Command.SINGLE_PULSE)
 
+    def _stop_nowait(self) -> None:
+        """Write StopChannelListMode; its ack is settled later (see the module docstring)."""
+        pn = self._next_pn()
+        self._running = False
+        self._write(sm2.stop_channel_list_mode(pn))
+        self._unacked_stop = (pn, self._clock.monotonic_ns() + round(
+            self.limits.link_ack_timeout_s * 1e9))
+
+    def _settle_stop(self, *, wait: bool) -> None:
+        """Collect the ack of the last stop; ``wait=False`` returns while it may still come."""
+        if self._unacked_stop is None:
+            return
+        pn, deadline_ns = self._unacked_stop
+        command = sm2.Command.STOP_CHANNEL_LIST_MODE
+        with self._cond:
+            ack = self._acks.pop((command + 1, pn), None)
+        if ack is None and not wait and self._clock.monotonic_ns() < deadline_ns:
+            return
+        self._unacked_stop = None
+        if ack is None:
+            ack = self._wait_ack(command + 1, pn, max(
+                0.0, (deadline_ns - self._clock.monotonic_ns()) / 1e9))
+        self._check_ack(ack, command)
+
     def _request(self, build: Any, command: int) -> bytes:
         """Write a command and wait for its ack; recover a lost ack once."""
         pn = self._next_pn()
         self._write(build(pn))
-        ack = self._wait_ack(command + 1, pn)
+        return self._check_ack(self._wait_ack(command + 1, pn), command)
+
+    def _check_ack(self, ack: bytes | None, command: int) -> bytes:
+        """Check an ack's result; recover a lost one by GetStimulationMode (once)."""
         if ack is None:
             self.counters["acks_lost"] += 1
             probe = self._next_pn()
@@ -185,10 +217,11 @@ class ScienceMode2Link(StimLink):
             self._lost(why)  # latched under the lock, ack waiters woken, as the reader does
             raise LinkClosed(f"{self.port}: {why}") from err
 
-    def _wait_ack(self, command: int, pn: int) -> bytes | None:
+    def _wait_ack(self, command: int, pn: int, timeout_s: float | None = None) -> bytes | None:
         with self._cond:
             ok = self._cond.wait_for(lambda: (command, pn) in self._acks or self._fault is not None,
-                                     timeout=self.limits.link_ack_timeout_s)
+                                     timeout=self.limits.link_ack_timeout_s if timeout_s is None
+                                     else timeout_s)
             if self._fault is not None and (command, pn) not in self._acks:
                 raise LinkClosed(f"{self.port}: {self._fault}")
             return self._acks.pop((command, pn)) if ok else None
@@ -245,6 +278,53 @@ class ScienceMode2Link(StimLink):
                         self._write(sm2.watchdog(self._next_pn()))
                 except LinkClosed:
                     return
+
+    def _reinit(self) -> None:
+        """Reopen a lost port (wait for the device's Init) or probe a device after a fault."""
+        old = self._fault
+        if self.link_lost:
+            self._stop.set()
+            if self._reader.is_alive():
+                self._reader.join(timeout=2.0)
+            self._ser.close()
+            try:
+                self._ser = serial.Serial(self.port, 460800, bytesize=8,
+                                          parity=serial.PARITY_EVEN, stopbits=1, timeout=0.01,
+                                          exclusive=True)
+            except (serial.SerialException, OSError) as err:
+                raise LinkClosed(f"cannot reopen {self.port}: {err}") from err
+            self._ready.clear()
+            self._stop.clear()
+            with self._cond:
+                self._fault = None
+            self._dec = sm2.FrameDecoder()
+            self._reader = threading.Thread(target=self._read_loop,
+                                            name=f"sm2-read:{self.port}", daemon=True)
+            self._reader.start()
+            if not self._keeper.is_alive():
+                self._keeper = threading.Thread(target=self._keepalive_loop,
+                                                name=f"sm2-alive:{self.port}", daemon=True)
+                self._keeper.start()
+            if not self._ready.wait(2.0):
+                self._lost("port lost: no Init after reopening")
+                raise LinkTimeout(f"{self.port}: no Init from the device after reopening")
+        with self._cond:
+            self._fault = None
+            self._acks.clear()
+        self._unacked_stop = None
+        self._running = False
+        self._list = None
+        try:
+            self._check_ack(self._probe(), sm2.Command.GET_STIMULATION_MODE)
+        except LinkError:
+            with self._cond:
+                self._fault = self._fault or old
+            raise
+
+    def _probe(self) -> bytes | None:
+        pn = self._next_pn()
+        self._write(sm2.get_stimulation_mode(pn))
+        return self._wait_ack(sm2.Command.GET_STIMULATION_MODE_ACK, pn)
 
     def _close(self) -> None:
         if self._running and self._fault is None:

@@ -89,7 +89,8 @@ def gateway(tmp_path: Path, endpoint: str, link: str, *sets: str) -> Iterator[An
     args = [PY, "-m", "gateway", "run", "--config", str(EXAMPLES / "gateway.toml"),
             "--set", f"listen=[\"{endpoint}\"]", "--set", f"journal_dir={tmp_path}/journal",
             "--set", f"link={link}", "--set", "session=p", "--set", "controller=open_loop",
-            "--set", "intensity=1.0", *[a for s in sets for a in ("--set", s)]]
+            "--set", "intensity=1.0", "--set", "required_nodes=[]",
+            *[a for s in sets for a in ("--set", s)]]
     proc = subprocess.Popen(args, cwd=ROOT, stderr=subprocess.PIPE, text=True)
     try:
         yield proc

@@ -115,12 +115,15 @@ def test_rejected_messages_change_nothing(tmp_path: Path) -> None:
             assert rt.sup.phase.value == "armed"
             pub.put(good.to_bytes())
             assert wait_until(lambda: rt.sup.phase.value == "running", 10)
-            pub.put(good.to_bytes())  # the same seq again: rejected, no stop
+            pub.put(good.to_bytes())  # the same seq again, while running: still a stop
+            assert wait_until(lambda: rt.sup.phase.value == "armed", 10)
+            assert rt.intake.stops_out_of_order == 1  # (issue 16: a stop is never lost)
+            pub.put(good.to_bytes())  # as a start it needs fresh ordering: rejected
             pub.put(BciCommand("bci", 7, 4, 2.0, "switch").to_bytes())  # older seq
             assert wait_until(lambda: rt.intake.rejected["seq"] == 2, 10)
-            assert rt.sup.phase.value == "running"
-            pub.put(BciCommand("bci", 7, 6, 3.0, "switch").to_bytes())  # next: a stop
-            assert wait_until(lambda: rt.sup.phase.value == "armed", 10)
+            assert rt.sup.phase.value == "armed"
+            pub.put(BciCommand("bci", 7, 6, 3.0, "switch").to_bytes())  # next: a start
+            assert wait_until(lambda: rt.sup.phase.value == "running", 10)
             pub.undeclare()
         st = query_status(z, "s")
     rej = st["counters"]["rejected"]

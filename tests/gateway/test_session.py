@@ -135,7 +135,8 @@ def test_menu_changes_mode_and_publishes_once_per_change(tmp_path: Path) -> None
     assert [m["cadence_target_rpm"] for m in modes] == [48.0, 53.0, 53.0, 53.0]
     assert [m["intensity"] for m in modes] == [0.5, 0.5, 0.55, 0.55]
     assert [m["controller"] for m in modes] == ["rise", "rise", "rise", "open_loop"]
-    assert journaled == [1, 2, 3]  # each change is on disk before it is published
+    # each change is on disk before it is published (changes in one batch share one fsync)
+    assert len(journaled) == 3 and all(n >= k + 1 for k, n in enumerate(journaled))
     assert len(r.out.controllers) == 4
 
 

@@ -57,8 +57,9 @@ def test_start_update_stop(link: ScienceMode2Link) -> None:
     assert _out(link) == [(1, 20, 300), (2, 30, 250)]  # rounded down, never up
     link.send(safe((2, 35.0, 250.0)))  # gating: channel 1 off, no re-initialisation
     assert _out(link) == [(2, 35, 250)]
-    link.send(zero(0))
-    assert _out(link) == []
+    link.send(zero(0))  # written at once, its ack settled by the next command
+    assert wait_until(lambda: _out(link) == [], 1.0)
+    link.send(zero(1))
     assert link.health()["acks_lost"] == 0
 
 
