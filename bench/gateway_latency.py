@@ -6,7 +6,9 @@ router. A start is measured to the first StartChannelListMode the device parses 
 control step, 0-25 ms later, is part of it: each cycle starts at a random phase of the control
 period); a stop to the StopChannelListMode, which the stop's own callback sends.
 
-Usage: ``.venv/bin/python bench/gateway_latency.py [--n 100] [--json]``.
+Usage: ``.venv/bin/python bench/gateway_latency.py [--n 100] [--json]``. The reaction seen
+from outside (the gateway as its own process, ``cmd/bci`` -> ``state`` against a bare hop
+through the same router, and the trivial echo + fsync floor) is ``bench/gateway_reaction.py``.
 """
 
 from __future__ import annotations

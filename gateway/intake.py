@@ -120,9 +120,9 @@ class Intake:
             return self._over_rate(key, msg, excess)
         self._seq.commit(key, msg)
         self.accepted[tail] += 1
-        if tail.startswith("cmd/") and self.journal is not None:
-            self.journal.record_async("command", key=tail, message=msg.as_fields())
         self._dispatch(key, msg, t_ns)
+        if tail.startswith("cmd/") and self.journal is not None:  # after: the reaction waits
+            self.journal.record_async("command", key=tail, message=msg.as_fields())
         return True
 
     def _may_parse(self, key: str, tail: str, payload: bytes, t_ns: int) -> bool:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -41,7 +41,8 @@ class Mode:
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form (the ``mode`` field of ``state`` and ``controller``)."""
-        return asdict(self)
+        return {"controller": self.controller, "cadence_target_rpm": self.cadence_target_rpm,
+                "intensity": self.intensity}
 
 
 class CyclingController(ABC):
