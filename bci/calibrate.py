@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -46,13 +46,13 @@ from bci.selection import (
     cross_validate,
     detections,
     score_spans,
-    trace,
 )
+from bci.selection import traces as band_traces
 from gateway.recordings import Recording
 from safety.cli import read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
-__all__ = ["BrainSwitchCalibrator", "CalibrationData"]
+__all__ = ["BrainSwitchCalibrator", "CalibrationData", "plain_calibrator"]
 
 FORMAT = "fesgate.bci.calibration/1"
 _MIN_DURATION_S = 0.1
@@ -138,6 +138,8 @@ class BrainSwitchCalibrator(BaseEstimator):
         Largest chance probability of the held-out hits still called usable.
     random_state : int
         Seed of the event shuffling for the chance level.
+    emg_gate : bool
+        Hold the switch while reference-band power says EMG (False: the seed's plain switch).
     """
 
     def __init__(self, *, derivation: str = "Cz-FCz", target_label: str = "feet",
@@ -149,7 +151,7 @@ class BrainSwitchCalibrator(BaseEstimator):
                  mains_hz: tuple[float, ...] = (50.0, 60.0),
                  cv_folds: int = 5, min_events: int = 3, usable_tpr: float = 0.5,
                  usable_fp_per_min: float = 1.0, usable_alpha: float = 0.01,
-                 random_state: int = 0) -> None:
+                 random_state: int = 0, emg_gate: bool = True) -> None:
         self.derivation = derivation
         self.target_label = target_label
         self.band_range_hz = band_range_hz
@@ -166,6 +168,7 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.usable_fp_per_min = usable_fp_per_min
         self.usable_alpha = usable_alpha
         self.random_state = random_state
+        self.emg_gate = emg_gate
 
     def _data(self, X: Recording | CalibrationData) -> CalibrationData:
         if isinstance(X, Recording):
@@ -190,8 +193,10 @@ class BrainSwitchCalibrator(BaseEstimator):
                       float(np.median([e.duration_s for e in events])) + 3.0)
         bands = candidate_bands(*self.band_range_hz, self.band_widths_hz, self.band_step_hz,
                                 data.fs_hz)
-        traces = [trace(data.signal, data.fs_hz, b, average_s=self.average_s,
-                        mains_hz=self.mains_hz, t0_s=data.start_s) for b in bands]
+        traces = band_traces(data.signal, data.fs_hz, bands, average_s=self.average_s,
+                             mains_hz=tuple(self.mains_hz), t0_s=data.start_s)
+        if not self.emg_gate:
+            traces = [replace(t, reference_band_hz=None) for t in traces]
         kw: dict[str, Any] = {"dwell_grid_s": self.dwell_grid_s, "refractory_s": refractory,
                               "target_fp_per_min": self.target_fp_per_min}
         choice = choose(traces, events, spans, **kw)
@@ -321,3 +326,14 @@ class BrainSwitchCalibrator(BaseEstimator):
     def load(cls, path: str | os.PathLike[str]) -> BrainSwitchCalibrator:
         """Read a calibration written by :meth:`save`."""
         return cls.from_dict(read_json_file(path, "calibration file"))
+
+
+def plain_calibrator(**kw: Any) -> BrainSwitchCalibrator:
+    """Return the seed's plain brain switch (seed 001; the baseline of every evaluation).
+
+    Cz-FCz, 20-30 Hz band-pass, square, 1 s average, threshold held for a dwell time,
+    refractory period; no band search and no EMG gate. Threshold and dwell are still chosen
+    per user on the calibration data (the seed sets them per subject).
+    """
+    return BrainSwitchCalibrator(band_range_hz=(20.0, 30.0), band_widths_hz=(10.0,),
+                                 emg_gate=False, **kw)

@@ -9,6 +9,7 @@ function, so the false-positive rate it targets is the one the evaluation report
 
 from __future__ import annotations
 
+import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -95,7 +96,7 @@ def score(detections_s: Sequence[float], events: Sequence[Event], duration_s: fl
     minutes = max(outside_s, 1e-9) / 60.0
     n = len(windows)
     return Metrics(tpr=(sum(hit) / n) if n else 0.0, fp_per_min=fp / minutes,
-                   median_latency_s=float(np.median(latencies)) if latencies else None,
+                   median_latency_s=float(statistics.median(latencies)) if latencies else None,
                    hits=sum(hit), n_events=n, false_positives=fp, minutes_outside=minutes)
 
 

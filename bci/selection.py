@@ -9,7 +9,7 @@ blocks of events and repeats the whole selection (band included) on the other bl
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,11 +17,11 @@ from numpy.typing import NDArray
 
 from bci.dsp import reference_band
 from bci.metrics import Event, Metrics, score
-from bci.online import BrainSwitchDetector, SwitchParams
-from bci.switch import switch_events
+from bci.online import BrainSwitchDetector, StreamingBandPower, SwitchParams, _runs
+from bci.switch import switch_events, true_runs
 
 __all__ = ["BandTrace", "Choice", "Span", "candidate_bands", "choose", "cross_validate",
-           "score_spans", "trace"]
+           "score_spans", "trace", "traces"]
 
 Array = NDArray[np.float64]
 Span = tuple[float, float]
@@ -96,11 +96,91 @@ def trace(x: Array, fs_hz: float, band_hz: tuple[float, float], *, average_s: fl
                      float(np.quantile(ref[ok], 0.995)) if ok.any() and ref_band else nan)
 
 
+class _NotchTap:
+    """Stands in for a detector's notch filter and keeps every segment it filtered."""
+
+    def __init__(self, inner: Callable[[Array], Array]) -> None:
+        self.inner = inner
+        self.segments: list[Array] = []
+
+    def __call__(self, x: Array) -> Array:
+        y = self.inner(x)
+        self.segments.append(y)
+        return y
+
+    def reset(self) -> None:
+        self.inner.reset()  # type: ignore[attr-defined]
+
+
+def traces(x: Array, fs_hz: float, bands: Sequence[tuple[float, float]], *, average_s: float,
+           mains_hz: tuple[float, ...], t0_s: float = 0.0) -> list[BandTrace]:
+    """:func:`trace` for many bands at once, with the same numbers.
+
+    The detector's notch, validity and settle hold do not depend on the band: one detector
+    runs over the signal (the first band), its notched segments are kept, and every other
+    band (and each distinct reference band) runs its band-pass and average over those
+    segments, restarted where the detector restarts its filters (each valid run).
+    """
+    if not bands:
+        return []
+    ref0 = reference_band(fs_hz, bands[0])
+    det = BrainSwitchDetector(SwitchParams(fs_hz, bands[0], 1.0, 1.0, 1.0, ref0, np.inf,
+                                           average_s, mains_hz))
+    tap = _NotchTap(det._notch)
+    det._notch = tap  # type: ignore[assignment]
+    out = det.update(x, t0_s)
+    runs = [(a, b) for a, b in _valid_runs(x, det.params) if b > a]
+    cache: dict[tuple[float, float], Array] = {bands[0]: out.power}
+    if ref0 is not None:
+        cache[ref0] = out.reference_power
+
+    def power_of(band: tuple[float, float]) -> Array:
+        got = cache.get(band)
+        if got is None:
+            bp = StreamingBandPower(fs_hz, band, average_s=average_s, mains_hz=())
+            got = np.full(x.size, np.nan)
+            for (a, b), y in zip(runs, tap.segments, strict=True):
+                bp.reset()
+                got[a:b] = bp.update(y)
+            cache[band] = got
+        return got
+
+    result = []
+    for band in bands:
+        ref_band = reference_band(fs_hz, band)
+        result.append(_band_trace(band, out.t_s, power_of(band), out.valid, ref_band,
+                                  power_of(ref_band) if ref_band else np.full(x.size, np.nan)))
+    return result
+
+
+def _valid_runs(x: Array, params: SwitchParams) -> list[tuple[int, int]]:
+    """Return the runs a fresh detector filters (finite, not flat), in order."""
+    fresh = BrainSwitchDetector(params)
+    return _runs(fresh._valid_samples(np.asarray(x, dtype=np.float64)))
+
+
+def _band_trace(band: tuple[float, float], t_s: Array, power: Array, ok: NDArray[np.bool_],
+                ref_band: tuple[float, float] | None, ref: Array) -> BandTrace:
+    nan = float("nan")
+    return BandTrace(band, t_s, power, ok, ref_band, ref,
+                     float(np.median(power[ok])) if ok.any() else nan,
+                     float(np.median(ref[ok])) if ok.any() and ref_band else nan,
+                     float(np.quantile(ref[ok], 0.995)) if ok.any() and ref_band else nan)
+
+
 def in_spans(t_s: Array, spans: Sequence[Span]) -> NDArray[np.bool_]:
-    """Mask of the samples inside any of the spans."""
+    """Mask of the samples inside any of the spans (``t_s`` increasing, as every trace is).
+
+    ``a <= t < b`` for a span (a, b), found by binary search: the same mask as comparing
+    every sample with every span, in a fraction of the time.
+    """
     mask = np.zeros(t_s.size, dtype=bool)
-    for a, b in spans:
-        mask |= (t_s >= a) & (t_s < b)
+    if not len(spans):
+        return mask
+    lo = np.searchsorted(t_s, [a for a, _ in spans], side="left")
+    hi = np.searchsorted(t_s, [b for _, b in spans], side="left")
+    for i, j in zip(lo.tolist(), hi.tolist(), strict=True):
+        mask[i:j] = True
     return mask
 
 
@@ -121,12 +201,27 @@ def auc(tr: BandTrace, events: Sequence[Event], spans: Sequence[Span]) -> float:
 def detections(tr: BandTrace, threshold: float, dwell_s: float, refractory_s: float,
                spans: Sequence[Span]) -> list[float]:
     """Return the switch's detections in each span (the switch starts idle in every span)."""
-    found: list[float] = []
+    return _events(_above(tr, threshold, spans), dwell_s, refractory_s)
+
+
+Segment = tuple[Array, NDArray[np.bool_], tuple[NDArray[np.int64], NDArray[np.int64]]]
+
+
+def _above(tr: BandTrace, threshold: float, spans: Sequence[Span]) -> list[Segment]:
+    """Per span: sample times, whether the input is above threshold (and valid), its runs."""
     gate = tr.gate_for(threshold)
+    out = []
     for a, b in spans:
         i, j = np.searchsorted(tr.t_s, [a, b])
         above = tr.usable[i:j] & (tr.power[i:j] > threshold) & ~(tr.reference_power[i:j] > gate)
-        ev, _ = switch_events(tr.t_s[i:j], above, dwell_s, refractory_s)
+        out.append((tr.t_s[i:j], above, true_runs(above)))
+    return out
+
+
+def _events(segments: Sequence[Segment], dwell_s: float, refractory_s: float) -> list[float]:
+    found: list[float] = []
+    for t, above, runs in segments:
+        ev, _ = switch_events(t, above, dwell_s, refractory_s, runs=runs)
         found.extend(ev)
     return found
 
@@ -172,9 +267,10 @@ def choose(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence
         if not rest.any():
             continue
         thresholds = np.quantile(tr.power[rest], np.linspace(0.80, 0.999, n_thresholds))
+        above = [_above(tr, float(thr), spans) for thr in thresholds]  # shared by the dwells
         for dwell in dwell_grid_s:
-            row = [score_spans(detections(tr, float(thr), dwell, refractory_s, spans), events,
-                               spans) for thr in thresholds]
+            row = [score_spans(_events(seg, dwell, refractory_s), events, spans)
+                   for seg in above]
             expected = smoothed_false_positives(thresholds, [m.false_positives for m in row])
             for thr, m, fp_hat in zip(thresholds, row, expected, strict=True):
                 rate = fp_hat / max(m.minutes_outside, 1e-9)

@@ -85,7 +85,8 @@ class SwitchFSM:
 
 
 def switch_events(t_s: NDArray[np.float64], above: NDArray[np.bool_], dwell_s: float,
-                  refractory_s: float, state: SwitchState = SwitchState()
+                  refractory_s: float, state: SwitchState = SwitchState(),
+                  runs: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
                   ) -> tuple[list[float], SwitchState]:
     """Run the switch over a chunk; return the event times and the state after it.
 
@@ -99,6 +100,9 @@ def switch_events(t_s: NDArray[np.float64], above: NDArray[np.bool_], dwell_s: f
         As in :class:`SwitchFSM`.
     state : SwitchState
         State before the first sample.
+    runs : (ndarray, ndarray), optional
+        The [start, stop) indices of the True runs of ``above`` (:func:`true_runs`), when the
+        caller runs several dwells over one mask.
 
     Returns
     -------
@@ -119,24 +123,23 @@ def switch_events(t_s: NDArray[np.float64], above: NDArray[np.bool_], dwell_s: f
             return events, state
     elif state.mode is SwitchMode.DWELL and above[0]:
         carried_since = state.since_s
-    a = np.asarray(above, dtype=bool)
-    edges = np.diff(a.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
-    starts = np.flatnonzero(edges == 1)
-    ends = np.flatnonzero(edges == -1)
+    starts, ends = true_runs(above) if runs is None else runs
+    # a run shorter than the dwell fires nothing (nor when the refractory period cuts it):
+    # only the long ones, the last one (its dwell carries on) and a carried dwell need a look
+    long_enough = (t_s[ends - 1] - t_s[starts] >= dwell_s) | (ends == n) | (starts == 0)
     final = SwitchState()
-    for s, e in zip(starts.tolist(), ends.tolist(), strict=True):
+    for s, e in zip(starts[long_enough].tolist(), ends[long_enough].tolist(), strict=True):
         if e <= i:
             continue
         since = carried_since if (s == 0 and carried_since is not None and i == 0) else None
         while True:
             lo = max(s, i)
             start_t = float(t_s[lo]) if since is None else since
-            hit = np.flatnonzero(t_s[lo:e] - start_t >= dwell_s)
-            if hit.size == 0:
+            k = _first_at_least(t_s, lo, e, start_t, dwell_s)
+            if k is None:
                 if e == n:
                     final = SwitchState(SwitchMode.DWELL, since_s=start_t)
                 break
-            k = lo + int(hit[0])
             events.append(float(t_s[k]))
             until = float(t_s[k]) + refractory_s
             i = max(k + 1, int(np.searchsorted(t_s, until, side="left")))
@@ -146,3 +149,26 @@ def switch_events(t_s: NDArray[np.float64], above: NDArray[np.bool_], dwell_s: f
             if i >= e:
                 break
     return events, final
+
+
+def _first_at_least(t_s: NDArray[np.float64], lo: int, hi: int, start_t: float,
+                    dwell_s: float) -> int | None:
+    """First k in [lo, hi) with ``t_s[k] - start_t >= dwell_s`` (t_s increasing), else None.
+
+    A binary search, then the exact predicate (the subtraction, as the FSM computes it)
+    decides the last step either way.
+    """
+    k = int(np.searchsorted(t_s, start_t + dwell_s, side="left", sorter=None))
+    k = min(max(k, lo), hi)
+    while k > lo and t_s[k - 1] - start_t >= dwell_s:
+        k -= 1
+    while k < hi and not t_s[k] - start_t >= dwell_s:
+        k += 1
+    return k if k < hi else None
+
+
+def true_runs(above: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Return the start and stop indices of the True runs of ``above``."""
+    a = np.asarray(above, dtype=bool)
+    edges = np.diff(a.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
