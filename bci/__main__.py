@@ -23,7 +23,9 @@ def _common(p: argparse.ArgumentParser, *, calibration: bool = True) -> None:
     p.add_argument("--input-crop", metavar="START:STOP", help="use only this part [s]")
     p.add_argument("--derivation", default="Cz-FCz", help="'A-B' or one label (default Cz-FCz)")
     p.add_argument("--target-label", default="feet", help="annotation of the imagery events")
-    p.add_argument("--chunk-s", type=float, default=0.032, help="live chunk length [s]")
+    p.add_argument("--chunk-s", type=float, default=commands.OFFLINE_CHUNK_S,
+                   help="chunk length fed to the streaming detector [s] (default "
+                        f"{commands.OFFLINE_CHUNK_S:g}; any chunking gives the same detections)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
 

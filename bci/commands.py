@@ -44,9 +44,17 @@ def load_calibration(args: argparse.Namespace) -> BrainSwitchCalibrator:
     return cal.fit(rec)
 
 
+OFFLINE_CHUNK_S = 1.0
+"""Chunk length of the offline commands [s]: the streaming detector gives the same detections
+for any chunking (tests/bci/test_online.py), and 1 s chunks cost 30x fewer calls than 32 ms."""
+
+
 def run_detector(detector: BrainSwitchDetector, x: np.ndarray, fs_hz: float,
                  chunk_s: float = 0.032) -> list[float]:
-    """Feed ``x`` to the streaming detector in live-sized chunks; return the detections."""
+    """Feed ``x`` to the streaming detector in chunks of ``chunk_s`` [s]; return detections [s].
+
+    The default is live-sized (32 ms); the offline commands use :data:`OFFLINE_CHUNK_S`.
+    """
     n = max(1, round(chunk_s * fs_hz))
     found: list[float] = []
     for i in range(0, x.size, n):
