@@ -203,9 +203,14 @@ def test_stream_time_jumps_do_not_confirm_a_start(tmp_path: Path) -> None:
                     size="short")  # far after: a jump forward
             assert not wait_until(lambda: _phase(z) == "running", 1.5)
             bci.put(keys.cmd_bci("p"), BciCommand, t_s=5001.0, kind="switch")
+            # cmd/bci and cmd/eog are two keys from two nodes: nothing orders them, and in a
+            # session the look comes long after the switch; wait until the switch is pending
+            assert wait_until(lambda: query_status(z, "p")["awaiting_confirm"], 10)
             eog.put(keys.cmd_eog("p"), EogCommand, t_s=5002.0, onset_s=5001.8, direction="U",
                     size="short")
-            assert wait_until(lambda: _phase(z) == "running", 10), query_status(z, "p")
+            ok = wait_until(lambda: _phase(z) == "running", 10)
+            st = query_status(z, "p")
+            assert ok, (st["last_refusal"], st["counters"], st["supervisor"])
             assert emu.proc.poll() is None
 
 
