@@ -5,7 +5,8 @@ The seed's 0.5-100 Hz is its amplifier's band: the 0.5 Hz edge *is* the AC coupl
 make every gaze cross zero after 0.32 s and look like a blink). DC-coupled input gets a
 0.05 Hz high-pass against drift, which keeps the fixation plateaus, and the low-pass. The
 filters are causal with explicit state, so cue-based classification and cue-free online
-detection see the same samples. Any rate from 100 Hz to 2 kHz, in uV or raw ADC units.
+detection see the same samples. Mains (50, 60 Hz and harmonics) is notched first. Any rate
+from 100 Hz to 2 kHz, in uV or raw ADC units.
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ __all__ = ["EOGFilter", "SpeedFilter", "design_eog_filter", "speed"]
 Array = NDArray[np.float64]
 DRIFT_HZ = 0.05
 """High-pass of DC-coupled input against electrode drift [Hz]."""
+MAINS_HZ = (50.0, 60.0, 100.0, 120.0)
+"""Mains frequencies notched [Hz] (both mains and their first harmonics)."""
+MAINS_Q = 30.0
 
 
 def design_eog_filter(fs_hz: float, *, band_hz: tuple[float, float] = (0.5, 100.0),
@@ -35,10 +39,21 @@ def design_eog_filter(fs_hz: float, *, band_hz: tuple[float, float] = (0.5, 100.
         raise SignalError(f"EOG sampling rate must be 100 Hz to 2 kHz, got {fs_hz} Hz")
     hi = min(band_hz[1], 0.4 * fs_hz)
     lp = signal.butter(2, hi, btype="lowpass", fs=fs_hz, output="sos")
-    if not dc_coupled:
-        return np.asarray(lp)
-    hp = signal.butter(1, DRIFT_HZ, btype="highpass", fs=fs_hz, output="sos")
-    return np.vstack([hp, lp])
+    parts = [_mains_notches(fs_hz), lp]
+    if dc_coupled:
+        parts.insert(0, signal.butter(1, DRIFT_HZ, btype="highpass", fs=fs_hz, output="sos"))
+    return np.vstack([p for p in parts if len(p)])
+
+
+def _mains_notches(fs_hz: float) -> Array:
+    """IIR notches (Q = 30) at 50, 60 Hz and their first harmonics below 0.48 fs.
+
+    Mains is not always known and reaches the EOG at tens of uV (a 5 deg saccade at 8 uV/deg
+    is 40 uV); a 2 Hz wide notch takes nothing from the eye movements, which lie below 30 Hz.
+    """
+    sections = [signal.tf2sos(*signal.iirnotch(f, MAINS_Q, fs=fs_hz))
+                for f in MAINS_HZ if f < 0.48 * fs_hz]
+    return np.vstack(sections) if sections else np.zeros((0, 6))
 
 
 class EOGFilter:

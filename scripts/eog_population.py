@@ -1,0 +1,151 @@
+"""Evaluate the gaze commands on a synthetic *population*, beside the seed's plain method.
+
+Usage::
+
+    .venv/bin/python scripts/eog_population.py [--population dev|test] [--n 60] [--jobs 2]
+        [--out docs/results/eog_population]
+
+Each user (``eog.population.draw_user``, seeded) gives a calibration and a test session (16
+classes x 5 trials, 6 blink and 6 rest trials each). Ours (``eog.classify.GazeCalibrator``) and
+the seed's plain centroid + k-NN (``eog.plain.PlainGazeClassifier``) fit on the calibration
+session; the test session is classified cue-based (16-class accuracy on the gaze trials; share
+of blink/rest trials given no command) and, for ours, cue-free (``eog detect``'s detector: a
+command counts as correct when its onset lies in a gaze trial and its class is that trial's;
+false commands per minute outside the gaze trials; decision latency after the saccade onset).
+``dev`` seeds are for development; ``test`` seeds (from 100000) only for the final report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eog.classify import GazeCalibrator
+from eog.commands import run_detector
+from eog.directions import GazeClass, parse_trial_label
+from eog.online import GazeDetector
+from eog.plain import PlainGazeClassifier
+from eog.population import draw_user, make_session
+
+SEED_BASE = {"dev": 0, "test": 100_000}
+
+
+def evaluate_user(seed: int) -> dict[str, Any]:
+    """Both methods on one user: cue-based accuracy, null trials, ours cue-free."""
+    warnings.simplefilter("ignore")
+    rng = np.random.default_rng(seed)
+    user = draw_user(rng)
+    cal_rec, test = make_session(rng, user), make_session(rng, user)
+    kinds = [parse_trial_label(a.text) for a in test.annotations]
+    row: dict[str, Any] = {"seed": seed, "user": user.as_dict()}
+    try:
+        ours = GazeCalibrator().fit(cal_rec)
+        got = [r.gaze for r in ours.classify(test)]
+    except Exception as err:  # a calibration that fails is a result, not a crash
+        row["ours"] = {"error": str(err)[:200], "acc16": 0.0, "null_quiet": 0.0}
+        ours, got = None, None
+    if got is not None:
+        row["ours"] = _cue_scores(got, kinds)
+        row["ours"] |= _cue_free(ours, test, kinds)
+    plain = PlainGazeClassifier().fit(cal_rec)
+    row["plain"] = _cue_scores(list(plain.classify(test)), kinds)
+    return row
+
+
+def _cue_scores(got: list[GazeClass | None], kinds: list[Any]) -> dict[str, float]:
+    gaze = [(g, k) for g, k in zip(got, kinds, strict=True) if isinstance(k, GazeClass)]
+    null = [g for g, k in zip(got, kinds, strict=True) if isinstance(k, str)]
+    return {"acc16": float(np.mean([g == k for g, k in gaze])),
+            "null_quiet": float(np.mean([g is None for g in null])) if null else 1.0}
+
+
+def _cue_free(cal: Any, test: Any, kinds: list[Any]) -> dict[str, float]:
+    cmds = run_detector(GazeDetector(cal, test.fs_hz), test, "EOG H", "EOG V")
+    windows = [(a.onset_s, a.onset_s + a.duration_s + 0.5, k)
+               for a, k in zip(test.annotations, kinds, strict=True)]
+    ok = false = 0
+    lat = []
+    hit: set[int] = set()
+    for c in cmds:
+        w = next((i for i, (a, b, _) in enumerate(windows) if a <= c.onset_s <= b), None)
+        if w is None or not isinstance(windows[w][2], GazeClass) or w in hit:
+            false += 1
+            continue
+        hit.add(w)
+        k = windows[w][2]
+        ok += c.direction == k.direction and c.size == k.size
+        lat.append(c.t_s - c.onset_s)
+    n_gaze = sum(isinstance(k, GazeClass) for k in kinds)
+    gaze_s = sum(b - a for a, b, k in windows if isinstance(k, GazeClass))
+    return {"cf_correct": ok / max(n_gaze, 1),
+            "cf_false_per_min": false / max((test.duration_s - gaze_s) / 60.0, 1e-9),
+            "cf_latency_s": float(np.median(lat)) if lat else float("nan")}
+
+
+def _dist(values: list[float], worst: str = "low") -> str:
+    a = np.asarray([v for v in values if np.isfinite(v)])
+    if not a.size:
+        return "-"
+    dec = np.quantile(a, 0.1 if worst == "low" else 0.9)
+    w = a.min() if worst == "low" else a.max()
+    return f"{np.median(a):.2f} (worst decile {dec:.2f}, worst {w:.2f})"
+
+
+def summary(rows: list[dict[str, Any]]) -> list[str]:
+    """Markdown lines: distributions per method and the users where ours is worse."""
+    lines = [f"{len(rows)} users.", "", "| method | 16-class accuracy | blink/rest given no "
+             "command | cue-free correct | cue-free false/min | cue-free latency [s] |",
+             "|---|---|---|---|---|---|"]
+    for m in ("ours", "plain"):
+        cf = [r[m] for r in rows if "cf_correct" in r[m]]
+        lines.append(f"| {m} | {_dist([r[m]['acc16'] for r in rows])} | "
+                     f"{_dist([r[m]['null_quiet'] for r in rows])} | "
+                     f"{_dist([c['cf_correct'] for c in cf]) if cf else '-'} | "
+                     f"{_dist([c['cf_false_per_min'] for c in cf], 'high') if cf else '-'} | "
+                     f"{_dist([c['cf_latency_s'] for c in cf], 'high') if cf else '-'} |")
+    worse = [r["seed"] for r in rows if r["ours"]["acc16"] < r["plain"]["acc16"] - 1e-9]
+    lines += ["", f"Users where ours classifies worse than plain: {len(worse)}/{len(rows)} "
+                  f"(seeds {worse[:20]})"]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--population", choices=sorted(SEED_BASE), default="dev")
+    ap.add_argument("--n", type=int, default=60)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", default="docs/results/eog_population")
+    args = ap.parse_args(argv)
+    seeds = [SEED_BASE[args.population] + k for k in range(args.n)]
+    rows: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    with ProcessPoolExecutor(args.jobs) as pool:
+        futures = [pool.submit(evaluate_user, s) for s in seeds]
+        for k, f in enumerate(as_completed(futures), 1):
+            r = f.result()
+            rows.append(r)
+            print(f"[{k}/{len(seeds)}] seed {r['seed']}: ours {r['ours']['acc16']:.2f} "
+                  f"plain {r['plain']['acc16']:.2f} ({time.monotonic() - t0:.0f} s)",
+                  file=sys.stderr)
+    rows.sort(key=lambda r: r["seed"])
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
+    lines = [f"# Gaze commands on the {args.population} population", "",
+             f"`.venv/bin/python scripts/eog_population.py --population {args.population} "
+             f"--n {args.n}` ({time.monotonic() - t0:.0f} s)", "", *summary(rows), ""]
+    out.with_suffix(".md").write_text("\n".join(lines))
+    print("\n".join(lines[4:]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
