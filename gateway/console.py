@@ -12,18 +12,20 @@ from __future__ import annotations
 import argparse
 import json
 import threading
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import zenoh
 
 from gateway import keys
-from gateway.messages import Ack, ClinicianCommand, StateMsg
+from gateway.messages import Ack, ClinicianCommand, Message, StateMsg
 from gateway.node import Node, add_client_arguments, client_config
 from safety.cli import print_json
 from safety.errors import LinkTimeout, PhaseError
 
 __all__ = ["add_parser", "console", "query_status"]
 
+M = TypeVar("M", bound=Message)
 EXPECTED = {"arm": "armed", "disarm": "idle", "estop": "estop", "reset": "idle"}
 
 
@@ -64,27 +66,20 @@ def console(z: zenoh.Session, session_id: str, action: str, user: str = "clinici
     states: list[StateMsg] = []
     cond = threading.Condition()
 
-    def on_ack(sample: zenoh.Sample) -> None:
-        try:
-            msg = Ack.from_bytes(bytes(sample.payload.to_bytes()))
-        except ValueError:
-            return
-        with cond:
-            acks.append(msg)
-            cond.notify_all()
-
-    def on_state(sample: zenoh.Sample) -> None:
-        try:
-            msg = StateMsg.from_bytes(bytes(sample.payload.to_bytes()))
-        except ValueError:
-            return
-        with cond:
-            states.append(msg)
-            cond.notify_all()
+    def collect(cls: type[M], into: list[M]) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = cls.from_bytes(bytes(sample.payload.to_bytes()))
+            except ValueError:
+                return
+            with cond:
+                into.append(msg)
+                cond.notify_all()
+        return on_sample
 
     with Node(z, session_id, node_name) as node:
-        subs = [z.declare_subscriber(keys.ack(session_id, node_name), on_ack),
-                z.declare_subscriber(keys.state(session_id), on_state)]
+        subs = [z.declare_subscriber(keys.ack(session_id, node_name), collect(Ack, acks)),
+                z.declare_subscriber(keys.state(session_id), collect(StateMsg, states))]
         try:
             key = keys.cmd_clinician(session_id)
             if not node.wait_matching(key, timeout_s):

@@ -18,21 +18,19 @@ class, and writes ``<out>.json``, ``<out>.md`` and ``<out>.png`` (TPR against FP
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from population_common import add_arguments, distribution, run, seeds, write
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrator
 from bci.commands import run_detector
 from bci.metrics import score
 from bci.population import draw_user, make_session
 
-SEED_BASE = {"dev": 0, "test": 100_000}
 METHODS = ("ours", "plain")
 
 
@@ -61,15 +59,6 @@ def evaluate_user(seed: int) -> dict[str, Any]:
     return row
 
 
-def _dist(values: list[float], worst: str) -> str:
-    if not values:
-        return "-"
-    a = np.asarray(values)
-    dec = np.quantile(a, 0.1 if worst == "low" else 0.9)
-    w = a.min() if worst == "low" else a.max()
-    return f"{np.median(a):.2f} (worst decile {dec:.2f}, worst {w:.2f})"
-
-
 def summary(rows: list[dict[str, Any]]) -> list[str]:
     """Markdown lines: per method, the distributions and the usable verdict's accuracy."""
     resp = [r for r in rows if r["responder"]]
@@ -83,11 +72,11 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
         usable = [r for r in rows if r[m]["usable"]]
         contra = [r for r in usable if r[m]["tpr"] < 0.34 or r[m]["fp_per_min"] > 2.0]
         lines.append(
-            f"| {m} | {_dist([r[m]['tpr'] for r in resp], 'low')} | "
-            f"{_dist([r[m]['fp_per_min'] for r in resp], 'high')} | "
+            f"| {m} | {distribution([r[m]['tpr'] for r in resp], 'low')} | "
+            f"{distribution([r[m]['fp_per_min'] for r in resp], 'high')} | "
             f"{sum(r[m]['usable'] for r in resp)}/{len(resp)} | "
             f"{sum(r[m]['usable'] for r in non)}/{len(non)} | {len(contra)}/{len(usable)} | "
-            f"{_dist([r[m]['fp_per_min'] for r in rows], 'high')} |")
+            f"{distribution([r[m]['fp_per_min'] for r in rows], 'high')} |")
     worse = [r["seed"] for r in resp if r["ours"]["tpr"] - r["ours"]["fp_per_min"] / 2
              < r["plain"]["tpr"] - r["plain"]["fp_per_min"] / 2 - 1e-9]
     lines += ["", f"Responders where ours scores below plain (TPR - FP/min / 2): "
@@ -125,37 +114,25 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--population", choices=sorted(SEED_BASE), default="dev")
-    ap.add_argument("--n", type=int, default=60, help="users")
-    ap.add_argument("--seeds-from", type=int, default=0, help="first seed offset")
-    ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--out", default="docs/results/bci_population")
+    add_arguments(ap, "docs/results/bci_population")
     args = ap.parse_args(argv)
-    seeds = [SEED_BASE[args.population] + args.seeds_from + k for k in range(args.n)]
-    rows: list[dict[str, Any]] = []
-    t0 = time.monotonic()
-    with ProcessPoolExecutor(args.jobs) as pool:
-        futures = [pool.submit(evaluate_user, s) for s in seeds]
-        for k, f in enumerate(as_completed(futures), 1):
-            r = f.result()
-            rows.append(r)
-            print(f"[{k}/{len(seeds)}] seed {r['seed']}: gain {r['peak_gain']:.2f} "
-                  f"ours {r['ours']['tpr']:.2f}@{r['ours']['fp_per_min']:.2f} "
-                  f"{'U' if r['ours']['usable'] else '-'}  plain {r['plain']['tpr']:.2f}@"
-                  f"{r['plain']['fp_per_min']:.2f} {'U' if r['plain']['usable'] else '-'}  "
-                  f"({time.monotonic() - t0:.0f} s)", file=sys.stderr)
-    rows.sort(key=lambda r: r["seed"])
+    rows, wall_s = run(evaluate_user, seeds(args), args.jobs, _describe)
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
     lines = [f"# Brain switch on the {args.population} population", "",
              f"`.venv/bin/python scripts/bci_population.py --population {args.population} "
-             f"--n {args.n}` ({time.monotonic() - t0:.0f} s)", "", *summary(rows), "",
+             f"--n {args.n}` ({wall_s:.0f} s)", "", *summary(rows), "",
              f"![TPR against FP/min per user]({out.with_suffix('.png').name})", ""]
-    out.with_suffix(".md").write_text("\n".join(lines))
+    write(out, rows, lines)
     plot(rows, out.with_suffix(".png"))
     print("\n".join(lines[4:]))
     return 0
+
+
+def _describe(r: dict[str, Any]) -> str:
+    o, p = r["ours"], r["plain"]
+    return (f"gain {r['peak_gain']:.2f} ours {o['tpr']:.2f}@{o['fp_per_min']:.2f} "
+            f"{'U' if o['usable'] else '-'}  plain {p['tpr']:.2f}@{p['fp_per_min']:.2f} "
+            f"{'U' if p['usable'] else '-'}")
 
 
 if __name__ == "__main__":

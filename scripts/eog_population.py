@@ -18,15 +18,13 @@ false commands per minute outside the gaze trials; decision latency after the sa
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from population_common import add_arguments, distribution, run, seeds, write
 
 from eog.classify import GazeCalibrator
 from eog.commands import run_detector
@@ -34,8 +32,6 @@ from eog.directions import GazeClass, parse_trial_label
 from eog.online import GazeDetector
 from eog.plain import PlainGazeClassifier
 from eog.population import draw_user, make_session
-
-SEED_BASE = {"dev": 0, "test": 100_000}
 
 
 def evaluate_user(seed: int) -> dict[str, Any]:
@@ -90,15 +86,6 @@ def _cue_free(cal: Any, test: Any, kinds: list[Any]) -> dict[str, float]:
             "cf_latency_s": float(np.median(lat)) if lat else float("nan")}
 
 
-def _dist(values: list[float], worst: str = "low") -> str:
-    a = np.asarray([v for v in values if np.isfinite(v)])
-    if not a.size:
-        return "-"
-    dec = np.quantile(a, 0.1 if worst == "low" else 0.9)
-    w = a.min() if worst == "low" else a.max()
-    return f"{np.median(a):.2f} (worst decile {dec:.2f}, worst {w:.2f})"
-
-
 def summary(rows: list[dict[str, Any]]) -> list[str]:
     """Markdown lines: distributions per method and the users where ours is worse."""
     lines = [f"{len(rows)} users.", "", "| method | 16-class accuracy | blink/rest given no "
@@ -106,11 +93,12 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
              "|---|---|---|---|---|---|"]
     for m in ("ours", "plain"):
         cf = [r[m] for r in rows if "cf_correct" in r[m]]
-        lines.append(f"| {m} | {_dist([r[m]['acc16'] for r in rows])} | "
-                     f"{_dist([r[m]['null_quiet'] for r in rows])} | "
-                     f"{_dist([c['cf_correct'] for c in cf]) if cf else '-'} | "
-                     f"{_dist([c['cf_false_per_min'] for c in cf], 'high') if cf else '-'} | "
-                     f"{_dist([c['cf_latency_s'] for c in cf], 'high') if cf else '-'} |")
+        false_per_min = distribution([c["cf_false_per_min"] for c in cf], "high")
+        lines.append(f"| {m} | {distribution([r[m]['acc16'] for r in rows])} | "
+                     f"{distribution([r[m]['null_quiet'] for r in rows])} | "
+                     f"{distribution([c['cf_correct'] for c in cf]) if cf else '-'} | "
+                     f"{false_per_min if cf else '-'} | "
+                     f"{distribution([c['cf_latency_s'] for c in cf], 'high') if cf else '-'} |")
     worse = [r["seed"] for r in rows if r["ours"]["acc16"] < r["plain"]["acc16"] - 1e-9]
     lines += ["", f"Users where ours classifies worse than plain: {len(worse)}/{len(rows)} "
                   f"(seeds {worse[:20]})"]
@@ -119,32 +107,19 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--population", choices=sorted(SEED_BASE), default="dev")
-    ap.add_argument("--n", type=int, default=60)
-    ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--out", default="docs/results/eog_population")
+    add_arguments(ap, "docs/results/eog_population")
     args = ap.parse_args(argv)
-    seeds = [SEED_BASE[args.population] + k for k in range(args.n)]
-    rows: list[dict[str, Any]] = []
-    t0 = time.monotonic()
-    with ProcessPoolExecutor(args.jobs) as pool:
-        futures = [pool.submit(evaluate_user, s) for s in seeds]
-        for k, f in enumerate(as_completed(futures), 1):
-            r = f.result()
-            rows.append(r)
-            print(f"[{k}/{len(seeds)}] seed {r['seed']}: ours {r['ours']['acc16']:.2f} "
-                  f"plain {r['plain']['acc16']:.2f} ({time.monotonic() - t0:.0f} s)",
-                  file=sys.stderr)
-    rows.sort(key=lambda r: r["seed"])
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
+    rows, wall_s = run(evaluate_user, seeds(args), args.jobs, _describe)
     lines = [f"# Gaze commands on the {args.population} population", "",
              f"`.venv/bin/python scripts/eog_population.py --population {args.population} "
-             f"--n {args.n}` ({time.monotonic() - t0:.0f} s)", "", *summary(rows), ""]
-    out.with_suffix(".md").write_text("\n".join(lines))
+             f"--n {args.n}` ({wall_s:.0f} s)", "", *summary(rows), ""]
+    write(Path(args.out), rows, lines)
     print("\n".join(lines[4:]))
     return 0
+
+
+def _describe(r: dict[str, Any]) -> str:
+    return f"ours {r['ours']['acc16']:.2f} plain {r['plain']['acc16']:.2f}"
 
 
 if __name__ == "__main__":

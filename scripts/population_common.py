@@ -1,0 +1,68 @@
+"""What the population evaluations share: seeds, the parallel run with progress, distributions.
+
+``dev`` seeds (from 0) are for development; ``test`` seeds (from 100000) are looked at only to
+report, at the end (issue 17: a test population nobody tunes on).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SEED_BASE = {"dev": 0, "test": 100_000}
+Row = dict[str, Any]
+
+
+def add_arguments(ap: argparse.ArgumentParser, out_default: str) -> None:
+    """``--population``, ``--n``, ``--seeds-from``, ``--jobs``, ``--out``."""
+    ap.add_argument("--population", choices=sorted(SEED_BASE), default="dev")
+    ap.add_argument("--n", type=int, default=60, help="users")
+    ap.add_argument("--seeds-from", type=int, default=0, help="first seed offset")
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes")
+    ap.add_argument("--out", default=out_default, help="report path without suffix")
+
+
+def seeds(args: argparse.Namespace) -> list[int]:
+    """The seeds of the chosen population."""
+    return [SEED_BASE[args.population] + args.seeds_from + k for k in range(args.n)]
+
+
+def run(evaluate: Callable[[int], Row], seed_list: list[int], jobs: int,
+        describe: Callable[[Row], str]) -> tuple[list[Row], float]:
+    """Evaluate every seed in ``jobs`` processes with progress on stderr; rows by seed."""
+    rows: list[Row] = []
+    t0 = time.monotonic()
+    with ProcessPoolExecutor(jobs) as pool:
+        futures = [pool.submit(evaluate, s) for s in seed_list]
+        for k, f in enumerate(as_completed(futures), 1):
+            r = f.result()
+            rows.append(r)
+            print(f"[{k}/{len(seed_list)}] seed {r['seed']}: {describe(r)} "
+                  f"({time.monotonic() - t0:.0f} s)", file=sys.stderr)
+    rows.sort(key=lambda r: r["seed"])
+    return rows, time.monotonic() - t0
+
+
+def write(out: Path, rows: list[Row], lines: list[str]) -> None:
+    """``<out>.json`` (every row) and ``<out>.md`` (the report lines)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
+    out.with_suffix(".md").write_text("\n".join(lines))
+
+
+def distribution(values: list[float], worst: str = "low") -> str:
+    """Median, worst decile and worst value (``worst`` low: small is bad; high: large)."""
+    a = np.asarray([v for v in values if np.isfinite(v)])
+    if not a.size:
+        return "-"
+    dec = np.quantile(a, 0.1 if worst == "low" else 0.9)
+    w = a.min() if worst == "low" else a.max()
+    return f"{np.median(a):.2f} (worst decile {dec:.2f}, worst {w:.2f})"
