@@ -29,7 +29,7 @@ from sklearn.utils.validation import check_is_fitted
 from eog.blink import BlinkModel
 from eog.deblink import BlinkTemplate, remove_blink
 from eog.directions import Direction, GazeClass, Size, parse_trial_label
-from eog.dsp import EOGFilter, speed
+from eog.dsp import EOGFilter, detect_mains, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, noise_level, saccade_onsets
 from gateway.recordings import Recording
 from safety.cli import read_json_file
@@ -110,10 +110,11 @@ def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
     return None
 
 
-def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool) -> Prepared:
+def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
+            mains_hz: tuple[float, ...] = ()) -> Prepared:
     """Filter H and V as online (causal), compute the speed and the adaptive threshold."""
     raw = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
-    hv = EOGFilter(rec.fs_hz, dc_coupled=dc_coupled).update(raw)
+    hv = EOGFilter(rec.fs_hz, dc_coupled=dc_coupled, mains_hz=mains_hz).update(raw)
     spd = speed(hv, rec.fs_hz)
     return Prepared(hv, rec.fs_hz, spd, LAMBDA * noise_level(spd))
 
@@ -170,13 +171,16 @@ class GazeCalibrator(BaseEstimator):
 
     def prepare(self, rec: Recording) -> Prepared:
         """Preprocess a recording with this calibration's settings."""
-        return prepare(rec, self.horizontal, self.vertical, self.dc_coupled)
+        return prepare(rec, self.horizontal, self.vertical, self.dc_coupled,
+                       getattr(self, "mains_hz_", ()))
 
     def fit(self, X: Recording, y: None = None) -> GazeCalibrator:
         """Calibrate on a recording with ``gaze:``/``blink``/``rest`` annotations."""
         if self.model not in ("auto", "seed", "strong"):
             raise ConfigError(f"Invalid value for 'model': allowed 'auto', 'seed', 'strong', "
                               f"got {self.model!r}")
+        self.mains_hz_ = detect_mains(
+            np.vstack([X.channel(self.horizontal), X.channel(self.vertical)]), X.fs_hz)
         prep = self.prepare(X)
         fs = prep.fs_hz
         trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in _trials(X)]
@@ -298,7 +302,7 @@ class GazeCalibrator(BaseEstimator):
                 "noise": self.noise_, "model": self.model_, "blink": self.blink_.to_dict(),
                 "template": list(self.template_.values), "tau_s": (
                     self.tau_s_ if np.isfinite(self.tau_s_) else None),
-                "quality": self.quality_}
+                "mains_hz": list(self.mains_hz_), "quality": self.quality_}
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the calibration as JSON."""
@@ -316,6 +320,7 @@ class GazeCalibrator(BaseEstimator):
         self.blink_ = BlinkModel.from_dict(d["blink"])
         self.template_ = BlinkTemplate(float(d["fs_hz"]), tuple(d["template"]))
         self.tau_s_ = float(d["tau_s"]) if d.get("tau_s") is not None else float("inf")
+        self.mains_hz_ = tuple(float(f) for f in d.get("mains_hz", []))
         feats = [_from_vectors(s, x) for s, x in zip(d["X_seed"], d["X_strong"], strict=True)]
         self._fit_models(feats, list(d["y"]))
         self.min_norm_ = float(d["min_norm"])

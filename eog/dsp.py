@@ -5,8 +5,9 @@ The seed's 0.5-100 Hz is its amplifier's band: the 0.5 Hz edge *is* the AC coupl
 make every gaze cross zero after 0.32 s and look like a blink). DC-coupled input gets a
 0.05 Hz high-pass against drift, which keeps the fixation plateaus, and the low-pass. The
 filters are causal with explicit state, so cue-based classification and cue-free online
-detection see the same samples. Mains (50, 60 Hz and harmonics) is notched first. Any rate
-from 100 Hz to 2 kHz, in uV or raw ADC units.
+detection see the same samples. Mains (50 and 60 Hz with their first harmonics) is notched
+first where the calibration recording shows it (:func:`detect_mains`). Any rate from 100 Hz to
+2 kHz, in uV or raw ADC units.
 """
 
 from __future__ import annotations
@@ -17,18 +18,18 @@ from scipy import signal
 
 from safety.errors import SignalError
 
-__all__ = ["EOGFilter", "SpeedFilter", "design_eog_filter", "speed"]
+__all__ = ["EOGFilter", "SpeedFilter", "design_eog_filter", "detect_mains", "speed"]
 
 Array = NDArray[np.float64]
 DRIFT_HZ = 0.05
 """High-pass of DC-coupled input against electrode drift [Hz]."""
-MAINS_HZ = (50.0, 60.0, 100.0, 120.0)
-"""Mains frequencies notched [Hz] (both mains and their first harmonics)."""
 MAINS_Q = 30.0
+MAINS_RATIO = 10.0
+"""Power at a mains frequency over its neighbourhood that counts as mains present."""
 
 
 def design_eog_filter(fs_hz: float, *, band_hz: tuple[float, float] = (0.5, 100.0),
-                      dc_coupled: bool = False) -> Array:
+                      dc_coupled: bool = False, mains_hz: tuple[float, ...] = ()) -> Array:
     """Return the preprocessing filter as second-order sections.
 
     The upper edge is capped at 0.4 fs (the seed's 100 Hz is above Nyquist at 120 and
@@ -39,29 +40,55 @@ def design_eog_filter(fs_hz: float, *, band_hz: tuple[float, float] = (0.5, 100.
         raise SignalError(f"EOG sampling rate must be 100 Hz to 2 kHz, got {fs_hz} Hz")
     hi = min(band_hz[1], 0.4 * fs_hz)
     lp = signal.butter(2, hi, btype="lowpass", fs=fs_hz, output="sos")
-    parts = [_mains_notches(fs_hz), lp]
+    parts = [_mains_notches(fs_hz, mains_hz), lp]
     if dc_coupled:
         parts.insert(0, signal.butter(1, DRIFT_HZ, btype="highpass", fs=fs_hz, output="sos"))
     return np.vstack([p for p in parts if len(p)])
 
 
-def _mains_notches(fs_hz: float) -> Array:
-    """IIR notches (Q = 30) at 50, 60 Hz and their first harmonics below 0.48 fs.
+def _mains_notches(fs_hz: float, mains_hz: tuple[float, ...]) -> Array:
+    """IIR notches (Q = 30) at ``mains_hz`` (and their first harmonics) below 0.48 fs.
 
-    Mains is not always known and reaches the EOG at tens of uV (a 5 deg saccade at 8 uV/deg
-    is 40 uV); a 2 Hz wide notch takes nothing from the eye movements, which lie below 30 Hz.
+    Mains reaches the EOG at tens of uV (a 5 deg saccade at 8 uV/deg is 40 uV); a 2 Hz wide
+    notch takes nothing from the eye movements, which lie below 30 Hz.
     """
+    freqs = sorted({g for f in mains_hz for g in (f, 2 * f)})
     sections = [signal.tf2sos(*signal.iirnotch(f, MAINS_Q, fs=fs_hz))
-                for f in MAINS_HZ if f < 0.48 * fs_hz]
+                for f in freqs if f < 0.48 * fs_hz]
     return np.vstack(sections) if sections else np.zeros((0, 6))
+
+
+def detect_mains(hv: Array, fs_hz: float, *, ratio: float = MAINS_RATIO) -> tuple[float, ...]:
+    """Return the mains frequencies (50, 60 Hz) present in a recording's (H, V).
+
+    A frequency is present when the power within 0.5 Hz of it, on either channel, exceeds
+    ``ratio`` times the median power 2-8 Hz either side (Welch, 2 s segments). Calibration
+    decides once per user; the online filter notches what it found (nothing, when the
+    amplifier already removed mains: then the filter is the seed's).
+    """
+    x = np.nan_to_num(np.asarray(hv, dtype=np.float64))
+    if x.shape[1] < round(4 * fs_hz):
+        return ()
+    f, p = signal.welch(x, fs=fs_hz, nperseg=round(2 * fs_hz), axis=1)
+    found = []
+    for m in (50.0, 60.0):
+        if m >= 0.48 * fs_hz:
+            continue
+        at = np.abs(f - m) <= 0.5
+        side = (np.abs(f - m) >= 2.0) & (np.abs(f - m) <= 8.0) & (f < 0.5 * fs_hz)
+        if at.any() and side.any() and np.any(p[:, at].mean(axis=1) >
+                                               ratio * np.median(p[:, side], axis=1)):
+            found.append(m)
+    return tuple(found)
 
 
 class EOGFilter:
     """Streaming preprocessing of (H, V): ``update(chunk) -> filtered`` with ``reset()``."""
 
-    def __init__(self, fs_hz: float, *, dc_coupled: bool = False) -> None:
+    def __init__(self, fs_hz: float, *, dc_coupled: bool = False,
+                 mains_hz: tuple[float, ...] = ()) -> None:
         self.fs_hz = fs_hz
-        self._sos = design_eog_filter(fs_hz, dc_coupled=dc_coupled)
+        self._sos = design_eog_filter(fs_hz, dc_coupled=dc_coupled, mains_hz=mains_hz)
         self.reset()
 
     def reset(self) -> None:

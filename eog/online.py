@@ -73,7 +73,8 @@ class GazeDetector:
 
     def reset(self) -> None:
         """Forget all history."""
-        self._filter = EOGFilter(self.fs_hz, dc_coupled=self.cal.dc_coupled)
+        self._filter = EOGFilter(self.fs_hz, dc_coupled=self.cal.dc_coupled,
+                                 mains_hz=getattr(self.cal, "mains_hz_", ()))
         self._speed = SpeedFilter(self.fs_hz)
         self._buf = np.zeros((2, 0))
         self._buf_start = 0

@@ -221,11 +221,12 @@ def test_a_second_holder_of_alive_bci_cannot_mask_its_death(tmp_path: Path) -> N
             threading.Thread(target=beat, daemon=True).start()
             try:
                 assert bci.stdin is not None and bci.stdout is not None
-                for line in ("clinician arm", "switch 1.0"):
+                for line, phase in (("clinician arm", "armed"), ("switch 1.0", "running")):
                     bci.stdin.write(line + "\n")
                     bci.stdin.flush()
                     assert bci.stdout.readline().startswith("sent")
-                assert wait_until(lambda: _phase(z) == "running", 30)
+                    # two keys are not ordered against each other: wait for each phase
+                    assert wait_until(lambda p=phase: _phase(z) == p, 30)
                 assert wait_until(lambda: _stimulating_since(emu, 0.0), 30)
                 t_kill = time.monotonic()
                 os.kill(bci.pid, signal.SIGKILL)

@@ -10,7 +10,7 @@ import pytest
 
 from eog.classify import GazeCalibrator
 from eog.directions import GazeClass, parse_trial_label
-from eog.dsp import design_eog_filter
+from eog.dsp import design_eog_filter, detect_mains
 from eog.plain import PlainGazeClassifier, trial_centroid
 from eog.population import GazeUser, draw_user, make_session
 
@@ -47,13 +47,21 @@ def test_the_plain_centroid_is_the_seeds() -> None:
     assert c[1] == pytest.approx(10.0)
 
 
-def test_mains_is_notched_before_the_gaze_pipeline() -> None:
-    sos = design_eog_filter(128.0)
+def test_mains_is_notched_where_the_calibration_finds_it() -> None:
     from scipy import signal
 
+    sos = design_eog_filter(128.0, mains_hz=(50.0, 60.0))
     _, h = signal.sosfreqz(sos, worN=[5.0, 50.0, 60.0], fs=128.0)
     gain = np.abs(h)
     assert gain[0] > 0.95 and gain[1] < 0.05 and gain[2] < 0.05
+    assert design_eog_filter(128.0).shape == design_eog_filter(128.0, mains_hz=()).shape
+    quiet = GazeUser(fs_hz=250.0, mains_uV=0.0)
+    hum = dataclasses.replace(quiet, mains_hz=60.0, mains_uV=40.0)
+    for user, want in ((quiet, ()), (hum, (60.0,))):
+        rec = make_session(np.random.default_rng(5), user, n_per_class=1, n_null=1)
+        assert detect_mains(rec.data, rec.fs_hz) == want
+        assert GazeCalibrator().fit(make_session(np.random.default_rng(6), user,
+                                                 n_per_class=2)).mains_hz_ == want
 
 
 def test_ours_is_not_below_the_plain_method_with_mains_and_dc_coupling() -> None:
