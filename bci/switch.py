@@ -158,7 +158,7 @@ def _first_at_least(t_s: NDArray[np.float64], lo: int, hi: int, start_t: float,
     A binary search, then the exact predicate (the subtraction, as the FSM computes it)
     decides the last step either way.
     """
-    k = int(np.searchsorted(t_s, start_t + dwell_s, side="left", sorter=None))
+    k = int(np.searchsorted(t_s, start_t + dwell_s, side="left"))
     k = min(max(k, lo), hi)
     while k > lo and t_s[k - 1] - start_t >= dwell_s:
         k -= 1

@@ -112,6 +112,9 @@ class RateLimiter:
     def __len__(self) -> int:
         return len(self._buckets)
 
+    def __contains__(self, key: tuple[str, str]) -> bool:
+        return key in self._buckets
+
 
 class KeyGate:
     """A token bucket per key expression, checked before a payload is decoded.
@@ -136,7 +139,7 @@ class KeyGate:
     def allow(self, key: str, tail: str, t_ns: int) -> tuple[bool, int]:
         """Take one token of ``key`` (tail ``tail``); return (allowed, excess to report)."""
         if len(self._limiter) >= self._room and key not in self._protected and \
-                (key, tail) not in self._limiter._buckets:
+                (key, tail) not in self._limiter:
             return False, 0
         return self._limiter.allow(key, tail, t_ns)
 

@@ -41,6 +41,7 @@ from gateway.cycling.controllers import CyclingController, Mode
 from gateway.cycling.registry import ControllerContext, make_controller
 from safety.command import SafeStimCommand, StimRequest
 from safety.errors import ControllerFault
+from safety.guard import zero
 from safety.journal import Journal
 from safety.phases import TRANSITIONS, Event, Phase, Transition
 from safety.supervisor import Supervisor
@@ -273,7 +274,7 @@ class Session:
         """Publish what the link accepted: a command it did not take counts as zero."""
         on = delivered and not command.is_zero
         if on or self._stim_nonzero:
-            shown = command if delivered else self.sup.zero_command(command.t_ns)
+            shown = command if delivered else zero(command.t_ns)
             self.outbox.stim(self.t_s(command.t_ns), shown)
         self._stim_nonzero = on
 

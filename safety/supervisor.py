@@ -95,10 +95,6 @@ class Supervisor:
         """Return the supervisor's clock [ns]."""
         return self._clock.monotonic_ns()
 
-    def zero_command(self, t_ns: int) -> SafeStimCommand:
-        """Return a zero-output command at ``t_ns`` [ns] (for reporting what was not sent)."""
-        return zero(t_ns)
-
     def crank_fresh(self, t_ns: int | None = None) -> bool:
         """Whether crank state arrived within ``crank_stale_s``."""
         return not self.dogs[CRANK].expired(self.now_ns() if t_ns is None else t_ns)

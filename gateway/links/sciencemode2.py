@@ -192,9 +192,7 @@ class ScienceMode2Link(StimLink):
         """Check an ack's result; recover a lost one by GetStimulationMode (once)."""
         if ack is None:
             self.counters["acks_lost"] += 1
-            probe = self._next_pn()
-            self._write(sm2.get_stimulation_mode(probe))
-            if self._wait_ack(sm2.Command.GET_STIMULATION_MODE_ACK, probe) is None:
+            if self._probe() is None:
                 raise LinkTimeout(f"{self.port}: no ack for command {command} nor for "
                                   "GetStimulationMode within the response bound")
             self.counters["recovered"] += 1
