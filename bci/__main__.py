@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 from bci import commands
 from gateway.node import add_client_arguments
+from gateway.recordings import add_recording_arguments
 from safety.cli import make_parser, run_main
 
 PROG = "python -m bci"
@@ -27,6 +28,7 @@ def _common(p: argparse.ArgumentParser, *, calibration: bool = True) -> None:
                    help="chunk length fed to the streaming detector [s] (default "
                         f"{commands.OFFLINE_CHUNK_S:g}; any chunking gives the same detections)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    add_recording_arguments(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,45 +44,54 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=commands.evaluate)
     p = sub.add_parser("calibrate", help="fit a calibration and write it as JSON")
     p.add_argument("--input", dest="calibration", required=True, help="calibration recording")
-    p.add_argument("--calibration-crop", metavar="START:STOP")
-    p.add_argument("--derivation", default="Cz-FCz")
-    p.add_argument("--target-label", default="feet")
+    p.add_argument("--calibration-crop", metavar="START:STOP",
+                   help="use only this part of the calibration recording [s]")
+    p.add_argument("--derivation", default="Cz-FCz", help="bipolar 'A-B' or one channel label")
+    p.add_argument("--target-label", default="feet",
+                   help="annotation text of the foot-imagery events")
     p.add_argument("--out", help="calibration JSON to write")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    add_recording_arguments(p)
     p.set_defaults(func=commands.calibrate)
     p = sub.add_parser("erds", help="ERD/ERS maps around the target events (PNG)")
-    p.add_argument("--input", required=True)
-    p.add_argument("--derivation", default="Cz-FCz")
+    p.add_argument("--input", required=True, help="recording with the target-event annotations")
+    p.add_argument("--derivation", default="Cz-FCz", help="bipolar 'A-B' or one channel label")
     p.add_argument("--also", dest="derivation_list", action="append",
                    help="more derivations or channels to map (repeatable)")
-    p.add_argument("--target-label", default="feet")
+    p.add_argument("--target-label", default="feet",
+                   help="annotation text of the foot-imagery events")
     p.add_argument("--out", required=True, help="PNG file")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    add_recording_arguments(p)
     p.set_defaults(func=commands.erds)
     p = sub.add_parser("run", help="the brain switch as a zenoh node (signal/eeg -> cmd/bci)")
     p.add_argument("--session", required=True, help="session id")
     p.add_argument("--calibration", required=True, help="calibration JSON or recording")
-    p.add_argument("--calibration-crop", metavar="START:STOP")
-    p.add_argument("--derivation", default="Cz-FCz")
-    p.add_argument("--target-label", default="feet")
+    p.add_argument("--calibration-crop", metavar="START:STOP",
+                   help="use only this part of the calibration recording [s]")
+    p.add_argument("--derivation", default="Cz-FCz", help="bipolar 'A-B' or one channel label")
+    p.add_argument("--target-label", default="feet",
+                   help="annotation text of the foot-imagery events")
     add_client_arguments(p)
     p.add_argument("--name", default="bci", help="node name")
     p.set_defaults(func=commands.run)
     p = sub.add_parser("synth", help="write synthetic EEG with foot-imagery trials (EDF+)")
-    p.add_argument("--out", required=True)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="EDF+ file to write")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--non-responder", action="store_true", help="no ERS, no rebound")
-    p.add_argument("--n-trials", type=int, default=20)
-    p.add_argument("--imagery-s", type=float, default=4.0)
+    p.add_argument("--n-trials", type=int, default=20, help="foot-imagery trials")
+    p.add_argument("--imagery-s", type=float, default=4.0, help="imagery (cue) duration [s]")
     p.add_argument("--imagery-at", help="comma-separated imagery onsets [s]")
-    p.add_argument("--duration-s", type=float)
-    p.add_argument("--fs-hz", type=float, default=250.0)
-    p.add_argument("--emg-per-min", type=float, default=0.0)
-    p.add_argument("--blinks-per-min", type=float, default=0.0)
-    p.add_argument("--mains-hz", type=float)
-    p.add_argument("--mains-uv", type=float, default=0.0)
-    p.add_argument("--target-label", default="feet")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--duration-s", type=float,
+                   help="recording length [s] (default: long enough for the trials)")
+    p.add_argument("--fs-hz", type=float, default=250.0, help="sampling rate [Hz]")
+    p.add_argument("--emg-per-min", type=float, default=0.0, help="EMG bursts per minute")
+    p.add_argument("--blinks-per-min", type=float, default=0.0, help="blinks per minute")
+    p.add_argument("--mains-hz", type=float, help="mains frequency to add [Hz] (50 or 60)")
+    p.add_argument("--mains-uv", type=float, default=0.0, help="mains amplitude [uV]")
+    p.add_argument("--target-label", default="feet",
+                   help="annotation text of the foot-imagery events")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=commands.synth)
     return parser
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,9 +38,10 @@ from scipy import stats
 from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
-from bci.metrics import DEFAULT_EVENT_S, Event
+from bci.metrics import DEFAULT_EVENT_S, Event, Metrics
 from bci.online import BrainSwitchDetector, SwitchParams
 from bci.selection import (
+    BandTrace,
     candidate_bands,
     choose,
     cross_validate,
@@ -55,6 +56,12 @@ from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 __all__ = ["BrainSwitchCalibrator", "CalibrationData", "plain_calibrator"]
 
 FORMAT = "fesgate.bci.calibration/1"
+PIPELINES = ("plain", "band-search", "band-search+gate")
+"""The candidate pipelines (see :class:`BrainSwitchCalibrator`)."""
+PLAIN_BAND_HZ = (20.0, 30.0)
+"""The seed's band [Hz]."""
+SELECTION_RATE_HZ = 50.0
+"""Rate of the power traces the selection searches [Hz] (:meth:`BandTrace.decimated`)."""
 _MIN_DURATION_S = 0.1
 
 
@@ -138,8 +145,18 @@ class BrainSwitchCalibrator(BaseEstimator):
         Largest chance probability of the held-out hits still called usable.
     random_state : int
         Seed of the event shuffling for the chance level.
-    emg_gate : bool
-        Hold the switch while reference-band power says EMG (False: the seed's plain switch).
+    pipelines : tuple of str
+        Candidate pipelines, chosen per user by cross-validation (ties: the first; the
+        gated one comes first because on a tie its gate still guards against the EMG
+        bursts a calibration may not have shown):
+        ``"plain"`` (the seed's switch: 20-30 Hz, no gate), ``"band-search"`` (the band of
+        ``band_range_hz`` that separates imagery from rest best, no gate) and
+        ``"band-search+gate"`` (the same, held while reference-band power says EMG).
+    extrapolate_fp : bool
+        Certify a threshold's false-positive rate through the log-linear fit of the counts
+        over the threshold grid when the rest is too short to count it
+        (:func:`bci.selection.smoothed_false_positives`); False: only by counts, with
+        hits minus false positives otherwise (the first calibrator's rule).
     """
 
     def __init__(self, *, derivation: str = "Cz-FCz", target_label: str = "feet",
@@ -147,11 +164,13 @@ class BrainSwitchCalibrator(BaseEstimator):
                  band_widths_hz: tuple[float, ...] = (4.0, 6.0, 8.0, 10.0),
                  band_step_hz: float = 1.0, average_s: float = 1.0,
                  dwell_grid_s: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5, 2.0),
-                 refractory_s: float | None = None, target_fp_per_min: float = 0.3,
+                 refractory_s: float | None = None, target_fp_per_min: float = 0.5,
                  mains_hz: tuple[float, ...] = (50.0, 60.0),
                  cv_folds: int = 5, min_events: int = 3, usable_tpr: float = 0.5,
                  usable_fp_per_min: float = 1.0, usable_alpha: float = 0.01,
-                 random_state: int = 0, emg_gate: bool = True) -> None:
+                 random_state: int = 0,
+                 pipelines: tuple[str, ...] = ("band-search+gate", "band-search", "plain"),
+                 extrapolate_fp: bool = False) -> None:
         self.derivation = derivation
         self.target_label = target_label
         self.band_range_hz = band_range_hz
@@ -168,7 +187,8 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.usable_fp_per_min = usable_fp_per_min
         self.usable_alpha = usable_alpha
         self.random_state = random_state
-        self.emg_gate = emg_gate
+        self.pipelines = pipelines
+        self.extrapolate_fp = extrapolate_fp
 
     def _data(self, X: Recording | CalibrationData) -> CalibrationData:
         if isinstance(X, Recording):
@@ -189,24 +209,30 @@ class BrainSwitchCalibrator(BaseEstimator):
                 f"found {len(events)}")
         if not np.isfinite(data.signal).all():
             raise CalibrationError("calibration signal has NaN or infinite samples")
+        unknown = [p for p in self.pipelines if p not in PIPELINES]
+        if unknown or not self.pipelines:
+            raise ConfigError(f"unknown brain-switch pipelines {unknown}; known: "
+                              f"{', '.join(PIPELINES)}")
         refractory = (self.refractory_s if self.refractory_s is not None else
                       float(np.median([e.duration_s for e in events])) + 3.0)
-        bands = candidate_bands(*self.band_range_hz, self.band_widths_hz, self.band_step_hz,
-                                data.fs_hz)
-        traces = band_traces(data.signal, data.fs_hz, bands, average_s=self.average_s,
-                             mains_hz=tuple(self.mains_hz), t0_s=data.start_s)
-        if not self.emg_gate:
-            traces = [replace(t, reference_band_hz=None) for t in traces]
+        candidates = self._candidates(data)
         kw: dict[str, Any] = {"dwell_grid_s": self.dwell_grid_s, "refractory_s": refractory,
-                              "target_fp_per_min": self.target_fp_per_min}
+                              "target_fp_per_min": self.target_fp_per_min,
+                              "extrapolate_fp": self.extrapolate_fp}
+        folds = min(self.cv_folds, len(events))
+        cvs = {name: cross_validate(trs, events, spans, folds=folds, **kw)
+               for name, trs in candidates.items()}
+        pipeline = max(self.pipelines, key=lambda n: (_cv_score(cvs[n][0]),
+                                                     -self.pipelines.index(n)))
+        traces = candidates[pipeline]
+        cv, cv_found = cvs[pipeline]
         choice = choose(traces, events, spans, **kw)
-        cv, cv_found = cross_validate(traces, events, spans,
-                                      folds=min(self.cv_folds, len(events)), **kw)
         tr = next(t for t in traces if t.band_hz == choice.band_hz)
         chance = self._chance_tpr(
             detections(tr, choice.threshold, choice.dwell_s, refractory, spans), events, spans)
         cv_chance = self._chance_tpr(cv_found, events, spans)
         self.fs_hz_ = data.fs_hz
+        self.pipeline_ = pipeline
         self.band_hz_ = choice.band_hz
         self.threshold_ = choice.threshold
         self.dwell_s_ = choice.dwell_s
@@ -217,18 +243,39 @@ class BrainSwitchCalibrator(BaseEstimator):
         ok = self._passes(cv.tpr, cv.fp_per_min, p_chance)
         self.usable_ = ok
         self.quality_ = {
-            "auc": round(choice.auc, 4), "cv_tpr": round(cv.tpr, 4),
+            "pipeline": pipeline, "auc": round(choice.auc, 4), "cv_tpr": round(cv.tpr, 4),
             "cv_fp_per_min": round(cv.fp_per_min, 4), "cv_median_latency_s": cv.median_latency_s,
-            "cv_folds": min(self.cv_folds, len(events)), "calibration_tpr": choice.metrics.tpr,
+            "cv_folds": folds, "calibration_tpr": choice.metrics.tpr,
             "calibration_fp_per_min": round(choice.metrics.fp_per_min, 4),
             "chance_tpr": round(chance, 4), "cv_hits": cv.hits, "n_events": len(events),
             "cv_chance_tpr": round(cv_chance, 4), "cv_chance_p": round(p_chance, 4),
+            "candidates": {n: {"cv_tpr": round(m.tpr, 4), "cv_fp_per_min": round(m.fp_per_min, 4),
+                               "cv_score": round(_cv_score(m), 4)}
+                           for n, (m, _) in cvs.items()},
+            "choice_rule": ("the pipeline with the best cross-validated TPR - FP/min / 2 "
+                            "(ties: the first of " + ", ".join(self.pipelines) + ")"),
             "rule": (f"cv_tpr >= {self.usable_tpr} and cv_fp_per_min <= "
                      f"{self.usable_fp_per_min} and cv_chance_p <= {self.usable_alpha} "
                      "(binomial probability of the held-out hits at cv_chance_tpr)"),
             "verdict": self._verdict(cv.tpr, cv.fp_per_min, cv_chance, p_chance, ok),
         }
         return self
+
+    def _candidates(self, data: CalibrationData) -> dict[str, list[BandTrace]]:
+        """Band traces (decimated for selection) of each candidate pipeline."""
+        searched = candidate_bands(*self.band_range_hz, self.band_widths_hz, self.band_step_hz,
+                                   data.fs_hz)
+        if not any(p != "plain" for p in self.pipelines):
+            searched = []
+        bands = list(dict.fromkeys([*searched, PLAIN_BAND_HZ]))
+        full = band_traces(data.signal, data.fs_hz, bands, average_s=self.average_s,
+                           mains_hz=tuple(self.mains_hz), t0_s=data.start_s)
+        by_band = {t.band_hz: t.decimated(SELECTION_RATE_HZ) for t in full}
+        search = [by_band[b] for b in searched] or [by_band[PLAIN_BAND_HZ]]
+        out = {"plain": [by_band[PLAIN_BAND_HZ].without_gate()],
+               "band-search": [t.without_gate() for t in search],
+               "band-search+gate": search}
+        return {n: out[n] for n in self.pipelines}
 
     def _chance_tpr(self, found: list[float], events: list[Event],
                     spans: list[tuple[float, float]]) -> float:
@@ -282,7 +329,8 @@ class BrainSwitchCalibrator(BaseEstimator):
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready calibration (contract ``calibration`` object plus settings)."""
         self._check()
-        return {"format": FORMAT, "band_hz": list(self.band_hz_), "threshold": self.threshold_,
+        return {"format": FORMAT, "pipeline": self.pipeline_,
+                "band_hz": list(self.band_hz_), "threshold": self.threshold_,
                 "dwell_s": self.dwell_s_, "refractory_s": self.refractory_s_,
                 "usable": self.usable_, "quality": self.quality_, "fs_hz": self.fs_hz_,
                 "reference_band_hz": (list(self.reference_band_hz_)
@@ -305,9 +353,11 @@ class BrainSwitchCalibrator(BaseEstimator):
             raise ConfigError(f"not a brain-switch calibration (format {d.get('format')!r})")
         settings: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v)
                                     for k, v in d.get("settings", {}).items()}
+        settings.pop("emg_gate", None)  # files of the single-pipeline calibrator
         try:
             self = cls(**settings)
             self.fs_hz_ = float(d["fs_hz"])
+            self.pipeline_ = str(d.get("pipeline", "band-search+gate"))
             self.band_hz_ = (float(d["band_hz"][0]), float(d["band_hz"][1]))
             self.threshold_ = float(d["threshold"])
             self.dwell_s_ = float(d["dwell_s"])
@@ -328,12 +378,21 @@ class BrainSwitchCalibrator(BaseEstimator):
         return cls.from_dict(read_json_file(path, "calibration file"))
 
 
+def _cv_score(m: Metrics) -> float:
+    """Return what the choice among pipelines maximises: held-out TPR - FP/min / 2."""
+    return float(m.tpr - 0.5 * m.fp_per_min)
+
+
 def plain_calibrator(**kw: Any) -> BrainSwitchCalibrator:
     """Return the seed's plain brain switch (seed 001; the baseline of every evaluation).
 
     Cz-FCz, 20-30 Hz band-pass, square, 1 s average, threshold held for a dwell time,
     refractory period; no band search and no EMG gate. Threshold and dwell are still chosen
-    per user on the calibration data (the seed sets them per subject).
+    per user on the calibration data (the seed sets them per subject), by the rule of
+    fesgate's first calibrator (most hits at <= 0.3 false positives per minute counted on
+    the calibration, hits minus false positives when its rest is too short to count that),
+    so that the baseline does not move with our selection rules.
     """
-    return BrainSwitchCalibrator(band_range_hz=(20.0, 30.0), band_widths_hz=(10.0,),
-                                 emg_gate=False, **kw)
+    seed_rule: dict[str, Any] = {"pipelines": ("plain",), "target_fp_per_min": 0.3,
+                                 "extrapolate_fp": False}
+    return BrainSwitchCalibrator(**(seed_rule | kw))

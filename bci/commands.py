@@ -14,11 +14,16 @@ from bci.metrics import chance_tpr, score
 from bci.online import BrainSwitchDetector
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.recordings import Recording, read_recording, write_recording
-from safety.cli import emit, print_json
+from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit, print_json
 from safety.errors import RecordingError
 
 __all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "synth"]
 
+
+
+def _read(args: argparse.Namespace, path: str | Path, **kw: Any) -> Recording:
+    """Read a recording, cut short ones too with ``--allow-truncated``."""
+    return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False), **kw)
 
 def _crop(rec: Recording, spec: str | None) -> Recording:
     if not spec:
@@ -39,7 +44,7 @@ def load_calibration(args: argparse.Namespace) -> BrainSwitchCalibrator:
     path = Path(args.calibration)
     if path.suffix.lower() == ".json":
         return BrainSwitchCalibrator.load(path)
-    rec = _crop(read_recording(path), getattr(args, "calibration_crop", None))
+    rec = _crop(_read(args, path), getattr(args, "calibration_crop", None))
     cal = BrainSwitchCalibrator(derivation=args.derivation, target_label=args.target_label)
     return cal.fit(rec)
 
@@ -63,7 +68,7 @@ def run_detector(detector: BrainSwitchDetector, x: np.ndarray, fs_hz: float,
 
 
 def _input(args: argparse.Namespace) -> tuple[Recording, np.ndarray]:
-    rec = _crop(read_recording(args.input), getattr(args, "input_crop", None))
+    rec = _crop(_read(args, args.input), getattr(args, "input_crop", None))
     return rec, rec.derivation(args.derivation)
 
 
@@ -104,14 +109,14 @@ def calibrate(args: argparse.Namespace) -> int:
                          f"{cal.refractory_s_:g} s\nheld-out TPR {q['cv_tpr']:.2f} at "
                          f"{q['cv_fp_per_min']:.2f} FP/min (AUC {q['auc']:.2f})\n"
                          f"{q['verdict']}\n")
-    return 0
+    return EXIT_OK if cal.usable_ else EXIT_NOT_USABLE
 
 
 def erds(args: argparse.Namespace) -> int:
     """``erds``: ERD/ERS time-frequency maps around the target events, saved as PNG."""
     from bci.erds import erds_map, plot_erds
 
-    rec = read_recording(args.input)
+    rec = _read(args, args.input)
     derivations = [args.derivation, *(args.derivation_list or [])]
     maps = [erds_map(rec, d, args.target_label) for d in derivations]
     path = plot_erds(maps, args.out)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,8 +20,8 @@ from bci.metrics import Event, Metrics, score
 from bci.online import BrainSwitchDetector, StreamingBandPower, SwitchParams, _runs
 from bci.switch import switch_events, true_runs
 
-__all__ = ["BandTrace", "Choice", "Span", "candidate_bands", "choose", "cross_validate",
-           "score_spans", "trace", "traces"]
+__all__ = ["BandTrace", "Choice", "Span", "SpanScorer", "candidate_bands", "choose",
+           "cross_validate", "score_spans", "trace", "traces"]
 
 Array = NDArray[np.float64]
 Span = tuple[float, float]
@@ -56,6 +56,24 @@ class BandTrace:
         excess = max(threshold - self.band_median, 0.0)
         return max(self.reference_q995, self.reference_median + 0.5 * excess * ratio)
 
+    def without_gate(self) -> BandTrace:
+        """Return the same trace with no EMG gate (the seed's plain switch)."""
+        return replace(self, reference_band_hz=None)
+
+    def decimated(self, rate_hz: float) -> BandTrace:
+        """Every k-th sample, about ``rate_hz`` [Hz] (the medians stay those of all samples).
+
+        The power is a 1 s moving average, smooth at a few hertz: selection on a 50 Hz trace
+        finds the same thresholds and dwells (to 20 ms) at a fraction of the cost.
+        """
+        if self.t_s.size < 2:
+            return self
+        step = max(1, round(1.0 / (float(self.t_s[1] - self.t_s[0]) * rate_hz)))
+        if step == 1:
+            return self
+        return replace(self, t_s=self.t_s[::step], power=self.power[::step],
+                       usable=self.usable[::step], reference_power=self.reference_power[::step])
+
 
 @dataclass(frozen=True)
 class Choice:
@@ -67,6 +85,8 @@ class Choice:
     auc: float
     metrics: Metrics
     fp_per_min_hat: float = 0.0
+    extrapolated: bool = False
+    """Whether ``fp_per_min_hat`` comes from the log-linear fit (not only the count)."""
 
 
 def candidate_bands(lo_hz: float, hi_hz: float, widths_hz: Sequence[float], step_hz: float,
@@ -244,6 +264,47 @@ def score_spans(found: Sequence[float], events: Sequence[Event], spans: Sequence
                    float(np.median(latencies)) if latencies else None, hits, n, fp, minutes)
 
 
+class SpanScorer:
+    """:func:`score_spans` for many detection sets against the same events and spans.
+
+    Counts hits and false positives with binary searches when no two hit windows overlap
+    (the usual case: trials further apart than their windows), else falls back to
+    :func:`score_spans`; the latency is not computed (``None``). Same counts either way.
+    """
+
+    def __init__(self, events: Sequence[Event], spans: Sequence[Span]) -> None:
+        self.events, self.spans = list(events), sorted(spans)
+        rows = sorted((e.window[0], e.window[1], k) for k, (a, b) in enumerate(self.spans)
+                      for e in events if a <= e.onset_s < b)
+        self.lo = np.array([r[0] for r in rows])
+        self.hi = np.array([r[1] for r in rows])
+        self.span_of = np.array([r[2] for r in rows], dtype=np.int64)
+        self.starts = np.array([a for a, _ in self.spans])
+        self.stops = np.array([b for _, b in self.spans])
+        self.fast = bool(np.all(self.hi[:-1] < self.lo[1:])) if len(rows) > 1 else True
+        self.minutes = float(sum(score([], [e for e in events if a <= e.onset_s < b], b - a,
+                                       a).minutes_outside for a, b in self.spans))
+
+    def metrics(self, found: Sequence[float]) -> Metrics:
+        """Hits and false positives of ``found`` [s] (latency not computed)."""
+        if not self.fast:
+            m = score_spans(found, self.events, self.spans)
+            return replace(m, median_latency_s=None)
+        d = np.asarray(found, dtype=np.float64)
+        k = np.searchsorted(self.starts, d, side="right") - 1
+        ok = (k >= 0) & (d < self.stops[np.maximum(k, 0)])
+        d, k = d[ok], k[ok]
+        w = np.searchsorted(self.lo, d, side="right") - 1
+        wc = np.maximum(w, 0)
+        inside = (w >= 0) & (d <= self.hi[wc]) & (self.span_of[wc] == k) if self.lo.size \
+            else np.zeros(d.size, dtype=bool)
+        hits = int(np.unique(w[inside]).size)
+        fp = int((~inside).sum())
+        n = int(self.lo.size)
+        return Metrics(hits / n if n else 0.0, fp / max(self.minutes, 1e-9), None, hits, n,
+                       fp, self.minutes)
+
+
 def _latencies(det: Sequence[float], events: Sequence[Event]) -> list[float]:
     out = []
     for e in events:
@@ -256,9 +317,15 @@ def _latencies(det: Sequence[float], events: Sequence[Event]) -> list[float]:
 
 def choose(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence[Span], *,
            dwell_grid_s: Sequence[float], refractory_s: float, target_fp_per_min: float,
-           n_top_bands: int = 3, n_thresholds: int = 30) -> Choice:
-    """Pick band, threshold and dwell on ``spans``: most hits at <= the target FP rate."""
+           n_top_bands: int = 3, n_thresholds: int = 30, extrapolate_fp: bool = True
+           ) -> Choice:
+    """Pick band, threshold and dwell on ``spans``: most hits at <= the target FP rate.
+
+    ``extrapolate_fp=False`` trusts a short rest's counts only when it resolves the target
+    (the rule of fesgate's first calibrator, kept for the seed's plain baseline).
+    """
     scored = sorted(((auc(tr, events, spans), k) for k, tr in enumerate(traces)), reverse=True)
+    scorer = SpanScorer(events, spans)
     results: list[Choice] = []
     for band_auc, k in scored[:n_top_bands]:
         tr = traces[k]
@@ -269,18 +336,21 @@ def choose(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence
         thresholds = np.quantile(tr.power[rest], np.linspace(0.80, 0.999, n_thresholds))
         above = [_above(tr, float(thr), spans) for thr in thresholds]  # shared by the dwells
         for dwell in dwell_grid_s:
-            row = [score_spans(_events(seg, dwell, refractory_s), events, spans)
-                   for seg in above]
-            expected = smoothed_false_positives(thresholds, [m.false_positives for m in row])
+            row = [scorer.metrics(_events(seg, dwell, refractory_s)) for seg in above]
+            counts = [m.false_positives for m in row]
+            expected = smoothed_false_positives(thresholds, counts)
+            fitted = bool(np.any(expected != np.asarray(counts, dtype=np.float64)))
             for thr, m, fp_hat in zip(thresholds, row, expected, strict=True):
                 rate = fp_hat / max(m.minutes_outside, 1e-9)
-                results.append(Choice(tr.band_hz, float(thr), dwell, band_auc, m, rate))
+                results.append(Choice(tr.band_hz, float(thr), dwell, band_auc, m, rate,
+                                      fitted))
     if not results:
         tr = traces[scored[0][1]]
         peak = float(np.nanmax(tr.power)) if np.isfinite(np.nanmax(tr.power)) else 1e11
         return Choice(tr.band_hz, peak * 10, dwell_grid_s[-1], scored[0][0],
                       score_spans([], events, spans), 0.0)
-    return _pick(results, target_fp_per_min)
+    return _pick(results if extrapolate_fp else
+                 [replace(c, extrapolated=False) for c in results], target_fp_per_min)
 
 
 def smoothed_false_positives(thresholds: NDArray[np.float64], counts: Sequence[int]
@@ -311,15 +381,16 @@ def _pick(results: Sequence[Choice], target_fp_per_min: float) -> Choice:
     (in log ratio) to half the target wins (then the higher AUC, then the shorter dwell: the
     faster switch; but when no false positive was seen at all the data say nothing about the
     rate, and the longer dwell wins): the most conservative tie would miss weak trials on new
-    data, the least conservative would overshoot the target. When the data are too short to
-    resolve the target (less rest than one false positive at the target rate would need) or
-    to certify it for any choice, a miss and a false positive weigh the same
+    data, the least conservative would overshoot the target. Rest shorter than one false
+    positive at the target rate would need certifies a choice only through the log-linear fit
+    of its row (:func:`smoothed_false_positives`: the observed zero of a short rest says
+    nothing). When no choice is certified, a miss and a false positive weigh the same
     (:func:`_widest_plateau`), and cross-validation reports what that is worth.
     """
     minutes = results[0].metrics.minutes_outside
     resolvable = minutes * target_fp_per_min >= 1.0
-    feasible = [c for c in results if c.fp_per_min_hat <= target_fp_per_min] if resolvable \
-        else []
+    feasible = [c for c in results if c.fp_per_min_hat <= target_fp_per_min
+                and (resolvable or c.extrapolated)]
     if not feasible:
         return _widest_plateau(results)
     best = max(c.metrics.tpr for c in feasible)
@@ -383,7 +454,8 @@ def blocks(events: Sequence[Event], spans: Sequence[Span], k: int) -> list[list[
 
 def cross_validate(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence[Span],
                    *, folds: int, dwell_grid_s: Sequence[float], refractory_s: float,
-                   target_fp_per_min: float) -> tuple[Metrics, list[float]]:
+                   target_fp_per_min: float, extrapolate_fp: bool = True
+                   ) -> tuple[Metrics, list[float]]:
     """Blocked cross-validation of the whole selection.
 
     Returns the pooled held-out metrics and the held-out detections [s].
@@ -393,7 +465,7 @@ def cross_validate(traces: Sequence[BandTrace], events: Sequence[Event], spans: 
     for i, test in enumerate(parts):
         train = [s for j, part in enumerate(parts) if j != i for s in part]
         c = choose(traces, events, train, dwell_grid_s=dwell_grid_s, refractory_s=refractory_s,
-                   target_fp_per_min=target_fp_per_min)
+                   target_fp_per_min=target_fp_per_min, extrapolate_fp=extrapolate_fp)
         tr = next(t for t in traces if t.band_hz == c.band_hz)
         found.extend(detections(tr, c.threshold, c.dwell_s, refractory_s, test))
     return score_spans(found, events, [s for part in parts for s in part]), found

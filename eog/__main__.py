@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 from eog import commands
 from gateway.node import add_client_arguments
+from gateway.recordings import add_recording_arguments
 from safety.cli import make_parser, run_main
 
 PROG = "python -m eog"
@@ -19,6 +20,7 @@ def _channels(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dc-coupled", action="store_true",
                    help="input is DC coupled (default: AC coupled as the seed's amplifier)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    add_recording_arguments(p)
 
 
 def _with_calibration(sub: argparse._SubParsersAction, name: str, text: str,
@@ -50,27 +52,29 @@ def build_parser() -> argparse.ArgumentParser:
     _channels(p)
     p.set_defaults(func=commands.run)
     p = sub.add_parser("calibrate", help="fit a calibration and write it as JSON")
-    p.add_argument("--input", dest="calibration", required=True)
+    p.add_argument("--input", dest="calibration", required=True,
+                   help="calibration recording with gaze:/blink/rest annotations")
     p.add_argument("--out", help="calibration JSON to write")
     _channels(p)
     p.set_defaults(func=commands.calibrate)
     p = sub.add_parser("blinks", help="blink times of an unlabelled recording")
-    p.add_argument("--input", required=True)
+    p.add_argument("--input", required=True, help="recording (no annotations needed)")
     _channels(p)
     p.set_defaults(func=commands.blinks)
     p = sub.add_parser("synth", help="write synthetic EOG with cue annotations (EDF+)")
-    p.add_argument("--out", required=True)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="EDF+ file to write")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--gain", type=float, default=17.0, help="horizontal gain [uV/deg]")
-    p.add_argument("--fs-hz", type=float, default=250.0)
-    p.add_argument("--n-per-class", type=int, default=5)
-    p.add_argument("--blinks-per-min", type=float, default=0.0)
+    p.add_argument("--fs-hz", type=float, default=250.0, help="sampling rate [Hz]")
+    p.add_argument("--n-per-class", type=int, default=5, help="trials per gaze class")
+    p.add_argument("--blinks-per-min", type=float, default=0.0, help="blinks per minute")
     p.add_argument("--one-size", action="store_true", help="one size (annotations gaze:DIR)")
     p.add_argument("--four", action="store_true", help="4 directions only")
-    p.add_argument("--dc-coupled", action="store_true")
-    p.add_argument("--mains-hz", type=float)
-    p.add_argument("--mains-uv", type=float, default=0.0)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--dc-coupled", action="store_true",
+                   help="DC-coupled amplifier (no 0.5 Hz high-pass)")
+    p.add_argument("--mains-hz", type=float, help="mains frequency to add [Hz] (50 or 60)")
+    p.add_argument("--mains-uv", type=float, default=0.0, help="mains amplitude [uV]")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=commands.synth)
     return parser
 

@@ -31,6 +31,8 @@ from eog.deblink import BlinkTemplate, remove_blink
 from eog.directions import Direction, GazeClass, Size, parse_trial_label
 from eog.dsp import EOGFilter, detect_mains, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, noise_level, saccade_onsets
+from eog.pipelines import PIPELINES, TrialCentroidModel, fold_indices, null_label, pipeline_cv
+from eog.plain import trial_features
 from gateway.recordings import Recording
 from safety.cli import read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
@@ -86,6 +88,9 @@ REST_FRACTION = 0.4
 AFTER_BLINK_FRACTION = 0.7
 """In a removed blink's aftermath the fit's residue must not pass for a gaze: a stricter
 size floor (a real 5 degree saccade hidden under a blink is about 1.0 of the smallest class)."""
+USABLE_ACCURACY = 0.8
+"""Held-out accuracy over the calibration's cued trials (gaze, blink, rest) a usable gaze
+calibration needs."""
 LOOKBACK_S = 0.5
 """Cue-based search starts this long before the cue, to see a blink in progress [s]."""
 
@@ -205,7 +210,76 @@ class GazeCalibrator(BaseEstimator):
         self._fit_models(feats, labels)
         self.fs_hz_ = prep.fs_hz
         self.noise_ = prep.threshold / LAMBDA
+        with warnings.catch_warnings():  # small folds of many classes: as in _fit_models
+            warnings.simplefilter("ignore", UserWarning)
+            self._choose_pipeline(X, prep, trials)
         return self
+
+    def _choose_pipeline(self, rec: Recording, prep: Prepared,
+                         trials: list[tuple[float, GazeClass | str, list[Excursion]]]) -> None:
+        """Cross-validate both pipelines on every cued trial; keep the better (module doc)."""
+        kinds = [k for _, k, _ in trials]
+        firsts = [first_gaze(ex, self.blink_, prep.fs_hz, o) for o, _, ex in trials]
+        after = [e is not None and prep.after_blink(e.onset_index / prep.fs_hz)
+                 for e in firsts]
+        x_trial, trial_kinds = trial_features(rec, self.horizontal, self.vertical)
+        self.trial_model_ = TrialCentroidModel(x_trial, [null_label(k) for k in trial_kinds])
+        folds = fold_indices(kinds, self.cv_folds)
+
+        def excursion(train: Any, test: Any) -> list[GazeClass | None]:
+            rows = [i for i in train.tolist() if firsts[i] is not None
+                    and isinstance(kinds[i], GazeClass)]
+            labels = [null_label(kinds[i]) for i in rows]
+            if len(set(labels)) < 2:
+                return [None] * len(test)
+            model = self._model_like_chosen([firsts[i] for i in rows], labels)
+            return [None if (e := firsts[i]) is None or self._rejected(e, after[i])
+                    else _to_class(self._label(model, e)) for i in test.tolist()]
+
+        def centroid(train: Any, test: Any) -> list[GazeClass | None]:
+            y = [null_label(trial_kinds[i]) for i in train.tolist()]
+            return TrialCentroidModel(x_trial[train], y).predict(x_trial[test])
+
+        cv = pipeline_cv(kinds, folds, {"excursion": excursion, "trial-centroid": centroid})
+        margin = 1.0 / max(1, len(kinds))
+        seed_wins = cv["trial-centroid"] > cv["excursion"] + margin
+        self.pipeline_ = "trial-centroid" if seed_wins else "excursion"
+        acc = cv[self.pipeline_]
+        self.usable_ = bool(np.isfinite(acc) and acc >= USABLE_ACCURACY)
+        n = len(self.classes_)
+        self.quality_ |= {"usable": self.usable_, "verdict": (
+            f"{n} gaze classes; {acc:.0%} of the calibration's cued trials right when held "
+            f"out ({self.pipeline_} pipeline)" if self.usable_ else
+            f"not usable yet: {acc:.0%} of the calibration's cued trials right when held out "
+            f"({n} classes; {USABLE_ACCURACY:.0%} needed): check the electrodes and calibrate "
+            "again, or use a menu of fewer, larger targets"),
+            "rule": f"held-out accuracy over all cued trials >= {USABLE_ACCURACY}",
+            "pipeline": self.pipeline_,
+                          "cv_accuracy_excursion": cv["excursion"],
+                          "cv_accuracy_trial_centroid": cv["trial-centroid"],
+                          "cv_trials": len(kinds),
+                          "pipeline_rule": "the seed's trial centroid + k-NN (blink and rest "
+                                           "as classes) only when its held-out accuracy over "
+                                           "all cued trials is better by more than one trial; "
+                                           "cue-free detection always runs the excursion "
+                                           "pipeline"}
+
+    def _model_like_chosen(self, feats: list[Excursion], labels: list[str]) -> Any:
+        """Return a model of the kind ``model_`` names, fitted on ``feats`` (for CV)."""
+        if self.model_ == "strong":
+            try:
+                return LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto").fit(
+                    np.array([e.extended() for e in feats]), labels)
+            except ValueError:
+                pass
+        counts = np.unique(labels, return_counts=True)[1]
+        return KNeighborsClassifier(n_neighbors=max(1, min(self.k_, int(counts.min())))).fit(
+            np.array([e.centroid for e in feats]), labels)
+
+    @staticmethod
+    def _label(model: Any, e: Excursion) -> str:
+        x = e.extended() if isinstance(model, LinearDiscriminantAnalysis) else e.centroid
+        return str(model.predict(np.array([x]))[0])
 
     def _fit_models(self, feats: list[Excursion], labels: list[str]) -> None:
         with warnings.catch_warnings():
@@ -265,16 +339,17 @@ class GazeCalibrator(BaseEstimator):
     def predict_excursion(self, e: Excursion, *, after_blink: bool = False) -> GazeClass | None:
         """Return the gaze command of one excursion, or None (blink, too small)."""
         self._check()
+        if self._rejected(e, after_blink):
+            return None
+        model = self.lda_ if self.model_ == "strong" and self.lda_ is not None else self.knn_
+        return _to_class(self._label(model, e))
+
+    def _rejected(self, e: Excursion, after_blink: bool) -> bool:
+        """Too small for a gaze (stricter in a blink's aftermath), or a blink."""
         floor = self.min_norm_
         if after_blink:  # the fit's residue must not pass for a gaze; it looks like a return
             floor = self.class_norm_ * (1.0 if self.blink_.is_return(e) else AFTER_BLINK_FRACTION)
-        if e.peak_norm < floor or self.blink_.is_blink(e):
-            return None
-        if self.model_ == "strong" and self.lda_ is not None:
-            label = str(self.lda_.predict(np.array([e.extended()]))[0])
-        else:
-            label = str(self.knn_.predict(np.array([e.centroid]))[0])
-        return _to_class(label)
+        return bool(e.peak_norm < floor or self.blink_.is_blink(e))
 
     def predict(self, X: list[Excursion]) -> list[GazeClass | None]:
         """Predict a list of excursions (scikit-learn style)."""
@@ -283,6 +358,11 @@ class GazeCalibrator(BaseEstimator):
     def classify(self, rec: Recording) -> list[TrialResult]:
         """Cue-based: one result per ``gaze:``/``blink``/``rest`` annotation, in order."""
         self._check()
+        if getattr(self, "pipeline_", "excursion") == "trial-centroid":
+            x_trial, _ = trial_features(rec, self.horizontal, self.vertical)
+            return [TrialResult(a.onset_s, g) for a, g in zip(
+                [a for a in rec.annotations if parse_trial_label(a.text) is not None],
+                self.trial_model_.predict(x_trial), strict=True)]
         prep = self.prepare(rec).deblinked(self.blink_, self.template_, self.tau_s_)
         out = []
         for onset, dur, _kind in _trials(rec):
@@ -302,7 +382,9 @@ class GazeCalibrator(BaseEstimator):
                 "noise": self.noise_, "model": self.model_, "blink": self.blink_.to_dict(),
                 "template": list(self.template_.values), "tau_s": (
                     self.tau_s_ if np.isfinite(self.tau_s_) else None),
-                "mains_hz": list(self.mains_hz_), "quality": self.quality_}
+                "mains_hz": list(self.mains_hz_), "quality": self.quality_,
+                "pipeline": self.pipeline_, "trial_model": (self.trial_model_.to_dict()
+                                if hasattr(self, "trial_model_") else None)}
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the calibration as JSON."""
@@ -326,6 +408,17 @@ class GazeCalibrator(BaseEstimator):
         self.min_norm_ = float(d["min_norm"])
         self.class_norm_ = self.min_norm_ / REST_FRACTION
         self.fs_hz_, self.noise_, self.model_ = float(d["fs_hz"]), float(d["noise"]), d["model"]
+        self.quality_ = dict(d.get("quality", self.quality_))
+        self.usable_ = bool(self.quality_.get("usable", False))
+        self.pipeline_ = str(d.get("pipeline", "excursion"))
+        if self.pipeline_ not in PIPELINES:
+            raise ConfigError(f"unknown gaze pipeline {self.pipeline_!r} in the calibration "
+                              f"file; known: {', '.join(PIPELINES)}")
+        if d.get("trial_model"):
+            self.trial_model_ = TrialCentroidModel.from_dict(d["trial_model"])
+        elif self.pipeline_ == "trial-centroid":
+            raise ConfigError("calibration file names the trial-centroid pipeline but has no "
+                              "trial_model")
         return self
 
 

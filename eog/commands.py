@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -13,18 +15,28 @@ from eog.directions import Direction, Size
 from eog.online import GazeCommand, GazeDetector
 from eog.synthetic import EOGUser, make_eog_session
 from gateway.recordings import Recording, read_recording, write_recording
-from safety.cli import emit
+from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit
+from safety.errors import ConfigError
 
 __all__ = ["blinks", "calibrate", "classify", "detect", "run_detector", "synth"]
 
+
+
+def _read(args: argparse.Namespace, path: str | Path, **kw: Any) -> Recording:
+    """Read a recording, cut short ones too with ``--allow-truncated``."""
+    return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False), **kw)
 
 def load_calibration(args: argparse.Namespace) -> GazeCalibrator:
     """Load a JSON calibration, or fit one on a recording (``--calibration``)."""
     path = Path(args.calibration)
     if path.suffix.lower() == ".json":
-        return GazeCalibrator.load(path)
+        cal = GazeCalibrator.load(path)
+        if getattr(args, "dc_coupled", False) and not cal.dc_coupled:
+            raise ConfigError(f"--dc-coupled does not apply to {path}: it was calibrated AC "
+                              "coupled; calibrate again on a recording with --dc-coupled")
+        return cal
     return GazeCalibrator(horizontal=args.horizontal, vertical=args.vertical,
-                          dc_coupled=args.dc_coupled).fit(read_recording(path))
+                          dc_coupled=args.dc_coupled).fit(_read(args, path))
 
 
 def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: str,
@@ -41,7 +53,7 @@ def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: s
 def classify(args: argparse.Namespace) -> int:
     """``classify``: cue-based, one result per gaze/blink/rest annotation of the input."""
     cal = load_calibration(args)
-    rec = read_recording(args.input)
+    rec = _read(args, args.input)
     emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]})
     return 0
 
@@ -49,7 +61,7 @@ def classify(args: argparse.Namespace) -> int:
 def detect(args: argparse.Namespace) -> int:
     """``detect``: cue-free over the input, ignoring its annotations."""
     cal = load_calibration(args)
-    rec = read_recording(args.input)
+    rec = _read(args, args.input)
     cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, args.horizontal, args.vertical,
                         args.chunk_s)
     emit(args, {"commands": [c.as_dict() for c in cmds]})
@@ -61,13 +73,16 @@ def calibrate(args: argparse.Namespace) -> int:
     cal = load_calibration(args)
     if args.out:
         cal.save(args.out)
-    emit(args, {"quality": cal.quality_, "out": args.out})
-    return 0
+    emit(args, {"usable": cal.usable_, "quality": cal.quality_, "out": args.out})
+    if not getattr(args, "json", False):
+        sys.stderr.write(("usable: " if cal.usable_ else "NOT USABLE YET: ")
+                         + str(cal.quality_["verdict"]).removeprefix("not usable yet: ") + "\n")
+    return EXIT_OK if cal.usable_ else EXIT_NOT_USABLE
 
 
 def blinks(args: argparse.Namespace) -> int:
     """``blinks``: blink times of an unlabelled recording (default shape rule)."""
-    rec = read_recording(args.input)
+    rec = _read(args, args.input)
     t = find_blinks(rec, args.horizontal, args.vertical, dc_coupled=args.dc_coupled)
     emit(args, {"blinks_s": [float(x) for x in t], "per_min": len(t) / rec.duration_s * 60})
     return 0
@@ -78,7 +93,7 @@ def plot(args: argparse.Namespace) -> int:
     from eog.plot import plot_trial
 
     cal = load_calibration(args)
-    path = plot_trial(cal, read_recording(args.input), args.trial, args.out)
+    path = plot_trial(cal, _read(args, args.input), args.trial, args.out)
     emit(args, {"png": str(path)})
     return 0
 

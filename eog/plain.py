@@ -20,7 +20,7 @@ from eog.directions import GazeClass, parse_trial_label
 from gateway.recordings import Recording
 from safety.errors import CalibrationError, NotCalibratedError
 
-__all__ = ["PlainGazeClassifier", "trial_centroid"]
+__all__ = ["PlainGazeClassifier", "trial_centroid", "trial_features"]
 
 Array = NDArray[np.float64]
 BASELINE_S = 0.3
@@ -58,6 +58,25 @@ def trial_centroid(hv: Array, fs_hz: float, onset_s: float, duration_s: float,
     return np.asarray(seg[:, keep].mean(axis=1))
 
 
+def trial_features(rec: Recording, horizontal: str, vertical: str, fraction: float = 0.8
+                   ) -> tuple[Array, list[GazeClass | str]]:
+    """Return the seed's centroid [uV] of every ``gaze:``/``blink``/``rest`` trial and its kind.
+
+    The recording is low-passed (20 Hz, zero phase) first; see :func:`trial_centroid`.
+    """
+    hv = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
+    sos = signal.butter(4, min(LOWPASS_HZ, 0.45 * rec.fs_hz), fs=rec.fs_hz, output="sos")
+    hv = signal.sosfiltfilt(sos, hv, axis=1)
+    feats, kinds = [], []
+    for a in rec.annotations:
+        kind = parse_trial_label(a.text)
+        if kind is None:
+            continue
+        feats.append(trial_centroid(hv, rec.fs_hz, a.onset_s, a.duration_s or 1.5, fraction))
+        kinds.append(kind)
+    return np.array(feats).reshape(-1, 2), kinds
+
+
 class PlainGazeClassifier(BaseEstimator):
     """Seed 001's centroid + k-NN (see the module docstring).
 
@@ -79,18 +98,7 @@ class PlainGazeClassifier(BaseEstimator):
         self.n_neighbors = n_neighbors
 
     def _features(self, rec: Recording) -> tuple[Array, list[GazeClass | str]]:
-        hv = np.vstack([rec.channel(self.horizontal), rec.channel(self.vertical)])
-        sos = signal.butter(4, min(LOWPASS_HZ, 0.45 * rec.fs_hz), fs=rec.fs_hz, output="sos")
-        hv = signal.sosfiltfilt(sos, hv, axis=1)
-        feats, kinds = [], []
-        for a in rec.annotations:
-            kind = parse_trial_label(a.text)
-            if kind is None:
-                continue
-            feats.append(trial_centroid(hv, rec.fs_hz, a.onset_s, a.duration_s or 1.5,
-                                        self.fraction))
-            kinds.append(kind)
-        return np.array(feats).reshape(-1, 2), kinds
+        return trial_features(rec, self.horizontal, self.vertical, self.fraction)
 
     def fit(self, X: Recording, y: None = None) -> PlainGazeClassifier:
         """Learn the classes from the calibration recording's ``gaze:`` trials."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Sequence
 
@@ -22,8 +23,8 @@ from safety.cli import make_parser, run_main
 PROG = "python -m gateway"
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the gateway CLI; return the exit status."""
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ``python -m gateway``."""
     parser = make_parser(PROG, "fesgate gateway: session control over zenoh.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     run_cli.add_parser(sub)
@@ -36,7 +37,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     lsl_node.add_parser(sub)
     web_server.add_parser(sub)
     demo.add_parser(sub)
-    return run_main(parser, argv, PROG)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the gateway CLI; return the exit status."""
+    return run_main(build_parser(), argv, PROG)
 
 
 if __name__ == "__main__":

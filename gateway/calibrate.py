@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,15 +32,15 @@ import zenoh
 
 from gateway import keys
 from gateway.messages import DIRECTIONS, Cue, SeqTracker, SignalChunk
-from gateway.node import Node, add_client_arguments, client_config
+from gateway.node import Node, add_client_arguments, client_config, open_session
+from gateway.recorder import SessionRecorder
 from gateway.recordings import Annotation, Recording, write_recording
-from safety.cli import print_json
+from safety.cli import EXIT_NOT_USABLE, EXIT_OK, print_json
 from safety.errors import ConfigError, LinkTimeout, MessageError
 
 __all__ = ["CalibrationSession", "CueSpec", "add_parser", "bci_schedule", "eog_schedule"]
 
 log = logging.getLogger(__name__)
-EOG_USABLE_ACCURACY = 0.8
 """Cross-validated accuracy below which the gaze menu is not offered to the patient."""
 
 
@@ -103,7 +104,8 @@ def eog_schedule(n_per_class: int = 3, *, target_s: float = 2.0, centre_s: float
 class CalibrationSession:
     """Follow a schedule on a live stream: publish cues, record, then build the recording."""
 
-    def __init__(self, node: Node, kind: str, schedule: list[CueSpec]) -> None:
+    def __init__(self, node: Node, kind: str, schedule: list[CueSpec],
+                 recorder: SessionRecorder | None = None) -> None:
         if kind not in ("bci", "eog"):
             raise ConfigError(f"calibration kind must be bci or eog, got {kind!r}")
         self.node = node
@@ -121,7 +123,14 @@ class CalibrationSession:
         self._next = 0
         self.done = threading.Event()
         self.rejected = 0
+        self.recorder = recorder
+        self._shown = 0
         self._sub = node.session.declare_subscriber(self.key, self._on_chunk)
+
+    @property
+    def n_trials(self) -> int:
+        """Cued trials in the schedule (cues with an annotation)."""
+        return sum(c.annotation is not None for c in self.schedule)
 
     @property
     def end_s(self) -> float:
@@ -140,6 +149,15 @@ class CalibrationSession:
             self.rejected += 1
             log.warning("calibration chunk rejected: %s", err)
             return
+        if self.recorder is not None:  # on disk as it arrives: a failed fit loses nothing
+            self.recorder.chunk("eeg" if self.kind == "bci" else "eog", chunk)
+            for c in cues:
+                if c.annotation is not None:
+                    self.recorder.annotate(c.onset_s, c.annotation)
+        for c in cues:
+            if c.annotation is not None:
+                self._shown += 1
+                log.info("cue %d of %d: %s", self._shown, self.n_trials, c.annotation)
         for c in cues:
             self.node.put(self._cue_key, Cue, t_s=c.onset_s, kind=c.kind,
                           duration_s=c.duration_s, direction=c.direction, size=c.size,
@@ -204,43 +222,59 @@ def fit(kind: str, rec: Recording, derivation: str = "Cz-FCz",
 
 
 def verdict(kind: str, cal: Any) -> tuple[bool, str]:
-    """Return (usable, the therapist's sentence)."""
-    if kind == "bci":
-        q = cal.quality_
-        return bool(cal.usable_), str(q.get("verdict", ""))
-    q = cal.quality_
-    acc = q["cv_accuracy_strong_lda"] if q["model"] == "strong" else q["cv_accuracy_seed_knn"]
-    n = len(cal.classes_)
-    if not np.isfinite(acc) or acc < EOG_USABLE_ACCURACY:
-        return False, (f"gaze commands were recognised in {acc:.0%} of the calibration trials "
-                       f"({n} classes; {EOG_USABLE_ACCURACY:.0%} needed): check the electrodes "
-                       "and calibrate again, or use a menu of fewer, larger targets")
-    return True, (f"{n} gaze classes, recognised in {acc:.0%} of the calibration trials "
-                  f"(cross-validated, {q['model']} model)")
+    """Return (usable, the therapist's sentence) of a bci or eog calibration."""
+    return bool(cal.usable_), str(cal.quality_.get("verdict", ""))
 
 
 def add_parser(sub: Any) -> None:
     """Register ``calibrate``."""
     p = sub.add_parser("calibrate", help="a calibration session: cues, recording, fit, verdict")
-    p.add_argument("--session", required=True)
-    p.add_argument("--kind", choices=("bci", "eog"), required=True)
+    p.add_argument("--session", required=True, help="session id")
+    p.add_argument("--kind", choices=("bci", "eog"), required=True,
+                   help="which detector to calibrate")
     p.add_argument("--trials", type=int, help="bci: imagery trials (20); eog: per class (3)")
     p.add_argument("--seed", type=int, default=0, help="jitter / order of the cues")
     p.add_argument("--out", default=".", help="folder for the EDF+ and the JSON calibration")
-    p.add_argument("--derivation", default="Cz-FCz")
-    p.add_argument("--horizontal", default="EOG H")
-    p.add_argument("--vertical", default="EOG V")
+    p.add_argument("--derivation", default="Cz-FCz", help="EEG derivation 'A-B' or one label")
+    p.add_argument("--horizontal", default="EOG H", help="horizontal EOG channel label")
+    p.add_argument("--vertical", default="EOG V", help="vertical EOG channel label")
     p.add_argument("--page", type=int, metavar="PORT", help="also serve the cue page here")
     p.add_argument("--timeout-s", type=float, default=3600.0, help="give up after [s, wall]")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     add_client_arguments(p)
     p.set_defaults(func=_main)
+
+
+def output_folder(path: str) -> Path:
+    """Return the output folder, created and checked writable before the first cue."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a folder: name a folder for the "
+                          "calibration recording and JSON")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--out {out}: cannot create the folder ({err.strerror})") from err
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ConfigError(f"--out {out}: the folder is not writable")
+    return out
 
 
 def _main(args: argparse.Namespace) -> int:
     schedule = (bci_schedule(args.trials or 20, seed=args.seed) if args.kind == "bci"
                 else eog_schedule(args.trials or 3, seed=args.seed))
-    with zenoh.open(client_config(args)) as z, Node(z, args.session, "calib") as node:
+    out = output_folder(args.out)
+    recorder = SessionRecorder(out, f"{args.session}-{args.kind}-calibration")
+    try:
+        return _calibrate(args, schedule, out, recorder)
+    finally:
+        recorder.close()
+
+
+def _calibrate(args: argparse.Namespace, schedule: list[CueSpec], out: Path,
+               recorder: SessionRecorder) -> int:
+    with open_session(client_config(args), what="calibrate") as z, \
+            Node(z, args.session, "calib") as node:
         page = None
         if args.page:
             from gateway.web.server import FeedbackHub, serve_page
@@ -249,7 +283,7 @@ def _main(args: argparse.Namespace) -> int:
             subs = hub.declare(z)
             page = (serve_page(hub, args.page), subs)
             log.warning("cue page on http://127.0.0.1:%d/", args.page)
-        cal_session = CalibrationSession(node, args.kind, schedule)
+        cal_session = CalibrationSession(node, args.kind, schedule, recorder)
         log.warning("calibration %s: %d cues over %.0f s of stream time; waiting for %s",
                     args.kind, len(schedule), cal_session.end_s, cal_session.key)
         try:
@@ -267,8 +301,6 @@ def _main(args: argparse.Namespace) -> int:
             raise LinkTimeout(f"the stream did not reach the end of the schedule "
                               f"({cal_session.end_s:.0f} s) within {args.timeout_s} s")
         rec = cal_session.recording()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     edf = write_recording(out / f"{args.session}-{args.kind}-calibration.edf", rec)
     cal = fit(args.kind, rec, args.derivation, args.horizontal, args.vertical)
     path = cal.save(out / f"{args.session}-{args.kind}.json")
@@ -279,6 +311,7 @@ def _main(args: argparse.Namespace) -> int:
         print_json(summary)
     else:
         print(f"recording: {edf}\ncalibration: {path}")
-        print(("usable: yes - " if usable else "NOT USABLE YET - ") + text)
-    return 0
+        print("usable: yes - " + text if usable else
+              "NOT USABLE YET: " + text.removeprefix("not usable yet: "))
+    return EXIT_OK if usable else EXIT_NOT_USABLE
 

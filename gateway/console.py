@@ -19,7 +19,7 @@ import zenoh
 
 from gateway import keys
 from gateway.messages import Ack, ClinicianCommand, Message, StateMsg
-from gateway.node import Node, add_client_arguments, client_config
+from gateway.node import Node, add_client_arguments, client_config, open_session
 from safety.cli import print_json
 from safety.errors import LinkTimeout, PhaseError
 
@@ -125,7 +125,7 @@ def _from_status(z: zenoh.Session, session_id: str, action: str,
 
 
 def _main(args: argparse.Namespace) -> int:
-    with zenoh.open(client_config(args)) as z:
+    with open_session(client_config(args), what="console") as z:
         state = console(z, args.session, args.action, args.user, node_name=args.node,
                         timeout_s=args.timeout_s)
     if args.json:

@@ -19,11 +19,10 @@ import threading
 from typing import Any
 
 import numpy as np
-import zenoh
 
 from gateway import keys
 from gateway.messages import SignalChunk
-from gateway.node import Node, add_client_arguments, client_config
+from gateway.node import Node, add_client_arguments, client_config, open_session
 from safety.errors import ConfigError, LinkTimeout
 
 __all__ = ["LslSource", "add_parser", "unit_scale_to_uV"]
@@ -99,14 +98,16 @@ class LslSource:
 def add_parser(sub: Any) -> None:
     """Register ``lsl``."""
     p = sub.add_parser("lsl", help="acquisition node: an LSL stream -> signal/eeg or signal/eog")
-    p.add_argument("--session", required=True)
-    p.add_argument("--kind", choices=("eeg", "eog"), default="eeg")
+    p.add_argument("--session", required=True, help="session id")
+    p.add_argument("--kind", choices=("eeg", "eog"), default="eeg",
+                   help="which signal the stream carries")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--stream-name", help="LSL stream name")
     g.add_argument("--stream-type", help="LSL stream type (e.g. EEG)")
     g.add_argument("--source-id", help="LSL source id")
     p.add_argument("--unit", help="unit when the stream declares none (uV, mV, V)")
-    p.add_argument("--resolve-timeout-s", type=float, default=10.0)
+    p.add_argument("--resolve-timeout-s", type=float, default=10.0,
+                   help="how long to look for the LSL stream [s]")
     p.add_argument("--name", default="amp", help="node name")
     add_client_arguments(p)
     p.set_defaults(func=_main)
@@ -131,7 +132,8 @@ def _main(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        with zenoh.open(client_config(args)) as z, Node(z, args.session, args.name) as node:
+        with open_session(client_config(args), what="lsl") as z, \
+                Node(z, args.session, args.name) as node:
             log.warning("LSL %r (%d ch at %g Hz) -> fes/%s/signal/%s", source.name,
                         len(source.labels), source.fs_hz, args.session, args.kind)
             try:

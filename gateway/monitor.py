@@ -20,7 +20,7 @@ import zenoh
 
 from gateway import keys
 from gateway.console import query_status
-from gateway.node import add_client_arguments, client_config
+from gateway.node import add_client_arguments, client_config, open_session
 
 __all__ = ["Monitor", "add_parser"]
 
@@ -96,7 +96,7 @@ class Monitor:
 def add_parser(sub: Any) -> None:
     """Register ``monitor``."""
     p = sub.add_parser("monitor", help="live terminal view of a session (clinician)")
-    p.add_argument("--session", required=True)
+    p.add_argument("--session", required=True, help="session id")
     p.add_argument("--period-s", type=float, default=0.5, help="redraw period [s]")
     p.add_argument("--once", action="store_true", help="print one frame and exit")
     p.add_argument("--after-s", type=float, default=1.0, help="with --once: wait this long")
@@ -108,7 +108,7 @@ def _main(args: argparse.Namespace) -> int:
     mon = Monitor(args.session)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
-    with zenoh.open(client_config(args)) as z:
+    with open_session(client_config(args), what="monitor") as z:
         subs = mon.declare(z)
         try:
             mon.status = query_status(z, args.session, 2.0)

@@ -16,6 +16,7 @@ import argparse
 import itertools
 import json
 import logging
+import re
 import secrets
 import signal
 import threading
@@ -27,7 +28,7 @@ import zenoh
 
 from gateway import keys
 from gateway.messages import Heartbeat, Message
-from safety.errors import ConfigError
+from safety.errors import ConfigError, LinkConfigError, LinkError, LinkTimeout
 
 __all__ = ["Node", "add_client_arguments", "client_config", "new_epoch", "serve",
            "zenoh_config"]
@@ -79,6 +80,46 @@ def add_client_arguments(parser: argparse.ArgumentParser) -> None:
                         help="gateway endpoint (default tcp/127.0.0.1:7447; tls/... if secured)")
     parser.add_argument("--zenoh-config", metavar="JSON5",
                         help="zenoh client configuration (certificates, user/password)")
+
+
+def open_session(conf: zenoh.Config, *, what: str = "client") -> zenoh.Session:
+    """``zenoh.open(conf)`` with zenoh's errors translated (``docs/errors.md``).
+
+    A client that reaches no router names the endpoints and how to start a gateway; an
+    endpoint that cannot be listened on (in use, malformed) says so. Use the result with
+    ``with`` as the session itself.
+    """
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as err:
+        raise _translated(conf, str(err), what) from err
+
+
+def _endpoints(conf: zenoh.Config, section: str) -> str:
+    try:
+        got = json.loads(conf.get_json(f"{section}/endpoints"))
+    except Exception:  # a config without the section
+        return "?"
+    if isinstance(got, dict):  # per-mode endpoints
+        got = [e for v in got.values() for e in (v or [])]
+    return ", ".join(str(e) for e in got) or "none"
+
+
+def _translated(conf: zenoh.Config, text: str, what: str) -> LinkError:
+    first = re.sub(r" at /\S+\.rs:\d+\.?", "", text.strip().splitlines()[0] if text.strip()
+                   else "unknown zenoh error")
+    if "Unable to connect" in text or "Timeout" in text:
+        return LinkTimeout(
+            f"{what}: no zenoh router or gateway answers at {_endpoints(conf, 'connect')}: "
+            "start the gateway first (python -m gateway run --config examples/gateway.toml) "
+            "or give the right --connect ENDPOINT")
+    if "listener" in text or "bound to" in text or "in use" in text:
+        return LinkConfigError(
+            f"{what}: cannot listen on {_endpoints(conf, 'listen')} (port in use or a bad "
+            f"endpoint): {first}")
+    if any(w in text.lower() for w in ("endpoint", "locator", "invalid socket address")):
+        return LinkConfigError(f"{what}: bad zenoh endpoint: {first}")
+    return LinkError(f"{what}: zenoh could not open a session: {first}")
 
 
 def client_config(args: argparse.Namespace) -> zenoh.Config:
@@ -193,7 +234,7 @@ def serve(session_id: str, name: str, conf: zenoh.Config, attach: Callable[[Node
     """
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
-    with zenoh.open(conf) as session, Node(session, session_id, name) as node:
+    with open_session(conf, what=name) as session, Node(session, session_id, name) as node:
         work = attach(node)
         log.info("node %r on session %r", name, session_id)
         try:

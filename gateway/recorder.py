@@ -179,11 +179,15 @@ class SessionRecorder:
             return
         msg = fields.get("message", {}) if kind == "command" else {}
         t = msg.get("t_s")
+        self.annotate(float(t) if isinstance(t, int | float) and math.isfinite(t) else None,
+                      text)
+
+    def annotate(self, onset_s: float | None, text: str) -> None:
+        """Add one annotation at ``onset_s`` [s, stream time] (None: the newest sample)."""
         with self._lock:
             if self._closed:
                 return
-            onset = float(t) if isinstance(t, int | float) and math.isfinite(t) \
-                else self.position_s()
+            onset = self.position_s() if onset_s is None else onset_s
             self.annotations.append((onset, text))
             # flushed at once (a killed process loses nothing); fsynced from the chunk path
             # and at close, never here: this runs inside the supervisor's lock

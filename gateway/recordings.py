@@ -11,15 +11,20 @@ Every bad input raises :class:`safety.errors.RecordingError` with a message a us
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
 import os
 import re
 import shutil
+import sys
 import tempfile
+import threading
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyedflib
@@ -30,6 +35,7 @@ from safety.errors import RecordingError
 __all__ = [
     "Annotation",
     "Recording",
+    "add_recording_arguments",
     "normalise_label",
     "read_recording",
     "write_recording",
@@ -244,24 +250,90 @@ def read_recording(path: str | os.PathLike[str], *, channels: Sequence[str] | No
     p = Path(path)
     if not p.is_file():
         raise RecordingError(f"recording not found: {p}")
-    suffix = p.suffix.lower()
-    if suffix in (".edf", ".bdf"):
+    kind = sniff_format(p)
+    if kind in ("edf", "bdf"):
         return _read_edf(p, channels, allow_truncated)
+    if kind is None:
+        raise RecordingError(f"cannot read {p}: not a recording format fesgate reads "
+                             f"({FORMATS_READ})")
     return _read_with_mne(p, channels)
+
+
+def add_recording_arguments(parser: Any) -> None:
+    """Add ``--allow-truncated`` (read a recording cut short up to its last complete record)."""
+    parser.add_argument("--allow-truncated", action="store_true",
+                        help="read an EDF+/BDF+ file cut short (a recorder killed mid-write) "
+                             "up to its last complete data record")
+
+
+FORMATS_READ = ("EDF+ .edf, BDF+ .bdf; with the formats extra: GDF .gdf, BrainVision .vhdr, "
+                "EEGLAB .set, FIF .fif")
+"""The formats :func:`read_recording` reads, for error messages and ``--help``."""
+_MNE_SUFFIXES = {".gdf": "gdf", ".vhdr": "brainvision", ".set": "eeglab", ".fif": "fif"}
+
+
+def sniff_format(path: Path) -> str | None:
+    """Return the recording format by content, then by suffix (``None``: not one we read).
+
+    EDF starts with ``"0"`` and seven spaces, BDF with ``0xFF "BIOSEMI"``, GDF with
+    ``"GDF"``; BrainVision, EEGLAB and FIF are known by their suffix.
+    """
+    try:
+        with path.open("rb") as f:
+            head = f.read(8)
+    except OSError as err:
+        raise RecordingError(f"cannot read {path}: {err.strerror or err}") from err
+    if head == b"0       ":
+        return "edf"
+    if head == b"\xffBIOSEMI":
+        return "bdf"
+    if head[:3] == b"GDF":
+        return "gdf"
+    suffix = path.suffix.lower()
+    if suffix in (".edf", ".bdf"):
+        return suffix[1:]  # a broken header: the EDF reader says what is wrong
+    return _MNE_SUFFIXES.get(suffix)
+
+
+_C_STDOUT_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _c_stdout_muted() -> Iterator[None]:
+    """Send what C code prints to stdout to /dev/null (pyedflib prints its header checks).
+
+    C's stdio buffer is flushed before the descriptor is restored, so the text is dropped
+    here rather than printed at exit. Python's own stdout is flushed first and kept.
+    """
+    libc = ctypes.CDLL(None)
+    with _C_STDOUT_LOCK:
+        sys.stdout.flush()
+        saved = os.dup(1)
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(null, 1)
+            yield
+        finally:
+            libc.fflush(None)
+            os.dup2(saved, 1)
+            os.close(null)
+            os.close(saved)
+
+
+TRUNCATED_HINT = ("the file is shorter than its header says, or was never closed: truncated? "
+                  "--allow-truncated (allow_truncated=True in Python) reads its complete "
+                  "records")
 
 
 def _read_edf(path: Path, channels: Sequence[str] | None, allow_truncated: bool) -> Recording:
     try:
-        reader = pyedflib.EdfReader(str(path))
+        with _c_stdout_muted():
+            reader = pyedflib.EdfReader(str(path))
     except OSError as err:
         cut = "Filesize" in str(err) or "Number of Datarecords" in str(err)
         if allow_truncated and cut:
             return _read_truncated_edf(path, channels)
-        hint = ""
-        if cut:
-            hint = (" (the file is shorter than its header says, or was never closed: "
-                    "truncated? read it with allow_truncated=True to keep the complete "
-                    "records)")
+        hint = f" ({TRUNCATED_HINT})" if cut else ""
         raise RecordingError(f"cannot read {path} as EDF+/BDF+: {err}{hint}") from err
     try:
         return _recording_from_reader(reader, path, channels)
@@ -364,8 +436,8 @@ def _read_with_mne(path: Path, channels: Sequence[str] | None) -> Recording:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             raw = mne.io.read_raw(str(path), preload=True, verbose="error")
-    except (ValueError, OSError, RuntimeError, KeyError) as err:
-        raise RecordingError(f"cannot read {path}: {err}") from err
+    except Exception as err:  # MNE's readers raise anything, down to AssertionError
+        raise RecordingError(f"cannot read {path} ({type(err).__name__}): {err}") from err
     labels = list(raw.ch_names)
     rows = _select_rows(labels, channels, str(path))
     data = raw.get_data(picks=rows)

@@ -20,12 +20,10 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import zenoh
-
 from gateway import keys
 from gateway.messages import SignalChunk
-from gateway.node import Node, add_client_arguments, client_config
-from gateway.recordings import Recording, read_recording
+from gateway.node import Node, add_client_arguments, client_config, open_session
+from gateway.recordings import Recording, add_recording_arguments, read_recording
 from safety.cli import print_json
 from safety.errors import ConfigError, LinkTimeout
 
@@ -42,6 +40,11 @@ class Stream:
     key: str
     recording: Recording
 
+
+
+def _read(args: argparse.Namespace, path: str, **kw: Any) -> Recording:
+    """Read a recording, cut short ones too with ``--allow-truncated``."""
+    return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False), **kw)
 
 def chunks(rec: Recording, chunk_s: float = CHUNK_S) -> Iterator[tuple[float, dict[str, Any]]]:
     """Yield ``(t0_s, fields)`` of the chunks of a recording (samples in uV)."""
@@ -120,6 +123,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--node", default="replay", help="node name (default: replay)")
     p.add_argument("--wait-s", type=float, default=10.0, help="wait for subscribers [s]")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
+    add_recording_arguments(p)
     p.set_defaults(func=_main)
 
 
@@ -143,10 +147,10 @@ def _main(args: argparse.Namespace) -> int:
     streams = []
     if args.eeg:
         streams.append(Stream(keys.signal_eeg(args.session),
-                              read_recording(args.eeg, channels=_labels(args.eeg_channels))))
+                              _read(args, args.eeg, channels=_labels(args.eeg_channels))))
     if args.eog:
         streams.append(Stream(keys.signal_eog(args.session),
-                              read_recording(args.eog, channels=_labels(args.eog_channels))))
+                              _read(args, args.eog, channels=_labels(args.eog_channels))))
 
     def show(done_s: float, total_s: float) -> None:
         if not args.quiet:
@@ -155,7 +159,7 @@ def _main(args: argparse.Namespace) -> int:
                              f"({pct:5.1f} %)\n")
 
     t0 = time.monotonic()
-    with zenoh.open(client_config(args)) as z, \
+    with open_session(client_config(args), what="replay") as z, \
             Node(z, args.session, args.node) as node:
         counts = replay(node, streams, speed=speed, wait_s=args.wait_s, progress=show)
     summary = {"chunks": {k.rsplit("/", 1)[-1]: v for k, v in counts.items()},

@@ -9,9 +9,8 @@ import sys
 import threading
 from typing import Any
 
-import zenoh
-
 from gateway.config import load_config
+from gateway.node import open_session
 from gateway.service import Gateway, gateway_zenoh_config
 
 __all__ = ["add_parser", "run"]
@@ -48,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())
-    with zenoh.open(gateway_zenoh_config(cfg)) as z, Gateway(cfg, z):
+    with open_session(gateway_zenoh_config(cfg), what="gateway") as z, Gateway(cfg, z):
         log.warning("gateway %s on %s: sessions %s (journal in %s)", cfg.mode,
                     ", ".join(cfg.listen), [s.session for s in cfg.sessions], cfg.journal_dir)
         while not done.wait(0.2):

@@ -109,11 +109,11 @@ def add_parser(sub: Any) -> None:
     """Register ``threshold``."""
     p = sub.add_parser("threshold", help="guided motor-threshold search of one channel")
     p.add_argument("--profile", required=True, help="the patient's profile TOML (updated)")
-    p.add_argument("--channel", type=int, required=True)
+    p.add_argument("--channel", type=int, required=True, help="stimulation channel to search (1-8)")
     p.add_argument("--link", required=True, help="stimulator URL (ScienceMode2)")
     p.add_argument("--limits", help="limits TOML (default: the built-in table)")
-    p.add_argument("--start-mA", type=float, default=5.0)
-    p.add_argument("--step-mA", type=float, default=1.0)
+    p.add_argument("--start-mA", type=float, default=5.0, help="first amplitude tried [mA]")
+    p.add_argument("--step-mA", type=float, default=1.0, help="amplitude step [mA]")
     p.add_argument("--journal", help="journal file (default: beside the profile)")
     p.set_defaults(func=_main)
 

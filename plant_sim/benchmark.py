@@ -227,8 +227,10 @@ def add_parser(sub: Any) -> None:
     """Register ``benchmark``."""
     p = sub.add_parser("benchmark", help="every controller on every subject, fresh and fatigued")
     p.add_argument("--subjects", type=int, default=20, help="subjects besides the reference")
-    p.add_argument("--controllers", default=",".join(CONTROLLERS))
-    p.add_argument("--conditions", default=",".join(CONDITIONS))
+    p.add_argument("--controllers", default=",".join(CONTROLLERS),
+                   help="comma-separated controllers to compare")
+    p.add_argument("--conditions", default=",".join(CONDITIONS),
+                   help="comma-separated plant conditions")
     p.add_argument("--workers", type=int, help="parallel processes (default: all cores)")
     p.add_argument("--out", default="docs/results", help="folder of controllers.md")
     p.set_defaults(func=_main)

@@ -35,7 +35,8 @@ def _print(obj: dict[str, Any]) -> None:
 def add_parser(sub: Any) -> None:
     """Register the ``emulate`` subcommand."""
     p = sub.add_parser("emulate", help="a stimulator emulator on a new pty (JSON lines)")
-    p.add_argument("--device", choices=("rehastim2", "canopen"), default="rehastim2")
+    p.add_argument("--device", choices=("rehastim2", "canopen"), default="rehastim2",
+                   help="emulated stimulator")
     p.set_defaults(func=emulate)
 
 

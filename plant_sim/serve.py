@@ -26,12 +26,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zenoh
 
 from gateway import keys
 from gateway.cycling.rise import U_SATURATION
 from gateway.messages import PlantState
-from gateway.node import Node, add_client_arguments, client_config
+from gateway.node import Node, add_client_arguments, client_config, open_session
 from gateway.profile import StimProfile
 from plant_sim.closed_loop import ASSIST_GAIN, ASSIST_MAX_NM, RPM_PER_RAD_S, _rk4, group_index
 from plant_sim.params import ErgometerParams, MuscleParams
@@ -112,9 +111,11 @@ class PlantRunner:
 def add_parser(sub: Any) -> None:
     """Register ``serve``."""
     p = sub.add_parser("serve", help="the simulated plant with its emulated stimulator, live")
-    p.add_argument("--session", required=True)
-    p.add_argument("--device", choices=("rehastim2", "canopen"), default="rehastim2")
-    p.add_argument("--profile", default=str(ROOT / "examples" / "profile.toml"))
+    p.add_argument("--session", required=True, help="session id")
+    p.add_argument("--device", choices=("rehastim2", "canopen"), default="rehastim2",
+                   help="emulated stimulator")
+    p.add_argument("--profile", default=str(ROOT / "examples" / "profile.toml"),
+                   help="patient profile TOML (limits, channels)")
     p.add_argument("--subject", type=int, default=0, help="0 = reference, 1-20 the population")
     p.add_argument("--assist-rpm", type=float, default=15.0, help="motor assist (0 = none)")
     add_client_arguments(p)
@@ -146,7 +147,8 @@ def _serve(args: argparse.Namespace, device: Any, profile: StimProfile,
 
     threading.Thread(target=_read_injections, args=(device, stop), daemon=True).start()
     runner = PlantRunner(device, profile, subject=args.subject, assist_rpm=args.assist_rpm)
-    with zenoh.open(client_config(args)) as z, Node(z, args.session, "ergo") as node, \
+    with open_session(client_config(args), what="plant_sim serve") as z, \
+            Node(z, args.session, "ergo") as node, \
             contextlib.suppress(KeyboardInterrupt):
         runner.run(node, stop)
     return 0

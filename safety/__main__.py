@@ -33,8 +33,8 @@ def _errors(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the safety CLI; return the exit status."""
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ``python -m safety``."""
     parser = make_parser(PROG, "fesgate safety layer: limits, journals, the error tree.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     p = sub.add_parser("limits", help="print the limits table (defaults or a TOML file)")
@@ -48,7 +48,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.set_defaults(func=_journal)
     p = sub.add_parser("errors", help="print the exception tree")
     p.set_defaults(func=_errors)
-    return run_main(parser, argv, PROG)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the safety CLI; return the exit status."""
+    return run_main(build_parser(), argv, PROG)
 
 
 if __name__ == "__main__":

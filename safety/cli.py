@@ -21,6 +21,7 @@ from safety.errors import ConfigError, FesError
 
 __all__ = [
     "EXIT_ERROR",
+    "EXIT_NOT_USABLE",
     "EXIT_OK",
     "EXIT_USAGE",
     "configure_logging",
@@ -35,11 +36,34 @@ __all__ = [
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_USAGE = 2
+EXIT_NOT_USABLE = 3
+"""A calibration ran and was saved, but the detector is not usable for this user."""
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Shows each option's default (when it has one worth showing: not None, not a flag)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        shown = action.default not in (None, False, True, argparse.SUPPRESS) \
+            and action.option_strings and "default" not in text and action.nargs != 0
+        return f"{text} (default: %(default)s)" if shown else text
+
+
+def with_defaults_shown(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Give ``parser`` and all its subcommands' parsers the :class:`HelpFormatter`."""
+    parser.formatter_class = HelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                with_defaults_shown(sub)
+    return parser
 
 
 def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
     """Return an argument parser with the options every tool shares (``-v``, ``-q``)."""
-    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser = argparse.ArgumentParser(prog=prog, description=description,
+                                     formatter_class=HelpFormatter)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     parser.add_argument("-q", "--quiet", action="store_true", help="errors only")
     return parser
@@ -93,7 +117,7 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: 
 
     Prints the help and returns 2 when no subcommand is given.
     """
-    args = parse_or_exit(parser, argv)
+    args = parse_or_exit(with_defaults_shown(parser), argv)
     configure_logging(args.verbose, args.quiet)
     if getattr(args, "command", None) is None:
         parser.print_help()

@@ -51,6 +51,7 @@ def evaluate_user(seed: int) -> dict[str, Any]:
     if got is not None:
         row["ours"] = _cue_scores(got, kinds)
         row["ours"] |= _cue_free(ours, test, kinds)
+        row["ours"]["pipeline"] = ours.pipeline_
     plain = PlainGazeClassifier().fit(cal_rec)
     row["plain"] = _cue_scores(list(plain.classify(test)), kinds)
     return row

@@ -25,7 +25,7 @@ from typing import Any
 import zenoh
 
 from gateway import keys
-from gateway.node import add_client_arguments, client_config
+from gateway.node import add_client_arguments, client_config, open_session
 
 __all__ = ["FeedbackHub", "add_parser", "serve_page"]
 
@@ -158,7 +158,7 @@ def serve_page(hub: FeedbackHub, port: int = 8765) -> tuple[ThreadingHTTPServer,
 def add_parser(sub: Any) -> None:
     """Register ``web``."""
     p = sub.add_parser("web", help="the live page (phase, switch bar, gaze menu, cues)")
-    p.add_argument("--session", required=True)
+    p.add_argument("--session", required=True, help="session id")
     p.add_argument("--port", type=int, default=8765, help="local port (127.0.0.1 only)")
     p.add_argument("--config", help="gateway TOML, for the menu's labels")
     add_client_arguments(p)
@@ -176,7 +176,7 @@ def _main(args: argparse.Namespace) -> int:
     hub = FeedbackHub(args.session, menu)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
-    with zenoh.open(client_config(args)) as z:
+    with open_session(client_config(args), what="web") as z:
         subs = hub.declare(z)
         server, stop = serve_page(hub, args.port)
         log.warning("page of session %r on http://127.0.0.1:%d/", args.session, args.port)

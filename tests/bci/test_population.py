@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import itertools
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy import signal
 
 from bci.calibrate import BrainSwitchCalibrator, plain_calibrator
 from bci.population import RATES_HZ, BrainUser, draw_user, make_session
+from safety.errors import ConfigError
 
 
 def test_users_are_seeded_and_span_the_ranges() -> None:
@@ -72,8 +76,38 @@ def test_the_plain_method_is_the_seeds_switch() -> None:
     plain = plain_calibrator().fit(rec)
     assert plain.band_hz_ == (20.0, 30.0)
     assert plain.reference_band_hz_ is None and plain.gate_threshold_ == float("inf")
+    assert plain.pipeline_ == "plain" and set(plain.quality_["candidates"]) == {"plain"}
+
+
+def test_calibration_chooses_the_pipeline_by_cross_validation(tmp_path: Path) -> None:
+    user = BrainUser(fs_hz=250.0, rebound_hz=16.0, rebound_gain=3.5, ers_gain=0.8,
+                     n_calibration_trials=15, emg_per_min=2.0)
+    rec = make_session(np.random.default_rng(3), user)
     ours = BrainSwitchCalibrator().fit(rec)
-    assert ours.reference_band_hz_ is not None
+    cands = ours.quality_["candidates"]
+    assert set(cands) == {"plain", "band-search", "band-search+gate"}
+    best = max(c["cv_score"] for c in cands.values())
+    assert cands[ours.pipeline_]["cv_score"] == best
+    assert ours.quality_["cv_tpr"] == cands[ours.pipeline_]["cv_tpr"]
+    gated = ours.pipeline_ == "band-search+gate"
+    assert (ours.reference_band_hz_ is not None) == gated
+    if ours.pipeline_ == "plain":
+        assert ours.band_hz_ == (20.0, 30.0)
+    back = BrainSwitchCalibrator.load(ours.save(tmp_path / "cal.json"))
+    assert back.pipeline_ == ours.pipeline_ and back.params() == ours.params()
+
+
+def test_unknown_pipeline_and_old_files(tmp_path: Path) -> None:
+    user = BrainUser(fs_hz=160.0, n_calibration_trials=8)
+    rec = make_session(np.random.default_rng(4), user)
+    with pytest.raises(ConfigError, match="unknown brain-switch pipelines"):
+        BrainSwitchCalibrator(pipelines=("csp",)).fit(rec)
+    d = plain_calibrator().fit(rec).to_dict()
+    del d["pipeline"]
+    d["settings"]["emg_gate"] = False  # written by the single-pipeline calibrator
+    del d["settings"]["pipelines"]
+    back = BrainSwitchCalibrator.from_dict(d)
+    assert back.pipeline_ == "band-search+gate" and back.band_hz_ == (20.0, 30.0)
 
 
 def test_many_traces_at_once_equal_one_trace_per_band() -> None:
@@ -94,3 +128,28 @@ def test_many_traces_at_once_equal_one_trace_per_band() -> None:
         np.testing.assert_allclose(got.power, one.power, rtol=0, atol=0, equal_nan=True)
         np.testing.assert_allclose(got.reference_power, one.reference_power, rtol=0, atol=0,
                                    equal_nan=True)
+
+
+def test_span_scorer_counts_as_score_spans() -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from bci.metrics import Event
+    from bci.selection import SpanScorer, score_spans
+
+    @settings(max_examples=200, deadline=None)
+    @given(st.lists(st.floats(0, 30), max_size=12), st.lists(st.floats(0, 200), max_size=40),
+           st.lists(st.floats(1, 8), min_size=1, max_size=4))
+    def check(onset_gaps: list[float], found: list[float], cuts: list[float]) -> None:
+        onsets = np.cumsum([5.0 + g for g in onset_gaps])  # windows may overlap (gap < 5.5 s)
+        events = [Event(float(o), 3.0) for o in onsets]
+        edges = np.cumsum([0.0, *[c * 25 for c in cuts]])
+        spans = [(float(a), float(b)) for a, b in itertools.pairwise(edges)]
+        spans = spans[::2]  # with gaps between them, as cross-validation's blocks leave
+        want = score_spans(found, events, spans)
+        got = SpanScorer(events, spans).metrics(found)
+        assert (got.hits, got.false_positives, got.n_events) == \
+            (want.hits, want.false_positives, want.n_events)
+        assert got.minutes_outside == want.minutes_outside
+
+    check()

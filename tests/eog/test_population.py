@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ import pytest
 from eog.classify import GazeCalibrator
 from eog.directions import GazeClass, parse_trial_label
 from eog.dsp import design_eog_filter, detect_mains
-from eog.plain import PlainGazeClassifier, trial_centroid
+from eog.plain import PlainGazeClassifier, trial_centroid, trial_features
 from eog.population import GazeUser, draw_user, make_session
 
 
@@ -81,3 +82,42 @@ def test_ours_is_not_below_the_plain_method_with_mains_and_dc_coupling() -> None
                               if isinstance(k, GazeClass)]))
 
     assert acc(ours) >= 0.9 and acc(ours) >= acc(plain)
+
+
+def test_calibration_chooses_between_the_pipelines(tmp_path: Path) -> None:
+    warnings.simplefilter("ignore", UserWarning)
+    user = GazeUser(baseline_corrected=True)  # steps between epochs: where the seed's wins
+    rng = np.random.default_rng(8)
+    cal_rec, test = make_session(rng, user, n_per_class=4), make_session(rng, user,
+                                                                         n_per_class=2)
+    cal = GazeCalibrator().fit(cal_rec)
+    q = cal.quality_
+    exc, cen = q["cv_accuracy_excursion"], q["cv_accuracy_trial_centroid"]
+    assert 0.0 <= exc <= 1.0 and 0.0 <= cen <= 1.0
+    want = "trial-centroid" if cen > exc + 1.0 / q["cv_trials"] else "excursion"
+    assert cal.pipeline_ == q["pipeline"] == want
+    back = GazeCalibrator.load(cal.save(tmp_path / "cal.json"))
+    assert back.pipeline_ == cal.pipeline_
+    assert [r.gaze for r in back.classify(test)] == [r.gaze for r in cal.classify(test)]
+    # the seed's pipeline with blink and rest learned as classes gives them no command
+    cal.pipeline_ = "trial-centroid"
+    kinds = [parse_trial_label(a.text) for a in test.annotations]
+    got = [r.gaze for r in cal.classify(test)]
+    assert len(got) == len(kinds)
+    null = [g for g, k in zip(got, kinds, strict=True) if isinstance(k, str)]
+    assert any(g is None for g in null)  # learned as classes; the CV weighs how well
+    x, _ = trial_features(test, "EOG H", "EOG V")
+    assert got == cal.trial_model_.predict(x)
+
+
+def test_a_calibration_file_with_an_unknown_pipeline(tmp_path: Path,
+                                                     calibrated: GazeCalibrator) -> None:
+    import json
+
+    from safety.errors import ConfigError
+
+    d = calibrated.to_dict()
+    d["pipeline"] = "deep-net"
+    (tmp_path / "cal.json").write_text(json.dumps(d))
+    with pytest.raises(ConfigError, match="unknown gaze pipeline 'deep-net'"):
+        GazeCalibrator.load(tmp_path / "cal.json")
