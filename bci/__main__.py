@@ -74,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="annotation text of the foot-imagery events")
     add_client_arguments(p)
     p.add_argument("--name", default="bci", help="node name")
-    p.set_defaults(func=commands.run)
+    p.set_defaults(func=commands.run, long_running=True)
     p = sub.add_parser("synth", help="write synthetic EEG with foot-imagery trials (EDF+)")
     p.add_argument("--out", required=True, help="EDF+ file to write")
     p.add_argument("--seed", type=int, default=0, help="random seed")

@@ -14,7 +14,7 @@ from bci.metrics import chance_tpr, score
 from bci.online import BrainSwitchDetector
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.recordings import Recording, read_recording, write_recording
-from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit, print_json
+from safety.cli import EXIT_NOT_USABLE, EXIT_OK, announce_calibration, emit, print_json
 from safety.errors import RecordingError
 
 __all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "synth"]
@@ -131,6 +131,9 @@ def run(args: argparse.Namespace) -> int:
     from gateway.node import client_config, serve
 
     cal = load_calibration(args)
+    announce_calibration("bci", cal.usable_, cal.quality_,
+                         f"band {cal.band_hz_[0]:g}-{cal.band_hz_[1]:g} Hz, dwell "
+                         f"{cal.dwell_s_:g} s ({cal.pipeline_})")
     return serve(args.session, args.name, client_config(args),
                  lambda node: BciNode(node, cal, args.derivation))
 

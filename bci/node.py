@@ -23,6 +23,7 @@ from gateway import keys
 from gateway.messages import BciCommand, BciFeedback, SeqTracker, SignalChunk
 from gateway.node import Node
 from gateway.recordings import normalise_label
+from gateway.streams import StreamClock, log_restart
 from safety.errors import FesError, MessageError, RecordingError
 
 __all__ = ["BciNode"]
@@ -40,6 +41,7 @@ class BciNode:
         self.derivation = derivation
         self._detector: BrainSwitchDetector | None = None
         self._seq = SeqTracker()
+        self._clock = StreamClock()
         self._lock = threading.Lock()
         self.counters = {"chunks": 0, "rejected": 0, "detections": 0}
         key = keys.signal_eeg(node.session_id)
@@ -61,8 +63,10 @@ class BciNode:
             log.warning("signal/eeg rejected: %s", err)
             return
         with self._lock:
-            if self._detector is None or self._detector.params.fs_hz != chunk.fs_hz:
+            restart = self._clock.step(chunk.t0_s, chunk.fs_hz, len(chunk.data[0]))
+            if restart is not None or self._detector is None:
                 self._detector = self.cal.detector(chunk.fs_hz)
+                log_restart(restart, "signal/eeg", chunk)
             out = self._detector.update(x, chunk.t0_s)
             self.counters["chunks"] += 1
             feedback = self._feedback(out)

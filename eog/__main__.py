@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_client_arguments(p)
     p.add_argument("--name", default="eog", help="node name")
     _channels(p)
-    p.set_defaults(func=commands.run)
+    p.set_defaults(func=commands.run, long_running=True)
     p = sub.add_parser("calibrate", help="fit a calibration and write it as JSON")
     p.add_argument("--input", dest="calibration", required=True,
                    help="calibration recording with gaze:/blink/rest annotations")

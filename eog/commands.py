@@ -15,7 +15,7 @@ from eog.directions import Direction, Size
 from eog.online import GazeCommand, GazeDetector
 from eog.synthetic import EOGUser, make_eog_session
 from gateway.recordings import Recording, read_recording, write_recording
-from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit
+from safety.cli import EXIT_NOT_USABLE, EXIT_OK, announce_calibration, emit
 from safety.errors import ConfigError
 
 __all__ = ["blinks", "calibrate", "classify", "detect", "run_detector", "synth"]
@@ -104,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
     from gateway.node import client_config, serve
 
     cal = load_calibration(args)
+    announce_calibration("eog", getattr(cal, "usable_", False), cal.quality_,
+                         f"{len(cal.classes_)} gaze classes")
     return serve(args.session, args.name, client_config(args), lambda node: EogNode(node, cal))
 
 

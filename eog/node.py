@@ -20,6 +20,7 @@ from gateway import keys
 from gateway.messages import EogCommand, SeqTracker, SignalChunk
 from gateway.node import Node
 from gateway.recordings import normalise_label
+from gateway.streams import StreamClock, log_restart
 from safety.errors import FesError, MessageError, RecordingError
 
 __all__ = ["EogNode"]
@@ -35,6 +36,7 @@ class EogNode:
         self.cal = calibration
         self._detector: GazeDetector | None = None
         self._seq = SeqTracker()
+        self._clock = StreamClock()
         self._lock = threading.Lock()
         self.counters = {"chunks": 0, "rejected": 0, "commands": 0}
         self._out = keys.cmd_eog(node.session_id)
@@ -52,8 +54,10 @@ class EogNode:
             log.warning("signal/eog rejected: %s", err)
             return
         with self._lock:
-            if self._detector is None or self._detector.fs_hz != chunk.fs_hz:
+            restart = self._clock.step(chunk.t0_s, chunk.fs_hz, len(chunk.data[0]))
+            if restart is not None or self._detector is None:
                 self._detector = GazeDetector(self.cal, chunk.fs_hz)
+                log_restart(restart, "signal/eog", chunk)
             cmds = self._detector.update(hv, chunk.t0_s)
             self.counters["chunks"] += 1
         for c in cmds:

@@ -242,7 +242,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--timeout-s", type=float, default=3600.0, help="give up after [s, wall]")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     add_client_arguments(p)
-    p.set_defaults(func=_main)
+    p.set_defaults(func=_main, long_running=True)
 
 
 def output_folder(path: str) -> Path:
@@ -282,9 +282,9 @@ def _calibrate(args: argparse.Namespace, schedule: list[CueSpec], out: Path,
             hub = FeedbackHub(args.session)
             subs = hub.declare(z)
             page = (serve_page(hub, args.page), subs)
-            log.warning("cue page on http://127.0.0.1:%d/", args.page)
+            log.info("cue page on http://127.0.0.1:%d/", args.page)
         cal_session = CalibrationSession(node, args.kind, schedule, recorder)
-        log.warning("calibration %s: %d cues over %.0f s of stream time; waiting for %s",
+        log.info("calibration %s: %d cues over %.0f s of stream time; waiting for %s",
                     args.kind, len(schedule), cal_session.end_s, cal_session.key)
         try:
             finished = cal_session.done.wait(args.timeout_s)

@@ -110,7 +110,7 @@ def add_parser(sub: Any) -> None:
                    help="how long to look for the LSL stream [s]")
     p.add_argument("--name", default="amp", help="node name")
     add_client_arguments(p)
-    p.set_defaults(func=_main)
+    p.set_defaults(func=_main, long_running=True)
 
 
 def run(node: Node, source: LslSource, kind: str, stop: threading.Event) -> int:

@@ -80,6 +80,8 @@ def add_client_arguments(parser: argparse.ArgumentParser) -> None:
                         help="gateway endpoint (default tcp/127.0.0.1:7447; tls/... if secured)")
     parser.add_argument("--zenoh-config", metavar="JSON5",
                         help="zenoh client configuration (certificates, user/password)")
+    parser.add_argument("--connect-timeout-s", type=float, default=10.0,
+                        help="how long to keep trying to reach the gateway [s]")
 
 
 def open_session(conf: zenoh.Config, *, what: str = "client") -> zenoh.Session:
@@ -124,7 +126,8 @@ def _translated(conf: zenoh.Config, text: str, what: str) -> LinkError:
 
 def client_config(args: argparse.Namespace) -> zenoh.Config:
     """Return the client configuration of :func:`add_client_arguments`' options."""
-    return zenoh_config(mode="client", connect=[args.connect], base_file=args.zenoh_config)
+    return zenoh_config(mode="client", connect=[args.connect], base_file=args.zenoh_config,
+                        connect_timeout_s=getattr(args, "connect_timeout_s", 10.0))
 
 
 class Node:

@@ -29,7 +29,7 @@ def add_parser(sub: Any) -> None:
                    help="override a configuration value by key path (repeatable)")
     p.add_argument("--check", action="store_true",
                    help="only load and check the configuration, print the sessions and exit")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, long_running=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,9 +48,9 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())
     with open_session(gateway_zenoh_config(cfg), what="gateway") as z, Gateway(cfg, z):
-        log.warning("gateway %s on %s: sessions %s (journal in %s)", cfg.mode,
+        log.info("gateway %s on %s: sessions %s (journal in %s)", cfg.mode,
                     ", ".join(cfg.listen), [s.session for s in cfg.sessions], cfg.journal_dir)
         while not done.wait(0.2):
             pass
-    log.warning("gateway stopped")
+    log.info("gateway stopped")
     return 0

@@ -119,7 +119,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--subject", type=int, default=0, help="0 = reference, 1-20 the population")
     p.add_argument("--assist-rpm", type=float, default=15.0, help="motor assist (0 = none)")
     add_client_arguments(p)
-    p.set_defaults(func=_main)
+    p.set_defaults(func=_main, long_running=True)
 
 
 def _main(args: argparse.Namespace) -> int:

@@ -69,12 +69,28 @@ def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
     return parser
 
 
-def configure_logging(verbose: int = 0, quiet: bool = False) -> None:
-    """Configure the root logger for a CLI (only ``main`` functions call this)."""
+def configure_logging(verbose: int = 0, quiet: bool = False, *, info: bool = False) -> None:
+    """Configure the root logger for a CLI (only ``main`` functions call this).
+
+    ``info``: the command runs for long (a node, the gateway, a calibration): its INFO lines
+    (connected, streaming, cue n of N) are shown without ``-v``.
+    """
     level = logging.ERROR if quiet else (logging.DEBUG if verbose > 1 else
-                                         logging.INFO if verbose == 1 else logging.WARNING)
+                                         logging.INFO if verbose == 1 or info
+                                         else logging.WARNING)
     logging.basicConfig(level=level, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def announce_calibration(kind: str, usable: bool, quality: dict[str, Any],
+                         summary: str) -> None:
+    """Log a node's calibration at start: INFO when usable, WARNING (with the verdict) if not."""
+    log = logging.getLogger(f"{kind}.run")
+    if usable:
+        log.info("%s calibration: %s; usable", kind, summary)
+    else:
+        log.warning("%s calibration is NOT usable (%s): %s", kind, summary,
+                    quality.get("verdict", "no verdict recorded"))
 
 
 def print_json(obj: Any, stream: TextIO | None = None) -> None:
@@ -118,7 +134,7 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: 
     Prints the help and returns 2 when no subcommand is given.
     """
     args = parse_or_exit(with_defaults_shown(parser), argv)
-    configure_logging(args.verbose, args.quiet)
+    configure_logging(args.verbose, args.quiet, info=getattr(args, "long_running", False))
     if getattr(args, "command", None) is None:
         parser.print_help()
         return EXIT_USAGE

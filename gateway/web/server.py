@@ -162,7 +162,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--port", type=int, default=8765, help="local port (127.0.0.1 only)")
     p.add_argument("--config", help="gateway TOML, for the menu's labels")
     add_client_arguments(p)
-    p.set_defaults(func=_main)
+    p.set_defaults(func=_main, long_running=True)
 
 
 def _main(args: argparse.Namespace) -> int:

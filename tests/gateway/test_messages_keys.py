@@ -97,3 +97,15 @@ def test_seq_tracker() -> None:
     assert not t.accept(key, BciCommand("bci", 10, 99, 5.0, "switch"))  # the old run
     assert t.accept("fes/demo/cmd/eog", BciCommand("bci", 11, 1, 4.0, "switch"))  # per key
     assert t.rejected == 3
+
+
+def test_stream_clock_finds_restarts_gaps_and_rate_changes() -> None:
+    from gateway.streams import StreamClock
+
+    c = StreamClock()
+    assert c.step(0.0, 250.0, 8) == "start"
+    assert c.step(0.032, 250.0, 8) is None  # continuous
+    assert c.step(0.064 + 0.3, 250.0, 8) is None  # a short gap: the filters carry on
+    assert "jumped" in str(c.step(5.0, 250.0, 8))
+    assert "went back" in str(c.step(0.0, 250.0, 8))
+    assert "rate changed" in str(c.step(0.032, 160.0, 8))

@@ -55,15 +55,19 @@ def test_bci_node_over_zenoh() -> None:
             data = rec.data
             rp.put(keys.signal_eeg("t"), SignalChunk, t0_s=0.0, fs_hz=rec.fs_hz,
                    labels=list(rec.labels), data=[["bad"], []])  # malformed: rejected
-            for i in range(0, rec.n_samples, n):
-                rp.put(keys.signal_eeg("t"), SignalChunk, t0_s=i / rec.fs_hz, fs_hz=rec.fs_hz,
-                       labels=list(rec.labels), data=data[:, i:i + n].tolist())
-            assert wait_until(lambda: node.counters["chunks"] >= rec.n_samples // n, timeout=60)
-            assert wait_until(lambda: len(got) >= len(offline), timeout=30.0)
+            for _replay in range(2):  # a second replay restarts stream time (issue 18)
+                for i in range(0, rec.n_samples, n):
+                    rp.put(keys.signal_eeg("t"), SignalChunk, t0_s=i / rec.fs_hz,
+                           fs_hz=rec.fs_hz, labels=list(rec.labels),
+                           data=data[:, i:i + n].tolist())
+            assert wait_until(lambda: node.counters["chunks"] >= 2 * (rec.n_samples // n),
+                              timeout=60)
+            assert wait_until(lambda: len(got) >= 2 * len(offline), timeout=30.0)
             node.close()
         sub.undeclare()
         hb.undeclare()
-    assert [round(m["t_s"], 3) for m in got] == [round(t, 3) for t in offline]
+    # the detector restarts where the stream time goes back: the same detections again
+    assert [round(m["t_s"], 3) for m in got] == [round(t, 3) for t in offline] * 2
     assert all(m["kind"] == "switch" and m["node"] == "bci" and m["v"] == 1 for m in got)
     assert [m["seq"] for m in got] == list(range(1, len(got) + 1))
     assert len(offline) >= 2 and node.counters["rejected"] >= 1

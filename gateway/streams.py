@@ -1,0 +1,55 @@
+"""Where a signal stream is discontinuous: detectors restart there instead of firing on it.
+
+A stream's chunks carry their stream time (``t0_s``) and rate; the next chunk of a continuous
+stream starts where the last one ended. A replay started again, a source restarted, a rate
+changed or chunks lost make a *discontinuity*: the node's detector then starts fresh (its
+filters, dwell and refractory state belong to the old stream), and the node logs it once.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+__all__ = ["StreamClock", "log_restart"]
+
+log = logging.getLogger(__name__)
+
+GAP_S = 0.5
+"""A forward jump of stream time longer than this is a discontinuity (chunks lost) [s]."""
+
+
+@dataclass
+class StreamClock:
+    """Follows one stream's time; :meth:`step` says when the stream restarted."""
+
+    fs_hz: float | None = None
+    next_t_s: float | None = None
+
+    def step(self, t0_s: float, fs_hz: float, n_samples: int) -> str | None:
+        """Advance over a chunk; return why the stream is discontinuous here (None: it is not).
+
+        The first chunk is a start (``"start"``).
+        """
+        reason: str | None = None
+        if self.fs_hz is None or self.next_t_s is None:
+            reason = "start"
+        elif fs_hz != self.fs_hz:
+            reason = f"rate changed from {self.fs_hz:g} to {fs_hz:g} Hz"
+        elif t0_s < self.next_t_s - 0.5 / fs_hz:
+            reason = f"stream time went back from {self.next_t_s:.3f} to {t0_s:.3f} s"
+        elif t0_s > self.next_t_s + GAP_S:
+            reason = f"stream time jumped from {self.next_t_s:.3f} to {t0_s:.3f} s"
+        self.fs_hz = fs_hz
+        self.next_t_s = t0_s + n_samples / fs_hz
+        return reason
+
+
+def log_restart(reason: str | None, key: str, chunk: object) -> None:
+    """Log a detector (re)start once: INFO at the start and at a new stream, with the rate."""
+    labels = getattr(chunk, "labels", [])
+    fs = getattr(chunk, "fs_hz", 0.0)
+    if reason == "start":
+        log.info("streaming %s: %d channels at %g Hz; detector started", key, len(labels), fs)
+    elif reason is not None:
+        log.info("%s: %s; detector restarted", key, reason)

@@ -1,0 +1,128 @@
+"""A new user's first day (issue 18): each defect met as a process, as the user met it."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bci.synthetic import EEGUser, make_eeg_session
+from gateway.recordings import write_recording
+from tests.gateway.helpers import free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+    env = os.environ | {"PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, env=env, check=False)
+
+
+def _one_line_error(p: subprocess.CompletedProcess[str]) -> str:
+    assert p.returncode == 1, (p.returncode, p.stderr)
+    assert "Traceback" not in p.stderr
+    lines = [x for x in p.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1, p.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("cli", [
+    ("gateway", "console", "--session", "s", "arm"),
+    ("bci", "run", "--session", "s", "--calibration", "none.json"),
+    ("gateway", "monitor", "--session", "s"),
+])
+def test_no_gateway_is_one_line_naming_the_endpoint(cli: tuple[str, ...],
+                                                    tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    args = list(cli)
+    if "none.json" in args:  # bci run needs a calibration before it connects
+        cal = tmp_path / "cal.json"
+        _fitted_bci(cal)
+        args[args.index("none.json")] = str(cal)
+    line = _one_line_error(_run(*args, "--connect", endpoint, "--connect-timeout-s", "1"))
+    assert "no zenoh router or gateway answers at " + endpoint in line
+    assert "python -m gateway run" in line
+
+
+def _fitted_bci(path: Path) -> None:
+    from bci.calibrate import BrainSwitchCalibrator
+
+    rec = make_eeg_session(np.random.default_rng(3), EEGUser(), n_trials=12)
+    BrainSwitchCalibrator().fit(rec).save(path)
+
+
+def test_a_port_in_use_is_one_line(tmp_path: Path) -> None:
+    import zenoh
+
+    from gateway.node import zenoh_config
+
+    port = free_port()
+    cfg = tmp_path / "g.toml"
+    text = (ROOT / "examples" / "gateway.toml").read_text()
+    cfg.write_text(text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}").replace(
+        '"profile.toml"', f'"{ROOT / "examples" / "profile.toml"}"').replace(
+        '# journal_dir = "journal"', f'journal_dir = "{tmp_path / "journal"}"'))
+    with zenoh.open(zenoh_config(mode="peer", listen=[f"tcp/127.0.0.1:{port}"])):
+        line = _one_line_error(_run("gateway", "run", "--config", str(cfg), timeout=60))
+    assert f"cannot listen on tcp/127.0.0.1:{port}" in line and "in use" in line
+
+
+def test_calibrate_checks_its_output_folder_before_the_first_cue(tmp_path: Path) -> None:
+    notadir = tmp_path / "notadir"
+    notadir.write_text("x")
+    p = _run("gateway", "calibrate", "--session", "s", "--kind", "bci", "--out",
+             str(notadir / "cal"), "--connect", f"tcp/127.0.0.1:{free_port()}",
+             "--connect-timeout-s", "1", timeout=30)
+    line = _one_line_error(p)
+    assert "cannot create the folder" in line or "is a file" in line
+
+
+def test_a_text_file_is_not_a_recording(tmp_path: Path) -> None:
+    txt = tmp_path / "readme.txt"
+    txt.write_text("not EEG\n")
+    for args in (("bci", "detect", "--calibration", str(txt), "--input", str(txt)),
+                 ("eog", "detect", "--calibration", str(txt), "--input", str(txt)),
+                 ("bci", "calibrate", "--input", str(txt))):
+        line = _one_line_error(_run(*args))
+        assert "not a recording format fesgate reads" in line and "EDF+ .edf" in line
+
+
+def test_a_truncated_edf_says_how_to_read_it(tmp_path: Path) -> None:
+    rec = make_eeg_session(np.random.default_rng(4), EEGUser(), n_trials=8)
+    full = write_recording(tmp_path / "full.edf", rec)
+    cut = tmp_path / "cut.edf"
+    cut.write_bytes(full.read_bytes()[: full.stat().st_size * 2 // 3])
+    p = _run("bci", "calibrate", "--input", str(cut))
+    assert p.stdout == ""  # no stray line from the EDF library
+    assert "--allow-truncated" in _one_line_error(p)
+    p = _run("bci", "calibrate", "--input", str(cut), "--allow-truncated", "--json")
+    assert p.returncode in (0, 3), p.stderr
+    assert json.loads(p.stdout)["format"] == "fesgate.bci.calibration/1"
+
+
+def test_calibrate_exits_3_when_not_usable(tmp_path: Path) -> None:
+    rec = make_eeg_session(np.random.default_rng(5), EEGUser(responder=False), n_trials=15)
+    path = write_recording(tmp_path / "non.edf", rec)
+    p = _run("bci", "calibrate", "--input", str(path), "--out", str(tmp_path / "c.json"))
+    assert p.returncode == 3, p.stderr
+    assert "not usable" in p.stdout.lower() and (tmp_path / "c.json").is_file()
+
+
+def test_eog_calibrate_says_usable_and_refuses_a_silent_dc_flag(tmp_path: Path) -> None:
+    from eog.synthetic import make_eog_session
+
+    rec = make_eog_session(np.random.default_rng(6), n_per_class=4)
+    edf = write_recording(tmp_path / "eog.edf", rec)
+    p = _run("eog", "calibrate", "--input", str(edf), "--out", str(tmp_path / "e.json"),
+             "--json")
+    out = json.loads(p.stdout)
+    assert isinstance(out["usable"], bool) and p.returncode == (0 if out["usable"] else 3)
+    line = _one_line_error(_run("eog", "classify", "--calibration", str(tmp_path / "e.json"),
+                                "--input", str(edf), "--dc-coupled"))
+    assert "--dc-coupled does not apply" in line
