@@ -3,9 +3,12 @@
 ``python -m gateway demo`` (the README's main command) runs it:
 
 1. A synthetic patient: calibration sessions (EEG with foot imagery, EOG gaze targets), then
-   the session's EEG (foot imagery at 8 s to start, at 50 s to stop) and EOG (a look up at
-   11.5 s to confirm the start, a short look right at 22 s to raise the cadence target, a blink
-   storm at 30-38 s, spontaneous blinks), written to EDF+.
+   the session's EEG (foot imagery at 8 s to start, at 50 s to stop) and EOG (a look up 1 s
+   after the patient sees the switch fire, to confirm the start; a short look right at 22 s
+   to raise the cadence target, a blink storm at 30-38 s, spontaneous blinks), written to
+   EDF+. The patient's reaction follows the calibrated switch on this EEG (run offline here,
+   as the patient watches the bar), so the script holds whatever band, dwell and latency
+   the calibration chose.
 2. Processes: ``plant_sim serve`` (the plant and its RehaStim2 on a pty, or ``--device
    canopen``), ``gateway run`` (router; ScienceMode2 link to that pty, or CANopen over slcan),
    ``bci run``, ``eog run``, the clinician's ``gateway console arm``, and ``gateway replay`` of
@@ -53,9 +56,14 @@ def _port() -> int:
         return int(s.getsockname()[1])
 
 
+REACTION_S = 1.0
+"""The simulated patient confirms a switch this long after seeing it fire [s]."""
+
+
 def make_patient(folder: Path, seed: int = 2) -> dict[str, Path]:
     """Write the synthetic patient's calibration and session recordings; fit calibrations."""
     from bci.calibrate import BrainSwitchCalibrator
+    from bci.commands import run_detector
     from bci.synthetic import EEGUser, make_eeg_session
     from eog.classify import GazeCalibrator
     from eog.directions import Direction, Size
@@ -72,14 +80,19 @@ def make_patient(folder: Path, seed: int = 2) -> dict[str, Path]:
     eog_cal.save(folder / "eog-calibration.json")
     eeg = make_eeg_session(rng, user, n_trials=0, imagery_at_s=[8.0, 50.0],
                            duration_s=DURATION_S)
+    seen = [t for t in run_detector(bci_cal.detector(eeg.fs_hz), eeg.derivation("Cz-FCz"),
+                                    eeg.fs_hz) if 8.0 < t < 20.0]
+    confirm_s = round(seen[0] + REACTION_S, 3) if seen else 11.5
     storm = [Trial(30.0 + k, "blink") for k in range(9)]
-    eog = make_eog_session(rng, trials=[Trial(11.5, "gaze", Direction.U, Size.SHORT),
+    eog = make_eog_session(rng, trials=[Trial(confirm_s, "gaze", Direction.U, Size.SHORT),
                                         Trial(22.0, "gaze", Direction.R, Size.SHORT), *storm],
                            blinks_per_min=6.0, duration_s=DURATION_S)
     write_recording(folder / "session-eeg.edf", eeg)
     write_recording(folder / "session-eog.edf", eog)
+    (folder / "confirm_s").write_text(f"{confirm_s}\n")
     return {"bci": folder / "bci-calibration.json", "eog": folder / "eog-calibration.json",
-            "eeg": folder / "session-eeg.edf", "eog_rec": folder / "session-eog.edf"}
+            "eeg": folder / "session-eeg.edf", "eog_rec": folder / "session-eog.edf",
+            "confirm_s": folder / "confirm_s"}
 
 
 class _Procs:
@@ -180,7 +193,8 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
                                  SESSION, "--eeg", str(files["eeg"]), "--eog",
                                  str(files["eog_rec"]), "--speed", "1", "--connect", endpoint)
             say(f"[replay] the patient's EEG and EOG at real time ({DURATION_S:.0f} s): "
-                "imagery at 8 s (start) and 50 s (stop), gaze up at 11.5 s (confirm), right "
+                "imagery at 8 s (start) and 50 s (stop), gaze up at "
+                f"{files['confirm_s'].read_text().strip()} s (confirm), right "
                 "at 22 s (cadence up), blink storm 30-38 s")
             _wait(lambda: time.monotonic() - t0[0] >= FAULT_AT_S, DURATION_S, "the fault time")
             fault = "unplug" if device == "rehastim2" else "heartbeat_stop"

@@ -55,7 +55,8 @@ def evaluate_user(seed: int) -> dict[str, Any]:
         row[name] = {"usable": bool(fitted.usable_), "tpr": m.tpr, "fp_per_min": m.fp_per_min,
                      "latency_s": m.median_latency_s, "band_hz": list(fitted.band_hz_),
                      "dwell_s": fitted.dwell_s_, "cv_tpr": fitted.quality_["cv_tpr"],
-                     "cv_fp_per_min": fitted.quality_["cv_fp_per_min"], "fit_s": fit_s}
+                     "cv_fp_per_min": fitted.quality_["cv_fp_per_min"], "fit_s": fit_s,
+                     "pipeline": fitted.pipeline_}
     return row
 
 
@@ -80,7 +81,10 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
     worse = [r["seed"] for r in resp if r["ours"]["tpr"] - r["ours"]["fp_per_min"] / 2
              < r["plain"]["tpr"] - r["plain"]["fp_per_min"] / 2 - 1e-9]
     lines += ["", f"Responders where ours scores below plain (TPR - FP/min / 2): "
-                  f"{len(worse)}/{len(resp)} (seeds {worse[:20]})"]
+                  f"{len(worse)}/{len(resp)} (seeds {worse[:20]})", "",
+              "Pipelines chosen by cross-validation (ours): " + ", ".join(
+                  f"{p} {sum(r['ours']['pipeline'] == p for r in rows)}"
+                  for p in ("band-search+gate", "band-search", "plain"))]
     return lines
 
 

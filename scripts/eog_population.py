@@ -102,7 +102,11 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
                      f"{distribution([c['cf_latency_s'] for c in cf], 'high') if cf else '-'} |")
     worse = [r["seed"] for r in rows if r["ours"]["acc16"] < r["plain"]["acc16"] - 1e-9]
     lines += ["", f"Users where ours classifies worse than plain: {len(worse)}/{len(rows)} "
-                  f"(seeds {worse[:20]})"]
+                  f"(seeds {worse[:20]})", "",
+              "Pipelines chosen by cross-validation (ours): " + ", ".join(
+                  f"{p} {sum(r['ours'].get('pipeline') == p for r in rows)}"
+                  for p in ("excursion", "trial-centroid")),
+              "(cue-free detection runs the excursion pipeline for every user)"]
     return lines
 
 

@@ -27,8 +27,9 @@ def _run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]
 def _one_line_error(p: subprocess.CompletedProcess[str]) -> str:
     assert p.returncode == 1, (p.returncode, p.stderr)
     assert "Traceback" not in p.stderr
-    lines = [x for x in p.stderr.splitlines() if x.strip()]
-    assert len(lines) == 1, p.stderr
+    lines = [x for x in p.stderr.splitlines() if ": error: " in x]
+    assert len(lines) == 1, p.stderr  # log lines before it (a node's start-up) may remain
+    assert p.stderr.rstrip().endswith(lines[0])
     return lines[0]
 
 
