@@ -56,7 +56,9 @@ def evaluate_user(seed: int) -> dict[str, Any]:
                      "latency_s": m.median_latency_s, "band_hz": list(fitted.band_hz_),
                      "dwell_s": fitted.dwell_s_, "cv_tpr": fitted.quality_["cv_tpr"],
                      "cv_fp_per_min": fitted.quality_["cv_fp_per_min"], "fit_s": fit_s,
-                     "pipeline": fitted.pipeline_}
+                     "pipeline": fitted.pipeline_,
+                     "cv_chance_p": fitted.quality_["cv_chance_p"],
+                     "n_cal_events": fitted.quality_["n_events"]}
     return row
 
 

@@ -127,3 +127,22 @@ def test_eog_calibrate_says_usable_and_refuses_a_silent_dc_flag(tmp_path: Path) 
     line = _one_line_error(_run("eog", "classify", "--calibration", str(tmp_path / "e.json"),
                                 "--input", str(edf), "--dc-coupled"))
     assert "--dc-coupled does not apply" in line
+
+
+def test_the_emulator_pty_can_be_opened_again() -> None:
+    from gateway.links.base import open_link
+    from safety.limits import StimLimits
+
+    env = os.environ | {"PYTHONPATH": str(ROOT)}
+    with subprocess.Popen([sys.executable, "-m", "plant_sim", "emulate", "--device",
+                           "rehastim2"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                          text=True, cwd=ROOT, env=env) as emu:
+        try:
+            assert emu.stdout is not None
+            port = json.loads(emu.stdout.readline())["port"]
+            for _ in range(3):  # a gateway restarted, a threshold search run again
+                link = open_link(f"sciencemode2://{port}", StimLimits())
+                link.close()
+        finally:
+            emu.terminate()
+            emu.wait(10)

@@ -19,6 +19,7 @@ import contextlib
 import logging
 import os
 import select
+import termios
 import threading
 import tty
 from collections.abc import Callable
@@ -76,6 +77,7 @@ class RehaStim2Emulator:
         os.set_blocking(self._master, False)  # a full pty buffer must not block the device
         self.port = os.ttyname(slave)
         self._slave = slave  # kept open so the pty exists until the host opens it
+        self._speed = termios.tcgetattr(slave)[4:6]
         self._decoder = FrameDecoder()
         self._stop = threading.Event()
         self._initialised = False
@@ -165,6 +167,7 @@ class RehaStim2Emulator:
             except OSError:
                 data = b""  # host not connected yet, or closed: keep waiting
                 self._stop.wait(0.02)
+            self._keep_line_speed(fd)
             with self._lock:
                 self._tick()
                 for frame in self._decoder.feed(data):
@@ -173,6 +176,24 @@ class RehaStim2Emulator:
                     self._decoder.errors = 0
                     self._event(fault="crc", detail=self._decoder.last_error)
                     self._transfer_error(self._decoder.last_bad)
+
+    def _keep_line_speed(self, fd: int) -> None:
+        """Put the pty's baud rate back after the host set its own.
+
+        A pty keeps the host's settings after it closes, and Linux then refuses the same
+        high baud rate with parity when the host opens it again (``tcsetattr``: EINVAL), which
+        a real device's port never does. A pty carries bytes at any baud rate, so the
+        emulator resets only the speed, the host's other settings stay.
+        """
+        try:
+            attrs = termios.tcgetattr(fd)
+            if attrs[4:6] == self._speed:
+                return
+            attrs[2] = (attrs[2] & ~termios.CBAUD) | (self._speed[1] & termios.CBAUD)
+            attrs[4:6] = self._speed
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except (termios.error, OSError) as err:
+            log.debug("emulator could not reset the pty speed: %s", err)
 
     def _tick(self) -> None:
         now = self._clock.monotonic_ns()
