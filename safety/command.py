@@ -2,22 +2,27 @@
 
 A :class:`StimRequest` is what the gateway would like to stimulate (mA and us per channel,
 after the patient's profile). A :class:`SafeStimCommand` is what may reach a device: links
-accept nothing else, and only :func:`safety.guard.check` can build one (the constructor
-demands a private seal object that only the guard module holds).
+accept nothing else, and only :func:`safety.guard.check` can build one: its constructor
+always refuses (so do ``dataclasses.replace``, ``copy`` and pickling), the guard builds one
+without it, and :func:`verify` accepts only objects the guard built (by identity,
+:func:`is_sealed`), so a hand-made look-alike is refused too.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import weakref
+from dataclasses import dataclass
+from typing import Any
 
 from safety.errors import SafetyViolation
 from safety.limits import N_CHANNELS, StimLimits
 
-__all__ = ["ChannelOutput", "ChannelRequest", "SafeStimCommand", "StimRequest", "verify"]
+__all__ = ["ChannelOutput", "ChannelRequest", "SafeStimCommand", "StimRequest", "is_sealed",
+           "verify"]
 
-_SEAL = object()
-"""Private: the guard passes this to build a SafeStimCommand; nothing else has it."""
+_BUILT: dict[int, weakref.ReferenceType[SafeStimCommand]] = {}
+"""The commands the guard built and that still exist, by identity."""
 
 
 @dataclass(frozen=True)
@@ -74,12 +79,22 @@ class SafeStimCommand:
     t_ns: int
     frequency_hz: float
     channels: tuple[ChannelOutput, ...]
-    _seal: object = field(repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
-        if self._seal is not _SEAL:
-            raise SafetyViolation(
-                "a SafeStimCommand can only be built by safety.guard (use check() or zero())")
+        # every construction through __init__ (direct, dataclasses.replace) ends here: only
+        # safety.command._build makes one, without __init__
+        raise SafetyViolation(
+            "a SafeStimCommand can only be built by safety.guard (use check() or zero())")
+
+    def __copy__(self) -> SafeStimCommand:
+        raise SafetyViolation("a SafeStimCommand cannot be copied: ask the guard for a new one")
+
+    def __deepcopy__(self, memo: object) -> SafeStimCommand:
+        raise SafetyViolation("a SafeStimCommand cannot be copied: ask the guard for a new one")
+
+    def __reduce_ex__(self, protocol: object) -> str | tuple[Any, ...]:
+        raise SafetyViolation("a SafeStimCommand cannot be pickled: it is valid only in the "
+                              "process whose guard built it")
 
     @property
     def is_zero(self) -> bool:
@@ -95,8 +110,28 @@ class SafeStimCommand:
 
 
 def _build(t_ns: int, frequency_hz: float, channels: tuple[ChannelOutput, ...]) -> SafeStimCommand:
-    """Build a sealed command (private to the safety package)."""
-    return SafeStimCommand(t_ns, frequency_hz, channels, _SEAL)
+    """Build a sealed command (private to the safety package).
+
+    The object is made without ``__init__`` (which always refuses) and its identity is
+    recorded: :func:`is_sealed` knows it, and only it, for as long as it lives.
+    """
+    cmd = object.__new__(SafeStimCommand)
+    for name, value in (("t_ns", t_ns), ("frequency_hz", frequency_hz), ("channels", channels)):
+        object.__setattr__(cmd, name, value)
+    key = id(cmd)
+
+    def forget(ref: object) -> None:
+        if _BUILT.get(key) is ref:  # not a newer command that reuses the address
+            del _BUILT[key]
+
+    _BUILT[key] = weakref.ref(cmd, forget)
+    return cmd
+
+
+def is_sealed(command: object) -> bool:
+    """Whether ``command`` is a :class:`SafeStimCommand` the guard built (not a forgery)."""
+    ref = _BUILT.get(id(command))
+    return ref is not None and ref() is command
 
 
 def verify(command: SafeStimCommand, limits: StimLimits) -> None:
@@ -110,7 +145,7 @@ def verify(command: SafeStimCommand, limits: StimLimits) -> None:
     SafetyViolation
         If the command is not a guard-built :class:`SafeStimCommand` or breaks a limit.
     """
-    if not isinstance(command, SafeStimCommand) or command._seal is not _SEAL:
+    if not is_sealed(command):
         raise SafetyViolation(f"links accept only SafeStimCommand, got {type(command).__name__}")
     if command.is_zero:
         return

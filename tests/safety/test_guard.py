@@ -22,6 +22,29 @@ def test_only_the_guard_builds_safe_commands() -> None:
         verify(req(0, (1, 10.0, 300.0)), LIM)  # type: ignore[arg-type]
 
 
+def test_the_seal_cannot_be_copied_or_forged() -> None:
+    import copy
+    import dataclasses
+    import pickle
+
+    from safety.command import ChannelOutput, is_sealed
+
+    safe = zero(0, 40.0)
+    assert is_sealed(safe)
+    big = (ChannelOutput(1, 999.0, 500.0),)
+    for attempt in (lambda: dataclasses.replace(safe, channels=big),
+                    lambda: copy.copy(safe), lambda: copy.deepcopy(safe),
+                    lambda: pickle.dumps(safe), lambda: SafeStimCommand(0, 40.0, big)):
+        with pytest.raises(SafetyViolation):
+            attempt()
+    forged = object.__new__(SafeStimCommand)  # past __init__ by hand: still not the guard's
+    for name, value in (("t_ns", 0), ("frequency_hz", 40.0), ("channels", big)):
+        object.__setattr__(forged, name, value)
+    assert not is_sealed(forged)
+    with pytest.raises(SafetyViolation, match="accept only SafeStimCommand"):
+        verify(forged, LIM)
+
+
 def test_setpoint_ramps_at_the_slew_limit() -> None:
     decisions, _, _ = run_steps(200, ((1, 30.0, 300.0),), limits=LIM)
     amps = [d.command.amplitude(1) for d in decisions]

@@ -185,7 +185,15 @@ TestSupervisorProperties = SupervisorMachine.TestCase
 
 
 def test_the_machine_reaches_stimulation() -> None:
-    """Guards the property test itself: it must exercise non-zero output, not only zeros."""
+    """Guards the property test itself: it must exercise non-zero output, not only zeros.
+
+    Derandomized: a random run with few steps can by chance never start stimulating (seen
+    once in about 30 runs), which says nothing about the machine; the fixed run does.
+    """
+    from hypothesis.stateful import run_state_machine_as_test
+
     STATS.update(steps=0, on_steps=0)
-    TestSupervisorProperties().runTest()
+    run_state_machine_as_test(SupervisorMachine, settings=settings(
+        max_examples=100, stateful_step_count=30, deadline=None, derandomize=True,
+        database=None, suppress_health_check=[HealthCheck.too_slow]))
     assert STATS["on_steps"] > 0.2 * STATS["steps"], STATS
