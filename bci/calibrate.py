@@ -370,12 +370,28 @@ class BrainSwitchCalibrator(BaseEstimator):
             self.quality_ = dict(d.get("quality", {}))
         except (KeyError, TypeError, ValueError, IndexError) as err:
             raise ConfigError(f"calibration file is incomplete or invalid: {err}") from err
+        _check_loaded(self)
         return self
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> BrainSwitchCalibrator:
         """Read a calibration written by :meth:`save`."""
         return cls.from_dict(read_json_file(path, "calibration file"))
+
+
+def _check_loaded(cal: BrainSwitchCalibrator) -> None:
+    """Refuse a loaded calibration whose values no fit could have produced (hand-edited)."""
+    lo, hi = cal.band_hz_
+    checks = (("fs_hz", cal.fs_hz_, 0.0 < cal.fs_hz_ < 1e5),
+              ("band_hz", cal.band_hz_, 0.0 < lo < hi < cal.fs_hz_ / 2),
+              ("threshold", cal.threshold_, np.isfinite(cal.threshold_) and cal.threshold_ > 0),
+              ("dwell_s", cal.dwell_s_, 0.0 <= cal.dwell_s_ <= 60.0),
+              ("refractory_s", cal.refractory_s_, 0.0 <= cal.refractory_s_ <= 600.0),
+              ("gate_threshold", cal.gate_threshold_, cal.gate_threshold_ > 0),
+              ("pipeline", cal.pipeline_, cal.pipeline_ in PIPELINES))
+    for name, value, ok in checks:
+        if not ok:
+            raise ConfigError(f"calibration file: {name} = {value!r} is out of range")
 
 
 def _cv_score(m: Metrics) -> float:

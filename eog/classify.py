@@ -398,6 +398,22 @@ class GazeCalibrator(BaseEstimator):
         d = read_json_file(path, "calibration file")
         if d.get("format") != FORMAT:
             raise ConfigError(f"not a gaze calibration (format {d.get('format')!r})")
+        try:
+            self = cls._from_dict(d)
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
+            if isinstance(err, ConfigError):
+                raise
+            raise ConfigError(f"gaze calibration file {path} is incomplete or invalid: "
+                              f"{type(err).__name__} {err}") from err
+        for name, value in (("min_norm", self.min_norm_), ("fs_hz", self.fs_hz_),
+                            ("noise", self.noise_)):
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"gaze calibration file {path}: {name} = {value!r} is out "
+                                  "of range")
+        return self
+
+    @classmethod
+    def _from_dict(cls, d: dict[str, Any]) -> GazeCalibrator:
         self = cls(**d["settings"])
         self.blink_ = BlinkModel.from_dict(d["blink"])
         self.template_ = BlinkTemplate(float(d["fs_hz"]), tuple(d["template"]))

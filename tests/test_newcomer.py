@@ -146,3 +146,29 @@ def test_the_emulator_pty_can_be_opened_again() -> None:
         finally:
             emu.terminate()
             emu.wait(10)
+
+
+def test_a_hand_edited_calibration_is_one_line_in_both(tmp_path: Path) -> None:
+    from eog.synthetic import make_eog_session
+
+    rec = make_eog_session(np.random.default_rng(7), n_per_class=3)
+    edf = write_recording(tmp_path / "eog.edf", rec)
+    _run("eog", "calibrate", "--input", str(edf), "--out", str(tmp_path / "e.json"))
+    good = json.loads((tmp_path / "e.json").read_text())
+    for edit, words in ((lambda d: d.pop("blink"), "incomplete or invalid"),
+                        (lambda d: d.update(min_norm=-1.0), "min_norm = -1.0 is out of range")):
+        d = json.loads(json.dumps(good))
+        edit(d)
+        (tmp_path / "bad.json").write_text(json.dumps(d))
+        line = _one_line_error(_run("eog", "detect", "--calibration", str(tmp_path / "bad.json"),
+                                    "--input", str(edf)))
+        assert words in line
+    cal = tmp_path / "b.json"
+    _fitted_bci(cal)
+    d = json.loads(cal.read_text())
+    d["dwell_s"] = -0.5
+    cal.write_text(json.dumps(d))
+    eeg = write_recording(tmp_path / "eeg.edf",
+                          make_eeg_session(np.random.default_rng(8), EEGUser(), n_trials=3))
+    line = _one_line_error(_run("bci", "detect", "--calibration", str(cal), "--input", str(eeg)))
+    assert "dwell_s = -0.5 is out of range" in line
