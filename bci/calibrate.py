@@ -192,6 +192,12 @@ class BrainSwitchCalibrator(BaseEstimator):
 
     def _data(self, X: Recording | CalibrationData) -> CalibrationData:
         if isinstance(X, Recording):
+            if X.annotations and not X.events(self.target_label):
+                present = sorted({a.text.strip() for a in X.annotations})
+                shown = ", ".join(repr(t) for t in present[:12]) + (
+                    " ..." if len(present) > 12 else "")
+                raise CalibrationError(f"no {self.target_label!r} annotations in {X.source}; "
+                                       f"its annotations: {shown} (--target-label)")
             return CalibrationData.from_recording(X, self.derivation, self.target_label)
         if isinstance(X, CalibrationData):
             return X

@@ -14,7 +14,14 @@ from bci.metrics import chance_tpr, score
 from bci.online import BrainSwitchDetector
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.recordings import Recording, read_recording, write_recording
-from safety.cli import EXIT_NOT_USABLE, EXIT_OK, announce_calibration, emit, print_json
+from safety.cli import (
+    EXIT_NOT_USABLE,
+    EXIT_OK,
+    announce_calibration,
+    emit,
+    print_json,
+    table,
+)
 from safety.errors import RecordingError
 
 __all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "synth"]
@@ -78,8 +85,25 @@ def detect(args: argparse.Namespace) -> int:
     rec, x = _input(args)
     found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s)
     emit(args, {"detections_s": [round(d, 6) for d in found],
-                 "calibration": _public(cal)})
+                 "calibration": _public(cal)}, _detections_text)
     return 0
+
+
+def _detections_text(obj: dict[str, Any]) -> str:
+    c = obj["calibration"]
+    q = c["quality"]
+    head = (f"calibration: band {c['band_hz'][0]:g}-{c['band_hz'][1]:g} Hz, dwell "
+            f"{c['dwell_s']:g} s, {q.get('pipeline', '')}; usable: "
+            f"{'yes' if c['usable'] else 'no'} (held-out TPR {q['cv_tpr']:.2f} at "
+            f"{q['cv_fp_per_min']:.2f} FP/min)")
+    rows = [(k + 1, t) for k, t in enumerate(obj["detections_s"])]
+    lines = [head, f"{len(rows)} detections", table(rows, ("#", "t [s]"))]
+    m = obj.get("metrics")
+    if m:
+        lines.append(f"TPR {m['tpr']:.2f} ({m['hits']}/{m['n_events']}, chance "
+                     f"{m['chance_tpr']:.2f}), {m['fp_per_min']:.2f} false positives/min, "
+                     f"median latency {m['median_latency_s'] or float('nan'):.2f} s")
+    return "\n".join(lines)
 
 
 def evaluate(args: argparse.Namespace) -> int:
@@ -91,7 +115,7 @@ def evaluate(args: argparse.Namespace) -> int:
     metrics: dict[str, Any] = dict(score(found, events, rec.duration_s).as_dict())
     metrics["chance_tpr"] = round(chance_tpr(found, events, rec.duration_s, args.seed), 4)
     emit(args, {"detections_s": [round(d, 6) for d in found], "calibration": _public(cal),
-                 "metrics": metrics})
+                 "metrics": metrics}, _detections_text)
     return 0
 
 

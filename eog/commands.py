@@ -15,7 +15,7 @@ from eog.directions import Direction, Size
 from eog.online import GazeCommand, GazeDetector
 from eog.synthetic import EOGUser, make_eog_session
 from gateway.recordings import Recording, read_recording, write_recording
-from safety.cli import EXIT_NOT_USABLE, EXIT_OK, announce_calibration, emit
+from safety.cli import EXIT_NOT_USABLE, EXIT_OK, announce_calibration, emit, table
 from safety.errors import ConfigError
 
 __all__ = ["blinks", "calibrate", "classify", "detect", "run_detector", "synth"]
@@ -54,7 +54,9 @@ def classify(args: argparse.Namespace) -> int:
     """``classify``: cue-based, one result per gaze/blink/rest annotation of the input."""
     cal = load_calibration(args)
     rec = _read(args, args.input)
-    emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]})
+    emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]}, lambda o: table(
+        [(t["onset_s"], t["direction"], t["size"]) for t in o["trials"]],
+        ("onset [s]", "direction", "size")))
     return 0
 
 
@@ -64,7 +66,10 @@ def detect(args: argparse.Namespace) -> int:
     rec = _read(args, args.input)
     cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, args.horizontal, args.vertical,
                         args.chunk_s)
-    emit(args, {"commands": [c.as_dict() for c in cmds]})
+    emit(args, {"commands": [c.as_dict() for c in cmds]}, lambda o: f"{len(o['commands'])} "
+         "commands\n" + table([(c["t_s"], c["onset_s"], c["direction"], c["size"])
+                               for c in o["commands"]],
+                              ("decided [s]", "onset [s]", "direction", "size")))
     return 0
 
 

@@ -94,9 +94,23 @@ class _StreamFile:
         self.gaps = 0
         self.clipped = 0
 
+    def change(self, chunk: SignalChunk) -> str | None:
+        """Why ``chunk`` cannot continue this file (None: it can)."""
+        if abs(chunk.fs_hz - self.fs) > 1e-9:
+            return f"rate changed from {self.fs:g} to {chunk.fs_hz:g} Hz"
+        if chunk.labels != self.labels:
+            return f"channels changed from {self.labels} to {chunk.labels}"
+        if self.t0_s is not None and chunk.t0_s < self.position_s - 0.5 / self.fs:
+            return f"stream time went back from {self.position_s:.3f} to {chunk.t0_s:.3f} s"
+        return None
+
+    def covers(self, t_s: float) -> bool:
+        """Whether stream time ``t_s`` falls in this segment (its start or later)."""
+        return self.t0_s is None or t_s >= self.t0_s
+
     def add(self, chunk: SignalChunk) -> None:
-        if chunk.labels != self.labels or abs(chunk.fs_hz - self.fs) > 1e-9:
-            raise MessageError(f"{self.path.name}: labels or rate changed mid-session")
+        if self.change(chunk) is not None:
+            raise MessageError(f"{self.path.name}: {self.change(chunk)}")
         if self.t0_s is None:
             self.t0_s = chunk.t0_s
         x = np.array([[np.nan if v is None else v for v in row] for row in chunk.data],
@@ -146,6 +160,8 @@ class SessionRecorder:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         self.base = folder / f"{session_id}-{stamp}"
         self.files: dict[str, _StreamFile] = {}
+        self.segments: dict[str, int] = {}
+        self.retired: list[Path] = []
         self.annotations: list[tuple[float, str]] = []
         self._events = open(f"{self.base}-events.jsonl", "a", encoding="utf-8")  # noqa: SIM115
         self._lock = threading.Lock()
@@ -158,10 +174,19 @@ class SessionRecorder:
             if self._closed:
                 return
             f = self.files.get(kind)
+            change = f.change(chunk) if f is not None else None
+            if change is not None and f is not None:  # a new segment, not lost EEG
+                self._retire(f)
+                self.segments[kind] = self.segments.get(kind, 1) + 1
+                f = None
             if f is None:
-                f = self.files[kind] = _StreamFile(Path(f"{self.base}-{kind}.bdf"),
-                                                   chunk.labels, chunk.fs_hz)
-                log.info("recording %s to %s", kind, f.path)
+                n = self.segments.get(kind, 1)
+                name = f"{self.base}-{kind}.bdf" if n == 1 else f"{self.base}-{kind}-{n}.bdf"
+                f = self.files[kind] = _StreamFile(Path(name), chunk.labels, chunk.fs_hz)
+                if change is None:
+                    log.info("recording %s to %s", kind, f.path)
+                else:
+                    log.info("recording %s: %s; new segment %s", kind, change, f.path)
             f.add(chunk)
             now = time.monotonic()
             if now - self._synced >= EVENTS_FSYNC_S:
@@ -194,19 +219,23 @@ class SessionRecorder:
             self._events.write(json.dumps({"onset_s": round(onset, 6), "text": text}) + "\n")
             self._events.flush()
 
+    def _retire(self, f: _StreamFile) -> None:
+        """Close one segment with the annotations of its time span (caller holds the lock)."""
+        try:
+            f.close(sorted(a for a in self.annotations if f.covers(a[0])))
+            self.retired.append(f.path)
+        except Exception:
+            log.exception("closing %s", f.path)
+
     def close(self) -> list[Path]:
         """Close every file (annotations written); return the files."""
         with self._lock:
             if self._closed:
                 return []
             self._closed = True
-            out = []
             for f in self.files.values():
-                try:
-                    f.close(sorted(self.annotations))
-                    out.append(f.path)
-                except Exception:
-                    log.exception("closing %s", f.path)
+                self._retire(f)
+            out = list(self.retired)
             self._events.flush()
             os.fsync(self._events.fileno())
             self._events.close()

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -154,6 +155,7 @@ class SessionRuntime:
             self.journal.add_listener(self.recorder.on_journal)
         self._stop = threading.Event()
         self._signal_seq = SeqTracker()
+        self._unrecorded: set[str] = set()
         self._decls: list[Any] = []
         self.node: Node | None = None
         self._thread = threading.Thread(target=self._loop, name=f"control:{cfg.session}",
@@ -267,7 +269,12 @@ class SessionRuntime:
             self.recorder.chunk(key.rsplit("/", 1)[-1], chunk)
         except MessageError as err:
             self.intake.rejected["signal"] += 1
-            log.warning("signal chunk not recorded: %s", err)
+            reason = str(err)
+            kind = re.sub(r"\d+(\.\d+)?", "#", reason)[:80]
+            if kind not in self._unrecorded and len(self._unrecorded) < 64:
+                self._unrecorded.add(kind)  # once per kind of reason, not once per chunk
+                log.warning("signal chunk not recorded: %s (further ones counted in "
+                            "rejected['signal'])", reason)
         except Exception:
             log.exception("recording failed on %s", key)
 

@@ -31,6 +31,7 @@ __all__ = [
     "read_json_file",
     "run_command",
     "run_main",
+    "table",
 ]
 
 EXIT_OK = 0
@@ -141,13 +142,30 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: 
     return run_command(prog, lambda: args.func(args))
 
 
-def emit(args: argparse.Namespace, obj: dict[str, Any]) -> None:
-    """Write ``obj`` as one JSON object with ``--json``, else as ``key: value`` lines."""
+def emit(args: argparse.Namespace, obj: dict[str, Any],
+         text: Callable[[dict[str, Any]], str] | None = None) -> None:
+    """Write ``obj`` as JSON with ``--json``, else ``text(obj)`` or ``key: value`` lines.
+
+    ``text`` renders the object for a person (a table); without it, one line per key.
+    """
     if getattr(args, "json", False):
         print_json(obj)
+    elif text is not None:
+        sys.stdout.write(text(obj).rstrip("\n") + "\n")
     else:
         for k, v in obj.items():
             sys.stdout.write(f"{k}: {v}\n")
+
+
+def table(rows: Sequence[Sequence[Any]], header: Sequence[str]) -> str:
+    """Return an aligned plain-text table (numbers right-aligned, ``-`` for None)."""
+    cells = [[str(h) for h in header]] + [
+        ["-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v) for v in r]
+        for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
 
 
 def read_toml_file(path: str | os.PathLike[str], what: str) -> dict[str, Any]:

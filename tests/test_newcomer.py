@@ -172,3 +172,21 @@ def test_a_hand_edited_calibration_is_one_line_in_both(tmp_path: Path) -> None:
                           make_eeg_session(np.random.default_rng(8), EEGUser(), n_trials=3))
     line = _one_line_error(_run("bci", "detect", "--calibration", str(cal), "--input", str(eeg)))
     assert "dwell_s = -0.5 is out of range" in line
+
+
+def test_an_unknown_label_lists_the_labels_and_output_is_a_table(tmp_path: Path) -> None:
+    rec = make_eeg_session(np.random.default_rng(9), EEGUser(), n_trials=10)
+    edf = write_recording(tmp_path / "eeg.edf", rec)
+    line = _one_line_error(_run("bci", "calibrate", "--input", str(edf), "--target-label",
+                                "T2"))
+    assert "no 'T2' annotations" in line and "'feet'" in line
+    p = _run("bci", "detect", "--calibration", str(edf), "--input", str(edf))
+    assert p.returncode == 0, p.stderr
+    assert "detections" in p.stdout and "t [s]" in p.stdout and "{" not in p.stdout
+    from eog.synthetic import make_eog_session
+
+    eog = write_recording(tmp_path / "eog.edf", make_eog_session(np.random.default_rng(9),
+                                                                 n_per_class=3))
+    for cmd, column in (("detect", "direction"), ("classify", "onset [s]")):
+        p = _run("eog", cmd, "--calibration", str(eog), "--input", str(eog))
+        assert p.returncode == 0 and column in p.stdout and "{" not in p.stdout, p.stderr

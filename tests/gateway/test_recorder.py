@@ -111,17 +111,33 @@ def test_a_killed_recorder_leaves_every_complete_record_and_every_event(tmp_path
     assert "phase idle -> armed" in events
 
 
-def test_recorder_rejects_a_changed_stream(tmp_path: Path) -> None:
-    import pytest
-
+def test_recorder_holds_a_missing_sample(tmp_path: Path) -> None:
     from gateway.messages import SignalChunk
-    from safety.errors import MessageError
 
     r = SessionRecorder(tmp_path, "c")
     r.chunk("eeg", SignalChunk("a", 1, 1, 0.0, 250.0, ["Cz"], [[1.0, None, 3.0]]))
-    with pytest.raises(MessageError, match="changed"):
-        r.chunk("eeg", SignalChunk("a", 1, 2, 0.012, 500.0, ["Cz"], [[1.0]]))
     files = r.close()
     back = read_recording(files[0])
     assert np.allclose(back.data[0, :3], [1.0, 1.0, 3.0], atol=0.001)  # the gap held
     assert any("missing samples" in a.text for a in back.annotations)
+
+
+def test_a_rate_change_starts_a_new_segment_and_loses_nothing(tmp_path: Path) -> None:
+    from gateway.messages import SignalChunk
+
+    rec = SessionRecorder(tmp_path, "seg")
+
+    def feed(fs: float, seconds: float, t0: float) -> None:
+        n = round(fs * seconds)
+        x = np.sin(np.arange(n) / fs)[None, :].repeat(2, axis=0)
+        for i in range(0, n, 16):
+            rec.chunk("eeg", SignalChunk("replay", 1, i + 1, t0 + i / fs, fs, ["Cz", "FCz"],
+                                         x[:, i:i + 16].tolist()))
+
+    feed(250.0, 4.0, 0.0)
+    feed(160.0, 3.0, 0.0)  # S001R14 replayed into the same session
+    files = [p for p in rec.close() if p.suffix == ".bdf"]
+    assert len(files) == 2 and files[1].name.endswith("-eeg-2.bdf")
+    first, second = (read_recording(p) for p in files)
+    assert first.fs_hz == 250.0 and first.duration_s >= 4.0
+    assert second.fs_hz == 160.0 and second.duration_s >= 3.0
