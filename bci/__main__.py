@@ -82,6 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-trials", type=int, default=20, help="foot-imagery trials")
     p.add_argument("--imagery-s", type=float, default=4.0, help="imagery (cue) duration [s]")
     p.add_argument("--imagery-at", help="comma-separated imagery onsets [s]")
+    p.add_argument("--schedule", choices=("calibrate",),
+                   help="imagery at the cues of 'gateway calibrate --kind bci' (with "
+                        "--n-trials as its --trials and --schedule-seed as its --seed): "
+                        "replay the file into a calibration to rehearse it")
+    p.add_argument("--schedule-seed", type=int, default=0, help="--seed of gateway calibrate")
     p.add_argument("--duration-s", type=float,
                    help="recording length [s] (default: long enough for the trials)")
     p.add_argument("--fs-hz", type=float, default=250.0, help="sampling rate [Hz]")

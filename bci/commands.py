@@ -167,9 +167,17 @@ def synth(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     user = EEGUser(responder=not args.non_responder)
     at = [float(v) for v in args.imagery_at.split(",")] if args.imagery_at else None
+    duration = args.duration_s
+    if getattr(args, "schedule", None) == "calibrate":  # gateway calibrate's own cues
+        from gateway.calibrate import bci_schedule
+
+        cues = bci_schedule(args.n_trials, imagery_s=args.imagery_s,
+                            seed=args.schedule_seed)
+        at = [c.onset_s for c in cues if c.kind == "feet"]
+        duration = cues[-1].onset_s + 5.0
     rec = make_eeg_session(rng, user, fs_hz=args.fs_hz, n_trials=args.n_trials,
                            imagery_s=args.imagery_s, imagery_at_s=at,
-                           duration_s=args.duration_s, emg_per_min=args.emg_per_min,
+                           duration_s=duration, emg_per_min=args.emg_per_min,
                            blinks_per_min=args.blinks_per_min, mains_hz=args.mains_hz,
                            mains_uV=args.mains_uv, label=args.target_label)
     path = write_recording(args.out, rec)

@@ -70,6 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--blinks-per-min", type=float, default=0.0, help="blinks per minute")
     p.add_argument("--one-size", action="store_true", help="one size (annotations gaze:DIR)")
     p.add_argument("--four", action="store_true", help="4 directions only")
+    p.add_argument("--schedule", choices=("calibrate",),
+                   help="trials at the cues of 'gateway calibrate --kind eog' (with "
+                        "--n-per-class as its --trials and --schedule-seed as its --seed)")
+    p.add_argument("--schedule-seed", type=int, default=0, help="--seed of gateway calibrate")
     p.add_argument("--dc-coupled", action="store_true",
                    help="DC-coupled amplifier (no 0.5 Hz high-pass)")
     p.add_argument("--mains-hz", type=float, help="mains frequency to add [Hz] (50 or 60)")

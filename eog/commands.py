@@ -13,7 +13,7 @@ from eog.blinks import find_blinks
 from eog.classify import GazeCalibrator
 from eog.directions import Direction, Size
 from eog.online import GazeCommand, GazeDetector
-from eog.synthetic import EOGUser, make_eog_session
+from eog.synthetic import EOGUser, Trial, make_eog_session
 from gateway.recordings import Recording, read_recording, write_recording
 from safety.cli import EXIT_NOT_USABLE, EXIT_OK, announce_calibration, emit, table
 from safety.errors import ConfigError
@@ -121,10 +121,19 @@ def synth(args: argparse.Namespace) -> int:
     sizes = (Size.LONG,) if args.one_size else (Size.SHORT, Size.LONG)
     dirs = tuple(Direction) if not args.four else (Direction.R, Direction.U, Direction.L,
                                                    Direction.D)
+    trials, duration = None, None
+    if getattr(args, "schedule", None) == "calibrate":  # gateway calibrate's own cues
+        from gateway.calibrate import eog_schedule
+
+        cues = eog_schedule(args.n_per_class, seed=args.schedule_seed)
+        trials = [Trial(c.onset_s, c.kind, Direction(c.direction) if c.direction else None,
+                        Size(c.size) if c.size else None)
+                  for c in cues if c.annotation is not None]
+        duration = cues[-1].onset_s + 3.0
     rec = make_eog_session(rng, user, fs_hz=args.fs_hz, n_per_class=args.n_per_class,
                            directions=dirs, sizes=sizes, blinks_per_min=args.blinks_per_min,
                            ac_coupled=not args.dc_coupled, mains_hz=args.mains_hz,
-                           mains_uV=args.mains_uv)
+                           mains_uV=args.mains_uv, trials=trials, duration_s=duration)
     path = write_recording(args.out, rec)
     emit(args, {"path": str(path), "duration_s": rec.duration_s,
                  "trials": len(rec.annotations)})

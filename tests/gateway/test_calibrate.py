@@ -99,8 +99,10 @@ def test_eog_calibration_from_cues() -> None:
 
 
 def test_calibrate_cli_with_replay(tmp_path: Path) -> None:
-    schedule = bci_schedule(10, seed=0)  # the CLI's schedule with --trials 10 --seed 0
-    write_recording(tmp_path / "patient.edf", _patient_eeg(schedule, True, 9))
+    # a rehearsal without an amplifier: synth at calibrate's own cues (issue 18)
+    subprocess.run([sys.executable, "-m", "bci", "synth", "--out", str(tmp_path / "patient.edf"),
+                    "--schedule", "calibrate", "--n-trials", "10", "--seed", "9"], cwd=ROOT,
+                   check=True, capture_output=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(zenoh_config(mode="router", listen=[endpoint])):
         cal = subprocess.Popen([sys.executable, "-m", "gateway", "calibrate", "--session", "p",
@@ -118,3 +120,5 @@ def test_calibrate_cli_with_replay(tmp_path: Path) -> None:
     summary = json.loads(out)
     assert summary["usable"] is True and Path(summary["calibration"]).is_file()
     assert len(read_recording(summary["recording"]).events("feet")) == 10
+    live = sorted(tmp_path.glob("p-bci-calibration-*-eeg.bdf"))  # written as it arrived
+    assert len(live) == 1 and read_recording(live[0]).duration_s >= 100.0
