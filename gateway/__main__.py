@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     run_cli.add_parser(sub)
     console.add_parser(sub)
+    console.add_status_parser(sub)
     calibrate.add_parser(sub)
     threshold.add_parser(sub)
     replay.add_parser(sub)

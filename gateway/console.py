@@ -29,6 +29,27 @@ M = TypeVar("M", bound=Message)
 EXPECTED = {"arm": "armed", "disarm": "idle", "estop": "estop", "reset": "idle"}
 
 
+def add_status_parser(sub: Any) -> None:
+    """Register ``status``: the status query, the last refusal and what a start needs."""
+    p = sub.add_parser("status", help="a session's status: phase, last refusal, what a start "
+                                      "needs")
+    p.add_argument("--session", required=True, help="session id")
+    p.add_argument("--timeout-s", type=float, default=2.0, help="wait for the answer [s]")
+    p.add_argument("--json", action="store_true", help="the whole status answer as JSON")
+    add_client_arguments(p)
+    p.set_defaults(func=_status_main)
+
+
+def _status_main(args: argparse.Namespace) -> int:
+    with open_session(client_config(args), what="status") as z:
+        st = query_status(z, args.session, args.timeout_s)
+    if args.json:
+        print_json(st | {"start_blockers": start_blockers(st)})
+    else:
+        print("\n".join(f"{args.session}: {line}" for line in status_lines(st)))
+    return 0
+
+
 def add_parser(sub: Any) -> None:
     """Register the ``console`` subcommand."""
     p = sub.add_parser("console", help="clinician: arm, disarm, estop or reset a session")
@@ -49,6 +70,47 @@ def query_status(z: zenoh.Session, session_id: str, timeout_s: float = 2.0) -> d
             obj: dict[str, Any] = json.loads(bytes(reply.ok.payload.to_bytes()))
             return obj
     raise LinkTimeout(f"no gateway answered the status query of session {session_id!r}")
+
+
+def start_blockers(status: dict[str, Any]) -> list[str]:
+    """Return what keeps a session from starting, in words, from its ``status`` answer.
+
+    Empty when a start would be accepted as far as the gateway's preconditions go (the
+    patient's switch, or the start policy, still has to ask for it).
+    """
+    out: list[str] = []
+    phase = status.get("phase")
+    if phase == "estop":
+        out.append("estop is latched: find the cause, then console reset")
+    elif phase == "idle":
+        out.append("not armed: console arm")
+    missing = sorted(set(status.get("required_nodes", [])) - set(status.get("alive_nodes", [])))
+    if missing:
+        out.append(f"node(s) not alive: {', '.join(missing)} (start bci run / eog run)")
+    ages = status.get("supervisor", {}).get("watchdog_age_s", {})
+    stale = float(status.get("limits", {}).get("crank_stale_s", 0.2))
+    crank = ages.get("crank")
+    if crank is None:
+        out.append("no crank state yet: start plant_sim serve or the ergometer")
+    elif crank > stale:
+        out.append(f"crank state stale ({crank:.1f} s old, limit {stale:g} s): check the "
+                   "ergometer")
+    link = status.get("link", {})
+    if link.get("fault"):
+        out.append(f"stimulator link fault: {link['fault']}")
+    return out
+
+
+def status_lines(status: dict[str, Any]) -> list[str]:
+    """Phase, the last refusal and the start blockers, for a person."""
+    lines = [f"phase {status.get('phase')} ({status.get('reason')})"]
+    refusal = status.get("last_refusal")
+    if refusal:
+        lines.append(f"last refusal: {refusal.get('what')}: {refusal.get('reason')}")
+    blockers = start_blockers(status)
+    lines += ([f"a start needs: {b}" for b in blockers] if blockers else
+              ["ready to start (the patient's switch or the start policy asks for it)"])
+    return lines
 
 
 def console(z: zenoh.Session, session_id: str, action: str, user: str = "clinician", *,

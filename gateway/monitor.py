@@ -8,6 +8,7 @@ output as a bar against its cap, the last commands and the link's health (from `
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
 import sys
@@ -19,12 +20,14 @@ from typing import Any
 import zenoh
 
 from gateway import keys
-from gateway.console import query_status
+from gateway.console import query_status, status_lines
 from gateway.node import add_client_arguments, client_config, open_session
 
 __all__ = ["Monitor", "add_parser"]
 
 RPM = 60.0 / 6.283185307179586
+STATUS_PERIOD_S = 1.0
+"""How often the view asks the gateway's status (last refusal, what a start needs) [s]."""
 
 
 class Monitor:
@@ -88,6 +91,8 @@ class Monitor:
                 lines.append(f"  ch{ch} {'#' * n:<30} {a:5.1f} mA")
             link = self.status.get("link", {})
             lines.append(f"link    {link.get('link', '-')} fault={link.get('fault')}")
+            if self.status:
+                lines += [f"        {x}" for x in status_lines(self.status)[1:]]
             lines.append("last commands")
             lines += [f"  {c}" for c in self.commands] or ["  -"]
             return "\n".join(lines)
@@ -120,7 +125,12 @@ def _main(args: argparse.Namespace) -> int:
                 done.wait(args.after_s)
                 sys.stdout.write(mon.frame() + "\n")
             else:
+                last = time.monotonic()
                 while not done.wait(args.period_s):
+                    if time.monotonic() - last >= STATUS_PERIOD_S:  # refusals, blockers
+                        last = time.monotonic()
+                        with contextlib.suppress(Exception):
+                            mon.status = query_status(z, args.session, 0.5)
                     sys.stdout.write("\x1b[H\x1b[2J" + mon.frame() + "\n")
                     sys.stdout.flush()
         except KeyboardInterrupt:

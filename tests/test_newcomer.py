@@ -190,3 +190,23 @@ def test_an_unknown_label_lists_the_labels_and_output_is_a_table(tmp_path: Path)
     for cmd, column in (("detect", "direction"), ("classify", "onset [s]")):
         p = _run("eog", cmd, "--calibration", str(eog), "--input", str(eog))
         assert p.returncode == 0 and column in p.stdout and "{" not in p.stdout, p.stderr
+
+
+def test_status_says_why_a_start_is_refused(tmp_path: Path) -> None:
+    from tests.gateway.test_processes import gateway
+    from tests.waiting import wait_until
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with gateway(tmp_path, endpoint, "sciencemode2+emulator://", 'required_nodes=["bci"]'):
+        def status() -> subprocess.CompletedProcess[str]:
+            return _run("gateway", "status", "--session", "p", "--connect", endpoint,
+                        "--connect-timeout-s", "5")
+
+        assert wait_until(lambda: status().returncode == 0, 30)
+        _run("gateway", "console", "--session", "p", "arm", "--connect", endpoint)
+        text = status().stdout
+        assert "node(s) not alive: bci" in text and "no crank state yet" in text
+        assert "not armed" not in text  # armed now
+        p = _run("gateway", "status", "--session", "p", "--connect", endpoint, "--json")
+        assert "no crank state yet: start plant_sim serve or the ergometer" in \
+            json.loads(p.stdout)["start_blockers"]

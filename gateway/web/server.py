@@ -12,6 +12,7 @@ bounded queue and drops its oldest updates.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import queue
@@ -25,6 +26,7 @@ from typing import Any
 import zenoh
 
 from gateway import keys
+from gateway.console import query_status, status_lines
 from gateway.node import add_client_arguments, client_config, open_session
 
 __all__ = ["FeedbackHub", "add_parser", "serve_page"]
@@ -179,10 +181,15 @@ def _main(args: argparse.Namespace) -> int:
     with open_session(client_config(args), what="web") as z:
         subs = hub.declare(z)
         server, stop = serve_page(hub, args.port)
-        log.warning("page of session %r on http://127.0.0.1:%d/", args.session, args.port)
+        log.info("page of session %r on http://127.0.0.1:%d/", args.session, args.port)
+        last = 0.0
         try:
             while not done.wait(0.2):
-                pass
+                if time.monotonic() - last >= 1.0:  # the last refusal, what a start needs
+                    last = time.monotonic()
+                    with contextlib.suppress(Exception):
+                        st = query_status(z, args.session, 0.5)
+                        hub.update("status", {"lines": status_lines(st)[1:]})
         except KeyboardInterrupt:
             pass
         stop.set()
