@@ -188,7 +188,12 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
             _wait(lambda: {"bci", "eog", "ergo"} <= _alive(z), 60, "the bci, eog and plant")
             time.sleep(1.5)  # heartbeats of the required nodes reach the gateway
             _console(endpoint, "arm", say)
-            t0[0] = time.monotonic()
+            with lock:  # one time base: 0 at the replay's start, earlier messages negative
+                now = time.monotonic()
+                for msgs in log.values():
+                    for m in msgs:
+                        m["t"] = round(m["t"] - (now - t0[0]), 4)
+                t0[0] = now
             replay = procs.start("replay", "-m", "gateway", "-q", "replay", "--session",
                                  SESSION, "--eeg", str(files["eeg"]), "--eog",
                                  str(files["eog_rec"]), "--speed", "1", "--connect", endpoint)
@@ -211,6 +216,22 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
     return _finish(out, files, log, codes, say)
 
 
+def _header(files: dict[str, Path]) -> dict[str, Any]:
+    """Patient, session, date and the calibrations' quality for the report's head."""
+    bci = json.loads(files["bci"].read_text())
+    eog = json.loads(files["eog"].read_text())
+    q, e = bci.get("quality", {}), eog.get("quality", {})
+    return {"patient": "synthetic patient (seeded; gateway.e2e.make_patient)",
+            "session": SESSION,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "brain switch calibration": (
+                f"{'usable' if bci.get('usable') else 'NOT usable'}; {q.get('pipeline')}, "
+                f"band {bci.get('band_hz')} Hz, held-out TPR {q.get('cv_tpr')} at "
+                f"{q.get('cv_fp_per_min')} FP/min"),
+            "gaze calibration": (
+                f"{'usable' if e.get('usable') else 'NOT usable'}; {e.get('verdict', '')}")}
+
+
 def _logger(name: str, log: dict[str, list[dict[str, Any]]], lock: threading.Lock,
             t0: list[float]) -> Any:
     def on(sample: zenoh.Sample) -> None:
@@ -218,8 +239,8 @@ def _logger(name: str, log: dict[str, list[dict[str, Any]]], lock: threading.Loc
             msg = json.loads(bytes(sample.payload.to_bytes()))
         except ValueError:
             return
-        msg["t"] = round(time.monotonic() - t0[0], 4)
-        with lock:
+        with lock:  # the time base may move (replay start): read it under the lock
+            msg["t"] = round(time.monotonic() - t0[0], 4)
             log[name].append(msg)
     return on
 
@@ -262,7 +283,8 @@ def _finish(out: Path, files: dict[str, Path], log: dict[str, list[dict[str, Any
     eog = read_recording(files["eog_rec"])
     profile = StimProfile.from_toml(ROOT / "examples" / "profile.toml", StimLimits())
     (out / "session-log.json").write_text(json.dumps(log))
-    page = write_report(out / "report", log, journal, summary, profile, StimLimits(), eog)
+    page = write_report(out / "report", log, journal, summary, profile, StimLimits(), eog,
+                        _header(files))
     for k, v in summary.items():
         say(f"  {k}: {v}")
     return page

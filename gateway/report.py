@@ -22,6 +22,9 @@ from gateway.profile import StimProfile
 from gateway.recordings import Recording
 from safety.limits import StimLimits
 
+TIME_LABEL = "session time [s] (0 = replay start; the recordings' stream time)"
+"""The one time axis of every figure."""
+
 __all__ = ["write_report"]
 
 RPM = 60.0 / (2 * np.pi)
@@ -58,7 +61,7 @@ def _timeline(log: dict[str, list[dict[str, Any]]], spans: list[Any], end: float
             ax.plot(m["t"], y, "kv")
             ax.text(m["t"], y + 0.25, label, fontsize=7, rotation=30)
     ax.set(yticks=[1, 2, 3, 4], yticklabels=["phase", "clinician", "brain switch", "gaze"],
-           xlabel="time [s]", xlim=(0, end), ylim=(0.4, 5))
+           xlabel=TIME_LABEL, xlim=(0, end), ylim=(0.4, 5))
     return save_figure(fig, folder / "timeline.png", dpi=90)
 
 
@@ -75,7 +78,7 @@ def _band_power(log: dict[str, list[dict[str, Any]]], spans: list[Any], end: flo
         ax.plot(t, [m["threshold"] for m in fb], "--", color="#c80", label="threshold")
     for m in log.get("cmd/bci", []):
         ax.axvline(m["t_s"], color="k", lw=1)
-    ax.set(xlabel="stream time [s]", ylabel="power [uV^2]", xlim=(0, end))
+    ax.set(xlabel=TIME_LABEL, ylabel="power [uV^2]", xlim=(0, end))
     ax.legend(loc="upper right", fontsize=8)
     return save_figure(fig, folder / "band_power.png", dpi=90)
 
@@ -92,7 +95,7 @@ def _gaze(eog: Recording | None, log: dict[str, list[dict[str, Any]]], end: floa
         ax.axvline(m["t_s"], color="k", lw=1)
         ax.text(m["t_s"], ax.get_ylim()[1], f"{m['direction']}:{m['size']}", fontsize=7,
                 va="top")
-    ax.set(xlabel="stream time [s]", ylabel="EOG [uV]", xlim=(0, end))
+    ax.set(xlabel=TIME_LABEL, ylabel="EOG [uV]", xlim=(0, end))
     ax.legend(loc="lower right", fontsize=8)
     return save_figure(fig, folder / "gaze.png", dpi=90)
 
@@ -110,7 +113,7 @@ def _cadence(log: dict[str, list[dict[str, Any]]], spans: list[Any], end: float,
         ts = [s["t"] for s in st] + [end]
         target = [s["mode"].get("cadence_target_rpm", np.nan) for s in st]
         ax.step(ts, [*target, target[-1]], where="post", ls="--", color="k", label="target")
-    ax.set(xlabel="time [s]", ylabel="cadence [rpm]", xlim=(0, end))
+    ax.set(xlabel=TIME_LABEL, ylabel="cadence [rpm]", xlim=(0, end))
     ax.legend(loc="upper right", fontsize=8)
     return save_figure(fig, folder / "cadence.png", dpi=90)
 
@@ -125,13 +128,33 @@ def _stimulation(log: dict[str, list[dict[str, Any]]], profile: StimProfile,
         t = [m["t"] for m in stim]
         a = [next((c["amplitude_mA"] for c in m["channels"] if c["ch"] == ch), 0.0)
              for m in stim]
-        ax.step(t, a, where="post", lw=1)
-        ax.axhline(profile.channels[ch].max_mA, color="#c80", ls="--", lw=0.8)
-        ax.axhline(limits.channel_cap(ch), color="r", ls=":", lw=0.8)
-        ax.set_ylabel(f"ch{ch}\n{profile.channels[ch].muscle}", fontsize=7)
+        ax.step(t, a, where="post", lw=1, label="amplitude")
+        ax.axhline(profile.channels[ch].max_mA, color="#c80", ls="--", lw=0.8,
+                   label="profile maximum")
+        ax.axhline(limits.channel_cap(ch), color="r", ls=":", lw=0.8, label="limits cap")
+        ax.set_ylabel(f"ch{ch} [mA]\n{profile.channels[ch].muscle}", fontsize=7)
         ax.set_ylim(0, limits.channel_cap(ch) * 1.05)
-    np.atleast_1d(axes)[-1].set(xlabel="time [s]", xlim=(0, end))
+    first = np.atleast_1d(axes)[0]
+    first.legend(loc="upper right", fontsize=7, ncol=3)
+    first.set_title("stimulation amplitude [mA] per channel", fontsize=9)
+    np.atleast_1d(axes)[-1].set(xlabel=TIME_LABEL, xlim=(0, end))
     return save_figure(fig, folder / "stimulation.png", dpi=90)
+
+
+def _decision_summary(journal: list[dict[str, Any]], kinds: tuple[str, ...]) -> str:
+    """Rows ``kind | channel | reason | count``: what the safety layer did, at a glance."""
+    counts: dict[tuple[str, str, str], int] = {}
+    for r in journal:
+        if r.get("kind") in kinds:
+            ch = "-" if r.get("ch") is None else str(r["ch"])
+            reason = str(r.get("reason") or r.get("what") or r.get("event") or "")[:80]
+            key = (str(r["kind"]), ch, reason)
+            counts[key] = counts.get(key, 0) + 1
+    rows = [f"<tr><td>{html.escape(k)}</td><td>{html.escape(c)}</td><td>"
+            f"{html.escape(why)}</td><td>{n}</td></tr>"
+            for (k, c, why), n in sorted(counts.items(), key=lambda kv: -kv[1])]
+    head = "<tr><th>kind</th><th>channel</th><th>reason</th><th>count</th></tr>"
+    return head + ("\n".join(rows) or "<tr><td colspan=4>none</td></tr>")
 
 
 def _rows(journal: list[dict[str, Any]], kinds: tuple[str, ...]) -> str:
@@ -147,8 +170,13 @@ def _rows(journal: list[dict[str, Any]], kinds: tuple[str, ...]) -> str:
 
 def write_report(folder: Path, log: dict[str, list[dict[str, Any]]],
                  journal: list[dict[str, Any]], summary: dict[str, Any], profile: StimProfile,
-                 limits: StimLimits, eog: Recording | None = None) -> Path:
-    """Write ``index.html`` and its PNGs into ``folder``; return the page's path."""
+                 limits: StimLimits, eog: Recording | None = None,
+                 header: dict[str, Any] | None = None) -> Path:
+    """Write ``index.html`` and its PNGs into ``folder``; return the page's path.
+
+    ``header``: who and when (patient, session, date) and the calibrations' quality, shown
+    first.
+    """
     folder.mkdir(parents=True, exist_ok=True)
     times = [m.get("t", 0.0) for v in log.values() for m in v]
     end = max(times, default=1.0) + 1.0
@@ -164,18 +192,25 @@ def write_report(folder: Path, log: dict[str, list[dict[str, Any]]],
                     for k, v in summary.items())
     figs = "".join(f'<section><h2>{html.escape(title)}</h2><img src="{p.name}" '
                    f'alt="{html.escape(title)}"></section>' for title, p in pngs)
-    decisions = _rows(journal, ("decision_start", "decision_end", "fault", "refused",
-                                "rejected"))
+    kinds = ("decision_start", "decision_end", "fault", "refused", "rejected")
+    decisions = _rows(journal, kinds)
+    n_decisions = sum(r.get("kind") in kinds for r in journal)
+    head = "".join(f"<li><b>{html.escape(k)}</b>: {html.escape(str(v))}</li>"
+                   for k, v in (header or {}).items())
     phases = _rows(journal, ("phase", "mode", "session_start", "session_end"))
     page = f"""<!doctype html><html lang="en"><head><meta charset="utf-8">
 <title>fesgate session report</title><style>
 body {{ font-family: sans-serif; margin: 24px; color: #222; }} img {{ max-width: 100%; }}
 table {{ border-collapse: collapse; font-size: 12px; }} td {{ border: 1px solid #ccc;
 padding: 2px 6px; vertical-align: top; }} h2 {{ font-size: 18px; margin-top: 28px; }}
-</style></head><body><h1>fesgate session report</h1><ul id="summary">{items}</ul>
+th {{ text-align: left; }}
+</style></head><body><h1>fesgate session report</h1><ul id="header">{head}</ul>
+<h2>Summary</h2><ul id="summary">{items}</ul>
 {figs}<section><h2>Phases and modes (journal)</h2><table id="phases">{phases}</table></section>
-<section><h2>Every safety decision (journal)</h2><table id="decisions">{decisions}</table>
-</section></body></html>"""
+<section><h2>Safety decisions by kind and channel</h2>
+<table id="decision-summary">{_decision_summary(journal, kinds)}</table>
+<details><summary>every safety decision ({n_decisions} journal records)</summary>
+<table id="decisions">{decisions}</table></details></section></body></html>"""
     path = folder / "index.html"
     path.write_text(page, encoding="utf-8")
     return path

@@ -9,6 +9,7 @@ gateway published is in the journal, and the report opens in headless Chromium w
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import subprocess
@@ -49,6 +50,9 @@ def test_demo_session_end_to_end(tmp_path: Path, device: str) -> None:
     recorded = [r["after"] for r in journal if r["kind"] == "phase"]
     assert recorded[-len(changes) + 1:] == changes[1:]  # nothing published before journaled
     assert list((tmp_path / "recordings").glob("demo-*-eeg.bdf"))
+    ts = [m["t"] for m in log["plant/state"]]
+    assert all(b >= a for a, b in itertools.pairwise(ts))  # one time base, no jump
+    assert any(t > 0 for t in ts)
     if chromium_path() is None:
         if os.environ.get("CI"):
             pytest.fail("chromium is missing: ./run test installs it with apt")
@@ -58,6 +62,9 @@ def test_demo_session_end_to_end(tmp_path: Path, device: str) -> None:
         ok = b.evaluate("Array.from(document.images).every(i => i.complete && i.naturalWidth)")
         sections = b.evaluate("document.querySelectorAll('section h2').length")
         decisions = b.evaluate("document.querySelectorAll('#decisions tr').length")
+        grouped = b.evaluate("document.querySelectorAll('#decision-summary tr').length")
+        head = b.evaluate("document.getElementById('header').textContent")
         text = b.evaluate("document.getElementById('summary').textContent")
-    assert n == 5 and ok and sections == 7 and decisions >= 1
+    assert n == 5 and ok and sections == 7 and decisions >= grouped - 1 >= 1
+    assert "session" in head and "brain switch calibration" in head
     assert "estop" in text

@@ -64,7 +64,7 @@ def test_evaluate_contract_and_json_calibration(edf_pair: tuple[Path, Path], tmp
 
 @pytest.mark.parametrize(("extra", "message"), [
     (["--derivation", "C3-C4"], "no channel 'C3'"),
-    (["--target-label", "T9"], "at least 3 'T9' events, found 0"),
+    (["--target-label", "T9"], "no 'T9' annotations"),  # and the labels present
 ])
 def test_bad_input_one_line_error(edf_pair: tuple[Path, Path], extra: list[str], message: str,
                                   capsys: pytest.CaptureFixture[str]) -> None:
