@@ -100,14 +100,20 @@ def test_eog_node_over_zenoh() -> None:
             node = EogNode(eog_node, cal)
             assert wait_until(lambda: "fes/t/alive/eog" in _alive(router, "t"), timeout=30.0)
             assert rp.wait_matching(keys.signal_eog("t"), timeout_s=30.0)
-            for i in range(0, rec.n_samples, 8):
-                rp.put(keys.signal_eog("t"), SignalChunk, t0_s=i / rec.fs_hz, fs_hz=rec.fs_hz,
-                       labels=list(rec.labels), data=rec.data[:, i:i + 8].tolist())
-            assert wait_until(lambda: node.counters["chunks"] >= rec.n_samples // 8, timeout=60)
-            assert wait_until(lambda: len(got) >= 2, timeout=30.0)
+            for _replay in range(2):  # replayed again: stream time restarts (issue 18)
+                for i in range(0, rec.n_samples, 8):
+                    rp.put(keys.signal_eog("t"), SignalChunk, t0_s=i / rec.fs_hz,
+                           fs_hz=rec.fs_hz, labels=list(rec.labels),
+                           data=rec.data[:, i:i + 8].tolist())
+            assert wait_until(lambda: node.counters["chunks"] >= 2 * (rec.n_samples // 8),
+                              timeout=60)
+            assert wait_until(lambda: len(got) >= 4, timeout=30.0)
             node.close()
         sub.undeclare()
-    assert [(m["direction"], m["size"]) for m in got] == [("UR", "long"), ("L", "short")]
+    # the same two commands at the same stream times again: no spurious one at the restart
+    first = [(m["direction"], m["size"], round(m["t_s"], 3)) for m in got[:2]]
+    assert [(d, s) for d, s, _ in first] == [("UR", "long"), ("L", "short")]
+    assert [(m["direction"], m["size"], round(m["t_s"], 3)) for m in got] == first * 2
 
 
 def test_run_nodes_as_processes(tmp_path: Any) -> None:
