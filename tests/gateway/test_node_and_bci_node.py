@@ -147,7 +147,12 @@ def test_run_nodes_as_processes(tmp_path: Any) -> None:
             for p in procs:
                 p.send_signal(signal.SIGTERM)
             codes = [p.wait(timeout=30) for p in procs]
+            logs = []
             for p in procs:
                 assert p.stderr is not None
+                logs.append(p.stderr.read())
                 p.stderr.close()
     assert codes == [0, 0]
+    # not silent without -v (issue 18): the calibration at start, INFO or a WARNING
+    for pkg, text in zip(("bci", "eog"), logs, strict=True):
+        assert f"{pkg} calibration" in text and "node " in text, text
