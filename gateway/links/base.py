@@ -47,13 +47,21 @@ class StimLink(ABC):
         """Deliver a guard-built command (zero output included); raise on a link problem."""
         verify(command, self.limits)
         with self._lock:
-            if self._closed:
-                raise LinkClosed(f"{self.name} is closed")
-            if self._fault is not None:
-                if self.link_lost:
-                    raise LinkClosed(f"{self.name}: {self._fault}")
-                raise DeviceFault(f"{self.name}: device fault latched: {self._fault}")
+            self._check_ready()
             self._send(command)
+
+    def _check_ready(self) -> None:
+        """Raise unless the link may deliver now: not closed, no latched fault (lock held).
+
+        Every path that puts a command on the wire (``send``, a backend's single pulse)
+        checks through here, after :func:`safety.command.verify`.
+        """
+        if self._closed:
+            raise LinkClosed(f"{self.name} is closed")
+        if self._fault is not None:
+            if self.link_lost:
+                raise LinkClosed(f"{self.name}: {self._fault}")
+            raise DeviceFault(f"{self.name}: device fault latched: {self._fault}")
 
     @property
     def link_lost(self) -> bool:

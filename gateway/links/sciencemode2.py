@@ -30,7 +30,7 @@ from gateway.links import sm2_frames as sm2
 from gateway.links.base import StimLink
 from safety.clock import SYSTEM_CLOCK, Clock
 from safety.command import SafeStimCommand, verify
-from safety.errors import DeviceFault, LinkClosed, LinkError, LinkTimeout, ProtocolError
+from safety.errors import LinkClosed, LinkError, LinkTimeout, ProtocolError
 from safety.limits import StimLimits
 
 __all__ = ["ScienceMode2Link"]
@@ -145,15 +145,15 @@ class ScienceMode2Link(StimLink):
         if len(command.channels) != 1:
             raise ProtocolError("a single pulse needs exactly one channel")
         with self._lock:
-            if self._closed:
-                raise LinkClosed(f"{self.name} is closed")
-            if self._fault is not None:
-                raise DeviceFault(f"{self.name}: device fault latched: {self._fault}")
+            self._check_ready()  # the same checks as send
             if self._running:
                 raise ProtocolError("single pulses are refused while the channel list runs")
             self.touch()
             self._settle_stop(wait=True)
             o = command.channels[0]
+            if o.ch not in self.channels:
+                raise ProtocolError(f"channel {o.ch} is not one of this link's channels "
+                                    f"{list(self.channels)}")
             self._request(lambda pn: sm2.single_pulse(pn, o.ch, math.floor(o.pulse_width_us),
                                                       math.floor(o.amplitude_mA)),
                           sm2.Command.SINGLE_PULSE)

@@ -158,3 +158,22 @@ def test_single_pulse(link: ScienceMode2Link) -> None:
         link.single_pulse(safe((2, 15.0, 200.0)))
     with pytest.raises(ProtocolError, match="exactly one channel"):
         link.single_pulse(safe((1, 10.0, 200.0), (2, 10.0, 200.0)))
+
+
+def test_single_pulse_passes_the_same_checks_as_send(link: ScienceMode2Link,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    with pytest.raises(ProtocolError, match="channel 5 is not one of this link's channels"):
+        link.single_pulse(safe((5, 10.0, 200.0)))
+    link.send(safe((1, 20.0, 300.0)))
+
+    def eio(_frame: bytes) -> int:
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(link._ser, "write", eio)
+    with pytest.raises(LinkClosed):
+        link.send(safe((1, 21.0, 300.0)))
+    with pytest.raises(LinkClosed, match="port lost"):  # as send says it, not a device fault
+        link.single_pulse(safe((2, 15.0, 200.0)))
+    link.close()
+    with pytest.raises(LinkClosed, match="is closed"):
+        link.single_pulse(safe((2, 15.0, 200.0)))
