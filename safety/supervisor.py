@@ -122,13 +122,14 @@ class Supervisor:
             else:
                 self._record_async("refused", event=event.value, phase=tr.before.value,
                                    reason=tr.reason, **info)
-            if event in FAULT_EVENTS:
-                log.warning("fault %s: phase %s -> %s (%s)", event.value, tr.before.value,
-                            tr.after.value, tr.reason)
-            elif tr.changed:
-                log.info("phase %s -> %s on %s (%s)", tr.before.value, tr.after.value,
-                         event.value, tr.reason)
-            return tr
+        # logged after the lock: a log handler's write never delays the next stop
+        if event in FAULT_EVENTS:
+            log.warning("fault %s: phase %s -> %s (%s)", event.value, tr.before.value,
+                        tr.after.value, tr.reason)
+        elif tr.changed:
+            log.info("phase %s -> %s on %s (%s)", tr.before.value, tr.after.value,
+                     event.value, tr.reason)
+        return tr
 
     def crank(self, t_ns: int, cadence_rad_s: float) -> None:
         """Feed crank state received at ``t_ns`` [ns] (monotonic receive time)."""
