@@ -9,6 +9,7 @@ context managers. Addressed by URL: ``sciencemode2:///dev/ttyUSB0``, ``sciencemo
 
 from __future__ import annotations
 
+import enum
 import importlib
 import threading
 from abc import ABC, abstractmethod
@@ -19,10 +20,16 @@ from safety.command import SafeStimCommand, verify
 from safety.errors import DeviceFault, LinkClosed, LinkConfigError, LinkError
 from safety.limits import StimLimits
 
-__all__ = ["BACKENDS", "LINK_LOST", "StimLink", "open_link"]
+__all__ = ["BACKENDS", "FaultKind", "StimLink", "open_link"]
 
-LINK_LOST = ("port lost", "bus lost", "node heartbeat lost")
-"""Prefixes of latched faults that mean the connection failed, not the device (LinkClosed)."""
+
+class FaultKind(enum.Enum):
+    """What a latched fault is: the connection failed, or the device reported a fault."""
+
+    LINK_LOST = "link_lost"
+    """Port, bus or node heartbeat gone: :class:`LinkClosed`; a reset reconnects."""
+    DEVICE = "device"
+    """The device's own fault (emergency switch, electrode, EMCY): :class:`DeviceFault`."""
 
 BACKENDS: dict[str, tuple[str, str]] = {
     "sciencemode2": ("gateway.links.sciencemode2", "ScienceMode2Link"),
@@ -41,7 +48,17 @@ class StimLink(ABC):
         self.limits = limits
         self._closed = False
         self._fault: str | None = None
+        self._fault_kind: FaultKind | None = None
         self._lock = threading.RLock()
+
+    def _latch(self, kind: FaultKind, why: str, *, replace: bool = False) -> None:
+        """Latch a fault (the first one stays unless ``replace``); its kind decides the error."""
+        if self._fault is None or replace:
+            self._fault, self._fault_kind = why, kind
+
+    def _clear_fault(self) -> None:
+        """Forget the latched fault (a successful re-initialisation)."""
+        self._fault, self._fault_kind = None, None
 
     def send(self, command: SafeStimCommand) -> None:
         """Deliver a guard-built command (zero output included); raise on a link problem."""
@@ -66,7 +83,7 @@ class StimLink(ABC):
     @property
     def link_lost(self) -> bool:
         """Whether the latched fault is a lost connection (port, bus, node heartbeat)."""
-        return self._fault is not None and self._fault.startswith(LINK_LOST)
+        return self._fault is not None and self._fault_kind is FaultKind.LINK_LOST
 
     @property
     def fault(self) -> str | None:

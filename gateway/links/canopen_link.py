@@ -25,7 +25,7 @@ import can
 import canopen
 import cantools
 
-from gateway.links.base import StimLink
+from gateway.links.base import FaultKind, StimLink
 from safety.command import SafeStimCommand
 from safety.errors import DeviceFault, LinkClosed, LinkTimeout
 from safety.limits import StimLimits
@@ -140,7 +140,7 @@ class CanopenLink(StimLink):
         self._node_hb = time.monotonic()
 
     def _on_emcy(self, entry: Any) -> None:
-        self._fault = self._fault or f"EMCY 0x{entry.code:04X}"
+        self._latch(FaultKind.DEVICE, f"EMCY 0x{entry.code:04X}")
         log.error("%s: %s", self.name, self._fault)
 
     def _beat_loop(self) -> None:
@@ -150,14 +150,14 @@ class CanopenLink(StimLink):
                 try:
                     self.network.send_message(0x700 + MASTER_ID, bytes((0x05,)))
                 except can.CanError:
-                    self._fault = "bus lost"
+                    self._latch(FaultKind.LINK_LOST, "bus lost", replace=True)
             if self._node_hb is not None and now - self._node_hb > NODE_HEARTBEAT_TIMEOUT_S:
-                self._fault = self._fault or "node heartbeat lost"
+                self._latch(FaultKind.LINK_LOST, "node heartbeat lost")
 
     def send(self, command: SafeStimCommand) -> None:
         """Deliver a command; a lost node heartbeat is :class:`LinkClosed`."""
-        if self._fault == "node heartbeat lost":
-            raise LinkClosed(f"{self.name}: node heartbeat lost")
+        if self.link_lost:
+            raise LinkClosed(f"{self.name}: {self._fault}")
         super().send(command)
 
     def _close(self) -> None:

@@ -27,7 +27,7 @@ from urllib.parse import ParseResult
 import serial
 
 from gateway.links import sm2_frames as sm2
-from gateway.links.base import StimLink
+from gateway.links.base import FaultKind, StimLink
 from safety.clock import SYSTEM_CLOCK, Clock
 from safety.command import SafeStimCommand, verify
 from safety.errors import LinkClosed, LinkError, LinkTimeout, ProtocolError
@@ -252,7 +252,8 @@ class ScienceMode2Link(StimLink):
         if f.command == sm2.Command.STIMULATION_ERROR:
             code = f.data[0] - 256 if f.data and f.data[0] > 127 else 0
             with self._cond:
-                self._fault = ERRORS.get(code, f"stimulation error {code}")
+                self._latch(FaultKind.DEVICE, ERRORS.get(code, f"stimulation error {code}"),
+                            replace=True)
                 self._cond.notify_all()
             log.error("%s: device fault: %s", self.port, self._fault)
             return
@@ -263,7 +264,7 @@ class ScienceMode2Link(StimLink):
     def _lost(self, why: str) -> None:
         with self._cond:
             if not self._stop.is_set():
-                self._fault = self._fault or why
+                self._latch(FaultKind.LINK_LOST, why)
             self._cond.notify_all()
 
     def _keepalive_loop(self) -> None:
@@ -279,7 +280,7 @@ class ScienceMode2Link(StimLink):
 
     def _reinit(self) -> None:
         """Reopen a lost port (wait for the device's Init) or probe a device after a fault."""
-        old = self._fault
+        old, old_kind = self._fault, self._fault_kind
         if self.link_lost:
             self._stop.set()
             if self._reader.is_alive():
@@ -294,7 +295,7 @@ class ScienceMode2Link(StimLink):
             self._ready.clear()
             self._stop.clear()
             with self._cond:
-                self._fault = None
+                self._clear_fault()
             self._dec = sm2.FrameDecoder()
             self._reader = threading.Thread(target=self._read_loop,
                                             name=f"sm2-read:{self.port}", daemon=True)
@@ -307,7 +308,7 @@ class ScienceMode2Link(StimLink):
                 self._lost("port lost: no Init after reopening")
                 raise LinkTimeout(f"{self.port}: no Init from the device after reopening")
         with self._cond:
-            self._fault = None
+            self._clear_fault()
             self._acks.clear()
         self._unacked_stop = None
         self._running = False
@@ -316,7 +317,8 @@ class ScienceMode2Link(StimLink):
             self._check_ack(self._probe(), sm2.Command.GET_STIMULATION_MODE)
         except LinkError:
             with self._cond:
-                self._fault = self._fault or old
+                if old is not None and old_kind is not None:
+                    self._latch(old_kind, old)
             raise
 
     def _probe(self) -> bytes | None:

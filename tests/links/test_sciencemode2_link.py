@@ -177,3 +177,15 @@ def test_single_pulse_passes_the_same_checks_as_send(link: ScienceMode2Link,
     link.close()
     with pytest.raises(LinkClosed, match="is closed"):
         link.single_pulse(safe((2, 15.0, 200.0)))
+
+
+def test_a_lost_link_and_a_device_fault_are_told_apart_by_kind(link: ScienceMode2Link) -> None:
+    from gateway.links.base import FaultKind
+    from safety.errors import DeviceFault
+
+    link._latch(FaultKind.DEVICE, "port lost (an electrode message that happens to say so)")
+    assert not link.link_lost  # the kind decides, not the text
+    with pytest.raises(DeviceFault):
+        link.send(zero(0))
+    link._latch(FaultKind.LINK_LOST, "port lost: read failed")  # the first fault stays
+    assert link.fault is not None and link.fault.startswith("port lost (an electrode")
