@@ -120,6 +120,8 @@ LIMIT_FIELDS: tuple[LimitSpec, ...] = (
 )
 
 _SPEC = {s.name: s for s in LIMIT_FIELDS}
+_D = {s.name: s.default for s in LIMIT_FIELDS}
+"""Every default, written once: in :data:`LIMIT_FIELDS` (the dataclass takes them from here)."""
 
 
 @dataclass(frozen=True)
@@ -130,31 +132,31 @@ class StimLimits:
     mapping (:meth:`from_mapping`); every construction is validated (:class:`ConfigError`).
     """
 
-    device_cap_mA: float = 130.0
-    channel_cap_mA: tuple[float, ...] = (100.0,) * N_CHANNELS
-    pulse_width_min_us: float = 20.0
-    pulse_width_max_us: float = 500.0
-    frequency_min_hz: float = 10.0
-    frequency_max_hz: float = 50.0
-    charge_per_phase_max_uC: float = 45.0
-    slew_up_mA_per_s: float = 10.0
-    slew_up_us_per_s: float = 500.0
-    ramp_credit_max_s: float = 0.1
-    gating_ramp_pulses: int = 3
-    burst_max_s: float = 3.0
-    stall_cadence_rpm: float = 5.0
-    stall_time_s: float = 2.0
-    forced_rest_s: float = 5.0
-    duty_max: float = 0.7
-    duty_window_s: float = 10.0
-    command_stale_s: float = 0.1
-    crank_stale_s: float = 0.2
-    heartbeat_period_s: float = 0.25
-    heartbeat_timeout_s: float = 1.0
-    link_ack_timeout_s: float = 0.1
-    device_watchdog_s: float = 1.2
-    keepalive_period_s: float = 0.3
-    loop_watchdog_s: float = 0.25
+    device_cap_mA: float = _D["device_cap_mA"]
+    channel_cap_mA: tuple[float, ...] = (_D["channel_cap_mA"],) * N_CHANNELS
+    pulse_width_min_us: float = _D["pulse_width_min_us"]
+    pulse_width_max_us: float = _D["pulse_width_max_us"]
+    frequency_min_hz: float = _D["frequency_min_hz"]
+    frequency_max_hz: float = _D["frequency_max_hz"]
+    charge_per_phase_max_uC: float = _D["charge_per_phase_max_uC"]
+    slew_up_mA_per_s: float = _D["slew_up_mA_per_s"]
+    slew_up_us_per_s: float = _D["slew_up_us_per_s"]
+    ramp_credit_max_s: float = _D["ramp_credit_max_s"]
+    gating_ramp_pulses: int = int(_D["gating_ramp_pulses"])
+    burst_max_s: float = _D["burst_max_s"]
+    stall_cadence_rpm: float = _D["stall_cadence_rpm"]
+    stall_time_s: float = _D["stall_time_s"]
+    forced_rest_s: float = _D["forced_rest_s"]
+    duty_max: float = _D["duty_max"]
+    duty_window_s: float = _D["duty_window_s"]
+    command_stale_s: float = _D["command_stale_s"]
+    crank_stale_s: float = _D["crank_stale_s"]
+    heartbeat_period_s: float = _D["heartbeat_period_s"]
+    heartbeat_timeout_s: float = _D["heartbeat_timeout_s"]
+    link_ack_timeout_s: float = _D["link_ack_timeout_s"]
+    device_watchdog_s: float = _D["device_watchdog_s"]
+    keepalive_period_s: float = _D["keepalive_period_s"]
+    loop_watchdog_s: float = _D["loop_watchdog_s"]
 
     def __post_init__(self) -> None:
         caps = self.channel_cap_mA
@@ -264,16 +266,14 @@ def limits_markdown(limits: StimLimits | None = None) -> str:
 
 
 def _check_declaration() -> None:
-    """Fail at import if the declaration and the dataclass disagree (one source)."""
+    """Fail at import if a field of the dataclass is not declared (or the other way round).
+
+    The defaults need no check: the dataclass takes them from the declaration.
+    """
     names = [f.name for f in fields(StimLimits)]
     if names != [s.name for s in LIMIT_FIELDS]:
         raise RuntimeError("LIMIT_FIELDS and StimLimits fields differ")
-    default = StimLimits().check_ranges()
-    for spec in LIMIT_FIELDS:
-        value = getattr(default, spec.name)
-        value = value[0] if isinstance(value, tuple) else value
-        if float(value) != spec.default:
-            raise RuntimeError(f"default of {spec.name} differs: {value} vs {spec.default}")
+    StimLimits().check_ranges()  # the declared defaults lie in their own safe ranges
 
 
 _check_declaration()
