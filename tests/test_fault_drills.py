@@ -30,8 +30,8 @@ from tests.gateway.test_processes import (
     _running_session,
     _say,
     command_node,
-    emulator,
     gateway,
+    served,
 )
 from tests.waiting import wait_until
 
@@ -43,21 +43,19 @@ def _journal_phases(tmp_path: Path) -> list[str]:
 
 def test_kill_9_of_the_eog_node_and_of_a_non_required_node(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch", 'required_nodes=["bci", "eog"]'), \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60)
-        with Ergometer(z, "p"), command_node(endpoint, "bci") as bci, \
-                command_node(endpoint, "eog") as eog, command_node(endpoint, "viewer") as other:
-            assert wait_until(lambda: {"bci", "eog"} <= set(query_status(z, "p")["alive_nodes"]),
-                              30)
-            _running_session(z, emu, bci)
-            os.kill(other.pid, signal.SIGKILL)  # not required: nothing changes
-            assert not wait_until(lambda: _phase(z) != "running", 1.5)
-            t_kill = time.monotonic()
-            os.kill(eog.pid, signal.SIGKILL)
-            assert wait_until(lambda: _phase(z) == "estop", 10)
-            t_zero = emu.zero_since(t_kill)
+    with served(tmp_path, endpoint, "start_policy=switch",
+                'required_nodes=["bci", "eog"]') as (emu, _gw, z), \
+            Ergometer(z, "p"), command_node(endpoint, "bci") as bci, \
+            command_node(endpoint, "eog") as eog, command_node(endpoint, "viewer") as other:
+        assert wait_until(lambda: {"bci", "eog"} <= set(query_status(z, "p")["alive_nodes"]),
+                          30)
+        _running_session(z, emu, bci)
+        os.kill(other.pid, signal.SIGKILL)  # not required: nothing changes
+        assert not wait_until(lambda: _phase(z) != "running", 1.5)
+        t_kill = time.monotonic()
+        os.kill(eog.pid, signal.SIGKILL)
+        assert wait_until(lambda: _phase(z) == "estop", 10)
+        t_zero = emu.zero_since(t_kill)
     assert t_zero is not None
     print(f"drill kill -9 eog: zero output after {t_zero - t_kill:.4f} s")
     assert t_zero - t_kill < 1.0  # bound 100 ms
@@ -66,21 +64,18 @@ def test_kill_9_of_the_eog_node_and_of_a_non_required_node(tmp_path: Path) -> No
 
 def test_kill_9_of_the_plant_pauses_on_stale_crank(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch"), \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60)
-        with command_node(endpoint, "bci") as bci:
-            crank = Ergometer(z, "p").start()
-            try:
-                _running_session(z, emu, bci)
-                t_stop = time.monotonic()
-                crank.close()  # the ergometer falls silent (as a killed plant process)
-                assert wait_until(lambda: _phase(z) == "paused", 10)
-                t_zero = emu.zero_since(t_stop)
-                st = query_status(z, "p")
-            finally:
-                crank.close()
+    with served(tmp_path, endpoint, "start_policy=switch") as (emu, _gw, z), \
+            command_node(endpoint, "bci") as bci:
+        crank = Ergometer(z, "p").start()
+        try:
+            _running_session(z, emu, bci)
+            t_stop = time.monotonic()
+            crank.close()  # the ergometer falls silent (as a killed plant process)
+            assert wait_until(lambda: _phase(z) == "paused", 10)
+            t_zero = emu.zero_since(t_stop)
+            st = query_status(z, "p")
+        finally:
+            crank.close()
     assert "crank" in st["reason"] and t_zero is not None
     print(f"drill plant silent: zero output after {t_zero - t_stop:.4f} s")
     assert t_zero - t_stop < 10 * (0.2 + 0.025)  # stale 200 ms + period
@@ -88,16 +83,13 @@ def test_kill_9_of_the_plant_pauses_on_stale_crank(tmp_path: Path) -> None:
 
 def test_kill_9_of_the_gateway_the_device_stops_by_itself(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch") as gw, \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60)
-        with Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
-            _running_session(z, emu, bci)
-            t_kill = time.monotonic()
-            os.kill(gw.pid, signal.SIGKILL)
-            assert wait_until(lambda: emu.zero_since(t_kill) is not None, 10)
-            t_zero = emu.zero_since(t_kill)
+    with served(tmp_path, endpoint, "start_policy=switch") as (emu, gw, z), \
+            Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
+        _running_session(z, emu, bci)
+        t_kill = time.monotonic()
+        os.kill(gw.pid, signal.SIGKILL)
+        assert wait_until(lambda: emu.zero_since(t_kill) is not None, 10)
+        t_zero = emu.zero_since(t_kill)
     assert t_zero is not None
     print(f"drill kill -9 gateway: device output zero after {t_zero - t_kill:.3f} s")
     assert t_zero - t_kill < 10 * 1.2  # the RehaStim2 watchdog, 1.2 s
@@ -107,34 +99,32 @@ def test_kill_9_of_the_gateway_the_device_stops_by_itself(tmp_path: Path) -> Non
 
 def test_a_flood_of_malformed_messages_does_not_delay_a_stop(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch", 'allowed_nodes={"cmd/bci"=["bci"]}'), \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60)
-        with Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
-            _running_session(z, emu, bci)
-            pub = z.declare_publisher(keys.cmd_bci("p"))
-            stop_flood = threading.Event()
+    with served(tmp_path, endpoint, "start_policy=switch",
+                'allowed_nodes={"cmd/bci"=["bci"]}') as (emu, _gw, z), \
+            Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
+        _running_session(z, emu, bci)
+        pub = z.declare_publisher(keys.cmd_bci("p"))
+        stop_flood = threading.Event()
 
-            def flood() -> None:
-                k = 0
-                while not stop_flood.is_set() and k < 20000:
-                    pub.put(b"{not json" if k % 2 else
-                            BciCommand("intruder", 1, k, 1.0, "switch").to_bytes())
-                    k += 1
+        def flood() -> None:
+            k = 0
+            while not stop_flood.is_set() and k < 20000:
+                pub.put(b"{not json" if k % 2 else
+                        BciCommand("intruder", 1, k, 1.0, "switch").to_bytes())
+                k += 1
 
-            t = threading.Thread(target=flood)
-            t.start()
-            time.sleep(0.5)
-            assert _phase(z) == "running"
-            t_stop = time.monotonic()
-            _say(bci, "switch 30.0")  # the patient's stop, in the middle of the flood
-            assert wait_until(lambda: _phase(z) == "armed", 10)
-            t_zero = emu.zero_since(t_stop)
-            stop_flood.set()
-            t.join()
-            pub.undeclare()
-            st = query_status(z, "p")
+        t = threading.Thread(target=flood)
+        t.start()
+        time.sleep(0.5)
+        assert _phase(z) == "running"
+        t_stop = time.monotonic()
+        _say(bci, "switch 30.0")  # the patient's stop, in the middle of the flood
+        assert wait_until(lambda: _phase(z) == "armed", 10)
+        t_zero = emu.zero_since(t_stop)
+        stop_flood.set()
+        t.join()
+        pub.undeclare()
+        st = query_status(z, "p")
     assert t_zero is not None
     print(f"drill flood: stop -> zero output after {t_zero - t_stop:.4f} s, rejected "
           f"{st['counters']['rejected_total']}")
@@ -145,10 +135,7 @@ def test_a_flood_of_malformed_messages_does_not_delay_a_stop(tmp_path: Path) -> 
 
 def test_a_stuck_crank_is_a_stall_and_the_guard_stops_the_channels(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch"), \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60)
+    with served(tmp_path, endpoint, "start_policy=switch") as (emu, _gw, z):
         stuck = threading.Event()
         halt = threading.Event()
         with Node(z, "p", "ergo") as ergo, command_node(endpoint, "bci") as bci:
@@ -185,33 +172,31 @@ def test_a_stuck_crank_is_a_stall_and_the_guard_stops_the_channels(tmp_path: Pat
 
 def test_stream_time_jumps_do_not_confirm_a_start(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    'menu={"U"="confirm"}', "start_policy=switch+confirm"), \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60)
-        with Ergometer(z, "p"), Node(z, "p", "bci") as bci, Node(z, "p", "eog") as eog:
-            assert bci.wait_matching(keys.cmd_bci("p"), 30)
-            assert eog.wait_matching(keys.cmd_eog("p"), 30)
-            from gateway.console import console
+    with served(tmp_path, endpoint, 'menu={"U"="confirm"}',
+                "start_policy=switch+confirm") as (emu, _gw, z), \
+            Ergometer(z, "p"), Node(z, "p", "bci") as bci, Node(z, "p", "eog") as eog:
+        assert bci.wait_matching(keys.cmd_bci("p"), 30)
+        assert eog.wait_matching(keys.cmd_eog("p"), 30)
+        from gateway.console import console
 
-            assert wait_until(lambda: _crank_fresh(z), 30)  # a start needs it (not the test)
-            console(z, "p", "arm", "dr")
-            bci.put(keys.cmd_bci("p"), BciCommand, t_s=1000.0, kind="switch")
-            eog.put(keys.cmd_eog("p"), EogCommand, t_s=999.0, onset_s=998.8, direction="U",
-                    size="short")  # before the switch: a jump back
-            eog.put(keys.cmd_eog("p"), EogCommand, t_s=5000.0, onset_s=4999.8, direction="U",
-                    size="short")  # far after: a jump forward
-            assert not wait_until(lambda: _phase(z) == "running", 1.5)
-            bci.put(keys.cmd_bci("p"), BciCommand, t_s=5001.0, kind="switch")
-            # cmd/bci and cmd/eog are two keys from two nodes: nothing orders them, and in a
-            # session the look comes long after the switch; wait until the switch is pending
-            assert wait_until(lambda: query_status(z, "p")["awaiting_confirm"], 10)
-            eog.put(keys.cmd_eog("p"), EogCommand, t_s=5002.0, onset_s=5001.8, direction="U",
-                    size="short")
-            ok = wait_until(lambda: _phase(z) == "running", 10)
-            st = query_status(z, "p")
-            assert ok, (st["last_refusal"], st["counters"], st["supervisor"])
-            assert emu.proc.poll() is None
+        assert wait_until(lambda: _crank_fresh(z), 30)  # a start needs it (not the test)
+        console(z, "p", "arm", "dr")
+        bci.put(keys.cmd_bci("p"), BciCommand, t_s=1000.0, kind="switch")
+        eog.put(keys.cmd_eog("p"), EogCommand, t_s=999.0, onset_s=998.8, direction="U",
+                size="short")  # before the switch: a jump back
+        eog.put(keys.cmd_eog("p"), EogCommand, t_s=5000.0, onset_s=4999.8, direction="U",
+                size="short")  # far after: a jump forward
+        assert not wait_until(lambda: _phase(z) == "running", 1.5)
+        bci.put(keys.cmd_bci("p"), BciCommand, t_s=5001.0, kind="switch")
+        # cmd/bci and cmd/eog are two keys from two nodes: nothing orders them, and in a
+        # session the look comes long after the switch; wait until the switch is pending
+        assert wait_until(lambda: query_status(z, "p")["awaiting_confirm"], 10)
+        eog.put(keys.cmd_eog("p"), EogCommand, t_s=5002.0, onset_s=5001.8, direction="U",
+                size="short")
+        ok = wait_until(lambda: _phase(z) == "running", 10)
+        st = query_status(z, "p")
+        assert ok, (st["last_refusal"], st["counters"], st["supervisor"])
+        assert emu.proc.poll() is None
 
 
 def test_kill_9_of_plant_sim_serve_device_and_plant_gone(tmp_path: Path) -> None:

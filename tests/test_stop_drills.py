@@ -35,8 +35,8 @@ from tests.gateway.test_processes import (
     _crank_fresh,
     _phase,
     command_node,
-    emulator,
     gateway,
+    served,
 )
 from tests.waiting import wait_until
 
@@ -116,15 +116,12 @@ def test_a_flood_of_valid_messages_does_not_delay_a_stop(tmp_path: Path, tail: s
     """Any one identity floods its key at 50 000 valid messages/s; the patient's stop still
     reaches zero output at the device within the bound (p99 over the drill)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch", "intensity=1.0") as gw, \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60), gw.stderr
-        with Ergometer(z, "p"):
-            assert wait_until(lambda: _crank_fresh(z), 30)
-            with flood(endpoint, name, tail, 50_000):
-                lat = _stop_latencies(z, emu, 20 if tail == "cmd/eog" else 6)
-                st = query_status(z, "p")
+    with served(tmp_path, endpoint, "start_policy=switch", "intensity=1.0") as (emu, _gw, z), \
+            Ergometer(z, "p"):
+        assert wait_until(lambda: _crank_fresh(z), 30)
+        with flood(endpoint, name, tail, 50_000):
+            lat = _stop_latencies(z, emu, 20 if tail == "cmd/eog" else 6)
+            st = query_status(z, "p")
         journal = tmp_path / "journal" / "p.jsonl"
         size = journal.stat().st_size
     print(f"flood {tail} by {name!r}: stop -> zero at the device p50 {_p(lat, 0.5) * 1e3:.1f} "
@@ -144,34 +141,31 @@ def test_an_estop_from_a_console_with_a_clock_60_s_behind_stops(tmp_path: Path) 
     behind, as the old epochs from time.time_ns() were); its estop still stops at once, and a
     message with epoch 2^62 does not lock the real console out."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch", "intensity=1.0"), \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60)
-        with Ergometer(z, "p"), Node(z, "p", "bci") as bci:
-            assert wait_until(lambda: _crank_fresh(z), 30)
-            pub = z.declare_publisher(keys.cmd_clinician("p"))
-            assert bci.wait_matching(keys.cmd_bci("p"))
+    with served(tmp_path, endpoint, "start_policy=switch", "intensity=1.0") as (emu, _gw, z), \
+            Ergometer(z, "p"), Node(z, "p", "bci") as bci:
+        assert wait_until(lambda: _crank_fresh(z), 30)
+        pub = z.declare_publisher(keys.cmd_clinician("p"))
+        assert bci.wait_matching(keys.cmd_bci("p"))
 
-            def put(epoch: int, action: str) -> None:
-                pub.put(ClinicianCommand("console", epoch, 1, action, "nurse").to_bytes())
+        def put(epoch: int, action: str) -> None:
+            pub.put(ClinicianCommand("console", epoch, 1, action, "nurse").to_bytes())
 
-            now_ns = time.time_ns()
-            put(now_ns, "arm")
-            assert wait_until(lambda: _phase(z) == "armed", 30)
-            bci.put(keys.cmd_bci("p"), BciCommand, t_s=1.0, kind="switch")
-            assert wait_until(lambda: _stimulating_since(emu, 0.0), 30)
-            t0 = time.monotonic()
-            put(now_ns - 60_000_000_000, "estop")  # the other console: 60 s behind
-            assert wait_until(lambda: _first_zero_after(emu, t0) is not None, 10)
-            t1 = _first_zero_after(emu, t0)
-            assert _phase(z) == "estop"
-            put(2**62, "reset")  # an absurd epoch
-            assert wait_until(lambda: _phase(z) == "idle", 10)
-            out = subprocess.run([PY, "-m", "gateway", "console", "--session", "p", "arm",
-                                  "--connect", endpoint, "--json"], cwd=ROOT,
-                                 capture_output=True, text=True, timeout=60)
-            pub.undeclare()
+        now_ns = time.time_ns()
+        put(now_ns, "arm")
+        assert wait_until(lambda: _phase(z) == "armed", 30)
+        bci.put(keys.cmd_bci("p"), BciCommand, t_s=1.0, kind="switch")
+        assert wait_until(lambda: _stimulating_since(emu, 0.0), 30)
+        t0 = time.monotonic()
+        put(now_ns - 60_000_000_000, "estop")  # the other console: 60 s behind
+        assert wait_until(lambda: _first_zero_after(emu, t0) is not None, 10)
+        t1 = _first_zero_after(emu, t0)
+        assert _phase(z) == "estop"
+        put(2**62, "reset")  # an absurd epoch
+        assert wait_until(lambda: _phase(z) == "idle", 10)
+        out = subprocess.run([PY, "-m", "gateway", "console", "--session", "p", "arm",
+                              "--connect", endpoint, "--json"], cwd=ROOT,
+                             capture_output=True, text=True, timeout=60)
+        pub.undeclare()
     assert t1 is not None and t1 - t0 <= 10 * STOP_BOUND_S
     assert out.returncode == 0, out.stderr  # the real console is not locked out
     assert json.loads(out.stdout)["phase"] == "armed"
@@ -200,43 +194,41 @@ def test_the_console_reports_the_fate_of_its_own_message(tmp_path: Path) -> None
 
 def test_a_second_holder_of_alive_bci_cannot_mask_its_death(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch", 'required_nodes=["bci"]'), \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60)
-        with Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
-            assert wait_until(lambda: _crank_fresh(z), 30)
-            assert wait_until(lambda: "bci" in query_status(z, "p")["alive_nodes"], 30)
-            # an impostor: the same liveliness key and heartbeats of its own
-            token = z.liveliness().declare_token(keys.alive("p", "bci"))
-            fake = Node(z, "p", "bci")
-            beats = threading.Event()
+    with served(tmp_path, endpoint, "start_policy=switch",
+                'required_nodes=["bci"]') as (emu, _gw, z), \
+            Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
+        assert wait_until(lambda: _crank_fresh(z), 30)
+        assert wait_until(lambda: "bci" in query_status(z, "p")["alive_nodes"], 30)
+        # an impostor: the same liveliness key and heartbeats of its own
+        token = z.liveliness().declare_token(keys.alive("p", "bci"))
+        fake = Node(z, "p", "bci")
+        beats = threading.Event()
 
-            def beat() -> None:
-                k = 0
-                while not beats.wait(0.25):
-                    k += 1
-                    fake.put(keys.hb("p", "bci"), Heartbeat, t_s=float(k))
+        def beat() -> None:
+            k = 0
+            while not beats.wait(0.25):
+                k += 1
+                fake.put(keys.hb("p", "bci"), Heartbeat, t_s=float(k))
 
-            threading.Thread(target=beat, daemon=True).start()
-            try:
-                assert bci.stdin is not None and bci.stdout is not None
-                for line, phase in (("clinician arm", "armed"), ("switch 1.0", "running")):
-                    bci.stdin.write(line + "\n")
-                    bci.stdin.flush()
-                    assert bci.stdout.readline().startswith("sent")
-                    # two keys are not ordered against each other: wait for each phase
-                    assert wait_until(lambda p=phase: _phase(z) == p, 30)
-                assert wait_until(lambda: _stimulating_since(emu, 0.0), 30)
-                t_kill = time.monotonic()
-                os.kill(bci.pid, signal.SIGKILL)
-                assert wait_until(lambda: _phase(z) == "estop", 10)  # was: running at 35-43 mA
-                t_zero = _first_zero_after(emu, t_kill)
-                st = query_status(z, "p")
-            finally:
-                beats.set()
-                fake.close()
-                token.undeclare()
+        threading.Thread(target=beat, daemon=True).start()
+        try:
+            assert bci.stdin is not None and bci.stdout is not None
+            for line, phase in (("clinician arm", "armed"), ("switch 1.0", "running")):
+                bci.stdin.write(line + "\n")
+                bci.stdin.flush()
+                assert bci.stdout.readline().startswith("sent")
+                # two keys are not ordered against each other: wait for each phase
+                assert wait_until(lambda p=phase: _phase(z) == p, 30)
+            assert wait_until(lambda: _stimulating_since(emu, 0.0), 30)
+            t_kill = time.monotonic()
+            os.kill(bci.pid, signal.SIGKILL)
+            assert wait_until(lambda: _phase(z) == "estop", 10)  # was: running at 35-43 mA
+            t_zero = _first_zero_after(emu, t_kill)
+            st = query_status(z, "p")
+        finally:
+            beats.set()
+            fake.close()
+            token.undeclare()
     assert t_zero is not None and t_zero - t_kill < 1.0
     assert "bci" in st["reason"]
     assert st["counters"]["rejected"].get("second_instance", 0) > 0
@@ -248,10 +240,7 @@ def test_after_lost_acks_a_reset_reinitialises_the_link_and_stimulation_resumes(
     the session stimulates again; after an unplug it cannot arm (was: running on a dead link,
     ``stim`` at 29.8 mA while the device gave nothing)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch", "intensity=1.0"), \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60)
+    with served(tmp_path, endpoint, "start_policy=switch", "intensity=1.0") as (emu, _gw, z):
         stims: list[dict[str, Any]] = []
         sub = z.declare_subscriber(keys.stim("p"), lambda s: stims.append(
             json.loads(bytes(s.payload.to_bytes()))))
@@ -298,10 +287,7 @@ def test_kill_9_on_a_published_state_finds_its_record(tmp_path: Path, target: st
     moment a ``state`` with the target phase arrives: its journal record must be there."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     got = threading.Event()
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch") as gw, \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60)
+    with served(tmp_path, endpoint, "start_policy=switch") as (_emu, gw, z):
 
         def on_state(sample: zenoh.Sample) -> None:
             if json.loads(bytes(sample.payload.to_bytes()))["phase"] == target and \

@@ -103,6 +103,18 @@ def gateway(tmp_path: Path, endpoint: str, link: str, *sets: str) -> Iterator[An
 
 
 @contextmanager
+def served(tmp_path: Path, endpoint: str, *sets: str
+           ) -> Iterator[tuple[Emulator, Any, zenoh.Session]]:
+    """A RehaStim2 emulator, a gateway on it (``sets`` as in :func:`gateway`) and a client
+    session, once the gateway is alive: ``(emulator, gateway process, session)``."""
+    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
+                                    *sets) as gw, \
+            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
+        assert wait_until(lambda: "gateway" in _alive(z), 60), gw.stderr
+        yield emu, gw, z
+
+
+@contextmanager
 def command_node(endpoint: str, name: str) -> Iterator[subprocess.Popen[str]]:
     proc = subprocess.Popen([PY, "-m", "tests.gateway.command_node", "p", endpoint, name],
                             cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -158,18 +170,16 @@ def _running_session(z: zenoh.Session, emu: Emulator, bci: subprocess.Popen[str]
 
 def test_kill_9_of_the_bci_node_stops_stimulation(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch", "required_nodes=[\"bci\"]") as gw, \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60), gw.stderr
-        with Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
-            _running_session(z, emu, bci)
-            t_kill = time.monotonic()
-            os.kill(bci.pid, signal.SIGKILL)
-            assert wait_until(lambda: _phase(z) == "estop", 10)
-            t_zero = emu.zero_since(t_kill)
-            assert t_zero is not None
-            st = query_status(z, "p")
+    with served(tmp_path, endpoint, "start_policy=switch",
+                "required_nodes=[\"bci\"]") as (emu, _gw, z), \
+            Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
+        _running_session(z, emu, bci)
+        t_kill = time.monotonic()
+        os.kill(bci.pid, signal.SIGKILL)
+        assert wait_until(lambda: _phase(z) == "estop", 10)
+        t_zero = emu.zero_since(t_kill)
+        assert t_zero is not None
+        st = query_status(z, "p")
         print("kill -9: zero output after", t_zero - t_kill)
         assert t_zero - t_kill < 1.0  # design.md: 100 ms (liveliness ~2 ms + one period)
         assert "bci" in st["reason"]
@@ -179,23 +189,20 @@ def test_kill_9_of_the_bci_node_stops_stimulation(tmp_path: Path) -> None:
 
 def test_serial_unplug_latches_estop_and_console_journal(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch") as gw, \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60), gw.stderr
-        with Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
-            _running_session(z, emu, bci)
-            emu.inject("unplug")
-            assert wait_until(lambda: _phase(z) == "estop", 10)
-            st = query_status(z, "p")
+    with served(tmp_path, endpoint, "start_policy=switch") as (emu, gw, z), \
+            Ergometer(z, "p"), command_node(endpoint, "bci") as bci:
+        _running_session(z, emu, bci)
+        emu.inject("unplug")
+        assert wait_until(lambda: _phase(z) == "estop", 10)
+        st = query_status(z, "p")
         assert st["link"]["fault"] is not None and "port lost" in st["reason"]
         bad = subprocess.run([PY, "-m", "gateway", "console", "--session", "p", "arm",
-                              "--connect", endpoint], cwd=ROOT, capture_output=True, text=True,
-                             timeout=60)
+                          "--connect", endpoint], cwd=ROOT, capture_output=True, text=True,
+                         timeout=60)
         assert bad.returncode == 1 and "refused" in bad.stderr  # estop is latched
         out = subprocess.run([PY, "-m", "gateway", "console", "--session", "p", "reset",
-                              "--connect", endpoint, "--json"], cwd=ROOT, capture_output=True,
-                             text=True, timeout=60)
+                          "--connect", endpoint, "--json"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
         assert out.returncode == 0, out.stderr
         assert json.loads(out.stdout)["phase"] == "idle"
         gw.send_signal(signal.SIGTERM)
@@ -231,10 +238,8 @@ def test_clean_shutdown_on_signals(tmp_path: Path, sig: int) -> None:
 def test_a_hung_bci_node_pauses_then_its_lease_latches_estop(tmp_path: Path) -> None:
     """SIGSTOP: the token lives on until the lease (1 s) ends; the heartbeat stops at once."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with emulator() as emu, gateway(tmp_path, endpoint, f"sciencemode2://{emu.port}",
-                                    "start_policy=switch", "required_nodes=[\"bci\"]") as gw, \
-            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
-        assert wait_until(lambda: "gateway" in _alive(z), 60), gw.stderr
+    with served(tmp_path, endpoint, "start_policy=switch",
+                "required_nodes=[\"bci\"]") as (emu, _gw, z):
         states: list[tuple[float, str]] = []
         sub = z.declare_subscriber(keys.state("p"), lambda s: states.append(
             (time.monotonic(), json.loads(bytes(s.payload.to_bytes()))["phase"])))
