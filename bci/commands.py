@@ -13,11 +13,10 @@ from bci.calibrate import BrainSwitchCalibrator, CalibrationData
 from bci.metrics import chance_tpr, score
 from bci.online import BrainSwitchDetector
 from bci.synthetic import EEGUser, make_eeg_session
-from gateway.recordings import Recording, read_recording, write_recording
+from gateway.recordings import Recording, read_input, write_recording
 from safety.cli import (
     EXIT_NOT_USABLE,
     EXIT_OK,
-    announce_calibration,
     emit,
     print_json,
     table,
@@ -27,10 +26,6 @@ from safety.errors import RecordingError
 __all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "synth"]
 
 
-
-def _read(args: argparse.Namespace, path: str | Path, **kw: Any) -> Recording:
-    """Read a recording, cut short ones too with ``--allow-truncated``."""
-    return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False), **kw)
 
 def _crop(rec: Recording, spec: str | None) -> Recording:
     if not spec:
@@ -51,7 +46,7 @@ def load_calibration(args: argparse.Namespace) -> BrainSwitchCalibrator:
     path = Path(args.calibration)
     if path.suffix.lower() == ".json":
         return BrainSwitchCalibrator.load(path)
-    rec = _crop(_read(args, path), getattr(args, "calibration_crop", None))
+    rec = _crop(read_input(args, path), getattr(args, "calibration_crop", None))
     cal = BrainSwitchCalibrator(derivation=args.derivation, target_label=args.target_label)
     return cal.fit(rec)
 
@@ -75,7 +70,7 @@ def run_detector(detector: BrainSwitchDetector, x: np.ndarray, fs_hz: float,
 
 
 def _input(args: argparse.Namespace) -> tuple[Recording, np.ndarray]:
-    rec = _crop(_read(args, args.input), getattr(args, "input_crop", None))
+    rec = _crop(read_input(args, args.input), getattr(args, "input_crop", None))
     return rec, rec.derivation(args.derivation)
 
 
@@ -140,7 +135,7 @@ def erds(args: argparse.Namespace) -> int:
     """``erds``: ERD/ERS time-frequency maps around the target events, saved as PNG."""
     from bci.erds import erds_map, plot_erds
 
-    rec = _read(args, args.input)
+    rec = read_input(args, args.input)
     derivations = [args.derivation, *(args.derivation_list or [])]
     maps = [erds_map(rec, d, args.target_label) for d in derivations]
     path = plot_erds(maps, args.out)
@@ -152,7 +147,7 @@ def erds(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     """``run``: the brain switch as a zenoh node until SIGTERM/SIGINT."""
     from bci.node import BciNode
-    from gateway.node import client_config, serve
+    from gateway.node import announce_calibration, client_config, serve
 
     cal = load_calibration(args)
     announce_calibration("bci", cal.usable_, cal.quality_,

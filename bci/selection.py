@@ -349,8 +349,7 @@ def choose(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence
         peak = float(np.nanmax(tr.power)) if np.isfinite(np.nanmax(tr.power)) else 1e11
         return Choice(tr.band_hz, peak * 10, dwell_grid_s[-1], scored[0][0],
                       score_spans([], events, spans), 0.0)
-    return _pick(results if extrapolate_fp else
-                 [replace(c, extrapolated=False) for c in results], target_fp_per_min)
+    return _pick(results, target_fp_per_min, extrapolate_fp)
 
 
 def smoothed_false_positives(thresholds: NDArray[np.float64], counts: Sequence[int]
@@ -374,7 +373,8 @@ def smoothed_false_positives(thresholds: NDArray[np.float64], counts: Sequence[i
     return np.maximum(c, np.exp(intercept + slope * thr))
 
 
-def _pick(results: Sequence[Choice], target_fp_per_min: float) -> Choice:
+def _pick(results: Sequence[Choice], target_fp_per_min: float,
+          extrapolate_fp: bool = True) -> Choice:
     """Most hits at <= target FP/min (expected rate), aiming at half the target on ties.
 
     Among the feasible choices with the best TPR, the one whose expected FP rate is closest
@@ -383,14 +383,15 @@ def _pick(results: Sequence[Choice], target_fp_per_min: float) -> Choice:
     rate, and the longer dwell wins): the most conservative tie would miss weak trials on new
     data, the least conservative would overshoot the target. Rest shorter than one false
     positive at the target rate would need certifies a choice only through the log-linear fit
-    of its row (:func:`smoothed_false_positives`: the observed zero of a short rest says
-    nothing). When no choice is certified, a miss and a false positive weigh the same
+    of its row (:func:`smoothed_false_positives`, with ``extrapolate_fp``: the observed zero
+    of a short rest says nothing), or not at all without it. When no choice is certified, a
+    miss and a false positive weigh the same
     (:func:`_widest_plateau`), and cross-validation reports what that is worth.
     """
     minutes = results[0].metrics.minutes_outside
     resolvable = minutes * target_fp_per_min >= 1.0
     feasible = [c for c in results if c.fp_per_min_hat <= target_fp_per_min
-                and (resolvable or c.extrapolated)]
+                and (resolvable or (extrapolate_fp and c.extrapolated))]
     if not feasible:
         return _widest_plateau(results)
     best = max(c.metrics.tpr for c in feasible)

@@ -28,10 +28,17 @@ from sklearn.utils.validation import check_is_fitted
 
 from eog.blink import BlinkModel
 from eog.deblink import BlinkTemplate, remove_blink
-from eog.directions import Direction, GazeClass, Size, parse_trial_label
+from eog.directions import GazeClass, parse_trial_label
 from eog.dsp import EOGFilter, detect_mains, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, noise_level, saccade_onsets
-from eog.pipelines import PIPELINES, TrialCentroidModel, fold_indices, null_label, pipeline_cv
+from eog.pipelines import (
+    PIPELINES,
+    TrialCentroidModel,
+    fold_indices,
+    null_label,
+    pipeline_cv,
+    to_gaze,
+)
 from eog.plain import trial_features
 from gateway.recordings import Recording
 from safety.cli import read_json_file
@@ -234,7 +241,7 @@ class GazeCalibrator(BaseEstimator):
                 return [None] * len(test)
             model = self._model_like_chosen([firsts[i] for i in rows], labels)
             return [None if (e := firsts[i]) is None or self._rejected(e, after[i])
-                    else _to_class(self._label(model, e)) for i in test.tolist()]
+                    else to_gaze(self._label(model, e)) for i in test.tolist()]
 
         def centroid(train: Any, test: Any) -> list[GazeClass | None]:
             y = [null_label(trial_kinds[i]) for i in train.tolist()]
@@ -268,8 +275,7 @@ class GazeCalibrator(BaseEstimator):
         """Return a model of the kind ``model_`` names, fitted on ``feats`` (for CV)."""
         if self.model_ == "strong":
             try:
-                return LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto").fit(
-                    np.array([e.extended() for e in feats]), labels)
+                return _lda().fit(np.array([e.extended() for e in feats]), labels)
             except ValueError:
                 pass
         counts = np.unique(labels, return_counts=True)[1]
@@ -308,8 +314,7 @@ class GazeCalibrator(BaseEstimator):
         self.k_ = k
         self.knn_ = KNeighborsClassifier(n_neighbors=k).fit(self.X_seed_, self.y_)
         try:  # too few trials per class can defeat the covariance estimate: then no LDA
-            self.lda_: LinearDiscriminantAnalysis | None = LinearDiscriminantAnalysis(
-                solver="lsqr", shrinkage="auto").fit(self.X_strong_, self.y_)
+            self.lda_: LinearDiscriminantAnalysis | None = _lda().fit(self.X_strong_, self.y_)
         except ValueError:
             self.lda_ = None
         folds = min(self.cv_folds, int(min(counts)))
@@ -319,8 +324,7 @@ class GazeCalibrator(BaseEstimator):
             seed_acc = _cv(KNeighborsClassifier(n_neighbors=min(k, max(1, int(min(counts)) - 1))),
                            self.X_seed_, self.y_, cv)
             if self.lda_ is not None:
-                strong_acc = _cv(LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto"),
-                                 self.X_strong_, self.y_, cv)
+                strong_acc = _cv(_lda(), self.X_strong_, self.y_, cv)
         better = np.isfinite(strong_acc) and strong_acc > seed_acc + 1.0 / len(labels)
         wants_strong = self.model == "strong" or (self.model == "auto" and better)
         self.model_ = "strong" if wants_strong and self.lda_ is not None else "seed"
@@ -342,7 +346,7 @@ class GazeCalibrator(BaseEstimator):
         if self._rejected(e, after_blink):
             return None
         model = self.lda_ if self.model_ == "strong" and self.lda_ is not None else self.knn_
-        return _to_class(self._label(model, e))
+        return to_gaze(self._label(model, e))
 
     def _rejected(self, e: Excursion, after_blink: bool) -> bool:
         """Too small for a gaze (stricter in a blink's aftermath), or a blink."""
@@ -463,6 +467,6 @@ def _from_vectors(seed: list[float], strong: list[float]) -> Excursion:
                      0.0, peak_h=strong[2], peak_v=strong[3], end_h=strong[4], end_v=strong[5])
 
 
-def _to_class(label: str) -> GazeClass:
-    d, _, s = label.partition(":")
-    return GazeClass(Direction(d), Size(s) if s else None)
+def _lda() -> LinearDiscriminantAnalysis:
+    """Return the strong model, unfitted: shrinkage LDA (small calibration sets)."""
+    return LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto")

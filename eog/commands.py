@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -14,17 +13,13 @@ from eog.classify import GazeCalibrator
 from eog.directions import Direction, Size
 from eog.online import GazeCommand, GazeDetector
 from eog.synthetic import EOGUser, Trial, make_eog_session
-from gateway.recordings import Recording, read_recording, write_recording
-from safety.cli import EXIT_NOT_USABLE, EXIT_OK, announce_calibration, emit, table
+from gateway.recordings import Recording, read_input, write_recording
+from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit, table
 from safety.errors import ConfigError
 
 __all__ = ["blinks", "calibrate", "classify", "detect", "run_detector", "synth"]
 
 
-
-def _read(args: argparse.Namespace, path: str | Path, **kw: Any) -> Recording:
-    """Read a recording, cut short ones too with ``--allow-truncated``."""
-    return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False), **kw)
 
 def load_calibration(args: argparse.Namespace) -> GazeCalibrator:
     """Load a JSON calibration, or fit one on a recording (``--calibration``)."""
@@ -36,7 +31,7 @@ def load_calibration(args: argparse.Namespace) -> GazeCalibrator:
                               "coupled; calibrate again on a recording with --dc-coupled")
         return cal
     return GazeCalibrator(horizontal=args.horizontal, vertical=args.vertical,
-                          dc_coupled=args.dc_coupled).fit(_read(args, path))
+                          dc_coupled=args.dc_coupled).fit(read_input(args, path))
 
 
 def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: str,
@@ -53,7 +48,7 @@ def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: s
 def classify(args: argparse.Namespace) -> int:
     """``classify``: cue-based, one result per gaze/blink/rest annotation of the input."""
     cal = load_calibration(args)
-    rec = _read(args, args.input)
+    rec = read_input(args, args.input)
     emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]}, lambda o: table(
         [(t["onset_s"], t["direction"], t["size"]) for t in o["trials"]],
         ("onset [s]", "direction", "size")))
@@ -63,7 +58,7 @@ def classify(args: argparse.Namespace) -> int:
 def detect(args: argparse.Namespace) -> int:
     """``detect``: cue-free over the input, ignoring its annotations."""
     cal = load_calibration(args)
-    rec = _read(args, args.input)
+    rec = read_input(args, args.input)
     cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, args.horizontal, args.vertical,
                         args.chunk_s)
     emit(args, {"commands": [c.as_dict() for c in cmds]}, lambda o: f"{len(o['commands'])} "
@@ -87,7 +82,7 @@ def calibrate(args: argparse.Namespace) -> int:
 
 def blinks(args: argparse.Namespace) -> int:
     """``blinks``: blink times of an unlabelled recording (default shape rule)."""
-    rec = _read(args, args.input)
+    rec = read_input(args, args.input)
     t = find_blinks(rec, args.horizontal, args.vertical, dc_coupled=args.dc_coupled)
     emit(args, {"blinks_s": [float(x) for x in t], "per_min": len(t) / rec.duration_s * 60})
     return 0
@@ -98,7 +93,7 @@ def plot(args: argparse.Namespace) -> int:
     from eog.plot import plot_trial
 
     cal = load_calibration(args)
-    path = plot_trial(cal, _read(args, args.input), args.trial, args.out)
+    path = plot_trial(cal, read_input(args, args.input), args.trial, args.out)
     emit(args, {"png": str(path)})
     return 0
 
@@ -106,7 +101,7 @@ def plot(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     """``run``: cue-free gaze commands as a zenoh node until SIGTERM/SIGINT."""
     from eog.node import EogNode
-    from gateway.node import client_config, serve
+    from gateway.node import announce_calibration, client_config, serve
 
     cal = load_calibration(args)
     announce_calibration("eog", getattr(cal, "usable_", False), cal.quality_,

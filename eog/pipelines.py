@@ -29,7 +29,8 @@ from sklearn.neighbors import KNeighborsClassifier
 
 from eog.directions import Direction, GazeClass, Size
 
-__all__ = ["PIPELINES", "TrialCentroidModel", "fold_indices", "null_label", "pipeline_cv"]
+__all__ = ["PIPELINES", "TrialCentroidModel", "fold_indices", "null_label", "pipeline_cv",
+           "to_gaze"]
 
 Array = NDArray[np.float64]
 PIPELINES = ("excursion", "trial-centroid")

@@ -151,14 +151,12 @@ class CalibrationSession:
             return
         if self.recorder is not None:  # on disk as it arrives: a failed fit loses nothing
             self.recorder.chunk("eeg" if self.kind == "bci" else "eog", chunk)
-            for c in cues:
-                if c.annotation is not None:
-                    self.recorder.annotate(c.onset_s, c.annotation)
         for c in cues:
             if c.annotation is not None:
                 self._shown += 1
                 log.info("cue %d of %d: %s", self._shown, self.n_trials, c.annotation)
-        for c in cues:
+                if self.recorder is not None:
+                    self.recorder.annotate(c.onset_s, c.annotation)
             self.node.put(self._cue_key, Cue, t_s=c.onset_s, kind=c.kind,
                           duration_s=c.duration_s, direction=c.direction, size=c.size,
                           trial=c.trial)

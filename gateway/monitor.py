@@ -22,6 +22,7 @@ import zenoh
 from gateway import keys
 from gateway.console import query_status, status_lines
 from gateway.node import add_client_arguments, client_config, open_session
+from safety.errors import LinkError
 
 __all__ = ["Monitor", "add_parser"]
 
@@ -129,7 +130,7 @@ def _main(args: argparse.Namespace) -> int:
                 while not done.wait(args.period_s):
                     if time.monotonic() - last >= STATUS_PERIOD_S:  # refusals, blockers
                         last = time.monotonic()
-                        with contextlib.suppress(Exception):
+                        with contextlib.suppress(LinkError, ValueError, zenoh.ZError):
                             mon.status = query_status(z, args.session, 0.5)
                     sys.stdout.write("\x1b[H\x1b[2J" + mon.frame() + "\n")
                     sys.stdout.flush()

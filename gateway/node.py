@@ -230,6 +230,17 @@ class Node:
         self.close()
 
 
+def announce_calibration(kind: str, usable: bool, quality: dict[str, Any],
+                         summary: str) -> None:
+    """Log a node's calibration at start: INFO when usable, WARNING (with the verdict) if not."""
+    log = logging.getLogger(f"{kind}.run")
+    if usable:
+        log.info("%s calibration: %s; usable", kind, summary)
+    else:
+        log.warning("%s calibration is NOT usable (%s): %s", kind, summary,
+                    quality.get("verdict", "no verdict recorded"))
+
+
 def serve(session_id: str, name: str, conf: zenoh.Config, attach: Callable[[Node], Any]) -> int:
     """Run a node until SIGTERM/SIGINT: open a client session, ``attach`` the work, clean up.
 

@@ -109,8 +109,7 @@ class _StreamFile:
         return self.t0_s is None or t_s >= self.t0_s
 
     def add(self, chunk: SignalChunk) -> None:
-        if self.change(chunk) is not None:
-            raise MessageError(f"{self.path.name}: {self.change(chunk)}")
+        """Append a chunk that continues this segment (the caller asked :meth:`change`)."""
         if self.t0_s is None:
             self.t0_s = chunk.t0_s
         x = np.array([[np.nan if v is None else v for v in row] for row in chunk.data],

@@ -37,6 +37,7 @@ __all__ = [
     "Recording",
     "add_recording_arguments",
     "normalise_label",
+    "read_input",
     "read_recording",
     "write_recording",
 ]
@@ -264,6 +265,11 @@ def add_recording_arguments(parser: Any) -> None:
     parser.add_argument("--allow-truncated", action="store_true",
                         help="read an EDF+/BDF+ file cut short (a recorder killed mid-write) "
                              "up to its last complete data record")
+
+
+def read_input(args: Any, path: str | os.PathLike[str], **kw: Any) -> Recording:
+    """:func:`read_recording` for a CLI: ``--allow-truncated`` (if the command has it) applies."""
+    return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False), **kw)
 
 
 FORMATS_READ = ("EDF+ .edf, BDF+ .bdf; with the formats extra: GDF .gdf, BrainVision .vhdr, "

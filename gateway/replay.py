@@ -23,7 +23,7 @@ from typing import Any
 from gateway import keys
 from gateway.messages import SignalChunk
 from gateway.node import Node, add_client_arguments, client_config, open_session
-from gateway.recordings import Recording, add_recording_arguments, read_recording
+from gateway.recordings import Recording, add_recording_arguments, read_input
 from safety.cli import print_json
 from safety.errors import ConfigError, LinkTimeout
 
@@ -41,10 +41,6 @@ class Stream:
     recording: Recording
 
 
-
-def _read(args: argparse.Namespace, path: str, **kw: Any) -> Recording:
-    """Read a recording, cut short ones too with ``--allow-truncated``."""
-    return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False), **kw)
 
 def chunks(rec: Recording, chunk_s: float = CHUNK_S) -> Iterator[tuple[float, dict[str, Any]]]:
     """Yield ``(t0_s, fields)`` of the chunks of a recording (samples in uV)."""
@@ -147,10 +143,10 @@ def _main(args: argparse.Namespace) -> int:
     streams = []
     if args.eeg:
         streams.append(Stream(keys.signal_eeg(args.session),
-                              _read(args, args.eeg, channels=_labels(args.eeg_channels))))
+                              read_input(args, args.eeg, channels=_labels(args.eeg_channels))))
     if args.eog:
         streams.append(Stream(keys.signal_eog(args.session),
-                              _read(args, args.eog, channels=_labels(args.eog_channels))))
+                              read_input(args, args.eog, channels=_labels(args.eog_channels))))
 
     def show(done_s: float, total_s: float) -> None:
         if not args.quiet:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+from gateway.messages import SignalChunk
+
 __all__ = ["StreamClock", "log_restart"]
 
 log = logging.getLogger(__name__)
@@ -45,11 +47,10 @@ class StreamClock:
         return reason
 
 
-def log_restart(reason: str | None, key: str, chunk: object) -> None:
+def log_restart(reason: str | None, key: str, chunk: SignalChunk) -> None:
     """Log a detector (re)start once: INFO at the start and at a new stream, with the rate."""
-    labels = getattr(chunk, "labels", [])
-    fs = getattr(chunk, "fs_hz", 0.0)
     if reason == "start":
-        log.info("streaming %s: %d channels at %g Hz; detector started", key, len(labels), fs)
+        log.info("streaming %s: %d channels at %g Hz; detector started", key,
+                 len(chunk.labels), chunk.fs_hz)
     elif reason is not None:
         log.info("%s: %s; detector restarted", key, reason)

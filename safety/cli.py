@@ -83,17 +83,6 @@ def configure_logging(verbose: int = 0, quiet: bool = False, *, info: bool = Fal
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
-def announce_calibration(kind: str, usable: bool, quality: dict[str, Any],
-                         summary: str) -> None:
-    """Log a node's calibration at start: INFO when usable, WARNING (with the verdict) if not."""
-    log = logging.getLogger(f"{kind}.run")
-    if usable:
-        log.info("%s calibration: %s; usable", kind, summary)
-    else:
-        log.warning("%s calibration is NOT usable (%s): %s", kind, summary,
-                    quality.get("verdict", "no verdict recorded"))
-
-
 def print_json(obj: Any, stream: TextIO | None = None) -> None:
     """Write one JSON object and a newline on stdout (or ``stream``) and flush."""
     out = stream if stream is not None else sys.stdout

@@ -28,6 +28,7 @@ import zenoh
 from gateway import keys
 from gateway.console import query_status, status_lines
 from gateway.node import add_client_arguments, client_config, open_session
+from safety.errors import LinkError
 
 __all__ = ["FeedbackHub", "add_parser", "serve_page"]
 
@@ -187,7 +188,7 @@ def _main(args: argparse.Namespace) -> int:
             while not done.wait(0.2):
                 if time.monotonic() - last >= 1.0:  # the last refusal, what a start needs
                     last = time.monotonic()
-                    with contextlib.suppress(Exception):
+                    with contextlib.suppress(LinkError, ValueError, zenoh.ZError):  # keep the last
                         st = query_status(z, args.session, 0.5)
                         hub.update("status", {"lines": status_lines(st)[1:]})
         except KeyboardInterrupt:
