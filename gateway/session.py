@@ -132,7 +132,7 @@ class Session:
         event = CLINICIAN_EVENTS[action]
         why = f"clinician {action} by {user}"
         if event is Event.ESTOP:  # first the supervisor (zero output), then the session lock
-            tr = self.sup.request(event, why, user=user)
+            tr = self._ask(event, why, user=user)
             with self._lock:
                 self.counters["clinician"] += 1
                 self._pending_s = None
@@ -147,7 +147,7 @@ class Session:
                                 f"link not ready: {problem}")
                 self._refuse("arm", tr.reason, user=user)
                 return tr
-            tr = self.sup.request(event, why, user=user)
+            tr = self._ask(event, why, user=user)
             self._after(tr)
         if tr.changed and event is Event.RESET and self._on_reset is not None:
             self._on_reset()
@@ -165,7 +165,7 @@ class Session:
         rules, which a stop never needs); in an armed session it then does nothing.
         """
         if self.switch_stops():  # the stop goes first, before the session lock
-            tr = self.sup.request(Event.STOP, f"patient switch at {t_s:.3f} s", node=node)
+            tr = self._ask(Event.STOP, f"patient switch at {t_s:.3f} s", node=node)
             with self._lock:
                 self.counters["switch"] += 1
                 self._pending_s = None
@@ -200,7 +200,7 @@ class Session:
         """
         action = self.cfg.action(direction, size)
         if action == "pause":  # a stop: the supervisor first, then the session lock
-            tr = self.sup.request(Event.PAUSE, f"menu pause at {t_s:.3f} s", node=node)
+            tr = self._ask(Event.PAUSE, f"menu pause at {t_s:.3f} s", node=node)
             with self._lock:
                 self.counters["gaze"] += 1
                 self._after(tr)
@@ -244,12 +244,12 @@ class Session:
             self._pending_s = None
             for event in (Event.STOP, Event.DISARM):
                 if (self.sup.phase, event) in TRANSITIONS:
-                    self._after(self.sup.request(event, reason))
+                    self._after(self._ask(event, reason))
 
     def fault(self, event: Event, reason: str) -> None:
         """Report a link or device error (latches estop)."""
         with self._lock:
-            self._after(self.sup.request(event, reason))
+            self._after(self._ask(event, reason))
 
     # --- control --------------------------------------------------------------------
     def control_step(self) -> SafeStimCommand:
@@ -262,7 +262,7 @@ class Session:
                 request = self._request(self.sup.now_ns())
             except ControllerFault as err:
                 request = None
-                self._after(self.sup.request(Event.CONTROLLER_FAULT, str(err)))
+                self._after(self._ask(Event.CONTROLLER_FAULT, str(err)))
         command = self.sup.step(request)  # outside the session lock: a stop never waits on it
         with self._lock:
             self._sync()
@@ -312,7 +312,7 @@ class Session:
             if problem is not None:
                 self._refuse("resume", f"link not ready: {problem}", t_s=t_s)
                 return None
-            tr = self.sup.request(Event.RESUME, f"menu resume at {t_s:.3f} s", node=node)
+            tr = self._ask(Event.RESUME, f"menu resume at {t_s:.3f} s", node=node)
             if tr.changed and tr.after is Phase.RUNNING:
                 self._restart_controller()
             self._after(tr)
@@ -373,7 +373,7 @@ class Session:
         if problem is not None:
             self._refuse("start", f"link not ready: {problem}")
             return None
-        tr = self.sup.request(Event.START, why, node=node)
+        tr = self._ask(Event.START, why, node=node)
         if tr.changed:
             self._restart_controller()
         self._after(tr)
@@ -383,12 +383,17 @@ class Session:
         angle, cadence = (0.0, 0.0) if self._crank is None else self._crank[1:]
         self._ctrl.reset(self.t_s(), angle, cadence, self.mode)
 
+    def _ask(self, event: Event, reason: str, **info: Any) -> Transition:
+        """Request a transition; its log line waits until :meth:`_after` has published it."""
+        return self.sup.request(event, reason, log_now=False, **info)
+
     def _after(self, tr: Transition) -> None:
         if not tr.accepted:  # the supervisor journaled the refusal
             self._refuse(tr.event.value, tr.reason, journal=False)
         self._sync()
         if self._stim_nonzero and self.sup.last_command.is_zero:
             self._publish_stim(self.sup.last_command)  # the zero the transition sent
+        self.sup.log_transition(tr)
 
     def _refuse(self, what: str, reason: str, *, journal: bool = True, **info: Any) -> None:
         self.counters["refused"] += 1

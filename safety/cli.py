@@ -8,9 +8,12 @@ stderr and a non-zero exit status (contracts: never a traceback as the only mess
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import logging
+import logging.handlers
 import os
+import queue as _queue
 import sys
 import tomllib
 from collections.abc import Callable, Sequence
@@ -70,17 +73,58 @@ def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
     return parser
 
 
-def configure_logging(verbose: int = 0, quiet: bool = False, *, info: bool = False) -> None:
+def configure_logging(verbose: int = 0, quiet: bool = False, *,
+                      info: bool = False) -> Callable[[], None]:
     """Configure the root logger for a CLI (only ``main`` functions call this).
 
     ``info``: the command runs for long (a node, the gateway, a calibration): its INFO lines
-    (connected, streaming, cue n of N) are shown without ``-v``.
+    (connected, streaming, cue n of N) are shown without ``-v``, and they are written by a
+    background thread (:class:`logging.handlers.QueueListener`): a terminal or a pipe that is
+    slow to take a line never delays a stop (the record is queued, not written, on the way).
+
+    Returns
+    -------
+    callable
+        Call it when the command ends: writes what is queued and puts the handlers back.
     """
     level = logging.ERROR if quiet else (logging.DEBUG if verbose > 1 else
                                          logging.INFO if verbose == 1 or info
                                          else logging.WARNING)
     logging.basicConfig(level=level, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return _write_in_background(logging.getLogger()) if info else (lambda: None)
+
+
+class _QueueFront(logging.handlers.QueueHandler):
+    """Queue the record as it is: the listener thread formats it (same process, no pickle)."""
+
+    def prepare(self, record: logging.LogRecord) -> logging.LogRecord:
+        return record
+
+
+def _write_in_background(root: logging.Logger) -> Callable[[], None]:
+    """Move the root's plain stream handlers behind a queue written by its own thread."""
+    moved = [h for h in root.handlers if type(h) is logging.StreamHandler]
+    if not moved:  # a host (a test runner) configured logging itself: leave it alone
+        return lambda: None
+    queue: _queue.SimpleQueue[logging.LogRecord] = _queue.SimpleQueue()
+    listener = logging.handlers.QueueListener(queue, *moved, respect_handler_level=True)
+    front = _QueueFront(queue)
+    for h in moved:
+        root.removeHandler(h)
+    root.addHandler(front)
+    listener.start()
+
+    def stop() -> None:
+        if front not in root.handlers:
+            return
+        listener.stop()  # writes what is queued
+        root.removeHandler(front)
+        for h in moved:
+            root.addHandler(h)
+
+    atexit.register(stop)  # a command that ends by sys.exit still writes its last lines
+    return stop
 
 
 def print_json(obj: Any, stream: TextIO | None = None) -> None:
@@ -124,11 +168,15 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: 
     Prints the help and returns 2 when no subcommand is given.
     """
     args = parse_or_exit(with_defaults_shown(parser), argv)
-    configure_logging(args.verbose, args.quiet, info=getattr(args, "long_running", False))
-    if getattr(args, "command", None) is None:
-        parser.print_help()
-        return EXIT_USAGE
-    return run_command(prog, lambda: args.func(args))
+    stop_logging = configure_logging(args.verbose, args.quiet,
+                                     info=getattr(args, "long_running", False))
+    try:
+        if getattr(args, "command", None) is None:
+            parser.print_help()
+            return EXIT_USAGE
+        return run_command(prog, lambda: args.func(args))
+    finally:
+        stop_logging()
 
 
 def emit(args: argparse.Namespace, obj: dict[str, Any],

@@ -85,6 +85,7 @@ class Journal:
     def _line(self, kind: str, fields: dict[str, Any]) -> str:
         if self._listeners:
             with self._cond:
+                self._wake_if_idle()
                 self._notes.append((kind, fields))
         with self._lock:
             self._seq += 1
@@ -117,11 +118,10 @@ class Journal:
         line = self._line(kind, fields)
         with self._cond:
             self._check_open()
+            self._wake_if_idle()  # the first of a batch only: the writer then gathers a period
             self._pending.append(line)
             if on_durable is not None:
                 self._callbacks.append(on_durable)
-            # no notify: the writer gathers a period's records into one fsync, and a durable
-            # record() meanwhile takes them along (never two fsyncs racing for one file)
 
     def _append(self, text: str) -> None:
         """Write ``text`` with one system call and make it durable (caller holds the lock).
@@ -164,19 +164,30 @@ class Journal:
                 except Exception:  # a caller's callback never stops the journal
                     log.exception("journal callback failed")
 
+    def _has_work(self) -> bool:
+        return bool(self._pending or self._callbacks or self._notes or self._closed)
+
+    def _wake_if_idle(self) -> None:
+        """Wake the writer for the first record of a batch (caller holds ``_cond``)."""
+        if not self._has_work():
+            self._cond.notify()
+
     def _write_loop(self) -> None:
+        """Write batches: one fsync per period at most, no wake-up while nothing is queued.
+
+        Idle wake-ups would compete with a stop for the interpreter; from the first queued
+        record the writer gathers one period, then writes the batch with one fsync.
+        """
         while True:
             with self._cond:
-                if not (self._pending or self._callbacks or self._notes or self._closed):
+                while not self._has_work():
+                    self._cond.wait()
+                if not self._closed:  # a durable record() meanwhile takes the batch along
                     self._cond.wait(timeout=self._period_s)
                 closing = self._closed
             self._drain()
             if closing:
                 return
-            # let records gather for at most one period: one fsync per period at most
-            with self._cond:
-                if not self._closed:
-                    self._cond.wait(timeout=self._period_s)
 
     def _tell_listeners(self, notes: list[tuple[str, dict[str, Any]]]) -> None:
         for kind, fields in notes:

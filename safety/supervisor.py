@@ -99,8 +99,13 @@ class Supervisor:
         """Whether crank state arrived within ``crank_stale_s``."""
         return not self.dogs[CRANK].expired(self.now_ns() if t_ns is None else t_ns)
 
-    def request(self, event: Event, reason: str = "", **info: Any) -> Transition:
-        """Ask for a transition; on a change the output is zeroed and journaled first."""
+    def request(self, event: Event, reason: str = "", *, log_now: bool = True,
+                **info: Any) -> Transition:
+        """Ask for a transition; on a change the output is zeroed and journaled first.
+
+        ``log_now=False``: the caller logs it with :meth:`log_transition` once it has told
+        the others (a log line's cost is then not on the way to the published state).
+        """
         with self._lock:
             t = self.now_ns()
             fresh = self.crank_fresh(t)
@@ -109,7 +114,8 @@ class Supervisor:
             else:
                 tr = self._phases.request(event, reason, crank_fresh=fresh)
             if tr.changed:
-                self._emit(zero(t))  # the output first
+                if not self._output_is_zero(tr.after):
+                    self._emit(zero(t))  # the output first
                 self.last_transition = tr
                 self._guard = self._guard.stopped(t)
                 self._record("phase", event=event.value, before=tr.before.value,
@@ -122,14 +128,19 @@ class Supervisor:
             else:
                 self._record_async("refused", event=event.value, phase=tr.before.value,
                                    reason=tr.reason, **info)
-        # logged after the lock: a log handler's write never delays the next stop
-        if event in FAULT_EVENTS:
-            log.warning("fault %s: phase %s -> %s (%s)", event.value, tr.before.value,
+        if log_now:  # after the lock: a log handler's write never delays the next stop
+            self.log_transition(tr)
+        return tr
+
+    @staticmethod
+    def log_transition(tr: Transition) -> None:
+        """Log a transition: a fault as a warning, a change of phase as info."""
+        if tr.event in FAULT_EVENTS:
+            log.warning("fault %s: phase %s -> %s (%s)", tr.event.value, tr.before.value,
                         tr.after.value, tr.reason)
         elif tr.changed:
             log.info("phase %s -> %s on %s (%s)", tr.before.value, tr.after.value,
-                     event.value, tr.reason)
-        return tr
+                     tr.event.value, tr.reason)
 
     def crank(self, t_ns: int, cadence_rad_s: float) -> None:
         """Feed crank state received at ``t_ns`` [ns] (monotonic receive time)."""
@@ -205,6 +216,14 @@ class Supervisor:
             if key not in now:
                 self._record_async("decision_end", reason=f.reason, ch=f.ch)
         self._active = now
+
+    def _output_is_zero(self, after: Phase) -> bool:
+        """Whether a change into ``after`` may skip re-sending zero.
+
+        Only into ``running`` from an output the link already took as zero: a start has
+        nothing to stop. Every other change, a stop above all, sends its zero first.
+        """
+        return after is Phase.RUNNING and self.last_command.is_zero and self.last_delivered
 
     def _emit(self, command: SafeStimCommand) -> None:
         self.last_command = command

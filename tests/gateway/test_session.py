@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 from pathlib import Path
 from typing import Any
@@ -209,3 +210,40 @@ def test_shutdown_zeroes_and_disarms(start: str, end: str) -> None:
         r.s.clinician("disarm", "dr")
     r.s.shutdown()
     assert r.phase.value == end and r.sent[-1].is_zero
+
+
+def test_the_state_is_published_before_the_phase_is_logged(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """The log line of a transition is not on the way to the published state (issue 16/11)."""
+    r = Rig(start_policy="switch").armed()
+    r.tick(2)
+    order: list[str] = []
+    r.out.on_state = lambda phase: order.append(f"state {phase}")
+
+    class Spy(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            if record.getMessage().startswith("phase "):
+                order.append("log")
+
+    spy = Spy()
+    logging.getLogger("safety.supervisor").addHandler(spy)
+    try:
+        with caplog.at_level(logging.INFO, "safety.supervisor"):
+            r.s.switch(1.0)
+            r.s.switch(2.0)
+    finally:
+        logging.getLogger("safety.supervisor").removeHandler(spy)
+    assert order == ["state running", "log", "state armed", "log"]
+
+
+def test_a_start_sends_no_second_zero_but_a_stop_does() -> None:
+    """A start from a delivered zero has nothing to stop; a stop always sends its zero."""
+    r = Rig(start_policy="switch").armed()
+    r.tick(2)
+    n = len(r.sent)
+    r.s.switch(1.0)
+    assert r.phase is Phase.RUNNING and len(r.sent) == n and r.sent[-1].is_zero
+    r.tick(10)
+    n = len(r.sent)
+    r.s.switch(2.0)
+    assert r.phase is Phase.ARMED and len(r.sent) == n + 1 and r.sent[-1].is_zero

@@ -85,3 +85,19 @@ def test_reader_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 1 and json.loads(lines[0])["after"] == "armed"
     assert safety_main(["journal", str(tmp_path / "missing.jsonl")]) == 1
+
+
+def test_a_record_queued_after_a_long_idle_is_written_within_a_period(tmp_path: Path) -> None:
+    """The writer sleeps without a timeout while idle: the first record must wake it."""
+    j = Journal(tmp_path / "j.jsonl", flush_period_s=0.05)
+    try:
+        time.sleep(0.2)
+        assert j._writer.is_alive()
+        t0 = time.monotonic()
+        j.record_async("note", n=1)
+        while not read_journal(tmp_path / "j.jsonl"):
+            assert time.monotonic() - t0 < 1.0, "the queued record was never written"
+            time.sleep(0.005)
+        assert time.monotonic() - t0 < 0.5
+    finally:
+        j.close()

@@ -74,7 +74,11 @@ class SupervisorMachine(RuleBasedStateMachine):
         tr = self.sup.request(event)
         if tr.changed or event in (Event.ESTOP, Event.LINK_ERROR, Event.DEVICE_ERROR,
                                    Event.NODE_GONE, Event.LOOP_OVERRUN):
-            assert len(self.sent) > before and self.sent[-1][1].is_zero, "stop must win at once"
+            if tr.after is Phase.RUNNING:  # a start: the output is already zero, not re-sent
+                assert not self.sent or self.sent[-1][1].is_zero, "a start from a live output"
+            else:
+                assert len(self.sent) > before and self.sent[-1][1].is_zero, \
+                    "stop must win at once"
             self._stopped()
             self.on_log.append((self.clock.monotonic_ns(), frozenset()))
         if tr.after is Phase.ESTOP:
