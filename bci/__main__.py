@@ -96,6 +96,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mains-uv", type=float, default=0.0, help="mains amplitude [uV]")
     p.add_argument("--target-label", default="feet",
                    help="annotation text of the foot-imagery events")
+    p.add_argument("--stimulation", metavar="START:STOP[@LEVEL]", action="append",
+                   help="an FES-cycling period (repeatable): the example profile's eight "
+                        "channels in their arcs, their pulse and pedalling artefacts added, "
+                        "each pulse train annotated ('stim chN 40Hz 40mA 300us'); LEVEL "
+                        "scales the 40 mA (default 1)")
+    p.add_argument("--stim-frequency-hz", type=float, default=40.0,
+                   help="stimulation frequency of --stimulation [Hz]")
+    p.add_argument("--cadence-rpm", type=float, default=35.0,
+                   help="pedalling cadence of --stimulation [rpm]")
+    p.add_argument("--artifact-ratio", type=float, default=20.0,
+                   help="pulse spike at Cz of the strongest channel over the user's upper-beta "
+                        "RMS (issue 23's worst case: 50)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=commands.synth)
     return parser

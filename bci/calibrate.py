@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,12 @@ from bci.selection import (
 )
 from bci.selection import traces as band_traces
 from gateway.recordings import Recording
+from gateway.stim_template import (
+    MIN_PULSES,
+    ArtifactTemplate,
+    Pulses,
+    recording_pulses,
+)
 from safety.cli import read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
@@ -75,6 +81,8 @@ class CalibrationData:
     start_s: float = 0.0
     spans: tuple[tuple[float, float], ...] | None = None
     """Parts of the signal to calibrate on [s] (default: all); the rest is never scored."""
+    pulses: Pulses | None = None
+    """Stimulation pulses given while it was recorded (``stim`` train annotations)."""
 
     @classmethod
     def from_recording(cls, rec: Recording, derivation: str = "Cz-FCz",
@@ -86,7 +94,8 @@ class CalibrationData:
         events = tuple(Event(a.onset_s, a.duration_s if a.duration_s and a.duration_s
                              >= _MIN_DURATION_S else DEFAULT_EVENT_S)
                        for a in rec.events(target_label))
-        return cls(rec.derivation(derivation), rec.fs_hz, events)
+        return cls(rec.derivation(derivation), rec.fs_hz, events,
+                   pulses=recording_pulses(rec))
 
     @property
     def stop_s(self) -> float:
@@ -107,7 +116,7 @@ class CalibrationData:
             if b > hi_s:
                 kept.append((max(a, hi_s), b))
         return CalibrationData(self.signal, self.fs_hz, self.events, self.start_s,
-                               tuple((a, b) for a, b in kept if b > a))
+                               tuple((a, b) for a, b in kept if b > a), self.pulses)
 
 
 class BrainSwitchCalibrator(BaseEstimator):
@@ -157,6 +166,10 @@ class BrainSwitchCalibrator(BaseEstimator):
         over the threshold grid when the rest is too short to count it
         (:func:`bci.selection.smoothed_false_positives`); False: only by counts, with
         hits minus false positives otherwise (the first calibrator's rule).
+    subtract_stimulation : bool
+        Subtract stimulation artefacts locked to the known pulses (:mod:`gateway.stim_template`):
+        learned on the calibration's stimulated part (``stim`` train annotations) when it has
+        one, else online from the session's first stimulation; False: none (the seed's switch).
     """
 
     def __init__(self, *, derivation: str = "Cz-FCz", target_label: str = "feet",
@@ -170,7 +183,7 @@ class BrainSwitchCalibrator(BaseEstimator):
                  usable_fp_per_min: float = 1.0, usable_alpha: float = 0.01,
                  random_state: int = 0,
                  pipelines: tuple[str, ...] = ("band-search+gate", "band-search", "plain"),
-                 extrapolate_fp: bool = False) -> None:
+                 extrapolate_fp: bool = False, subtract_stimulation: bool = True) -> None:
         self.derivation = derivation
         self.target_label = target_label
         self.band_range_hz = band_range_hz
@@ -189,6 +202,7 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.random_state = random_state
         self.pipelines = pipelines
         self.extrapolate_fp = extrapolate_fp
+        self.subtract_stimulation = subtract_stimulation
 
     def _data(self, X: Recording | CalibrationData) -> CalibrationData:
         if isinstance(X, Recording):
@@ -221,6 +235,10 @@ class BrainSwitchCalibrator(BaseEstimator):
                               f"{', '.join(PIPELINES)}")
         refractory = (self.refractory_s if self.refractory_s is not None else
                       float(np.median([e.duration_s for e in events])) + 3.0)
+        self.template_ = self._template(data)
+        if self.template_ is not None and data.pulses is not None:
+            t = data.start_s + np.arange(data.signal.size) / data.fs_hz
+            data = replace(data, signal=self.template_.subtract(data.signal, t, data.pulses))
         candidates = self._candidates(data)
         kw: dict[str, Any] = {"dwell_grid_s": self.dwell_grid_s, "refractory_s": refractory,
                               "target_fp_per_min": self.target_fp_per_min,
@@ -266,6 +284,15 @@ class BrainSwitchCalibrator(BaseEstimator):
             "verdict": self._verdict(cv.tpr, cv.fp_per_min, cv_chance, p_chance, ok),
         }
         return self
+
+    def _template(self, data: CalibrationData) -> ArtifactTemplate | None:
+        """Return the stimulation artefacts' waveforms, if the calibration was stimulated."""
+        if not self.subtract_stimulation or data.pulses is None:
+            return None
+        if data.pulses.t_s.size < MIN_PULSES:
+            return None
+        return ArtifactTemplate.fit(data.signal, data.fs_hz, data.pulses, t0_s=data.start_s,
+                                    mains_hz=tuple(self.mains_hz))
 
     def _candidates(self, data: CalibrationData) -> dict[str, list[BandTrace]]:
         """Band traces (decimated for selection) of each candidate pipeline."""
@@ -319,7 +346,14 @@ class BrainSwitchCalibrator(BaseEstimator):
         fs = self.fs_hz_ if fs_hz is None else fs_hz
         return SwitchParams(fs, self.band_hz_, self.threshold_, self.dwell_s_,
                             self.refractory_s_, self.reference_band_hz_, self.gate_threshold_,
-                            self.average_s, tuple(self.mains_hz))
+                            self.average_s, tuple(self.mains_hz),
+                            template=self._template_for(fs),
+                            subtract_stimulation=self.subtract_stimulation)
+
+    def _template_for(self, fs_hz: float) -> ArtifactTemplate | None:
+        """Return the calibration's template at ``fs_hz`` (another rate: learned online)."""
+        tm = getattr(self, "template_", None)
+        return tm if tm is not None and abs(tm.fs_hz - fs_hz) < 1e-9 else None
 
     def detector(self, fs_hz: float | None = None) -> BrainSwitchDetector:
         """Return a fresh online detector built from this calibration."""
@@ -343,6 +377,8 @@ class BrainSwitchCalibrator(BaseEstimator):
                                       if self.reference_band_hz_ else None),
                 "gate_threshold": (self.gate_threshold_ if np.isfinite(self.gate_threshold_)
                                    else None),
+                "artifact_template": (self.template_.to_dict() if self.template_ is not None
+                                      else None),
                 "settings": {k: (list(v) if isinstance(v, tuple) else v)
                              for k, v in self.get_params().items()}}
 
@@ -374,6 +410,8 @@ class BrainSwitchCalibrator(BaseEstimator):
             self.gate_threshold_ = float(gate) if gate is not None else float("inf")
             self.usable_ = bool(d["usable"])
             self.quality_ = dict(d.get("quality", {}))
+            tm = d.get("artifact_template")  # files before issue 23: none
+            self.template_ = ArtifactTemplate.from_dict(tm) if tm else None
         except (KeyError, TypeError, ValueError, IndexError) as err:
             raise ConfigError(f"calibration file is incomplete or invalid: {err}") from err
         _check_loaded(self)
@@ -416,5 +454,5 @@ def plain_calibrator(**kw: Any) -> BrainSwitchCalibrator:
     so that the baseline does not move with our selection rules.
     """
     seed_rule: dict[str, Any] = {"pipelines": ("plain",), "target_fp_per_min": 0.3,
-                                 "extrapolate_fp": False}
+                                 "extrapolate_fp": False, "subtract_stimulation": False}
     return BrainSwitchCalibrator(**(seed_rule | kw))

@@ -12,8 +12,10 @@ import numpy as np
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData
 from bci.metrics import chance_tpr, score
 from bci.online import BrainSwitchDetector
+from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.recordings import Recording, read_input, write_recording
+from gateway.stim_template import Pulses, chunk_pulses, recording_pulses
 from safety.cli import (
     EXIT_NOT_USABLE,
     EXIT_OK,
@@ -21,7 +23,7 @@ from safety.cli import (
     print_json,
     table,
 )
-from safety.errors import RecordingError
+from safety.errors import ConfigError, RecordingError
 
 __all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "synth"]
 
@@ -57,15 +59,18 @@ for any chunking (tests/bci/test_online.py), and 1 s chunks cost 30x fewer calls
 
 
 def run_detector(detector: BrainSwitchDetector, x: np.ndarray, fs_hz: float,
-                 chunk_s: float = 0.032) -> list[float]:
+                 chunk_s: float = 0.032, pulses: Pulses | None = None) -> list[float]:
     """Feed ``x`` to the streaming detector in chunks of ``chunk_s`` [s]; return detections [s].
 
     The default is live-sized (32 ms); the offline commands use :data:`OFFLINE_CHUNK_S`.
+    ``pulses``: the stimulation given meanwhile (each chunk gets those up to its end, as a
+    live node learns them from the gateway's ``stim`` before the EEG they reach).
     """
     n = max(1, round(chunk_s * fs_hz))
     found: list[float] = []
     for i in range(0, x.size, n):
-        found.extend(detector.update(x[i:i + n], i / fs_hz).detections_s)
+        given = chunk_pulses(pulses, i, n, x.size, fs_hz)
+        found.extend(detector.update(x[i:i + n], i / fs_hz, given).detections_s)
     return found
 
 
@@ -78,7 +83,8 @@ def detect(args: argparse.Namespace) -> int:
     """``detect``: calibrate, then run the streaming switch over the input as if live."""
     cal = load_calibration(args)
     rec, x = _input(args)
-    found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s)
+    found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s,
+                         pulses=recording_pulses(rec))
     emit(args, {"detections_s": [round(d, 6) for d in found],
                  "calibration": _public(cal)}, _detections_text)
     return 0
@@ -105,7 +111,8 @@ def evaluate(args: argparse.Namespace) -> int:
     """``evaluate``: :func:`detect` plus the scores against the input's target events."""
     cal = load_calibration(args)
     rec, x = _input(args)
-    found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s)
+    found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s,
+                         pulses=recording_pulses(rec))
     events = list(CalibrationData.from_recording(rec, args.derivation, args.target_label).events)
     metrics: dict[str, Any] = dict(score(found, events, rec.duration_s).as_dict())
     metrics["chance_tpr"] = round(chance_tpr(found, events, rec.duration_s, args.seed), 4)
@@ -175,10 +182,33 @@ def synth(args: argparse.Namespace) -> int:
                            duration_s=duration, emg_per_min=args.emg_per_min,
                            blinks_per_min=args.blinks_per_min, mains_hz=args.mains_hz,
                            mains_uV=args.mains_uv, label=args.target_label)
+    periods = [_stim_period(spec, args) for spec in getattr(args, "stimulation", None) or []]
+    if periods:
+        patient = ArtifactPatient.draw(rng, peak_ratio=args.artifact_ratio,
+                                       beta_uV=user.upper_beta_uV)
+        rec = with_stimulation(rec, periods, patient, rng)
     path = write_recording(args.out, rec)
     emit(args, {"path": str(path), "duration_s": rec.duration_s,
-                 "events": len(rec.annotations), "responder": user.responder})
+                 "events": len(rec.events(args.target_label)), "responder": user.responder,
+                 "stimulated_s": round(sum(p.stop_s - p.start_s for p in periods), 3),
+                 "pulse_trains": sum(1 for a in rec.annotations if a.text.startswith("stim "))})
     return 0
+
+
+def _stim_period(spec: str, args: argparse.Namespace) -> StimPeriod:
+    """Parse ``START:STOP[@LEVEL]`` of ``--stimulation``."""
+    span, _, level = spec.partition("@")
+    try:
+        start, stop = (float(v) for v in span.split(":"))
+        scale = float(level) if level else 1.0
+    except ValueError:
+        raise ConfigError(f"--stimulation {spec!r}: expected START:STOP[@LEVEL] in seconds, "
+                          "e.g. 60:120 or 60:120@0.3") from None
+    if not (0 <= start < stop and 0 < scale <= 1.5):
+        raise ConfigError(f"--stimulation {spec!r}: needs 0 <= START < STOP and 0 < LEVEL "
+                          "<= 1.5")
+    return StimPeriod(start, stop, cadence_rpm=args.cadence_rpm,
+                      frequency_hz=args.stim_frequency_hz, level=scale)
 
 
 def _public(cal: BrainSwitchCalibrator) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from bci.dsp import chain_sos, design_notches
 from bci.sosfilter import SosFilter
 from bci.switch import SwitchState, switch_events
+from gateway.stim_template import ArtifactSubtractor, ArtifactTemplate, Pulses
 from safety.errors import SignalError
 
 __all__ = ["BrainSwitchDetector", "DetectorOutput", "StreamingBandPower", "SwitchParams"]
@@ -93,6 +94,11 @@ class SwitchParams:
     mains_hz: tuple[float, ...] = (50.0, 60.0)
     flat_s: float = 0.25
     settle_s: float = 1.5
+    template: ArtifactTemplate | None = None
+    """Stimulation artefact waveforms (:mod:`gateway.stim_template`); pulses given to
+    :meth:`BrainSwitchDetector.update` are subtracted with it (or with one learned online)."""
+    subtract_stimulation: bool = True
+    """False: pulses are ignored (the seed's switch)."""
 
 
 @dataclass
@@ -122,10 +128,13 @@ class BrainSwitchDetector:
                                         average_s=params.average_s, mains_hz=())
                      if params.reference_band_hz is not None else None)
         self._flat_n = max(2, round(params.flat_s * params.fs_hz))
+        self._artifacts = ArtifactSubtractor(params.fs_hz, params.template,
+                                             mains_hz=params.mains_hz)
         self.reset()
 
     def reset(self) -> None:
         """Forget all history and the time anchor."""
+        self._artifacts.reset()
         self._notch.reset()
         self._main.reset()
         if self._ref is not None:
@@ -148,7 +157,8 @@ class BrainSwitchDetector:
         """Time the next sample is expected at [s] (``None`` before the first chunk)."""
         return None if self._t_origin is None else self._t_origin + self._count / self.params.fs_hz
 
-    def update(self, x: Array, t0_s: float | None = None) -> DetectorOutput:
+    def update(self, x: Array, t0_s: float | None = None,
+               pulses: Pulses | None = None) -> DetectorOutput:
         """Process one chunk of the derivation; return detections and the power trace.
 
         Parameters
@@ -157,6 +167,9 @@ class BrainSwitchDetector:
             Samples [uV]; NaN marks a missing sample.
         t0_s : float, optional
             Stream time of the first sample [s]; default: continue the previous chunk.
+        pulses : Pulses, optional
+            Stimulation pulses newly known (stream times [s], before the samples they reach):
+            their artefacts are subtracted from here on.
         """
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 1:
@@ -166,6 +179,10 @@ class BrainSwitchDetector:
         assert self._t_origin is not None
         t = self._t_origin + (self._count + np.arange(x.size)) / fs
         self._count += x.size
+        if pulses is not None and self.params.subtract_stimulation:
+            self._artifacts.add_pulses(pulses)
+        if x.size:
+            x = self._artifacts.update(x, float(t[0]))
         valid = self._valid_samples(x)
         power = np.full(x.size, np.nan)
         ref = np.full(x.size, np.nan)

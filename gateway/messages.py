@@ -17,7 +17,7 @@ import json
 import math
 import re
 from collections import OrderedDict
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from typing import Any, ClassVar, TypeVar
 
 from safety.errors import MessageError
@@ -108,6 +108,18 @@ def _fields_of(cls: type) -> tuple[tuple[str, str], ...]:
     return got
 
 
+_DEFAULTED: dict[type, frozenset[str]] = {}
+
+
+def _defaulted(cls: type) -> frozenset[str]:
+    """Return the fields of a message class that have a default (compatible extensions)."""
+    got = _DEFAULTED.get(cls)
+    if got is None:
+        got = _DEFAULTED[cls] = frozenset(f.name for f in fields(cls)
+                                          if f.default is not MISSING)
+    return got
+
+
 def _in_range(kind: str, name: str, value: float, lo: float, hi: float) -> None:
     if not lo <= value <= hi:
         raise MessageError(f"{kind}: {name} {value!r} outside its range [{lo:g}, {hi:g}]")
@@ -137,6 +149,8 @@ def decode(cls: type[M], payload: bytes) -> M:
     values: dict[str, Any] = {}
     for name, typ in _fields_of(cls):
         if name not in obj:
+            if name in _defaulted(cls):  # a field added later: older producers leave it out
+                continue
             raise MessageError(f"{cls.KIND}: missing field {name!r}")
         values[name] = _coerce(cls.KIND, name, typ, obj[name])
     msg = cls(**values)
@@ -275,12 +289,28 @@ class ControllerMsg(Message):
 
 @dataclass(frozen=True)
 class StimMsg(Message):
-    """``stim``: what reached the stimulator after the safety layer."""
+    """``stim``: what reached the stimulator after the safety layer.
+
+    ``train_t0_s`` (issue 23, optional: older gateways leave it out) is the stream time [s]
+    at which the present pulse train began (output on from zero, or a new frequency or
+    channel set): the device's pulses follow at ``train_t0_s + k / frequency_hz``, channel
+    ``j`` of the listed ones ``inter_pulse_s`` after the first, so that a detector can place
+    the artefacts. ``None`` when nothing stimulates.
+    """
 
     t_s: float
     frequency_hz: float
     channels: list[dict[str, Any]]
+    train_t0_s: float | None = None
+    inter_pulse_s: float | None = None
     KIND: ClassVar[str] = "stim"
+
+    def validate(self) -> None:
+        """Check the timing fields, when given: within the stream, a gap of milliseconds."""
+        if self.train_t0_s is not None:
+            _in_range("stim", "train_t0_s", self.train_t0_s, 0.0, MAX_STREAM_S)
+        if self.inter_pulse_s is not None:
+            _in_range("stim", "inter_pulse_s", self.inter_pulse_s, 0.0, 0.05)
 
 
 @dataclass(frozen=True)

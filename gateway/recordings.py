@@ -497,10 +497,20 @@ def write_recording(path: str | os.PathLike[str], recording: Recording, *,
     data = _pad_to(recording.data, n_records * n_per)
     filetype = pyedflib.FILETYPE_BDFPLUS if suffix == ".bdf" else pyedflib.FILETYPE_EDFPLUS
     digital = (-(2**23), 2**23 - 1) if suffix == ".bdf" else (-32768, 32767)
+    # an EDF+ annotation signal holds one annotation per data record: beyond what the
+    # signals hold, edflib drops annotations silently, so ask for enough or refuse
+    n_ann = len(recording.annotations)
+    n_signals = max(1, math.ceil(n_ann / n_records))
+    if n_signals > _MAX_ANNOTATION_SIGNALS:
+        raise RecordingError(
+            f"{n_ann} annotations do not fit in an EDF+ file of {n_records} data records "
+            f"({_MAX_ANNOTATION_SIGNALS} per record at most); write a longer recording or "
+            "fewer annotations")
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f".{p.name}.part")
     writer = pyedflib.EdfWriter(str(tmp), len(recording.labels), file_type=filetype)
     try:
+        writer.set_number_of_annotation_signals(n_signals)
         with warnings.catch_warnings():  # we checked that a record holds whole samples
             warnings.filterwarnings("ignore", message="Forcing a specific record_duration")
             writer.setDatarecordDuration(record_duration_s)
@@ -515,6 +525,10 @@ def write_recording(path: str | os.PathLike[str], recording: Recording, *,
         writer.close()
     os.replace(tmp, p)
     return p
+
+
+_MAX_ANNOTATION_SIGNALS = 64
+"""EDF+ (edflib) allows at most this many annotation signals."""
 
 
 def _pad_to(data: NDArray[np.float64], n: int) -> NDArray[np.float64]:

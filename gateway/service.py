@@ -110,12 +110,13 @@ class ZenohOutbox(Outbox):
         """Put ``ack/<node>``: the fate of one of that node's commands."""
         self._put(keys.ack(self.sid, node), Ack, **fields)
 
-    def stim(self, t_s: float, command: SafeStimCommand) -> None:
+    def stim(self, t_s: float, command: SafeStimCommand,
+             train_t0_s: float | None = None) -> None:
         """Put ``stim``."""
         chans = [{"ch": o.ch, "amplitude_mA": round(o.amplitude_mA, 3),
                   "pulse_width_us": round(o.pulse_width_us, 1)} for o in command.channels]
         self._put(keys.stim(self.sid), StimMsg, t_s=t_s, frequency_hz=command.frequency_hz,
-                  channels=chans)
+                  channels=chans, train_t0_s=train_t0_s)
 
 
 @dataclass

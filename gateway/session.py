@@ -68,8 +68,9 @@ class Outbox(ABC):
         """Publish ``controller``."""
 
     @abstractmethod
-    def stim(self, t_s: float, command: SafeStimCommand) -> None:
-        """Publish ``stim`` (what went to the link)."""
+    def stim(self, t_s: float, command: SafeStimCommand,
+             train_t0_s: float | None = None) -> None:
+        """Publish ``stim`` (what went to the link; when its pulse train began [s])."""
 
 
 class Session:
@@ -117,6 +118,8 @@ class Session:
         self._published: tuple[Phase, Mode] | None = None
         self._controller_pub: tuple[bool, Mode] | None = None
         self._stim_nonzero = False
+        self._train: tuple[float, tuple[int, ...]] | None = None
+        self._train_t0_s = 0.0
         self.last_refusal: dict[str, str] | None = None
         self.counters: dict[str, int] = {"switch": 0, "gaze": 0, "clinician": 0, "refused": 0}
 
@@ -273,9 +276,14 @@ class Session:
     def _publish_stim(self, command: SafeStimCommand, delivered: bool = True) -> None:
         """Publish what the link accepted: a command it did not take counts as zero."""
         on = delivered and not command.is_zero
+        t_s = self.t_s(command.t_ns)
+        train = (command.frequency_hz, tuple(o.ch for o in command.channels)) if on else None
+        if train is not None and train != self._train:
+            self._train_t0_s = t_s  # output on from zero, or a new frequency or channel set
+        self._train = train
         if on or self._stim_nonzero:
             shown = command if delivered else zero(command.t_ns)
-            self.outbox.stim(self.t_s(command.t_ns), shown)
+            self.outbox.stim(t_s, shown, self._train_t0_s if on else None)
         self._stim_nonzero = on
 
     def _request(self, now: int) -> StimRequest | None:

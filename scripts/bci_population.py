@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from population_common import add_arguments, distribution, run, seeds, write
+from population_common import add_arguments, distribution, report, run, seeds
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrator
 from bci.commands import run_detector
@@ -128,9 +128,7 @@ def main(argv: list[str] | None = None) -> int:
              f"`.venv/bin/python scripts/bci_population.py --population {args.population} "
              f"--n {args.n}` ({wall_s:.0f} s)", "", *summary(rows), "",
              f"![TPR against FP/min per user]({out.with_suffix('.png').name})", ""]
-    write(out, rows, lines)
-    plot(rows, out.with_suffix(".png"))
-    print("\n".join(lines[4:]))
+    report(out, rows, lines, plot)
     return 0
 
 

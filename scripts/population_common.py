@@ -66,3 +66,11 @@ def distribution(values: list[float], worst: str = "low") -> str:
     dec = np.quantile(a, 0.1 if worst == "low" else 0.9)
     w = a.min() if worst == "low" else a.max()
     return f"{np.median(a):.2f} (worst decile {dec:.2f}, worst {w:.2f})"
+
+
+def report(out: Path, rows: list[Row], lines: list[str],
+           plot: Callable[[list[Row], Path], None]) -> None:
+    """Write ``<out>.json``, ``<out>.md`` and the ``<out>.png`` plot; print the summary."""
+    write(out, rows, lines)
+    plot(rows, out.with_suffix(".png"))
+    print("\n".join(lines[4:]))

@@ -42,6 +42,7 @@ class RecordingOutbox(Outbox):
         self.states: list[dict[str, Any]] = []
         self.controllers: list[dict[str, Any]] = []
         self.stims: list[SafeStimCommand] = []
+        self.trains: list[float | None] = []
         self.on_state: Any = None
 
     def state(self, t_s: float, phase: str, mode: dict[str, Any], reason: str) -> None:
@@ -54,9 +55,11 @@ class RecordingOutbox(Outbox):
         """Record a controller message."""
         self.controllers.append({"on": on, "mode": mode})
 
-    def stim(self, t_s: float, command: SafeStimCommand) -> None:
+    def stim(self, t_s: float, command: SafeStimCommand,
+             train_t0_s: float | None = None) -> None:
         """Record a stim message."""
         self.stims.append(command)
+        self.trains.append(train_t0_s)
 
     @property
     def phases(self) -> list[str]:

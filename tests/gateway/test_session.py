@@ -247,3 +247,20 @@ def test_a_start_sends_no_second_zero_but_a_stop_does() -> None:
     n = len(r.sent)
     r.s.switch(2.0)
     assert r.phase is Phase.ARMED and len(r.sent) == n + 1 and r.sent[-1].is_zero
+
+
+def test_stim_tells_when_its_pulse_train_began() -> None:
+    """``train_t0_s`` (issue 23): constant while frequency and channels hold, None at zero."""
+    r = Rig(start_policy="switch").armed()
+    r.tick(2)
+    r.s.switch(1.0)
+    r.tick(200)
+    on = [(c, t) for c, t in zip(r.out.stims, r.out.trains, strict=True) if not c.is_zero]
+    assert on, "the session never stimulated"
+    sets = [tuple(o.ch for o in c.channels) for c, _ in on]
+    for k in range(1, len(on)):
+        same = sets[k] == sets[k - 1] and on[k][0].frequency_hz == on[k - 1][0].frequency_hz
+        assert (on[k][1] == on[k - 1][1]) == same
+    assert all(t is not None and t >= 0 for _, t in on)
+    r.s.switch(2.0)
+    assert r.out.stims[-1].is_zero and r.out.trains[-1] is None

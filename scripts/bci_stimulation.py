@@ -1,0 +1,148 @@
+"""The brain switch while the legs are stimulated: the same users with stimulation off and on.
+
+Usage::
+
+    .venv/bin/python scripts/bci_stimulation.py [--population dev|test] [--n 40] [--jobs 2]
+        [--peak-ratio 50] [--out docs/results/bci_stimulation]
+
+Each user (``bci.population.draw_user``, seeded) gives a calibration recording (its last
+minute stimulated rest at 30 % of the session's level, as a protocol would calibrate with
+tolerable stimulation) and a test recording (20 feet trials, distractors, 2 min idle). The test
+recording is scored twice by the streaming detector (32 ms chunks): as recorded ("off") and
+with the artefacts of FES cycling added ("on": the example profile's eight channels in their
+arcs at 40 Hz and 35 rpm for the whole session, pulse artefacts whose spike at Cz is
+``--peak-ratio`` x the user's beta RMS, pedalling motion; ``bci.stim_artifacts``, the
+patient's transfer drawn from the user's seed). Same brain, same trials: the difference is the
+stimulation alone. Methods: ours (``BrainSwitchCalibrator``: artefacts subtracted with the
+template learned on the calibration's stimulated minute, ``gateway.stim_template``), ours without
+the subtraction, and the seed's plain switch. Writes ``<out>.json``, ``<out>.md``, ``<out>.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from population_common import add_arguments, distribution, report, run, seeds
+
+from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrator
+from bci.commands import run_detector
+from bci.metrics import score
+from bci.population import draw_user, make_session
+from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
+from gateway.stim_template import pulses_from_annotations
+
+METHODS = ("ours", "ours-no-subtraction", "plain")
+PEAK_RATIO = 50.0
+CALIBRATION_STIM_S = 60.0
+"""The calibration ends with this much stimulated rest, at CALIBRATION_LEVEL [s]."""
+CALIBRATION_LEVEL = 0.3
+
+
+def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
+    """Calibrate on the clean calibration; score the test session with stimulation off and on."""
+    rng = np.random.default_rng(seed)
+    user = draw_user(rng)
+    cal = make_session(rng, user, kind="calibration", idle_s=CALIBRATION_STIM_S)
+    test = make_session(rng, user, kind="test", idle_s=120.0)
+    art_rng = np.random.default_rng([seed, 23])
+    patient = ArtifactPatient.draw(art_rng, peak_ratio=peak_ratio, beta_uV=user.beta_uV)
+    end = cal.duration_s
+    cal = with_stimulation(cal, [StimPeriod(end - CALIBRATION_STIM_S, end,
+                                            level=CALIBRATION_LEVEL)], patient, art_rng)
+    stim = with_stimulation(test, [StimPeriod(0.0, test.duration_s,
+                                              angle0_rad=float(art_rng.uniform(0, 6.28)))],
+                            patient, art_rng)
+    pulses = pulses_from_annotations([(a.onset_s, a.duration_s or 0.0, a.text)
+                                      for a in stim.annotations])
+    events = list(CalibrationData.from_recording(test, "Cz-FCz", "feet").events)
+    row: dict[str, Any] = {"seed": seed, "responder": user.responder, "fs_hz": user.fs_hz,
+                           "peak_gain": user.peak_gain}
+    ests = (("ours", BrainSwitchCalibrator()),
+            ("ours-no-subtraction", BrainSwitchCalibrator(subtract_stimulation=False)),
+            ("plain", plain_calibrator()))
+    for name, est in ests:
+        t0 = time.perf_counter()
+        fitted = est.fit(cal)
+        row[name] = {"usable": bool(fitted.usable_), "fit_s": time.perf_counter() - t0}
+        for cond, rec in (("off", test), ("on", stim)):
+            m = score(run_detector(fitted.detector(rec.fs_hz), rec.derivation("Cz-FCz"),
+                                   rec.fs_hz, pulses=pulses if cond == "on" else None),
+                      events, rec.duration_s)
+            row[name][cond] = {"tpr": m.tpr, "fp_per_min": m.fp_per_min}
+    return row
+
+
+def summary(rows: list[dict[str, Any]]) -> list[str]:
+    """Markdown: per method, off against on over the users it calls usable."""
+    lines = ["| method | users (usable) | TPR off | TPR on | FP/min off | FP/min on | "
+             "mean TPR on/off | mean FP/min on - off |", "|---|---|---|---|---|---|---|---|"]
+    for m in METHODS:
+        sel = [r for r in rows if r[m]["usable"]]
+        if not sel:
+            lines.append(f"| {m} | 0 | | | | | | |")
+            continue
+        tpr = {c: [r[m][c]["tpr"] for r in sel] for c in ("off", "on")}
+        fp = {c: [r[m][c]["fp_per_min"] for r in sel] for c in ("off", "on")}
+        ratio = np.mean(tpr["on"]) / max(np.mean(tpr["off"]), 1e-9)
+        lines.append(f"| {m} | {len(sel)} | {distribution(tpr['off'], 'low')} | "
+                     f"{distribution(tpr['on'], 'low')} | {distribution(fp['off'], 'high')} | "
+                     f"{distribution(fp['on'], 'high')} | {ratio:.3f} | "
+                     f"{np.mean(fp['on']) - np.mean(fp['off']):+.3f} |")
+    return lines
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    """Per user: TPR and FP/min with stimulation on against off, per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(METHODS), figsize=(4 * len(METHODS), 7.5))
+    for j, m in enumerate(METHODS):
+        sel = [r for r in rows if r[m]["usable"]]
+        for i, (k, lim) in enumerate((("tpr", 1.0), ("fp_per_min", 3.0))):
+            ax = axes[i, j]
+            ax.scatter([r[m]["off"][k] for r in sel], [r[m]["on"][k] for r in sel], s=18)
+            top = max([lim, *[r[m][c][k] for r in sel for c in ("off", "on")]])
+            ax.plot([0, top], [0, top], "k:")
+            ax.set_xlabel(f"{k} without stimulation")
+            ax.set_ylabel(f"{k} while stimulating")
+            ax.set_title(f"{m} ({len(sel)} usable)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(ap, "docs/results/bci_stimulation")
+    ap.add_argument("--peak-ratio", type=float, default=PEAK_RATIO,
+                    help="pulse spike at Cz over the user's beta RMS")
+    args = ap.parse_args(argv)
+    ratio = args.peak_ratio
+    rows, wall_s = run(partial(evaluate_user, peak_ratio=ratio), seeds(args), args.jobs,
+                       _describe)
+    out = Path(args.out)
+    lines = [f"# Brain switch with stimulation off and on ({args.population} population, "
+             f"pulse spikes {ratio:g}x beta)", "",
+             f"`.venv/bin/python scripts/bci_stimulation.py --population {args.population} "
+             f"--n {args.n} --peak-ratio {ratio:g}` ({wall_s:.0f} s)", "", *summary(rows), "",
+             f"![on against off per user]({out.with_suffix('.png').name})", ""]
+    report(out, rows, lines, plot)
+    return 0
+
+
+def _describe(r: dict[str, Any]) -> str:
+    return "  ".join(f"{m} {r[m]['off']['tpr']:.2f}@{r[m]['off']['fp_per_min']:.2f} -> "
+                     f"{r[m]['on']['tpr']:.2f}@{r[m]['on']['fp_per_min']:.2f}"
+                     f"{'U' if r[m]['usable'] else '-'}" for m in METHODS)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
