@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from population_common import add_arguments, distribution, report, run, seeds
+from population_common import add_arguments, distribution, report, run, save_figure, seeds
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrator
 from bci.commands import run_detector
@@ -114,9 +114,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
             ax.set_xlabel(f"{k} without stimulation")
             ax.set_ylabel(f"{k} while stimulating")
             ax.set_title(f"{m} ({len(sel)} usable)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:

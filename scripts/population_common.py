@@ -74,3 +74,12 @@ def report(out: Path, rows: list[Row], lines: list[str],
     write(out, rows, lines)
     plot(rows, out.with_suffix(".png"))
     print("\n".join(lines[4:]))
+
+
+def save_figure(fig: Any, path: Path) -> None:
+    """Lay out, write (110 dpi) and close a matplotlib figure."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

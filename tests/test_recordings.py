@@ -224,3 +224,17 @@ def test_crop_and_select() -> None:
     assert part.annotations[0].onset_s == pytest.approx(0.2)
     sel = rec.select(["fcz", "cz"])
     assert sel.labels == ("Fcz.", "EEG Cz")
+
+
+def test_many_annotations_are_all_written_or_refused(tmp_path: Path) -> None:
+    """EDF+ holds one annotation per annotation signal and record: none is dropped silently."""
+    data = np.zeros((1, 250 * 10))
+    many = tuple(Annotation(0.01 * k, 0.005, f"stim ch{k % 8 + 1} 40Hz 40mA 300us")
+                 for k in range(300))  # 30 per record of 10 records
+    back = read_recording(write_recording(tmp_path / "a.edf",
+                                          Recording(data, 250.0, ("Cz",), ("uV",), many)))
+    assert [a.text for a in back.annotations] == [a.text for a in many]
+    too_many = tuple(Annotation(0.001 * k, None, "x") for k in range(10 * 64 + 1))
+    with pytest.raises(RecordingError, match="do not fit"):
+        write_recording(tmp_path / "b.edf", Recording(data, 250.0, ("Cz",), ("uV",), too_many))
+    assert not (tmp_path / "b.edf").exists()
