@@ -224,8 +224,8 @@ class Recording:
 
 
 def read_recording(path: str | os.PathLike[str], *, channels: Sequence[str] | None = None,
-                   allow_truncated: bool = False) -> Recording:
-    """Read an EDF+/BDF+ file (pyedflib) or, with MNE installed, GDF and other formats.
+                   allow_truncated: bool = False, stream: str | None = None) -> Recording:
+    """Read an EDF+/BDF+ file (pyedflib), an XDF file (pyxdf) or, with MNE, GDF and others.
 
     Parameters
     ----------
@@ -237,6 +237,8 @@ def read_recording(path: str | os.PathLike[str], *, channels: Sequence[str] | No
     allow_truncated : bool
         If True, a file cut short (e.g. a recorder killed mid-write) is read up to its last
         complete data record instead of raising.
+    stream : str, optional
+        XDF only: name or type of the signal stream (:func:`gateway.xdf.read_xdf`).
 
     Returns
     -------
@@ -254,6 +256,10 @@ def read_recording(path: str | os.PathLike[str], *, channels: Sequence[str] | No
     kind = sniff_format(p)
     if kind in ("edf", "bdf"):
         return _read_edf(p, channels, allow_truncated)
+    if kind == "xdf":
+        from gateway.xdf import read_xdf
+
+        return read_xdf(p, channels=channels, stream=stream)
     if kind is None:
         raise RecordingError(f"cannot read {p}: not a recording format fesgate reads "
                              f"({FORMATS_READ})")
@@ -265,15 +271,19 @@ def add_recording_arguments(parser: Any) -> None:
     parser.add_argument("--allow-truncated", action="store_true",
                         help="read an EDF+/BDF+ file cut short (a recorder killed mid-write) "
                              "up to its last complete data record")
+    parser.add_argument("--stream", metavar="NAME|TYPE",
+                        help="XDF input: the signal stream to read, by name or type (default: "
+                             "the only EEG/EOG stream); marker streams become annotations")
 
 
 def read_input(args: Any, path: str | os.PathLike[str], **kw: Any) -> Recording:
-    """:func:`read_recording` for a CLI: ``--allow-truncated`` (if the command has it) applies."""
-    return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False), **kw)
+    """:func:`read_recording` for a CLI: ``--allow-truncated`` and ``--stream`` apply."""
+    return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False),
+                          stream=getattr(args, "stream", None), **kw)
 
 
-FORMATS_READ = ("EDF+ .edf, BDF+ .bdf; with the formats extra: GDF .gdf, BrainVision .vhdr, "
-                "EEGLAB .set, FIF .fif")
+FORMATS_READ = ("EDF+ .edf, BDF+ .bdf, XDF .xdf; with the formats extra: GDF .gdf, "
+                "BrainVision .vhdr, EEGLAB .set, FIF .fif")
 """The formats :func:`read_recording` reads, for error messages and ``--help``."""
 _MNE_SUFFIXES = {".gdf": "gdf", ".vhdr": "brainvision", ".set": "eeglab", ".fif": "fif"}
 
@@ -282,7 +292,7 @@ def sniff_format(path: Path) -> str | None:
     """Return the recording format by content, then by suffix (``None``: not one we read).
 
     EDF starts with ``"0"`` and seven spaces, BDF with ``0xFF "BIOSEMI"``, GDF with
-    ``"GDF"``; BrainVision, EEGLAB and FIF are known by their suffix.
+    ``"GDF"``, XDF with ``"XDF:"``; BrainVision, EEGLAB and FIF are known by their suffix.
     """
     try:
         with path.open("rb") as f:
@@ -295,6 +305,8 @@ def sniff_format(path: Path) -> str | None:
         return "bdf"
     if head[:3] == b"GDF":
         return "gdf"
+    if head[:4] == b"XDF:":
+        return "xdf"
     suffix = path.suffix.lower()
     if suffix in (".edf", ".bdf"):
         return suffix[1:]  # a broken header: the EDF reader says what is wrong
