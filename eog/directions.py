@@ -1,48 +1,17 @@
-"""Gaze directions and sizes, and the annotation texts of ``contracts.md``."""
+"""Gaze classes and the annotation texts of ``contracts.md``.
+
+Directions and sizes are defined once, in :mod:`gateway.gaze` (the platform and eog share
+them); they are re-exported here.
+"""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from enum import Enum
 
+from gateway.gaze import Direction, Size
 from safety.errors import RecordingError
 
 __all__ = ["Direction", "GazeClass", "Size", "parse_trial_label"]
-
-
-class Direction(Enum):
-    """The 8 gaze directions; the value is the annotation text."""
-
-    R = "R"
-    UR = "UR"
-    U = "U"
-    UL = "UL"
-    L = "L"
-    DL = "DL"
-    D = "D"
-    DR = "DR"
-
-    @property
-    def angle_rad(self) -> float:
-        """Direction in the (horizontal, vertical) plane, counter-clockwise from right."""
-        return _ANGLES[self] * math.pi / 4
-
-    @property
-    def opposite(self) -> Direction:
-        """The direction pointing the other way."""
-        return _ORDER[(_ANGLES[self] + 4) % 8]
-
-
-_ORDER = list(Direction)
-_ANGLES = {d: i for i, d in enumerate(_ORDER)}
-
-
-class Size(Enum):
-    """Gaze size: short (5 degrees in the seed) or long (10 degrees)."""
-
-    SHORT = "short"
-    LONG = "long"
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,8 @@ import numpy as np
 import zenoh
 
 from gateway import keys
-from gateway.messages import DIRECTIONS, Cue, SeqTracker, SignalChunk
+from gateway.gaze import DIRECTIONS, SIZES
+from gateway.messages import Cue, SeqTracker, SignalChunk
 from gateway.node import Node, add_client_arguments, client_config, open_session
 from gateway.recorder import SessionRecorder
 from gateway.recordings import Annotation, Recording, write_recording
@@ -88,7 +89,7 @@ def eog_schedule(n_per_class: int = 3, *, target_s: float = 2.0, centre_s: float
     """16 gaze classes x ``n_per_class``, blink and rest trials, shuffled; ends with ``done``."""
     rng = np.random.default_rng(seed)
     trials: list[tuple[str, str | None, str | None]] = [
-        ("gaze", d, s) for d in DIRECTIONS for s in ("short", "long") for _ in range(n_per_class)]
+        ("gaze", d, s) for d in DIRECTIONS for s in SIZES for _ in range(n_per_class)]
     trials += [("blink", None, None)] * n_blink + [("rest", None, None)] * n_rest
     order = rng.permutation(len(trials))
     out = [CueSpec(0.0, "rest", lead_s)]

@@ -20,7 +20,7 @@ from typing import Any
 from gateway import keys
 from gateway.cycling.controllers import Mode
 from gateway.cycling.registry import CONTROLLERS
-from gateway.messages import DIRECTIONS
+from gateway.gaze import DIRECTIONS, SIZES
 from gateway.profile import StimProfile, finite_number
 from safety.cli import read_toml_file
 from safety.errors import ConfigError
@@ -312,7 +312,7 @@ def _menu(value: Any) -> dict[str, str]:
     out = {}
     for key, action in value.items():
         direction, _, size = str(key).partition(":")
-        if direction not in DIRECTIONS or size not in ("", "short", "long"):
+        if direction not in DIRECTIONS or size not in ("", *SIZES):
             raise ConfigError(f"menu key {key!r}: need <DIR> or <DIR>:<SIZE>, DIR in "
                               f"{list(DIRECTIONS)}, SIZE short or long")
         out[str(key)] = _choice(action, ACTIONS, f"menu action of {key!r}")

@@ -20,6 +20,7 @@ from collections import OrderedDict
 from dataclasses import MISSING, dataclass, fields
 from typing import Any, ClassVar, TypeVar
 
+from gateway.gaze import DIRECTIONS, SIZES
 from safety.errors import MessageError
 
 __all__ = [
@@ -241,7 +242,6 @@ class BciCommand(Message):
             raise MessageError(f"cmd/bci: unknown kind {self.kind!r} (allowed 'switch')")
 
 
-DIRECTIONS = ("R", "UR", "U", "UL", "L", "DL", "D", "DR")
 
 
 @dataclass(frozen=True)
@@ -260,7 +260,7 @@ class EogCommand(Message):
         _in_range(self.KIND, "onset_s", self.onset_s, self.t_s - 60.0, self.t_s)
         if self.direction not in DIRECTIONS:
             raise MessageError(f"cmd/eog: direction {self.direction!r} not in {DIRECTIONS}")
-        if self.size not in (None, "short", "long"):
+        if self.size is not None and self.size not in SIZES:
             raise MessageError(f"cmd/eog: size {self.size!r} not short, long or null")
 
 

@@ -26,7 +26,7 @@ from typing import Any
 
 from safety.clock import SYSTEM_CLOCK, Clock
 from safety.command import SafeStimCommand, StimRequest
-from safety.guard import Decision, Finding, GuardState, check, zero
+from safety.guard import Decision, Finding, GuardState, Verdict, check, zero
 from safety.journal import Journal
 from safety.limits import StimLimits
 from safety.phases import FAULT_EVENTS, Event, Phase, PhaseMachine, Transition
@@ -201,9 +201,9 @@ class Supervisor:
         self._guard = decision.state
         self._last_step_ns = t
         self.counters["steps"] += 1
-        if decision.verdict.value == "clamp":
+        if decision.verdict is Verdict.CLAMP:
             self.counters["clamped"] += 1
-        elif decision.verdict.value == "reject":
+        elif decision.verdict is Verdict.REJECT:
             self.counters["rejected"] += 1
         now = {f.key: f for f in decision.findings}
         for key, f in now.items():

@@ -20,3 +20,15 @@ def test_stim_timing_is_a_compatible_extension() -> None:
         StimMsg.from_bytes(old.replace(b'"channels":[]', b'"channels":[],"train_t0_s":-3'))
     with pytest.raises(MessageError, match="missing field 't_s'"):
         StimMsg.from_bytes(old.replace(b'"t_s":2.0,', b''))
+
+
+def test_gaze_directions_are_defined_once() -> None:
+    """``cmd/eog``, the menu and eog's classes use the same directions and sizes (issue 19)."""
+    from eog.directions import Direction as EogDirection
+    from eog.directions import Size as EogSize
+    from gateway import messages
+    from gateway.gaze import DIRECTIONS, SIZES, Direction, Size
+
+    assert EogDirection is Direction and EogSize is Size
+    assert messages.DIRECTIONS is DIRECTIONS and SIZES == ("short", "long")
+    assert [d.opposite for d in Direction][:2] == [Direction.L, Direction.DL]
