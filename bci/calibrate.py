@@ -287,9 +287,8 @@ class BrainSwitchCalibrator(BaseEstimator):
 
     def _template(self, data: CalibrationData) -> ArtifactTemplate | None:
         """Return the stimulation artefacts' waveforms, if the calibration was stimulated."""
-        if not self.subtract_stimulation or data.pulses is None:
-            return None
-        if data.pulses.t_s.size < MIN_PULSES:
+        if (not self.subtract_stimulation or data.pulses is None
+                or data.pulses.t_s.size < MIN_PULSES):
             return None
         return ArtifactTemplate.fit(data.signal, data.fs_hz, data.pulses, t0_s=data.start_s,
                                     mains_hz=tuple(self.mains_hz))
@@ -352,7 +351,7 @@ class BrainSwitchCalibrator(BaseEstimator):
 
     def _template_for(self, fs_hz: float) -> ArtifactTemplate | None:
         """Return the calibration's template at ``fs_hz`` (another rate: learned online)."""
-        tm = getattr(self, "template_", None)
+        tm = self.template_
         return tm if tm is not None and abs(tm.fs_hz - fs_hz) < 1e-9 else None
 
     def detector(self, fs_hz: float | None = None) -> BrainSwitchDetector:

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
+from gateway.filters import design_notches
 from safety.errors import SignalError
 
 __all__ = [
@@ -48,28 +49,6 @@ def design_bandpass(fs_hz: float, band_hz: tuple[float, float], order: int = 4) 
     if not 0 < lo < hi < fs_hz / 2:
         raise SignalError(f"band {band_hz} Hz must satisfy 0 < lo < hi < fs/2 = {fs_hz / 2} Hz")
     return np.asarray(signal.butter(order, [lo, hi], btype="bandpass", fs=fs_hz, output="sos"))
-
-
-def design_notches(fs_hz: float, mains_hz: Sequence[float] = (50.0, 60.0),
-                   quality: float = 30.0) -> Array:
-    """Return IIR notches at the mains frequencies below Nyquist, as second-order sections.
-
-    Both 50 and 60 Hz are notched by default: a recording's mains frequency is not always
-    known, and a notch of Q = 30 (about 2 Hz wide) leaves the 14-45 Hz bands untouched.
-
-    Returns
-    -------
-    ndarray, shape (n_sections, 6)
-        Empty (0, 6) when no mains frequency lies below ``0.95 * fs / 2``.
-    """
-    sections = []
-    for f in mains_hz:
-        if 0 < f < 0.95 * fs_hz / 2:
-            b, a = signal.iirnotch(f, quality, fs=fs_hz)
-            sections.append(signal.tf2sos(b, a))
-    if not sections:
-        return np.zeros((0, 6))
-    return np.vstack(sections)
 
 
 def reference_band(fs_hz: float, band_hz: tuple[float, float]) -> tuple[float, float] | None:

@@ -179,9 +179,9 @@ class BrainSwitchDetector:
         assert self._t_origin is not None
         t = self._t_origin + (self._count + np.arange(x.size)) / fs
         self._count += x.size
-        if pulses is not None and self.params.subtract_stimulation:
-            self._artifacts.add_pulses(pulses)
-        if x.size:
+        if self.params.subtract_stimulation and x.size:  # off: pulses ignored, no work
+            if pulses is not None:
+                self._artifacts.add_pulses(pulses)
             x = self._artifacts.update(x, float(t[0]))
         valid = self._valid_samples(x)
         power = np.full(x.size, np.nan)

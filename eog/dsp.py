@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
+from gateway.filters import design_notches
 from safety.errors import SignalError
 
 __all__ = ["EOGFilter", "SpeedFilter", "design_eog_filter", "detect_mains", "speed"]
@@ -53,9 +54,7 @@ def _mains_notches(fs_hz: float, mains_hz: tuple[float, ...]) -> Array:
     notch takes nothing from the eye movements, which lie below 30 Hz.
     """
     freqs = sorted({g for f in mains_hz for g in (f, 2 * f)})
-    sections = [signal.tf2sos(*signal.iirnotch(f, MAINS_Q, fs=fs_hz))
-                for f in freqs if f < 0.48 * fs_hz]
-    return np.vstack(sections) if sections else np.zeros((0, 6))
+    return design_notches(fs_hz, freqs, MAINS_Q, below=0.96)
 
 
 def detect_mains(hv: Array, fs_hz: float, *, ratio: float = MAINS_RATIO) -> tuple[float, ...]:

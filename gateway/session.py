@@ -117,8 +117,8 @@ class Session:
         self._last_step_ns: int | None = None
         self._published: tuple[Phase, Mode] | None = None
         self._controller_pub: tuple[bool, Mode] | None = None
-        self._stim_nonzero = False
         self._train: tuple[float, tuple[int, ...]] | None = None
+        """The pulse train being published (frequency, channels); None: output zero."""
         self._train_t0_s = 0.0
         self.last_refusal: dict[str, str] | None = None
         self.counters: dict[str, int] = {"switch": 0, "gaze": 0, "clinician": 0, "refused": 0}
@@ -280,11 +280,10 @@ class Session:
         train = (command.frequency_hz, tuple(o.ch for o in command.channels)) if on else None
         if train is not None and train != self._train:
             self._train_t0_s = t_s  # output on from zero, or a new frequency or channel set
-        self._train = train
-        if on or self._stim_nonzero:
+        if on or self._train is not None:  # stimulating, or the zero that ends it
             shown = command if delivered else zero(command.t_ns)
             self.outbox.stim(t_s, shown, self._train_t0_s if on else None)
-        self._stim_nonzero = on
+        self._train = train
 
     def _request(self, now: int) -> StimRequest | None:
         dt = 1.0 / self.cfg.profile.frequency_hz
@@ -399,7 +398,7 @@ class Session:
         if not tr.accepted:  # the supervisor journaled the refusal
             self._refuse(tr.event.value, tr.reason, journal=False)
         self._sync()
-        if self._stim_nonzero and self.sup.last_command.is_zero:
+        if self._train is not None and self.sup.last_command.is_zero:
             self._publish_stim(self.sup.last_command)  # the zero the transition sent
         self.sup.log_transition(tr)
 

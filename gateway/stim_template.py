@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal, sparse
 
+from gateway.filters import design_notches
 from gateway.recordings import Recording
 from safety.errors import CalibrationError
 
@@ -47,16 +48,18 @@ SPAN_S = 0.08
 """How long after a pulse its waveform is modelled [s]."""
 FINE_STEP_S = 0.001
 """Kernel grid step [s] (pulses do not fall on samples)."""
+TAPS = round(SPAN_S / FINE_STEP_S) + 2
+"""Kernel taps on the fine grid (the span and both interpolation neighbours)."""
 FIT_HIGHPASS_HZ = 8.0
 """High-pass of both sides of the fit [Hz] (offsets, drift and pedalling motion are far
 larger than the EEG the pulses hide in, and not locked to the pulses)."""
 RIDGE = 0.01
 """Ridge damping relative to the mean diagonal of the normal equations."""
 SMOOTH = 3.0
-SHARED_ITERATIONS = 20
-"""Alternating least-squares rounds of the shared-waveform fit."""
 """Second-difference damping relative to the same (the waveform is band-limited: its fine
 grid has far fewer degrees of freedom than taps)."""
+SHARED_ITERATIONS = 20
+"""Alternating least-squares rounds of the shared-waveform fit."""
 MIN_PULSES = 200
 """Fewer pulses than this give no template."""
 TAKEOVER_PULSES = 2000.0
@@ -252,27 +255,15 @@ class ArtifactTemplate:
         return cls(chans, kernels, float(d["fs_hz"]))  # type: ignore[arg-type]
 
 
-def _notches(fs_hz: float, mains_hz: Sequence[float], quality: float = 30.0) -> Array:
-    """Mains notches below 0.95 Nyquist as second-order sections (none: shape (0, 6))."""
-    sections = [signal.tf2sos(*signal.iirnotch(f, quality, fs=fs_hz))
-                for f in mains_hz if 0 < f < 0.95 * fs_hz / 2]
-    return np.vstack(sections) if sections else np.zeros((0, 6))
-
-
-def _roughness(n_channels: int, taps: int) -> Array:
-    """Second-difference penalty per channel's kernel (the sampled waveform is band-limited)."""
+def _roughness(taps: int) -> Array:
+    """Second-difference penalty of one kernel (the sampled waveform is band-limited)."""
     d2 = np.diff(np.eye(taps), 2, axis=0)
-    block = d2.T @ d2
-    return np.asarray(np.kron(np.eye(n_channels), block))
+    return np.asarray(d2.T @ d2)
 
 
 _ON_SAMPLE = 1e-6
 """A pulse this close to a sample (in samples), or a sample this close to a grid point of the
 kernel (in fine steps), is on it: however a chunk's times were rounded."""
-
-
-def _taps(fs_hz: float) -> int:
-    return round(SPAN_S / FINE_STEP_S) + 2
 
 
 def _design(t_s: Array, fs_hz: float, pulses: Pulses, channels: tuple[int, ...],
@@ -324,9 +315,9 @@ class TemplateEstimator:
         self.ridge = ridge
         self.smooth = SMOOTH if smooth is None else smooth
         self.shared_shape = shared_shape
-        self.taps = _taps(fs_hz)
+        self.taps = TAPS
         self._sos = np.vstack([signal.butter(4, FIT_HIGHPASS_HZ, "highpass", fs=fs_hz,
-                                             output="sos"), _notches(fs_hz, mains_hz)])
+                                             output="sos"), design_notches(fs_hz, mains_hz)])
         self._decay = (1.0 if memory_s is None else
                        float(np.exp(-BLOCK_N / (fs_hz * memory_s))))
         self.reset()
@@ -343,9 +334,10 @@ class TemplateEstimator:
         self._zx = np.zeros((self._sos.shape[0], 2))
         self._za = np.zeros((self._sos.shape[0], 2, m))
         self._pend_x: list[Array] = []
-        self._pend_a: list[Array] = []
+        self._pend_a: list[Array | None] = []
         self._pend_n = 0
         self._count = 0
+        self._summed = False
 
     def update(self, x: Array, t0_s: float, pulses: Pulses) -> None:
         """Add a chunk: samples ``x`` from ``t0_s`` [s] and the pulses that reach them."""
@@ -353,18 +345,16 @@ class TemplateEstimator:
             return
         t = t0_s + np.arange(x.size) / self.fs_hz
         pulses = pulses.of_channels(self.channels)
-        design, rows = _design(t, self.fs_hz, pulses, self.channels, self.taps)
-        dense = np.zeros((x.size, design.shape[1]))
-        if rows.size:
-            dense[rows] = design.toarray()
         finite = np.isfinite(x)
         xf, self._zx = signal.sosfilt(self._sos, np.where(finite, x, 0.0), zi=self._zx)
-        if rows.size or self._za.any():
-            af, self._za = signal.sosfilt(self._sos, dense, axis=0, zi=self._za)
-        else:  # no pulse and a filter at rest: exactly zero, without the work
-            af = dense
         xf[~finite] = 0.0  # a missing sample adds nothing
-        af[~finite] = 0.0
+        af: Array | None = None  # None: all zero (no pulse, the filter at rest), no work
+        if pulses.t_s.size or self._za.any():
+            design, rows = _design(t, self.fs_hz, pulses, self.channels, self.taps)
+            dense = np.zeros((x.size, design.shape[1]))
+            dense[rows] = design.toarray()
+            af, self._za = signal.sosfilt(self._sos, dense, axis=0, zi=self._za)
+            af[~finite] = 0.0
         if self._t_origin is None:
             self._t_origin = t0_s
         # each pulse counted once, with the sample it first reaches (sample numbers: the same
@@ -377,37 +367,50 @@ class TemplateEstimator:
         self._pend_n += x.size
         self._accumulate()
 
+    def _pending(self, n: int) -> tuple[Array, Array | None]:
+        """Take the first ``n`` pending samples and design rows (None: all zero)."""
+        xs = np.concatenate(self._pend_x)
+        if all(a is None for a in self._pend_a):
+            as_: Array | None = None
+        else:
+            as_ = np.concatenate([np.zeros((len(x), self.gram.shape[0])) if a is None else a
+                                  for x, a in zip(self._pend_x, self._pend_a, strict=True)])
+        self._pend_x = [xs[n:]]
+        self._pend_a = [None if as_ is None else as_[n:]]
+        self._pend_n -= n
+        self._count += n
+        return xs[:n], None if as_ is None else as_[:n]
+
     def _accumulate(self) -> None:
         """Add every complete aligned block that is pending (all at once without forgetting)."""
-        if self._decay == 1.0:  # one sum: the order of the blocks does not matter here
-            xs, as_ = np.concatenate(self._pend_x), np.concatenate(self._pend_a)
-            self.gram += as_.T @ as_
-            self.rhs += as_.T @ xs
-            self.n_pulses += len(self._pend_i)
-            self._pend_i = []
-            self._count += self._pend_n
-            self._pend_x, self._pend_a, self._pend_n = [], [], 0
-            return
-        done = (self._count + self._pend_n) // BLOCK_N * BLOCK_N - self._count
+        done = (self._pend_n if self._decay == 1.0 else
+                (self._count + self._pend_n) // BLOCK_N * BLOCK_N - self._count)
         if done <= 0:
             return
-        xs, as_ = np.concatenate(self._pend_x), np.concatenate(self._pend_a)
+        start = self._count
+        xs, as_ = self._pending(done)
         at = np.asarray(self._pend_i, dtype=np.int64)
+        if self._decay == 1.0:  # one sum: the order of the blocks does not matter here
+            if as_ is not None:
+                self.gram += as_.T @ as_
+                self.rhs += as_.T @ xs
+            self.n_pulses += at.size
+            self._pend_i = []
+            return
         for a in range(0, done, BLOCK_N):
-            bx, ba = xs[a:a + BLOCK_N], as_[a:a + BLOCK_N]
-            self.gram *= self._decay
-            self.rhs *= self._decay
-            self.n_pulses *= self._decay
-            if ba.any():
+            ba = None if as_ is None else as_[a:a + BLOCK_N]
+            if self._summed:  # sums of zero need no forgetting: skipped until the first pulse
+                self.gram *= self._decay
+                self.rhs *= self._decay
+                self.n_pulses *= self._decay
+            if ba is not None and ba.any():
                 self.gram += ba.T @ ba
-                self.rhs += ba.T @ bx
-            end = self._count + a + BLOCK_N
+                self.rhs += ba.T @ xs[a:a + BLOCK_N]
+                self._summed = True
+            end = start + a + BLOCK_N
             self.n_pulses += float(np.count_nonzero(at < end))  # the block's own pulses
             at = at[at >= end]
         self._pend_i = [int(v) for v in at]
-        self._pend_x, self._pend_a = [xs[done:]], [as_[done:]]
-        self._pend_n -= done
-        self._count += done
 
     def solve(self, min_pulses: float = MIN_PULSES) -> ArtifactTemplate | None:
         """Return the current estimate (None while the sums hold fewer than ``min_pulses``)."""
@@ -415,7 +418,7 @@ class TemplateEstimator:
         if self.n_pulses < min_pulses or diag <= 0:
             return None
         m, nc, taps = self.gram.shape[0], len(self.channels), self.taps
-        rough = _roughness(1, taps)
+        rough = _roughness(taps)
         penalty = self.ridge * diag * np.eye(m) + self.smooth * diag * np.kron(np.eye(nc), rough)
         free = np.asarray(np.linalg.solve(self.gram + penalty, self.rhs), dtype=np.float64)
         free = free.reshape(nc, taps)
@@ -475,6 +478,7 @@ class ArtifactSubtractor:
         self._known = Pulses.empty()
         self._count = 0
         self._t_origin: float | None = None
+        self._learning = False
         if self._est is not None:
             self._est.reset()
 
@@ -507,11 +511,29 @@ class ArtifactSubtractor:
             a = b
         return np.concatenate(out) if out else x.copy()
 
+    def _learn(self, x: Array, t0_s: float, pulses: Pulses) -> None:
+        """Feed the online estimate, from the first sample a pulse reaches (before: no work).
+
+        That sample is the same however the stream was chunked (a pulse is known before the
+        samples it reaches), so the estimate is too.
+        """
+        assert self._est is not None
+        if not self._learning:
+            if pulses.t_s.size == 0:
+                return
+            reached = np.ceil((pulses.t_s[0] - t0_s) * self.fs_hz - _ON_SAMPLE)
+            k = max(0, int(reached))
+            if k >= x.size:
+                return
+            self._learning = True
+            x, t0_s = x[k:], t0_s + k / self.fs_hz
+        self._est.update(x, t0_s, pulses)
+
     def _segment(self, x: Array, t0_s: float) -> Array:
         pulses = self._recent(t0_s - SPAN_S - 1.0 / self.fs_hz).between(
             -np.inf, t0_s + x.size / self.fs_hz)
         if self._est is not None:
-            self._est.update(x, t0_s, pulses)
-        if self.template is None:
+            self._learn(x, t0_s, pulses)
+        if self.template is None or pulses.t_s.size == 0:
             return x.copy()
         return self.template.subtract(x, t0_s + np.arange(x.size) / self.fs_hz, pulses)

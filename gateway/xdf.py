@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyxdf
 
 from gateway.recordings import Annotation, Recording
 from safety.errors import RecordingError
@@ -103,8 +104,6 @@ def read_xdf(path: str | Path, *, channels: Sequence[str] | None = None,
     RecordingError
         Not XDF, no or several candidate streams, gaps, non-finite samples.
     """
-    import pyxdf
-
     p = Path(path)
     try:
         streams, _ = pyxdf.load_xdf(str(p), dejitter_timestamps=False)

@@ -26,20 +26,18 @@ from typing import Any
 
 import numpy as np
 from eog_population import _cue_free
-from population_common import add_arguments, distribution, run, seeds, write
+from population_common import add_arguments, distribution, report, run, seeds
 
-from bci.stim_artifacts import ArtifactPatient, StimPeriod, artifact_signals, pulses_of
+from bci.stim_artifacts import ArtifactPatient, StimPeriod, artifact_signals
 from eog.classify import GazeCalibrator
 from eog.directions import parse_trial_label
 from eog.population import draw_user, make_session
 from gateway.recordings import Recording
-from gateway.stim_template import Pulses
 
 PEAK_RATIO = 50.0
 
 
-def with_artifacts(rec: Recording, rng: np.random.Generator,
-                   peak_ratio: float) -> tuple[Recording, Pulses]:
+def with_artifacts(rec: Recording, rng: np.random.Generator, peak_ratio: float) -> Recording:
     """Return the EOG recording with FES-cycling artefacts on ``EOG H`` and ``EOG V``."""
     n = rec.data.shape[1]
     patient = ArtifactPatient.draw(rng, peak_ratio=peak_ratio, beta_uV=1.2)
@@ -48,8 +46,7 @@ def with_artifacts(rec: Recording, rng: np.random.Generator,
     data = rec.data.copy()
     data[rec.labels.index("EOG H")] += art[0]
     data[rec.labels.index("EOG V")] += art[1]
-    return (Recording(data, rec.fs_hz, rec.labels, rec.units, rec.annotations, rec.source),
-            pulses_of([period]))
+    return Recording(data, rec.fs_hz, rec.labels, rec.units, rec.annotations, rec.source)
 
 
 def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
@@ -58,7 +55,7 @@ def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     user = draw_user(rng)
     cal, test = make_session(rng, user), make_session(rng, user)
-    stim, _ = with_artifacts(test, np.random.default_rng([seed, 23]), peak_ratio)
+    stim = with_artifacts(test, np.random.default_rng([seed, 23]), peak_ratio)
     kinds = [parse_trial_label(a.text) for a in test.annotations]
     row: dict[str, Any] = {"seed": seed, "fs_hz": user.fs_hz}
     try:
@@ -80,10 +77,9 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
     for c in ("off", "on"):
         lines.append(f"| {c} | {distribution([r[c]['cf_false_per_min'] for r in ok], 'high')} "
                      f"| {distribution([r[c]['cf_correct'] for r in ok])} |")
-    extra = [r[c]["cf_false_per_min"] for r in ok for c in ("on",)]
-    base = [r["off"]["cf_false_per_min"] for r in ok]
+    added = [r["on"]["cf_false_per_min"] - r["off"]["cf_false_per_min"] for r in ok]
     lines += ["", f"False commands the stimulation added (mean on - off): "
-                  f"{np.mean(extra) - np.mean(base):+.3f}/min"]
+                  f"{np.mean(added):+.3f}/min"]
     return lines
 
 
@@ -100,8 +96,7 @@ def main(argv: list[str] | None = None) -> int:
              f"`.venv/bin/python scripts/eog_stimulation.py --population {args.population} "
              f"--n {args.n} --peak-ratio {args.peak_ratio:g}` ({wall_s:.0f} s)", "",
              *summary(rows), ""]
-    write(out, rows, lines)
-    print("\n".join(lines[4:]))
+    report(out, rows, lines)
     return 0
 
 

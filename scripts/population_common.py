@@ -69,10 +69,11 @@ def distribution(values: list[float], worst: str = "low") -> str:
 
 
 def report(out: Path, rows: list[Row], lines: list[str],
-           plot: Callable[[list[Row], Path], None]) -> None:
+           plot: Callable[[list[Row], Path], None] | None = None) -> None:
     """Write ``<out>.json``, ``<out>.md`` and the ``<out>.png`` plot; print the summary."""
     write(out, rows, lines)
-    plot(rows, out.with_suffix(".png"))
+    if plot is not None:
+        plot(rows, out.with_suffix(".png"))
     print("\n".join(lines[4:]))
 
 
