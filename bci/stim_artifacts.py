@@ -67,8 +67,8 @@ class ChannelStim:
 
 EXAMPLE_CHANNELS: Mapping[int, ChannelStim] = {
     1: ChannelStim(92, 114), 2: ChannelStim(272, 23), 3: ChannelStim(287, 107),
-    4: ChannelStim(1, 196), 5: ChannelStim(272, 294), 6: ChannelStim(92, 203),
-    7: ChannelStim(107, 287), 8: ChannelStim(181, 16)}
+    4: ChannelStim(111, 280), 5: ChannelStim(272, 294), 6: ChannelStim(92, 203),
+    7: ChannelStim(107, 287), 8: ChannelStim(291, 100)}
 """The arcs of ``examples/profile.toml`` (right leg 1-4, left leg 5-8) at 40 mA, 300 us."""
 
 

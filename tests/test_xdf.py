@@ -41,6 +41,9 @@ def test_the_eeg_stream_on_its_own_clock_with_markers_as_annotations(tmp_path: P
     got = [(round(a.onset_s, 6), a.text) for a in rec.annotations]
     assert got == [(3.0, "feet"), (10.5, "rest")]  # a marker before the first sample is left out
     assert read_recording(path, stream="ergo").labels == ("cadence",)
+    misnamed = tmp_path / "s.edf"  # known by content, not by name
+    misnamed.write_bytes(path.read_bytes())
+    assert read_recording(misnamed).labels == ("Cz", "FCz")
     assert read_recording(path, stream="eeg", channels=["Cz"]).labels == ("Cz",)
 
 

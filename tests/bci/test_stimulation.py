@@ -221,3 +221,14 @@ def test_bci_synth_writes_a_stimulated_recording_and_refuses_a_bad_period(
     assert len(rec.events("feet")) == 2 and {"20mA" in a.text for a in trains} == {True}
     assert main(["synth", "--out", str(tmp_path / "bad.edf"), "--stimulation", "9:3"]) == 1
     assert "--stimulation '9:3': needs 0 <= START < STOP" in capsys.readouterr().err
+
+
+def test_the_model_stimulates_the_example_profiles_arcs() -> None:
+    """``EXAMPLE_CHANNELS`` is a copy of ``examples/profile.toml``'s arcs: they must not drift."""
+    from gateway.profile import StimProfile
+    from safety.limits import StimLimits
+
+    root = Path(__file__).resolve().parents[2]
+    arcs = StimProfile.from_toml(root / "examples" / "profile.toml", StimLimits()).pattern.arcs
+    assert {ch: (a.on_deg, a.off_deg) for ch, a in arcs.items()} == \
+        {ch: (c.on_deg, c.off_deg) for ch, c in EXAMPLE_CHANNELS.items()}
