@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from bci import commands
+from gateway.calibrate import add_live_arguments
 from gateway.node import add_client_arguments
 from gateway.recordings import add_recording_arguments
 from safety.cli import make_parser, run_main
@@ -42,16 +43,20 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the chance-level shuffles")
     p.set_defaults(func=commands.evaluate)
-    p = sub.add_parser("calibrate", help="fit a calibration and write it as JSON")
-    p.add_argument("--input", dest="calibration", required=True, help="calibration recording")
+    p = sub.add_parser("calibrate", help="fit a calibration on a recording (--input) or in a "
+                       "live session with cues (--session), and write it as JSON")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--input", dest="calibration", help="calibration recording")
     p.add_argument("--calibration-crop", metavar="START:STOP",
                    help="use only this part of the calibration recording [s]")
     p.add_argument("--derivation", default="Cz-FCz", help="bipolar 'A-B' or one channel label")
     p.add_argument("--target-label", default="feet",
-                   help="annotation text of the foot-imagery events")
-    p.add_argument("--out", help="calibration JSON to write")
+                   help="annotation text of the foot-imagery events (--input)")
+    p.add_argument("--out", help="with --input: the calibration JSON to write; with --session: "
+                                 "the folder for the EDF+ recording and the JSON (default .)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     add_recording_arguments(p)
+    add_live_arguments(p, source, trials_help="foot-imagery trials (default 20)")
     p.set_defaults(func=commands.calibrate)
     p = sub.add_parser("erds", help="ERD/ERS maps around the target events (PNG)")
     p.add_argument("--input", required=True, help="recording with the target-event annotations")
@@ -83,10 +88,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--imagery-s", type=float, default=4.0, help="imagery (cue) duration [s]")
     p.add_argument("--imagery-at", help="comma-separated imagery onsets [s]")
     p.add_argument("--schedule", choices=("calibrate",),
-                   help="imagery at the cues of 'gateway calibrate --kind bci' (with "
+                   help="imagery at the cues of 'bci calibrate --session' (with "
                         "--n-trials as its --trials and --schedule-seed as its --seed): "
                         "replay the file into a calibration to rehearse it")
-    p.add_argument("--schedule-seed", type=int, default=0, help="--seed of gateway calibrate")
+    p.add_argument("--schedule-seed", type=int, default=0,
+                   help="--seed of bci calibrate --session")
     p.add_argument("--duration-s", type=float,
                    help="recording length [s] (default: long enough for the trials)")
     p.add_argument("--fs-hz", type=float, default=250.0, help="sampling rate [Hz]")

@@ -10,10 +10,14 @@ from typing import Any
 import numpy as np
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData
+from bci.erds import erds_map, plot_erds
 from bci.metrics import chance_tpr, score
+from bci.node import BciNode
 from bci.online import BrainSwitchDetector
 from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
 from bci.synthetic import EEGUser, make_eeg_session
+from gateway.calibrate import bci_schedule, run_live
+from gateway.node import announce_calibration, client_config, serve
 from gateway.recordings import Recording, read_input, write_recording
 from gateway.stim_template import Pulses, chunk_pulses, recording_pulses
 from safety.cli import (
@@ -122,7 +126,11 @@ def evaluate(args: argparse.Namespace) -> int:
 
 
 def calibrate(args: argparse.Namespace) -> int:
-    """``calibrate``: fit on a recording, write the JSON calibration, say if usable."""
+    """``calibrate``: fit on a recording (or a live session), write the JSON, say if usable."""
+    if args.session is not None:
+        return run_live(args, "bci", bci_schedule(args.trials or 20, seed=args.seed),
+                        BrainSwitchCalibrator(derivation=args.derivation,
+                                              target_label="feet").fit)
     cal = load_calibration(args)
     if args.out:
         cal.save(args.out)
@@ -140,8 +148,6 @@ def calibrate(args: argparse.Namespace) -> int:
 
 def erds(args: argparse.Namespace) -> int:
     """``erds``: ERD/ERS time-frequency maps around the target events, saved as PNG."""
-    from bci.erds import erds_map, plot_erds
-
     rec = read_input(args, args.input)
     derivations = [args.derivation, *(args.derivation_list or [])]
     maps = [erds_map(rec, d, args.target_label) for d in derivations]
@@ -153,9 +159,6 @@ def erds(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """``run``: the brain switch as a zenoh node until SIGTERM/SIGINT."""
-    from bci.node import BciNode
-    from gateway.node import announce_calibration, client_config, serve
-
     cal = load_calibration(args)
     announce_calibration("bci", cal.usable_, cal.quality_,
                          f"band {cal.band_hz_[0]:g}-{cal.band_hz_[1]:g} Hz, dwell "
@@ -170,9 +173,7 @@ def synth(args: argparse.Namespace) -> int:
     user = EEGUser(responder=not args.non_responder)
     at = [float(v) for v in args.imagery_at.split(",")] if args.imagery_at else None
     duration = args.duration_s
-    if getattr(args, "schedule", None) == "calibrate":  # gateway calibrate's own cues
-        from gateway.calibrate import bci_schedule
-
+    if getattr(args, "schedule", None) == "calibrate":  # calibrate --session's own cues
         cues = bci_schedule(args.n_trials, imagery_s=args.imagery_s,
                             seed=args.schedule_seed)
         at = [c.onset_s for c in cues if c.kind == "feet"]

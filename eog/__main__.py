@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from eog import commands
+from gateway.calibrate import add_live_arguments
 from gateway.node import add_client_arguments
 from gateway.recordings import add_recording_arguments
 from safety.cli import make_parser, run_main
@@ -51,11 +52,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--name", default="eog", help="node name")
     _channels(p)
     p.set_defaults(func=commands.run, long_running=True)
-    p = sub.add_parser("calibrate", help="fit a calibration and write it as JSON")
-    p.add_argument("--input", dest="calibration", required=True,
-                   help="calibration recording with gaze:/blink/rest annotations")
-    p.add_argument("--out", help="calibration JSON to write")
+    p = sub.add_parser("calibrate", help="fit a calibration on a recording (--input) or in a "
+                       "live session with cues (--session), and write it as JSON")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--input", dest="calibration",
+                        help="calibration recording with gaze:/blink/rest annotations")
+    p.add_argument("--out", help="with --input: the calibration JSON to write; with --session: "
+                                 "the folder for the EDF+ recording and the JSON (default .)")
     _channels(p)
+    add_live_arguments(p, source, trials_help="trials per gaze class (default 3)")
     p.set_defaults(func=commands.calibrate)
     p = sub.add_parser("blinks", help="blink times of an unlabelled recording")
     p.add_argument("--input", required=True, help="recording (no annotations needed)")
@@ -71,9 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--one-size", action="store_true", help="one size (annotations gaze:DIR)")
     p.add_argument("--four", action="store_true", help="4 directions only")
     p.add_argument("--schedule", choices=("calibrate",),
-                   help="trials at the cues of 'gateway calibrate --kind eog' (with "
+                   help="trials at the cues of 'eog calibrate --session' (with "
                         "--n-per-class as its --trials and --schedule-seed as its --seed)")
-    p.add_argument("--schedule-seed", type=int, default=0, help="--seed of gateway calibrate")
+    p.add_argument("--schedule-seed", type=int, default=0,
+                   help="--seed of eog calibrate --session")
     p.add_argument("--dc-coupled", action="store_true",
                    help="DC-coupled amplifier (no 0.5 Hz high-pass)")
     p.add_argument("--mains-hz", type=float, help="mains frequency to add [Hz] (50 or 60)")

@@ -11,8 +11,12 @@ import numpy as np
 from eog.blinks import find_blinks
 from eog.classify import GazeCalibrator
 from eog.directions import Direction, Size
+from eog.node import EogNode
 from eog.online import GazeCommand, GazeDetector
+from eog.plot import plot_trial
 from eog.synthetic import EOGUser, Trial, make_eog_session
+from gateway.calibrate import eog_schedule, run_live
+from gateway.node import announce_calibration, client_config, serve
 from gateway.recordings import Recording, read_input, write_recording
 from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit, table
 from safety.errors import ConfigError
@@ -69,7 +73,10 @@ def detect(args: argparse.Namespace) -> int:
 
 
 def calibrate(args: argparse.Namespace) -> int:
-    """``calibrate``: fit and write the JSON calibration."""
+    """``calibrate``: fit on a recording (or a live session) and write the JSON calibration."""
+    if args.session is not None:
+        return run_live(args, "eog", eog_schedule(args.trials or 3, seed=args.seed),
+                        GazeCalibrator(horizontal=args.horizontal, vertical=args.vertical).fit)
     cal = load_calibration(args)
     if args.out:
         cal.save(args.out)
@@ -90,8 +97,6 @@ def blinks(args: argparse.Namespace) -> int:
 
 def plot(args: argparse.Namespace) -> int:
     """``plot``: the seed's Fig. 1 for one trial of the input."""
-    from eog.plot import plot_trial
-
     cal = load_calibration(args)
     path = plot_trial(cal, read_input(args, args.input), args.trial, args.out)
     emit(args, {"png": str(path)})
@@ -100,9 +105,6 @@ def plot(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """``run``: cue-free gaze commands as a zenoh node until SIGTERM/SIGINT."""
-    from eog.node import EogNode
-    from gateway.node import announce_calibration, client_config, serve
-
     cal = load_calibration(args)
     announce_calibration("eog", getattr(cal, "usable_", False), cal.quality_,
                          f"{len(cal.classes_)} gaze classes")
@@ -117,9 +119,7 @@ def synth(args: argparse.Namespace) -> int:
     dirs = tuple(Direction) if not args.four else (Direction.R, Direction.U, Direction.L,
                                                    Direction.D)
     trials, duration = None, None
-    if getattr(args, "schedule", None) == "calibrate":  # gateway calibrate's own cues
-        from gateway.calibrate import eog_schedule
-
+    if getattr(args, "schedule", None) == "calibrate":  # calibrate --session's own cues
         cues = eog_schedule(args.n_per_class, seed=args.schedule_seed)
         trials = [Trial(c.onset_s, c.kind, Direction(c.direction) if c.direction else None,
                         Size(c.size) if c.size else None)

@@ -1,4 +1,4 @@
-"""``python -m gateway``: the service, console, replay, journal and the offline demo."""
+"""``python -m gateway``: the service, console, status, replay, journal, monitor, page, tools."""
 
 from __future__ import annotations
 
@@ -7,18 +7,17 @@ import sys
 from collections.abc import Sequence
 
 from gateway import (
-    calibrate,
     console,
-    demo,
     journal_cli,
     lsl_node,
     monitor,
+    moved,
     replay,
     run_cli,
     threshold,
 )
 from gateway.web import server as web_server
-from safety.cli import make_parser, run_main
+from safety.cli import make_parser, run_command, run_main
 
 PROG = "python -m gateway"
 
@@ -30,20 +29,23 @@ def build_parser() -> argparse.ArgumentParser:
     run_cli.add_parser(sub)
     console.add_parser(sub)
     console.add_status_parser(sub)
-    calibrate.add_parser(sub)
     threshold.add_parser(sub)
     replay.add_parser(sub)
     journal_cli.add_parser(sub)
     monitor.add_parser(sub)
     lsl_node.add_parser(sub)
     web_server.add_parser(sub)
-    demo.add_parser(sub)
+    moved.add_parsers(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the gateway CLI; return the exit status."""
-    return run_main(build_parser(), argv, PROG)
+    args = list(sys.argv[1:] if argv is None else argv)
+    old = moved.moved_command(args)
+    if old is not None:  # before parsing: the old options are not this parser's
+        return run_command(PROG, lambda: moved.refuse(old))
+    return run_main(build_parser(), args, PROG)
 
 
 if __name__ == "__main__":

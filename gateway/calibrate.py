@@ -1,4 +1,4 @@
-"""``python -m gateway calibrate``: a calibration session for a new patient, live.
+"""Live calibration sessions for a new patient (``python -m bci|eog calibrate --session S``).
 
 The tool follows a cue schedule in *stream time* (the live ``signal/*`` stream's own clock, so
 it works the same with an amplifier, an LSL node or a replay at any speed):
@@ -12,9 +12,10 @@ it works the same with an amplifier, an LSL node or a replay at any speed):
 It publishes each cue on ``cue`` when the stream reaches it (the page of ``gateway web`` shows
 it to the patient; ``--page PORT`` serves that page from this process), records the stream,
 writes it with the cues as annotations to EDF+ (``feet``; ``gaze:DIR:SIZE``, ``blink``,
-``rest``), fits the calibration (:class:`bci.calibrate.BrainSwitchCalibrator` or
-:class:`eog.classify.GazeCalibrator`), saves it as JSON, and tells the therapist plainly whether
-the patient can use it yet.
+``rest``), fits the calibration (the detector package passes its own fit: bci's
+``BrainSwitchCalibrator``, eog's ``GazeCalibrator``), saves it as JSON, and tells the therapist
+plainly whether the patient can use it yet. This module is the platform's part; it knows no
+detector.
 """
 
 from __future__ import annotations
@@ -23,9 +24,10 @@ import argparse
 import logging
 import os
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import zenoh
@@ -36,13 +38,14 @@ from gateway.messages import Cue, SeqTracker, SignalChunk
 from gateway.node import Node, add_client_arguments, client_config, open_session
 from gateway.recorder import SessionRecorder
 from gateway.recordings import Annotation, Recording, write_recording
+from gateway.web.server import FeedbackHub, serve_page
 from safety.cli import EXIT_NOT_USABLE, EXIT_OK, print_json
 from safety.errors import ConfigError, LinkTimeout, MessageError
 
-__all__ = ["CalibrationSession", "CueSpec", "add_parser", "bci_schedule", "eog_schedule"]
+__all__ = ["Calibration", "CalibrationSession", "CueSpec", "FitCalibration", "add_live_arguments",
+           "bci_schedule", "eog_schedule", "output_folder", "run_live"]
 
 log = logging.getLogger(__name__)
-"""Cross-validated accuracy below which the gaze menu is not offered to the patient."""
 
 
 @dataclass(frozen=True)
@@ -208,40 +211,47 @@ class CalibrationSession:
         self._sub.undeclare()
 
 
-def fit(kind: str, rec: Recording, derivation: str = "Cz-FCz",
-        horizontal: str = "EOG H", vertical: str = "EOG V") -> Any:
-    """Fit the calibration of ``kind`` on a calibration recording."""
-    if kind == "bci":
-        from bci.calibrate import BrainSwitchCalibrator
+class Calibration(Protocol):
+    """What a calibrator fitted on a calibration recording offers the live session."""
 
-        return BrainSwitchCalibrator(derivation=derivation, target_label="feet").fit(rec)
-    from eog.classify import GazeCalibrator
+    usable_: bool
+    quality_: dict[str, Any]
 
-    return GazeCalibrator(horizontal=horizontal, vertical=vertical).fit(rec)
-
-
-def verdict(kind: str, cal: Any) -> tuple[bool, str]:
-    """Return (usable, the therapist's sentence) of a bci or eog calibration."""
-    return bool(cal.usable_), str(cal.quality_.get("verdict", ""))
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the calibration as JSON; return its path."""
+        ...
 
 
-def add_parser(sub: Any) -> None:
-    """Register ``calibrate``."""
-    p = sub.add_parser("calibrate", help="a calibration session: cues, recording, fit, verdict")
-    p.add_argument("--session", required=True, help="session id")
-    p.add_argument("--kind", choices=("bci", "eog"), required=True,
-                   help="which detector to calibrate")
-    p.add_argument("--trials", type=int, help="bci: imagery trials (20); eog: per class (3)")
-    p.add_argument("--seed", type=int, default=0, help="jitter / order of the cues")
-    p.add_argument("--out", default=".", help="folder for the EDF+ and the JSON calibration")
-    p.add_argument("--derivation", default="Cz-FCz", help="EEG derivation 'A-B' or one label")
-    p.add_argument("--horizontal", default="EOG H", help="horizontal EOG channel label")
-    p.add_argument("--vertical", default="EOG V", help="vertical EOG channel label")
-    p.add_argument("--page", type=int, metavar="PORT", help="also serve the cue page here")
-    p.add_argument("--timeout-s", type=float, default=3600.0, help="give up after [s, wall]")
-    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+FitCalibration = Callable[[Recording], Calibration]
+"""Fit a detector's calibration on the session's recording (bci and eog pass their own)."""
+
+
+class _LiveSession(argparse.Action):
+    """``--session S``: a live calibration, a long-running command (its log lines shown)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        setattr(namespace, self.dest, values)
+        namespace.long_running = True
+
+
+def add_live_arguments(p: argparse.ArgumentParser, source: Any, *, trials_help: str) -> None:
+    """Add the live session's options; ``source`` is the group where ``--session`` goes.
+
+    ``source`` is the mutually exclusive group of ``--input FILE`` (offline) and
+    ``--session ID`` (live: cues, recording, fit, verdict).
+    """
+    source.add_argument("--session", action=_LiveSession,
+                        help="live: follow the cue schedule on this session's signal stream, "
+                             "record it (EDF+), fit, save, say whether usable")
+    p.add_argument("--trials", type=int, help=f"with --session: {trials_help}")
+    p.add_argument("--seed", type=int, default=0,
+                   help="with --session: jitter / order of the cues")
+    p.add_argument("--page", type=int, metavar="PORT",
+                   help="with --session: also serve the patient's cue page here")
+    p.add_argument("--timeout-s", type=float, default=3600.0,
+                   help="with --session: give up after this long [s, wall]")
     add_client_arguments(p)
-    p.set_defaults(func=_main, long_running=True)
 
 
 def output_folder(path: str) -> Path:
@@ -259,32 +269,62 @@ def output_folder(path: str) -> Path:
     return out
 
 
-def _main(args: argparse.Namespace) -> int:
-    schedule = (bci_schedule(args.trials or 20, seed=args.seed) if args.kind == "bci"
-                else eog_schedule(args.trials or 3, seed=args.seed))
-    out = output_folder(args.out)
-    recorder = SessionRecorder(out, f"{args.session}-{args.kind}-calibration")
+def run_live(args: argparse.Namespace, kind: str, schedule: list[CueSpec],
+             fit: FitCalibration) -> int:
+    """Run a live calibration session of ``kind`` (``bci`` or ``eog``); return the exit status.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The options of :func:`add_live_arguments` plus ``out`` (the output folder, default
+        ``.``) and ``json``.
+    kind : str
+        ``bci`` (the ``signal/eeg`` stream) or ``eog`` (``signal/eog``).
+    schedule : list of CueSpec
+        The cues, in stream time [s].
+    fit : callable
+        Fits the calibration on the recorded session.
+
+    Returns
+    -------
+    int
+        0 when the calibration is usable, 3 when it is not (yet).
+    """
+    out = output_folder(args.out or ".")
+    recorder = SessionRecorder(out, f"{args.session}-{kind}-calibration")
     try:
-        return _calibrate(args, schedule, out, recorder)
+        rec = _follow(args, kind, schedule, recorder)
     finally:
         recorder.close()
+    edf = write_recording(out / f"{args.session}-{kind}-calibration.edf", rec)
+    cal = fit(rec)
+    path = cal.save(out / f"{args.session}-{kind}.json")
+    usable, text = bool(cal.usable_), str(cal.quality_.get("verdict", ""))
+    summary = {"recording": str(edf), "calibration": str(path), "usable": usable,
+               "verdict": text}
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"recording: {edf}\ncalibration: {path}")
+        print("usable: yes - " + text if usable else
+              "NOT USABLE YET: " + text.removeprefix("not usable yet: "))
+    return EXIT_OK if usable else EXIT_NOT_USABLE
 
 
-def _calibrate(args: argparse.Namespace, schedule: list[CueSpec], out: Path,
-               recorder: SessionRecorder) -> int:
+def _follow(args: argparse.Namespace, kind: str, schedule: list[CueSpec],
+            recorder: SessionRecorder) -> Recording:
+    """Follow the schedule on the live stream until its end; return the recording."""
     with open_session(client_config(args), what="calibrate") as z, \
             Node(z, args.session, "calib") as node:
         page = None
         if args.page:
-            from gateway.web.server import FeedbackHub, serve_page
-
             hub = FeedbackHub(args.session)
             subs = hub.declare(z)
             page = (serve_page(hub, args.page), subs)
             log.info("cue page on http://127.0.0.1:%d/", args.page)
-        cal_session = CalibrationSession(node, args.kind, schedule, recorder)
+        cal_session = CalibrationSession(node, kind, schedule, recorder)
         log.info("calibration %s: %d cues over %.0f s of stream time; waiting for %s",
-                    args.kind, len(schedule), cal_session.end_s, cal_session.key)
+                 kind, len(schedule), cal_session.end_s, cal_session.key)
         try:
             finished = cal_session.done.wait(args.timeout_s)
         finally:
@@ -299,18 +339,4 @@ def _calibrate(args: argparse.Namespace, schedule: list[CueSpec], out: Path,
         if not finished:
             raise LinkTimeout(f"the stream did not reach the end of the schedule "
                               f"({cal_session.end_s:.0f} s) within {args.timeout_s} s")
-        rec = cal_session.recording()
-    edf = write_recording(out / f"{args.session}-{args.kind}-calibration.edf", rec)
-    cal = fit(args.kind, rec, args.derivation, args.horizontal, args.vertical)
-    path = cal.save(out / f"{args.session}-{args.kind}.json")
-    usable, text = verdict(args.kind, cal)
-    summary = {"recording": str(edf), "calibration": str(path), "usable": usable,
-               "verdict": text}
-    if args.json:
-        print_json(summary)
-    else:
-        print(f"recording: {edf}\ncalibration: {path}")
-        print("usable: yes - " + text if usable else
-              "NOT USABLE YET: " + text.removeprefix("not usable yet: "))
-    return EXIT_OK if usable else EXIT_NOT_USABLE
-
+        return cal_session.recording()

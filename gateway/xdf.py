@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pyxdf
 
-from gateway.recordings import Annotation, Recording
+from gateway.recording import Annotation, Recording
 from safety.errors import RecordingError
 
 __all__ = ["XDF_MAGIC", "read_xdf"]

@@ -1,19 +1,25 @@
-"""``python -m plant_sim``: the FES-cycling model, closed-loop runs (RISE), emulators."""
+"""``python -m plant_sim``: the FES-cycling model, closed-loop runs, emulators, the offline demo."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
-from plant_sim import benchmark, emulate_cli, serve
+from gateway.profile import StimProfile
+from plant_sim import benchmark, demo, emulate_cli, serve
+from plant_sim.closed_loop import LoopConfig, run_loop
 from plant_sim.mechanics import reduced_terms
 from plant_sim.params import BodyParams
+from plant_sim.population import population
+from plant_sim.report import write_loop_outputs, write_outputs
 from plant_sim.simulate import SimConfig, simulate
 from safety.cli import emit, make_parser, run_main
 from safety.errors import ConfigError
+from safety.limits import StimLimits
 
 PROG = "python -m plant_sim"
 CONTROLLERS = ("rise", "pid", "fuzzy", "c2c", "c2c_fixed", "c2c_pid", "open_loop")
@@ -41,7 +47,6 @@ def _run(args: argparse.Namespace) -> int:
     res = simulate(cfg)
     summary = {"plant": "seed", **res.summary()}
     if args.out:
-        from plant_sim.report import write_outputs
 
         summary["files"] = [str(p) for p in write_outputs(res, cfg.body, args.out)]
     emit(args, summary)
@@ -50,14 +55,6 @@ def _run(args: argparse.Namespace) -> int:
 
 def _run_loop(args: argparse.Namespace) -> int:
     """Any controller through the gateway's chain on the physiological plant."""
-    from pathlib import Path
-
-    from gateway.profile import StimProfile
-    from plant_sim.closed_loop import LoopConfig, run_loop
-    from plant_sim.population import population
-    from plant_sim.report import write_loop_outputs
-    from safety.limits import StimLimits
-
     subjects = population(20)
     if not 0 <= (args.subject or 0) < len(subjects):
         raise ConfigError(f"--subject must be 0-{len(subjects) - 1}")
@@ -95,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     emulate_cli.add_parser(sub)
     benchmark.add_parser(sub)
     serve.add_parser(sub)
+    demo.add_parser(sub)
     return parser
 
 

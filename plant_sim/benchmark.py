@@ -32,9 +32,11 @@ from typing import Any
 
 import numpy as np
 
+from gateway.plots import pyplot, save_figure
 from gateway.profile import StimProfile
 from plant_sim.closed_loop import Fatigue, LoopConfig, run_loop
 from plant_sim.population import population
+from safety.errors import ConfigError
 from safety.limits import StimLimits
 
 __all__ = ["CONDITIONS", "CONTROLLERS", "add_parser", "run_benchmark"]
@@ -169,17 +171,15 @@ def claims(records: list[dict[str, Any]]) -> list[str]:
                    f"{sum(r['oscillation_flips'] for r in adj)}.")
     fast = pick("fuzzy", "fatigue_fast")
     if fast:
-        going = sum(r["cadence_mean_rpm_last_10s"] > 0.5 * TARGET_RPM for r in fast)
+        n_going = sum(r["cadence_mean_rpm_last_10s"] > 0.5 * TARGET_RPM for r in fast)
         out.append(f"- Seed 002 keeps pedalling with a 4 s fatigue constant and 40 % atrophy: "
-                   f"{going}/{len(fast)} subjects above half the target over the last 10 s "
+                   f"{n_going}/{len(fast)} subjects above half the target over the last 10 s "
                    f"(mean {_ms([r['cadence_mean_rpm_last_10s'] for r in fast], 1)} rpm).")
     return out
 
 
 def write_report(records: list[dict[str, Any]], out: Path, wall_s: float) -> Path:
     """Write ``controllers.md`` and its plots into ``out``."""
-    from gateway.plots import pyplot, save_figure
-
     out.mkdir(parents=True, exist_ok=True)
     plt = pyplot()
     fig, axes = plt.subplots(1, len(CONDITIONS), figsize=(15, 4), sharey=True)
@@ -237,7 +237,6 @@ def add_parser(sub: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    from safety.errors import ConfigError
 
     ctrls = tuple(c for c in args.controllers.split(",") if c)
     conds = tuple(c for c in args.conditions.split(",") if c)

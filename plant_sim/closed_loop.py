@@ -32,7 +32,7 @@ from gateway.cycling.registry import ControllerContext, make_controller
 from gateway.cycling.rise import U_SATURATION
 from gateway.cycling.torque_map import TorqueMap
 from gateway.profile import StimProfile
-from plant_sim.params import ErgometerParams, MuscleParams
+from plant_sim.params import BodyParams, ErgometerParams, MuscleParams
 from plant_sim.plant import PlantTables
 from plant_sim.population import Subject
 from safety.errors import ConfigError
@@ -230,7 +230,6 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
 
 
 def _reference_body() -> Any:
-    from plant_sim.params import BodyParams
 
     return BodyParams()
 

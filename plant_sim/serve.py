@@ -33,6 +33,10 @@ from gateway.messages import PlantState
 from gateway.node import Node, add_client_arguments, client_config, open_session
 from gateway.profile import StimProfile
 from plant_sim.closed_loop import ASSIST_GAIN, ASSIST_MAX_NM, RPM_PER_RAD_S, _rk4, group_index
+from plant_sim.emulate_cli import _read_injections
+from plant_sim.emulators.canopen_node import CanopenStimEmulator
+from plant_sim.emulators.rehastim2 import RehaStim2Emulator
+from plant_sim.emulators.slcan_pty import SlcanPtyAdapter
 from plant_sim.params import ErgometerParams, MuscleParams
 from plant_sim.plant import PlantTables
 from plant_sim.population import population
@@ -123,9 +127,6 @@ def add_parser(sub: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    from plant_sim.emulators.canopen_node import CanopenStimEmulator
-    from plant_sim.emulators.rehastim2 import RehaStim2Emulator
-    from plant_sim.emulators.slcan_pty import SlcanPtyAdapter
 
     profile = StimProfile.from_toml(args.profile, StimLimits())
     stop = threading.Event()
@@ -143,7 +144,6 @@ def _main(args: argparse.Namespace) -> int:
 
 def _serve(args: argparse.Namespace, device: Any, profile: StimProfile,
            stop: threading.Event) -> int:
-    from plant_sim.emulate_cli import _read_injections
 
     threading.Thread(target=_read_injections, args=(device, stop), daemon=True).start()
     runner = PlantRunner(device, profile, subject=args.subject, assist_rpm=args.assist_rpm)

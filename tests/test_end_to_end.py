@@ -1,6 +1,6 @@
 """The README's main command: the patient session end to end, as processes, and its report.
 
-Runs ``python -m gateway demo`` (about 90 s: the session is replayed at real time) with each
+Runs ``python -m plant_sim demo`` (about 90 s: the session is replayed at real time) with each
 stimulator link and checks the scenario from the outside: the brain switch starts (with the gaze
 confirmation) and stops the session, the gaze raises the cadence target, the blink storm
 changes nothing, the injected link fault ends in zero output and estop, every phase change the
@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("device", ["rehastim2", "canopen"])
 def test_demo_session_end_to_end(tmp_path: Path, device: str) -> None:
-    proc = subprocess.run([sys.executable, "-m", "gateway", "demo", "--out", str(tmp_path),
+    proc = subprocess.run([sys.executable, "-m", "plant_sim", "demo", "--out", str(tmp_path),
                            "--device", device], cwd=ROOT, capture_output=True, text=True,
                           timeout=380, env={**os.environ})
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]

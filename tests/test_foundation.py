@@ -31,7 +31,7 @@ def test_cli_bad_input_is_one_line(tmp_path: Path) -> None:
 
 
 def test_demo_tour_runs_every_part(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "gateway", "demo", "--tour", "--out",
+    proc = subprocess.run([sys.executable, "-m", "plant_sim", "demo", "--tour", "--out",
                            str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=ROOT,
                           env={**os.environ})
     assert proc.returncode == 0, proc.stderr

@@ -77,7 +77,7 @@ def test_a_port_in_use_is_one_line(tmp_path: Path) -> None:
 def test_calibrate_checks_its_output_folder_before_the_first_cue(tmp_path: Path) -> None:
     notadir = tmp_path / "notadir"
     notadir.write_text("x")
-    p = _run("gateway", "calibrate", "--session", "s", "--kind", "bci", "--out",
+    p = _run("bci", "calibrate", "--session", "s", "--out",
              str(notadir / "cal"), "--connect", f"tcp/127.0.0.1:{free_port()}",
              "--connect-timeout-s", "1", timeout=30)
     line = _one_line_error(p)

@@ -2,15 +2,21 @@
 
 A link accepts only :class:`safety.command.SafeStimCommand` and re-checks it against the
 limits just before bytes are written (defence in depth). ``close()`` is idempotent; links are
-context managers. Addressed by URL: ``sciencemode2:///dev/ttyUSB0``, ``sciencemode2+emulator://``
-(an in-process RehaStim2 emulator on a fresh pty), ``canopen+virtual://CHANNEL?node=16``,
-``canopen+socketcan://can0?node=16``, ``canopen+slcan:///dev/ttyACM0?node=16``.
+context managers. Addressed by URL: ``sciencemode2:///dev/ttyUSB0``,
+``canopen+virtual://CHANNEL?node=16``, ``canopen+socketcan://can0?node=16``,
+``canopen+slcan:///dev/ttyACM0?node=16``.
+
+Other packages add backends through the entry-point group ``fesgate.links`` (name: the URL
+scheme, value: ``module:Class``), as python-can finds its interfaces: the simulator registers
+``sciencemode2+emulator`` (an in-process RehaStim2 emulator on a fresh pty) that way. The
+production links know nothing of the simulator.
 """
 
 from __future__ import annotations
 
 import enum
 import importlib
+import importlib.metadata
 import threading
 from abc import ABC, abstractmethod
 from typing import Any
@@ -20,7 +26,7 @@ from safety.command import SafeStimCommand, verify
 from safety.errors import DeviceFault, LinkClosed, LinkConfigError, LinkError
 from safety.limits import StimLimits
 
-__all__ = ["BACKENDS", "FaultKind", "StimLink", "open_link"]
+__all__ = ["BACKENDS", "ENTRY_POINT_GROUP", "FaultKind", "StimLink", "backends", "open_link"]
 
 
 class FaultKind(enum.Enum):
@@ -33,12 +39,22 @@ class FaultKind(enum.Enum):
 
 BACKENDS: dict[str, tuple[str, str]] = {
     "sciencemode2": ("gateway.links.sciencemode2", "ScienceMode2Link"),
-    "sciencemode2+emulator": ("gateway.links.sciencemode2", "ScienceMode2Link"),
     "canopen+virtual": ("gateway.links.canopen_link", "CanopenLink"),
     "canopen+socketcan": ("gateway.links.canopen_link", "CanopenLink"),
     "canopen+slcan": ("gateway.links.canopen_link", "CanopenLink"),
 }
-"""URL scheme -> (module, class); modules are imported only when a link is opened."""
+"""The built-in backends: URL scheme -> (module, class); imported only when a link is opened."""
+ENTRY_POINT_GROUP = "fesgate.links"
+"""Where other installed packages register backends (name: scheme, value: ``module:Class``)."""
+
+
+def backends() -> dict[str, tuple[str, str]]:
+    """Return every known backend: the built-ins and those registered by entry points."""
+    found = dict(BACKENDS)
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        module, _, cls = ep.value.partition(":")
+        found.setdefault(ep.name.lower(), (module.strip(), cls.strip()))
+    return found
 
 
 class StimLink(ABC):
@@ -155,10 +171,15 @@ def open_link(url: str, limits: StimLimits, **kwargs: Any) -> StimLink:
     """Open a link from its URL (``scheme://[host]/path?options``)."""
     parsed = urlparse(url)
     scheme = parsed.scheme.lower()
-    if scheme not in BACKENDS:
-        raise LinkConfigError(f"unknown link {url!r}: schemes {sorted(BACKENDS)}")
-    module, cls = BACKENDS[scheme]
-    backend = getattr(importlib.import_module(module), cls)
+    known = backends()
+    if scheme not in known:
+        raise LinkConfigError(f"unknown link {url!r}: schemes {sorted(known)}")
+    module, cls = known[scheme]
+    try:
+        backend = getattr(importlib.import_module(module), cls)
+    except (ImportError, AttributeError) as err:
+        raise LinkConfigError(f"link {scheme!r}: its backend {module}:{cls} cannot be "
+                              f"loaded ({err})") from err
     options = {k: v[-1] for k, v in parse_qs(parsed.query).items()}
     link: StimLink = backend.from_url(parsed, limits, options, **kwargs)
     return link

@@ -23,9 +23,9 @@ from urllib.parse import ParseResult
 
 import can
 import canopen
-import cantools
 
 from gateway.links.base import FaultKind, StimLink
+from gateway.links.canopen_profile import object_dictionary, signal_database
 from safety.command import SafeStimCommand
 from safety.errors import DeviceFault, LinkClosed, LinkTimeout
 from safety.limits import StimLimits
@@ -44,17 +44,15 @@ class CanopenLink(StimLink):
     def __init__(self, limits: StimLimits, *, interface: str, channel: str, node_id: int = 16,
                  ready_timeout_s: float = 2.0, **bus_kwargs: Any) -> None:
         super().__init__(limits)
-        from plant_sim.emulators.canopen_node import DBC_PATH, EDS_PATH
-
         self.node_id = node_id
         self.channel = channel
-        self._db: Any = cantools.database.load_file(str(DBC_PATH))
+        self._db: Any = signal_database()
         self.network = canopen.Network()
         try:
             self.network.connect(interface=interface, channel=channel, **bus_kwargs)
         except (can.CanError, OSError, ValueError) as err:
             raise LinkClosed(f"cannot open CAN {interface}:{channel}: {err}") from err
-        self.node = self.network.add_node(node_id, str(EDS_PATH))
+        self.node = self.network.add_node(node_id, object_dictionary(node_id))
         self._node_hb: float | None = None
         self.node.nmt.add_heartbeat_callback(self._on_node_heartbeat)
         self.node.emcy.add_callback(self._on_emcy)

@@ -44,19 +44,16 @@ class ScienceMode2Link(StimLink):
     """A RehaStim2 on ``port`` (see the module docstring)."""
 
     def __init__(self, port: str, limits: StimLimits, *, channels: tuple[int, ...] = tuple(
-                 range(1, 9)), clock: Clock = SYSTEM_CLOCK, emulator: Any = None,
+                 range(1, 9)), clock: Clock = SYSTEM_CLOCK,
                  ready_timeout_s: float = 2.0) -> None:
         super().__init__(limits)
         self.port = port
         self.channels = tuple(sorted(set(channels)))
         self._clock = clock
-        self._emulator = emulator
         try:
             self._ser = serial.Serial(port, 460800, bytesize=8, parity=serial.PARITY_EVEN,
                                       stopbits=1, timeout=0.01, exclusive=True)
         except (serial.SerialException, OSError) as err:
-            if emulator is not None:
-                emulator.close()
             raise LinkClosed(f"cannot open {port}: {err}") from err
         self._dec = sm2.FrameDecoder()
         self._pn = 0
@@ -82,23 +79,13 @@ class ScienceMode2Link(StimLink):
     @classmethod
     def from_url(cls, url: ParseResult, limits: StimLimits, options: dict[str, str],
                  **kw: Any) -> ScienceMode2Link:
-        """``sciencemode2:///dev/ttyUSB0`` or ``sciencemode2+emulator://``."""
-        if url.scheme.endswith("+emulator"):
-            from plant_sim.emulators.rehastim2 import RehaStim2Emulator
-
-            emu = RehaStim2Emulator(on_event=kw.pop("on_event", None))
-            return cls(emu.port, limits, emulator=emu, **kw)
+        """``sciencemode2:///dev/ttyUSB0``."""
         return cls(url.path, limits, **kw)
 
     @property
     def name(self) -> str:
         """``sciencemode2:<port>``."""
         return f"sciencemode2:{self.port}"
-
-    @property
-    def emulator(self) -> Any:
-        """The in-process emulator (``sciencemode2+emulator://``), else None."""
-        return self._emulator
 
     def touch(self) -> None:
         """Show life: keep the device watchdog fed for a few more keep-alive periods."""
@@ -338,8 +325,6 @@ class ScienceMode2Link(StimLink):
             if t.is_alive() and t is not threading.current_thread():
                 t.join(timeout=2.0)
         self._ser.close()
-        if self._emulator is not None:
-            self._emulator.close()
 
     def health(self) -> dict[str, Any]:
         """Link health plus the ack counters."""

@@ -26,6 +26,7 @@ from typing import Any
 import zenoh
 
 from gateway import keys
+from gateway.config import load_config
 from gateway.console import query_status, status_lines
 from gateway.node import add_client_arguments, client_config, open_session
 from safety.errors import LinkError
@@ -171,7 +172,6 @@ def add_parser(sub: Any) -> None:
 def _main(args: argparse.Namespace) -> int:
     menu: dict[str, str] = {}
     if args.config:
-        from gateway.config import load_config
 
         cfg = load_config(args.config)
         menu = dict(next((s.menu for s in cfg.sessions if s.session == args.session),

@@ -15,19 +15,16 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any, cast
 
 import canopen
 import cantools
 
+from gateway.links.canopen_profile import object_dictionary, signal_database
 from plant_sim.emulators.rehastim2 import ChannelOutput
 
-__all__ = ["DBC_PATH", "EDS_PATH", "CanopenStimEmulator"]
+__all__ = ["CanopenStimEmulator"]
 
-LINKS = Path(__file__).resolve().parents[2] / "gateway" / "links"
-EDS_PATH = LINKS / "fesgate_stim.eds"
-DBC_PATH = LINKS / "fesgate_stim.dbc"
 EMCY_HEARTBEAT, EMCY_CURRENT, EMCY_DEVICE = 0x8130, 0x2310, 0x5000
 
 
@@ -41,10 +38,10 @@ class CanopenStimEmulator:
         self._on_event = on_event
         self._t0 = time.monotonic()
         self._lock = threading.RLock()
-        self._db: Any = cantools.database.load_file(str(DBC_PATH))
+        self._db: Any = signal_database()
         self.network = canopen.Network()
         self.network.connect(interface=interface, channel=channel, **bus_kwargs)
-        self.node = canopen.LocalNode(node_id, str(EDS_PATH))
+        self.node = canopen.LocalNode(node_id, object_dictionary(node_id))
         self.network.add_node(self.node)
         self._sdo: Any = cast(Any, self.node.sdo)  # canopen's SDO union: indexed by profile
         self._pending: dict[int, dict[str, float]] = {}

@@ -1,21 +1,51 @@
-"""The offline demo behind ``./run demo``: runs every part of fesgate that exists so far.
+"""``python -m plant_sim demo``, behind ``./run demo``: a patient session end to end, offline.
 
-The closed loop (the zenoh gateway) is not built yet; until it is, the demo runs each
-finished part on its own, briefly, and says what is still to come.
+By default the closed loop of :mod:`plant_sim.e2e` (every part its own process over zenoh);
+``--tour`` runs each part on its own in this process instead (quick: recordings, brain switch,
+gaze commands, the safety guard, the emulated link, the gateway over zenoh, the plant).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import socket
 import sys
+import time
 import warnings
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
+import zenoh
 
+from bci.calibrate import BrainSwitchCalibrator
+from bci.commands import run_detector
+from bci.metrics import Event, score
+from bci.synthetic import EEGUser, make_eeg_session
+from eog.classify import GazeCalibrator
+from eog.directions import Direction, Size
+from eog.online import GazeDetector
+from eog.synthetic import Trial, make_eog_session
+from gateway import keys
+from gateway.config import load_config
+from gateway.console import console, query_status
+from gateway.links.base import open_link
+from gateway.messages import BciCommand, EogCommand
+from gateway.node import Node, zenoh_config
 from gateway.recordings import read_recording
+from gateway.service import Gateway, gateway_zenoh_config
+from plant_sim.e2e import run_scenario
+from plant_sim.ergometer import ConstantCrank
+from plant_sim.report import write_outputs
+from plant_sim.simulate import SimConfig, simulate
+from safety.clock import ManualClock
+from safety.command import ChannelRequest, StimRequest
+from safety.guard import GuardState, check, zero
+from safety.limits import StimLimits
+from safety.phases import Event as PhaseEvent
+from safety.supervisor import Supervisor
 
 __all__ = ["add_parser", "data_dir", "run"]
 
@@ -50,10 +80,6 @@ def _recordings(out: TextIO) -> None:
 
 
 def _bci(out: TextIO) -> None:
-    from bci.calibrate import BrainSwitchCalibrator
-    from bci.commands import run_detector
-    from bci.metrics import Event, score
-    from bci.synthetic import EEGUser, make_eeg_session
 
     rng = np.random.default_rng(1)
     cal = BrainSwitchCalibrator().fit(make_eeg_session(rng, EEGUser(), n_trials=12))
@@ -67,10 +93,6 @@ def _bci(out: TextIO) -> None:
 
 
 def _eog(out: TextIO) -> None:
-    from eog.classify import GazeCalibrator
-    from eog.directions import Direction, Size
-    from eog.online import GazeDetector
-    from eog.synthetic import Trial, make_eog_session
 
     rng = np.random.default_rng(2)
     with warnings.catch_warnings():
@@ -88,11 +110,6 @@ def _eog(out: TextIO) -> None:
 
 
 def _safety(out: TextIO) -> None:
-    from safety.clock import ManualClock
-    from safety.command import ChannelRequest, StimRequest
-    from safety.limits import StimLimits
-    from safety.phases import Event as PhaseEvent
-    from safety.supervisor import Supervisor
 
     clock = ManualClock()
     sup = Supervisor(StimLimits(), clock=clock)
@@ -112,10 +129,6 @@ def _safety(out: TextIO) -> None:
 
 
 def _links(out: TextIO) -> None:
-    from gateway.links.base import open_link
-    from safety.command import ChannelRequest, StimRequest
-    from safety.guard import GuardState, check, zero
-    from safety.limits import StimLimits
 
     limits = StimLimits(slew_up_mA_per_s=1000.0, slew_up_us_per_s=10000.0)
     with open_link("sciencemode2+emulator://", limits, channels=(1, 2)) as link:
@@ -134,20 +147,6 @@ def _links(out: TextIO) -> None:
 
 def _gateway(out: TextIO, folder: Path) -> None:
     """Run the gateway service over zenoh: arm, switch + gaze confirm, stimulate, stop."""
-    import json
-    import socket
-    import time
-
-    import zenoh
-
-    from gateway import keys
-    from gateway.config import load_config
-    from gateway.console import console, query_status
-    from gateway.messages import BciCommand, EogCommand
-    from gateway.node import Node, zenoh_config
-    from gateway.service import Gateway, gateway_zenoh_config
-    from plant_sim.ergometer import ConstantCrank
-
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
@@ -188,8 +187,6 @@ def _gateway(out: TextIO, folder: Path) -> None:
 
 
 def _plant(out: TextIO, folder: Path) -> None:
-    from plant_sim.report import write_outputs
-    from plant_sim.simulate import SimConfig, simulate
 
     cfg = SimConfig(duration_s=30.0)
     res = simulate(cfg)
@@ -205,7 +202,6 @@ def run(args: argparse.Namespace) -> int:
     out = sys.stdout
     folder = Path(args.out)
     if not args.tour:
-        from gateway.e2e import run_scenario
 
         out.write("fesgate offline demo: a patient session end to end, every part its own "
                   "process over zenoh on 127.0.0.1\n")

@@ -1,6 +1,6 @@
 """The offline patient session end to end, as separate processes over zenoh on 127.0.0.1.
 
-``python -m gateway demo`` (the README's main command) runs it:
+``python -m plant_sim demo`` (the README's main command, ``./run demo``) runs it:
 
 1. A synthetic patient: calibration sessions (EEG with foot imagery, EOG gaze targets), then
    the session's EEG (foot imagery at 8 s to start, at 50 s to stop) and EOG (a look up 1 s
@@ -34,9 +34,19 @@ from typing import IO, Any
 import numpy as np
 import zenoh
 
+from bci.calibrate import BrainSwitchCalibrator
+from bci.commands import run_detector
+from bci.synthetic import EEGUser, make_eeg_session
+from eog.classify import GazeCalibrator
+from eog.directions import Direction, Size
+from eog.synthetic import Trial, make_eog_session
 from gateway import keys
 from gateway.node import zenoh_config
+from gateway.profile import StimProfile
 from gateway.recordings import read_recording, write_recording
+from gateway.report import write_report
+from safety.journal import read_journal
+from safety.limits import StimLimits
 
 __all__ = ["run_scenario"]
 
@@ -62,13 +72,6 @@ REACTION_S = 1.0
 
 def make_patient(folder: Path, seed: int = 2) -> dict[str, Path]:
     """Write the synthetic patient's calibration and session recordings; fit calibrations."""
-    from bci.calibrate import BrainSwitchCalibrator
-    from bci.commands import run_detector
-    from bci.synthetic import EEGUser, make_eeg_session
-    from eog.classify import GazeCalibrator
-    from eog.directions import Direction, Size
-    from eog.synthetic import Trial, make_eog_session
-
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     user = EEGUser()
@@ -221,7 +224,7 @@ def _header(files: dict[str, Path]) -> dict[str, Any]:
     bci = json.loads(files["bci"].read_text())
     eog = json.loads(files["eog"].read_text())
     q, e = bci.get("quality", {}), eog.get("quality", {})
-    return {"patient": "synthetic patient (seeded; gateway.e2e.make_patient)",
+    return {"patient": "synthetic patient (seeded; plant_sim.e2e.make_patient)",
             "session": SESSION,
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "brain switch calibration": (
@@ -254,10 +257,6 @@ def _console(endpoint: str, action: str, say: Any) -> None:
 
 def _finish(out: Path, files: dict[str, Path], log: dict[str, list[dict[str, Any]]],
             codes: dict[str, int | None], say: Any) -> Path:
-    from gateway.profile import StimProfile
-    from gateway.report import write_report
-    from safety.journal import read_journal
-    from safety.limits import StimLimits
 
     journal = read_journal(out / "journal" / f"{SESSION}.jsonl")
     phases = [s["phase"] for s in log["state"]]

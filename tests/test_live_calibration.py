@@ -1,4 +1,5 @@
-"""Calibration sessions on live streams: cues in stream time, recording, fit, verdict."""
+"""Live calibration sessions (``bci|eog calibrate --session``): cues in stream time, recording,
+fit, verdict; the platform's session with each detector's own fit."""
 
 from __future__ import annotations
 
@@ -12,11 +13,13 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from bci.calibrate import BrainSwitchCalibrator
 from bci.synthetic import EEGUser, make_eeg_session
+from eog.classify import GazeCalibrator
 from eog.directions import Direction, Size
 from eog.synthetic import Trial, make_eog_session
 from gateway import keys
-from gateway.calibrate import CalibrationSession, bci_schedule, eog_schedule, fit, verdict
+from gateway.calibrate import CalibrationSession, bci_schedule, eog_schedule
 from gateway.node import Node, zenoh_config
 from gateway.recordings import Recording, read_recording, write_recording
 from gateway.replay import Stream, replay
@@ -72,15 +75,14 @@ def test_bci_calibration_of_a_responder_and_a_non_responder(tmp_path: Path) -> N
     assert got.duration_s >= schedule[-1].onset_s  # the whole schedule was recorded
     assert np.allclose(got.data, rec.data[:, :got.n_samples])  # as streamed
     assert [c["kind"] for c in cues] == [c.kind for c in schedule]  # every cue, in order
-    cal = fit("bci", got)
-    usable, text = verdict("bci", cal)
-    assert usable, text
+    cal = BrainSwitchCalibrator(target_label="feet").fit(got)
+    assert cal.usable_, cal.quality_["verdict"]
     path = write_recording(tmp_path / "cal.edf", got)
     assert len(read_recording(path).events("feet")) == 12
     schedule = bci_schedule(12, seed=4)
     got, _ = _run("bci", schedule, _patient_eeg(schedule, False, 6))
-    usable, text = verdict("bci", fit("bci", got))
-    assert not usable and text  # the therapist is told plainly
+    cal = BrainSwitchCalibrator(target_label="feet").fit(got)
+    assert not cal.usable_ and cal.quality_["verdict"]  # the therapist is told plainly
 
 
 def test_eog_calibration_from_cues() -> None:
@@ -93,9 +95,8 @@ def test_eog_calibration_from_cues() -> None:
         rec = make_eog_session(np.random.default_rng(7), trials=trials,
                                duration_s=schedule[-1].onset_s + 2)
         got, _ = _run("eog", schedule, rec)
-        cal = fit("eog", got)
-    usable, text = verdict("eog", cal)
-    assert len(cal.classes_) == 16 and usable, text
+        cal = GazeCalibrator().fit(got)
+    assert len(cal.classes_) == 16 and cal.usable_, cal.quality_["verdict"]
 
 
 def test_calibrate_cli_with_replay(tmp_path: Path) -> None:
@@ -105,8 +106,8 @@ def test_calibrate_cli_with_replay(tmp_path: Path) -> None:
                    check=True, capture_output=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(zenoh_config(mode="router", listen=[endpoint])):
-        cal = subprocess.Popen([sys.executable, "-m", "gateway", "calibrate", "--session", "p",
-                                "--kind", "bci", "--trials", "10", "--out", str(tmp_path),
+        cal = subprocess.Popen([sys.executable, "-m", "bci", "calibrate", "--session", "p",
+                                "--trials", "10", "--out", str(tmp_path),
                                 "--connect", endpoint, "--json", "--timeout-s", "120"],
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
@@ -122,3 +123,37 @@ def test_calibrate_cli_with_replay(tmp_path: Path) -> None:
     assert len(read_recording(summary["recording"]).events("feet")) == 10
     live = sorted(tmp_path.glob("p-bci-calibration-*-eeg.bdf"))  # written as it arrived
     assert len(live) == 1 and read_recording(live[0]).duration_s >= 100.0
+
+
+def test_the_old_gateway_commands_say_where_they_moved() -> None:
+    for old, new in (("calibrate", "python -m bci calibrate --session"),
+                     ("demo", "python -m plant_sim demo")):
+        p = subprocess.run([sys.executable, "-m", "gateway", old, "--session", "s", "--kind",
+                            "bci"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert p.returncode != 0 and p.stdout == ""
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and new in lines[0], p.stderr
+
+
+def test_eog_calibrate_cli_with_replay(tmp_path: Path) -> None:
+    subprocess.run([sys.executable, "-m", "eog", "synth", "--out", str(tmp_path / "eyes.edf"),
+                    "--schedule", "calibrate", "--n-per-class", "2", "--schedule-seed", "4"],
+                   cwd=ROOT, check=True, capture_output=True)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(zenoh_config(mode="router", listen=[endpoint])):
+        cal = subprocess.Popen([sys.executable, "-m", "eog", "calibrate", "--session", "e",
+                                "--trials", "2", "--seed", "4", "--out", str(tmp_path / "cal"),
+                                "--connect", endpoint, "--json", "--timeout-s", "120"],
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+        rp = subprocess.run([sys.executable, "-m", "gateway", "replay", "--session", "e",
+                             "--eog", str(tmp_path / "eyes.edf"), "--speed", "max",
+                             "--connect", endpoint], cwd=ROOT, capture_output=True, text=True,
+                            timeout=120)
+        out, err = cal.communicate(timeout=180)
+    assert rp.returncode == 0, rp.stderr
+    assert cal.returncode == 0, err
+    summary = json.loads(out)
+    back = GazeCalibrator.load(summary["calibration"])
+    assert len(back.classes_) == 16 and summary["usable"] is True
+    assert len(read_recording(summary["recording"]).events("gaze:R:short")) == 2

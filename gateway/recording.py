@@ -1,0 +1,201 @@
+"""One recording in memory: :class:`Recording` (samples, rate, labels, units, annotations).
+
+Samples are in physical units (voltages in microvolts); channel labels are matched as
+``contracts.md`` says: case insensitive, ignoring dots, spaces and a leading ``EEG `` / ``EOG ``
+(EEGMMIDB writes ``Cz..`` and ``Fcz.``); a derivation ``"Cz-FCz"`` is the difference of two
+channels. The readers and writers of the file formats are :mod:`gateway.recordings` (EDF+,
+BDF+, MNE's formats) and :mod:`gateway.xdf`; they all build this one type.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from safety.errors import RecordingError
+
+__all__ = ["Annotation", "Recording", "normalise_label"]
+
+_PREFIX = re.compile(r"^(eeg|eog)\s+", re.IGNORECASE)
+
+
+def normalise_label(label: str) -> str:
+    """Return the form of a channel label used for matching.
+
+    Lower case, a leading ``EEG ``/``EOG `` removed, dots and spaces removed.
+
+    Examples
+    --------
+    >>> normalise_label("Fcz.")
+    'fcz'
+    >>> normalise_label("EOG H")
+    'h'
+    """
+    text = _PREFIX.sub("", label.strip())
+    return text.replace(".", "").replace(" ", "").lower()
+
+
+@dataclass(frozen=True)
+class Annotation:
+    """One event of a recording.
+
+    Attributes
+    ----------
+    onset_s : float
+        Onset from the start of the recording [s].
+    duration_s : float | None
+        Duration [s]; ``None`` when the file gives none.
+    text : str
+        The annotation text (e.g. ``"T2"``, ``"feet"``, ``"gaze:UR:long"``).
+    """
+
+    onset_s: float
+    duration_s: float | None
+    text: str
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Multichannel samples with their rate, labels, units and annotations.
+
+    Attributes
+    ----------
+    data : ndarray, shape (n_channels, n_samples)
+        Samples in physical units; voltages in microvolts (read-only view).
+    fs_hz : float
+        Sampling rate [Hz], the same for every channel.
+    labels : tuple of str
+        Channel labels as written in the file.
+    units : tuple of str
+        Physical unit per channel (``"uV"`` after conversion of voltages).
+    annotations : tuple of Annotation
+        Events, sorted by onset.
+    source : str
+        Where the recording came from (a path, or ``"memory"``).
+    """
+
+    data: NDArray[np.float64]
+    fs_hz: float
+    labels: tuple[str, ...]
+    units: tuple[str, ...] = ()
+    annotations: tuple[Annotation, ...] = ()
+    source: str = "memory"
+    _index: dict[str, int] = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        data = np.asarray(self.data, dtype=np.float64)
+        if data.ndim != 2:
+            raise RecordingError(f"data must be 2-D (channels, samples), got shape {data.shape}")
+        if data.shape[0] != len(self.labels):
+            raise RecordingError(
+                f"{data.shape[0]} channels of data but {len(self.labels)} labels")
+        if not (math.isfinite(self.fs_hz) and self.fs_hz > 0):
+            raise RecordingError(f"sampling rate must be a positive number, got {self.fs_hz}")
+        bad = ~np.isfinite(data)
+        if bad.any():
+            ch, idx = np.argwhere(bad)[0]
+            raise RecordingError(
+                f"{self.source}: channel {self.labels[ch]!r} has {int(bad[ch].sum())} NaN or "
+                f"infinite samples (first at {idx / self.fs_hz:.3f} s)")
+        data = data.copy() if data is self.data else data
+        data.setflags(write=False)
+        object.__setattr__(self, "data", data)
+        units = self.units or ("",) * len(self.labels)
+        if len(units) != len(self.labels):
+            raise RecordingError(f"{len(units)} units for {len(self.labels)} channels")
+        object.__setattr__(self, "units", tuple(units))
+        object.__setattr__(self, "annotations",
+                           tuple(sorted(self.annotations, key=lambda a: a.onset_s)))
+        index: dict[str, int] = {}
+        for i, label in enumerate(self.labels):
+            index.setdefault(normalise_label(label), i)
+        object.__setattr__(self, "_index", index)
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples per channel."""
+        return int(self.data.shape[1])
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the recording [s]."""
+        return self.n_samples / self.fs_hz
+
+    def has_channel(self, label: str) -> bool:
+        """Return whether ``label`` names a channel (matching rules of the module)."""
+        return normalise_label(label) in self._index
+
+    def index(self, label: str) -> int:
+        """Return the row of channel ``label``.
+
+        Raises
+        ------
+        RecordingError
+            If no channel matches; the message lists the labels present.
+        """
+        key = normalise_label(label)
+        if key not in self._index:
+            raise RecordingError(
+                f"{self.source}: no channel {label!r}; channels present: "
+                f"{', '.join(self.labels)}")
+        return self._index[key]
+
+    def channel(self, label: str) -> NDArray[np.float64]:
+        """Return the samples of one channel, shape (n_samples,)."""
+        return self.data[self.index(label)]
+
+    def derivation(self, spec: str) -> NDArray[np.float64]:
+        """Return a single channel or a bipolar derivation ``"A-B"`` (A minus B).
+
+        A label that itself contains ``-`` (``"EEG Fpz-Cz"``) is taken whole first.
+
+        Parameters
+        ----------
+        spec : str
+            ``"Cz"`` or ``"Cz-FCz"``.
+
+        Returns
+        -------
+        ndarray, shape (n_samples,)
+            The derived signal (a new array).
+        """
+        if self.has_channel(spec) or "-" not in spec:
+            return self.channel(spec).copy()
+        parts = spec.split("-")
+        for cut in range(1, len(parts)):
+            a, b = "-".join(parts[:cut]), "-".join(parts[cut:])
+            if self.has_channel(a) and self.has_channel(b):
+                return self.channel(a) - self.channel(b)
+        a, b = spec.split("-", 1)
+        self.index(a if not self.has_channel(a) else b)  # raises, naming the missing one
+        raise RecordingError(f"cannot derive {spec!r}")  # pragma: no cover
+
+    def events(self, text: str) -> list[Annotation]:
+        """Return the annotations whose text equals ``text`` (stripped, case sensitive)."""
+        return [a for a in self.annotations if a.text.strip() == text]
+
+    def select(self, labels: Sequence[str]) -> Recording:
+        """Return a recording with only the named channels, in that order."""
+        rows = [self.index(label) for label in labels]
+        return Recording(self.data[rows], self.fs_hz, tuple(self.labels[r] for r in rows),
+                         tuple(self.units[r] for r in rows), self.annotations, self.source)
+
+    def crop(self, tmin_s: float, tmax_s: float | None = None) -> Recording:
+        """Return the part in [tmin_s, tmax_s), annotations shifted to the new start."""
+        start = max(0, round(tmin_s * self.fs_hz))
+        stop = self.n_samples if tmax_s is None else min(self.n_samples, round(tmax_s * self.fs_hz))
+        if stop <= start:
+            raise RecordingError(f"empty crop [{tmin_s}, {tmax_s}) of {self.duration_s:.1f} s")
+        t0 = start / self.fs_hz
+        t1 = stop / self.fs_hz
+        ann = tuple(Annotation(a.onset_s - t0, a.duration_s, a.text)
+                    for a in self.annotations if t0 <= a.onset_s < t1)
+        return Recording(self.data[:, start:stop], self.fs_hz, self.labels, self.units, ann,
+                         self.source)
+
+
