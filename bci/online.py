@@ -9,7 +9,7 @@ them (the user's band and the EMG reference band), a validity gate and the switc
 Invalid input never fires the switch: NaN samples (``null`` in a chunk), a flat line
 (``flat_s`` of identical samples), a chunk that does not continue the previous one in time,
 and reference-band power above the EMG gate are *gaps*: the filters restart after a gap
-(in the steady state of their first sample, :mod:`bci.sosfilter`) and the switch is held
+(in the steady state of their first sample, :mod:`gateway.sosfilter`) and the switch is held
 for ``settle_s``.
 """
 
@@ -22,8 +22,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bci.dsp import chain_sos, design_notches
-from bci.sosfilter import SosFilter
 from bci.switch import SwitchState, switch_events
+from gateway.sosfilter import SosFilter
 from gateway.stim_template import ArtifactSubtractor, ArtifactTemplate, Pulses
 from safety.errors import SignalError
 

@@ -21,7 +21,7 @@ from scipy import signal
 
 from bci.dsp import design_bandpass, design_notches, moving_average
 from bci.online import BrainSwitchDetector, SwitchParams
-from bci.sosfilter import kernel_name
+from gateway.sosfilter import kernel_name
 
 FS = 1000.0
 PARAMS = SwitchParams(FS, (24.0, 30.0), threshold=8.0, dwell_s=0.5, refractory_s=7.0,

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from gateway.filters import design_notches
+from gateway.sosfilter import SosFilter
 from safety.errors import SignalError
 
 __all__ = ["EOGFilter", "SpeedFilter", "design_eog_filter", "detect_mains", "speed"]
@@ -82,47 +83,29 @@ def detect_mains(hv: Array, fs_hz: float, *, ratio: float = MAINS_RATIO) -> tupl
 
 
 class EOGFilter:
-    """Streaming preprocessing of (H, V): ``update(chunk) -> filtered`` with ``reset()``."""
+    """Streaming preprocessing of (H, V): ``update(chunk) -> filtered`` with ``reset()``.
+
+    The platform's :class:`gateway.sosfilter.SosFilter`: each channel starts from its first
+    finite sample's level (no step response at start-up); a NaN sample is held at the last
+    finite one of its channel, across chunks.
+    """
 
     def __init__(self, fs_hz: float, *, dc_coupled: bool = False,
                  mains_hz: tuple[float, ...] = ()) -> None:
         self.fs_hz = fs_hz
-        self._sos = design_eog_filter(fs_hz, dc_coupled=dc_coupled, mains_hz=mains_hz)
-        self.reset()
+        self._filter = SosFilter(design_eog_filter(fs_hz, dc_coupled=dc_coupled,
+                                                   mains_hz=mains_hz), hold_nan=True)
 
     def reset(self) -> None:
         """Forget the filter state."""
-        self._zi = np.zeros((2, self._sos.shape[0], 2))
-        self._started = False
+        self._filter.reset()
 
     def update(self, hv: Array) -> Array:
         """Filter a chunk of shape (2, n) [uV or ADC units]; NaN samples are held."""
-        x = np.array(hv, dtype=np.float64)
+        x = np.asarray(hv, dtype=np.float64)
         if x.ndim != 2 or x.shape[0] != 2:
             raise SignalError(f"EOG chunk must have shape (2, n), got {x.shape}")
-        if not self._started and x.shape[1]:
-            # start from the first sample's level (no step response at start-up)
-            for ch in range(2):
-                first = x[ch, np.isfinite(x[ch])]
-                level = float(first[0]) if first.size else 0.0
-                self._zi[ch] = signal.sosfilt_zi(self._sos) * level
-            self._started = True
-        out = np.empty_like(x)
-        for ch in range(2):
-            row = _hold_nan(x[ch])
-            out[ch], self._zi[ch] = signal.sosfilt(self._sos, row, zi=self._zi[ch])
-        return out
-
-
-def _hold_nan(row: Array) -> Array:
-    """Replace NaN samples by the last finite one (0 if none yet)."""
-    bad = ~np.isfinite(row)
-    if not bad.any():
-        return row
-    idx = np.where(~bad, np.arange(row.size), -1)
-    np.maximum.accumulate(idx, out=idx)
-    held = np.where(idx >= 0, row[np.maximum(idx, 0)], 0.0)
-    return held
+        return self._filter(x)
 
 
 class SpeedFilter:
@@ -136,25 +119,22 @@ class SpeedFilter:
 
     def __init__(self, fs_hz: float, cutoff_hz: float = 25.0) -> None:
         self.fs_hz = fs_hz
-        self._sos = signal.butter(2, min(cutoff_hz, 0.2 * fs_hz), btype="lowpass", fs=fs_hz,
-                                  output="sos")
+        self._lowpass = SosFilter(signal.butter(2, min(cutoff_hz, 0.2 * fs_hz), btype="lowpass",
+                                                fs=fs_hz, output="sos"))
         self.reset()
 
     def reset(self) -> None:
         """Forget the state."""
-        self._zi: Array | None = None
-        self._last = np.zeros(2)
+        self._lowpass.reset()
+        self._last: Array | None = None
 
     def update(self, hv: Array) -> Array:
         """Return the speed of each sample of the (2, n) chunk."""
         if hv.shape[1] == 0:
             return np.zeros(0)
-        if self._zi is None:
-            self._zi = np.stack([signal.sosfilt_zi(self._sos) * hv[ch, 0] for ch in range(2)])
-            self._last = hv[:, 0].copy()
-        y = np.empty_like(hv)
-        for ch in range(2):
-            y[ch], self._zi[ch] = signal.sosfilt(self._sos, hv[ch], zi=self._zi[ch])
+        if self._last is None:
+            self._last = np.array(hv[:, 0], dtype=np.float64)
+        y = self._lowpass(hv)
         d = np.diff(y, axis=1, prepend=self._last[:, None]) * self.fs_hz
         self._last = y[:, -1].copy()
         return np.hypot(d[0], d[1])

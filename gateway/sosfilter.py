@@ -5,7 +5,8 @@ the EOG preprocessing and speed filters). Each signal starts in the steady state
 finite sample (as if it had stood at that value for ever; ``scipy.signal.sosfilt_zi``), so
 that a recording's or a stream's DC offset does not ring through the filter as a step. With
 ``hold_nan=True`` a missing (NaN) sample is replaced by the last finite one of its signal,
-also across chunks, so chunked and one-pass outputs are equal with gaps too.
+also across chunks, and a signal starts at its first finite sample, so chunked and one-pass
+outputs are equal with gaps too.
 
 Speed: ``scipy.signal.sosfilt`` validates and reshapes its arguments on every call (about
 30 us, four times the filtering of a 1 s chunk at 1 kHz). The streaming filter calls
@@ -73,8 +74,9 @@ class SosFilter:
     kernel : callable, optional
         The cascade to run (default: the fastest that agrees with ``scipy.signal.sosfilt``).
     hold_nan : bool
-        Replace a NaN sample by the last finite sample of its signal (before the first finite
-        sample: by that first one) instead of letting it poison the state.
+        Replace a NaN sample by the last finite sample of its signal instead of letting it
+        poison the state; a signal then starts at its first finite sample (its output is 0
+        before it), so the rule is causal and the same in any chunking.
 
     Notes
     -----
@@ -105,35 +107,48 @@ class SosFilter:
             np.array(x, dtype=np.float64, copy=True, order="C")
         if y.shape[1] == 0:
             return y[0] if one else y
-        if self.hold_nan:
-            self._hold(y)
-        if self.sos.shape[0] == 0:
-            return y[0] if one else y
-        if self._zi is None:
-            self._zi = self._unit_zi[np.newaxis] * self._start_levels(y)[:, None, None]
-        elif self._zi.shape[0] != y.shape[0]:
+        if self._zi is not None and self._zi.shape[0] != y.shape[0]:
             raise ValueError(f"chunk of {y.shape[0]} signals after {self._zi.shape[0]}: "
                              "reset() first")
-        self._kernel(self.sos, y, self._zi)
+        if self.hold_nan:
+            self._hold_and_filter(y)
+        elif self.sos.shape[0]:
+            if self._zi is None:
+                self._zi = self._unit_zi[np.newaxis] * y[:, :1, np.newaxis]
+            self._kernel(self.sos, y, self._zi)
         return y[0] if one else y
 
-    @staticmethod
-    def _start_levels(y: Array) -> Array:
-        """Return the first finite sample of each signal (0 for a signal with none yet)."""
-        finite = np.isfinite(y)
-        first = np.argmax(finite, axis=1)
-        level = y[np.arange(y.shape[0]), first]
-        return np.where(finite.any(axis=1), level, 0.0)
+    def _hold_and_filter(self, y: Array) -> None:
+        """Hold NaN samples at the last finite one, then filter (in place).
 
-    def _hold(self, y: Array) -> None:
-        """Replace NaN samples in place by the last finite one of their signal."""
+        A signal starts at its first finite sample, in the steady state of that sample;
+        before it, its output is 0. Causal: the same in any chunking.
+        """
+        if self._zi is None:
+            self._zi = np.zeros((y.shape[0], *self._unit_zi.shape))
+            self._last = np.full(y.shape[0], np.nan)
+        assert self._last is not None
         bad = ~np.isfinite(y)
-        if self._last is None:
-            self._last = self._start_levels(y)
         if bad.any():
             idx = np.where(~bad, np.arange(y.shape[1]), -1)
             np.maximum.accumulate(idx, axis=1, out=idx)
-            rows = np.arange(y.shape[0])[:, None]
-            held = y[rows, np.maximum(idx, 0)]
+            held = y[np.arange(y.shape[0])[:, None], np.maximum(idx, 0)]
             y[:] = np.where(idx >= 0, held, self._last[:, None])
-        self._last = y[:, -1].copy()
+        waiting = np.isnan(self._last)
+        self._last = np.where(np.isnan(y[:, -1]), self._last, y[:, -1])
+        if not waiting.any():
+            if self.sos.shape[0]:
+                self._kernel(self.sos, y, self._zi)
+            return
+        for r in range(y.shape[0]):  # a signal's first finite sample: only at the start
+            finite = np.flatnonzero(np.isfinite(y[r]))
+            begin = 0 if not waiting[r] else (finite[0] if finite.size else y.shape[1])
+            if waiting[r] and finite.size:
+                self._zi[r] = self._unit_zi * y[r, begin]
+            row = np.ascontiguousarray(y[r:r + 1, begin:])
+            if self.sos.shape[0] and row.shape[1]:
+                zi = self._zi[r:r + 1].copy()
+                self._kernel(self.sos, row, zi)
+                self._zi[r] = zi[0]
+            y[r, :begin] = 0.0
+            y[r, begin:] = row[0]
