@@ -16,7 +16,7 @@ from bci.node import BciNode
 from bci.online import BrainSwitchDetector
 from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
 from bci.synthetic import EEGUser, make_eeg_session
-from gateway.calibrate import bci_schedule, run_live
+from gateway.calibrate import CalibrationKind, bci_schedule, run_live
 from gateway.node import announce_calibration, client_config, serve
 from gateway.recordings import Recording, read_input, write_recording
 from gateway.stim_template import Pulses, chunk_pulses, recording_pulses
@@ -128,7 +128,7 @@ def evaluate(args: argparse.Namespace) -> int:
 def calibrate(args: argparse.Namespace) -> int:
     """``calibrate``: fit on a recording (or a live session), write the JSON, say if usable."""
     if args.session is not None:
-        return run_live(args, "bci", bci_schedule(args.trials or 20, seed=args.seed),
+        return run_live(args, CalibrationKind.BCI, bci_schedule(args.trials or 20, seed=args.seed),
                         BrainSwitchCalibrator(derivation=args.derivation,
                                               target_label="feet").fit)
     cal = load_calibration(args)

@@ -15,7 +15,7 @@ from eog.node import EogNode
 from eog.online import GazeCommand, GazeDetector
 from eog.plot import plot_trial
 from eog.synthetic import EOGUser, Trial, make_eog_session
-from gateway.calibrate import eog_schedule, run_live
+from gateway.calibrate import CalibrationKind, eog_schedule, run_live
 from gateway.node import announce_calibration, client_config, serve
 from gateway.recordings import Recording, read_input, write_recording
 from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit, table
@@ -75,7 +75,7 @@ def detect(args: argparse.Namespace) -> int:
 def calibrate(args: argparse.Namespace) -> int:
     """``calibrate``: fit on a recording (or a live session) and write the JSON calibration."""
     if args.session is not None:
-        return run_live(args, "eog", eog_schedule(args.trials or 3, seed=args.seed),
+        return run_live(args, CalibrationKind.EOG, eog_schedule(args.trials or 3, seed=args.seed),
                         GazeCalibrator(horizontal=args.horizontal, vertical=args.vertical).fit)
     cal = load_calibration(args)
     if args.out:

@@ -21,6 +21,7 @@ detector.
 from __future__ import annotations
 
 import argparse
+import enum
 import logging
 import os
 import threading
@@ -42,10 +43,28 @@ from gateway.web.server import FeedbackHub, serve_page
 from safety.cli import EXIT_NOT_USABLE, EXIT_OK, print_json
 from safety.errors import ConfigError, LinkTimeout, MessageError
 
-__all__ = ["Calibration", "CalibrationSession", "CueSpec", "FitCalibration", "add_live_arguments",
-           "bci_schedule", "eog_schedule", "output_folder", "run_live"]
+__all__ = ["Calibration", "CalibrationKind", "CalibrationSession", "CueSpec", "FitCalibration",
+           "add_live_arguments", "bci_schedule", "eog_schedule", "output_folder", "run_live"]
 
 log = logging.getLogger(__name__)
+
+
+class CalibrationKind(enum.StrEnum):
+    """Which detector a live calibration is for; it decides the stream that is followed."""
+
+    BCI = "bci"
+    """The brain switch: ``signal/eeg``."""
+    EOG = "eog"
+    """Gaze commands: ``signal/eog``."""
+
+    @property
+    def stream(self) -> str:
+        """The recorder's stream name (``eeg`` or ``eog``)."""
+        return "eeg" if self is CalibrationKind.BCI else "eog"
+
+    def signal_key(self, session_id: str) -> str:
+        """Return the key expression of the signal this calibration follows."""
+        return (keys.signal_eeg if self is CalibrationKind.BCI else keys.signal_eog)(session_id)
 
 
 @dataclass(frozen=True)
@@ -108,14 +127,14 @@ def eog_schedule(n_per_class: int = 3, *, target_s: float = 2.0, centre_s: float
 class CalibrationSession:
     """Follow a schedule on a live stream: publish cues, record, then build the recording."""
 
-    def __init__(self, node: Node, kind: str, schedule: list[CueSpec],
+    def __init__(self, node: Node, kind: CalibrationKind | str, schedule: list[CueSpec],
                  recorder: SessionRecorder | None = None) -> None:
-        if kind not in ("bci", "eog"):
+        if kind not in tuple(CalibrationKind):
             raise ConfigError(f"calibration kind must be bci or eog, got {kind!r}")
         self.node = node
-        self.kind = kind
+        self.kind = CalibrationKind(kind)
         self.schedule = schedule
-        self.key = (keys.signal_eeg if kind == "bci" else keys.signal_eog)(node.session_id)
+        self.key = self.kind.signal_key(node.session_id)
         self._cue_key = keys.cue(node.session_id)
         self._seq = SeqTracker()
         self._lock = threading.Lock()
@@ -154,7 +173,7 @@ class CalibrationSession:
             log.warning("calibration chunk rejected: %s", err)
             return
         if self.recorder is not None:  # on disk as it arrives: a failed fit loses nothing
-            self.recorder.chunk("eeg" if self.kind == "bci" else "eog", chunk)
+            self.recorder.chunk(self.kind.stream, chunk)
         for c in cues:
             if c.annotation is not None:
                 self._shown += 1
@@ -269,7 +288,7 @@ def output_folder(path: str) -> Path:
     return out
 
 
-def run_live(args: argparse.Namespace, kind: str, schedule: list[CueSpec],
+def run_live(args: argparse.Namespace, kind: CalibrationKind, schedule: list[CueSpec],
              fit: FitCalibration) -> int:
     """Run a live calibration session of ``kind`` (``bci`` or ``eog``); return the exit status.
 
@@ -278,8 +297,8 @@ def run_live(args: argparse.Namespace, kind: str, schedule: list[CueSpec],
     args : argparse.Namespace
         The options of :func:`add_live_arguments` plus ``out`` (the output folder, default
         ``.``) and ``json``.
-    kind : str
-        ``bci`` (the ``signal/eeg`` stream) or ``eog`` (``signal/eog``).
+    kind : CalibrationKind
+        ``BCI`` (the ``signal/eeg`` stream) or ``EOG`` (``signal/eog``).
     schedule : list of CueSpec
         The cues, in stream time [s].
     fit : callable
@@ -311,7 +330,7 @@ def run_live(args: argparse.Namespace, kind: str, schedule: list[CueSpec],
     return EXIT_OK if usable else EXIT_NOT_USABLE
 
 
-def _follow(args: argparse.Namespace, kind: str, schedule: list[CueSpec],
+def _follow(args: argparse.Namespace, kind: CalibrationKind, schedule: list[CueSpec],
             recorder: SessionRecorder) -> Recording:
     """Follow the schedule on the live stream until its end; return the recording."""
     with open_session(client_config(args), what="calibrate") as z, \

@@ -10,6 +10,7 @@ start policy the menu cannot complete is a :class:`~safety.errors.ConfigError`.
 
 from __future__ import annotations
 
+import enum
 import os
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -26,12 +27,37 @@ from safety.cli import read_toml_file
 from safety.errors import ConfigError
 from safety.limits import StimLimits
 
-__all__ = ["ACTIONS", "START_POLICIES", "GatewayConfig", "SecurityConfig", "SessionConfig",
-           "apply_overrides", "load_config"]
+__all__ = ["ACTIONS", "START_POLICIES", "GatewayConfig", "MenuAction", "SecurityConfig",
+           "SessionConfig", "StartPolicy", "apply_overrides", "load_config"]
 
-START_POLICIES = ("switch", "switch+confirm", "double_switch")
-ACTIONS = ("confirm", "cancel", "cadence_up", "cadence_down", "intensity_up", "intensity_down",
-           "pause", "resume", "controller_next")
+class StartPolicy(enum.StrEnum):
+    """How a brain switch starts an armed session (``start_policy``)."""
+
+    SWITCH = "switch"
+    """At once."""
+    SWITCH_CONFIRM = "switch+confirm"
+    """When the menu's ``confirm`` gaze follows within ``confirm_window_s``."""
+    DOUBLE_SWITCH = "double_switch"
+    """When a second switch follows within ``confirm_window_s``."""
+
+
+class MenuAction(enum.StrEnum):
+    """What a gaze command of the ``[menu]`` does."""
+
+    CONFIRM = "confirm"
+    CANCEL = "cancel"
+    CADENCE_UP = "cadence_up"
+    CADENCE_DOWN = "cadence_down"
+    INTENSITY_UP = "intensity_up"
+    INTENSITY_DOWN = "intensity_down"
+    PAUSE = "pause"
+    """A stop: acted on before any ordering rule, as a brain switch's stop is."""
+    RESUME = "resume"
+    CONTROLLER_NEXT = "controller_next"
+
+
+START_POLICIES = tuple(p.value for p in StartPolicy)
+ACTIONS = tuple(a.value for a in MenuAction)
 ALLOWED_KEYS = ("cmd/bci", "cmd/eog", "cmd/clinician", "plant/state", "hb")
 """Key tails that ``allowed_nodes`` may restrict."""
 NODE_KEYS = {"mode", "listen", "connect", "journal_dir", "record_dir", "security", "sessions"}
@@ -58,9 +84,9 @@ class SessionConfig:
     profile: StimProfile
     required_nodes: tuple[str, ...] = ()
     allowed_nodes: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
-    start_policy: str = "switch+confirm"
+    start_policy: StartPolicy = StartPolicy.SWITCH_CONFIRM
     confirm_window_s: float = 3.0
-    menu: Mapping[str, str] = field(default_factory=dict)
+    menu: Mapping[str, MenuAction] = field(default_factory=dict)
     cadence_step_rpm: float = 5.0
     intensity_step: float = 0.05
     controllers: tuple[str, ...] = ("rise", "open_loop")
@@ -69,7 +95,7 @@ class SessionConfig:
     cadence_max_rpm: float = 60.0
     record: bool = True
 
-    def action(self, direction: str, size: str | None) -> str | None:
+    def action(self, direction: str, size: str | None) -> MenuAction | None:
         """Return the menu action of a gaze command (``DIR:SIZE`` first, then ``DIR``)."""
         if size is not None and f"{direction}:{size}" in self.menu:
             return self.menu[f"{direction}:{size}"]
@@ -221,9 +247,10 @@ def _session_unchecked(d: Mapping[str, Any]) -> SessionConfig:
         raise ConfigError(f"link must be a URL such as sciencemode2:///dev/ttyUSB0, got {link!r}")
     limits = _limits(d.get("limits"))
     profile = StimProfile.from_toml(d["profile"], limits)
-    policy = _choice(d.get("start_policy", "switch+confirm"), START_POLICIES, "start_policy")
+    policy = StartPolicy(_choice(d.get("start_policy", StartPolicy.SWITCH_CONFIRM.value),
+                                 START_POLICIES, "start_policy"))
     menu = _menu(d.get("menu", {}))
-    if policy == "switch+confirm" and "confirm" not in menu.values():
+    if policy is StartPolicy.SWITCH_CONFIRM and MenuAction.CONFIRM not in menu.values():
         raise ConfigError("start_policy switch+confirm needs a confirm action in [menu]")
     controllers = _names(d.get("controllers", ["rise", "open_loop"]), "controllers", check=False)
     if not controllers:
@@ -306,7 +333,7 @@ def _names(value: Any, what: str, *, check: bool = True) -> tuple[str, ...]:
     return tuple(value)
 
 
-def _menu(value: Any) -> dict[str, str]:
+def _menu(value: Any) -> dict[str, MenuAction]:
     if not isinstance(value, Mapping):
         raise ConfigError("menu must be a table of \"<DIR>[:<SIZE>]\" = action")
     out = {}
@@ -315,7 +342,7 @@ def _menu(value: Any) -> dict[str, str]:
         if direction not in DIRECTIONS or size not in ("", *SIZES):
             raise ConfigError(f"menu key {key!r}: need <DIR> or <DIR>:<SIZE>, DIR in "
                               f"{list(DIRECTIONS)}, SIZE short or long")
-        out[str(key)] = _choice(action, ACTIONS, f"menu action of {key!r}")
+        out[str(key)] = MenuAction(_choice(action, ACTIONS, f"menu action of {key!r}"))
     return out
 
 

@@ -36,7 +36,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
-from gateway.config import SessionConfig
+from gateway.config import MenuAction, SessionConfig, StartPolicy
 from gateway.cycling.controllers import CyclingController, Mode
 from gateway.cycling.registry import ControllerContext, make_controller
 from safety.command import SafeStimCommand, StimRequest
@@ -183,7 +183,8 @@ class Session:
                 self._refuse("switch", f"switch ignored in {phase.value}", t_s=t_s)
                 return None
             policy = self.cfg.start_policy
-            if policy == "switch" or (policy == "double_switch" and self._within(t_s)):
+            if policy is StartPolicy.SWITCH or (policy is StartPolicy.DOUBLE_SWITCH
+                                                and self._within(t_s)):
                 return self._start(f"patient {policy} at {t_s:.3f} s", node)
             self._pending_s = t_s
             self._pending_ns = self.sup.now_ns()
@@ -193,7 +194,7 @@ class Session:
 
     def gaze_stops(self, direction: str, size: str | None) -> bool:
         """Whether this gaze command is the menu's ``pause`` (a stop: never ordered out)."""
-        return self.cfg.action(direction, size) == "pause"
+        return self.cfg.action(direction, size) is MenuAction.PAUSE
 
     def gaze(self, t_s: float, direction: str, size: str | None,
              node: str = "eog", *, stop_only: bool = False) -> Transition | None:
@@ -202,7 +203,7 @@ class Session:
         ``stop_only``: act only if the command is the menu's ``pause``.
         """
         action = self.cfg.action(direction, size)
-        if action == "pause":  # a stop: the supervisor first, then the session lock
+        if action is MenuAction.PAUSE:  # a stop: the supervisor first, then the session lock
             tr = self._ask(Event.PAUSE, f"menu pause at {t_s:.3f} s", node=node)
             with self._lock:
                 self.counters["gaze"] += 1
@@ -302,19 +303,19 @@ class Session:
         return self.cfg.profile.request(now, levels)
 
     # --- menu -----------------------------------------------------------------------
-    def _act(self, action: str, t_s: float, node: str) -> Transition | None:
+    def _act(self, action: MenuAction, t_s: float, node: str) -> Transition | None:
         phase = self.sup.phase
-        if action == "confirm":
-            if (phase is Phase.ARMED and self.cfg.start_policy == "switch+confirm"
+        if action is MenuAction.CONFIRM:
+            if (phase is Phase.ARMED and self.cfg.start_policy is StartPolicy.SWITCH_CONFIRM
                     and self._within(t_s)):
                 return self._start(f"patient switch + confirm at {t_s:.3f} s", node)
             self._refuse("confirm", "no switch awaiting confirmation", t_s=t_s)
             return None
-        if action == "cancel":
+        if action is MenuAction.CANCEL:
             self._pending_s = None
             self._note("start_cancelled", t_s=t_s, node=node)
             return None
-        if action == "resume":
+        if action is MenuAction.RESUME:
             problem = self._link_problem() if self._link_problem is not None else None
             if problem is not None:
                 self._refuse("resume", f"link not ready: {problem}", t_s=t_s)
@@ -327,14 +328,14 @@ class Session:
         self._set_mode(self._changed_mode(action), f"menu {action}")
         return None
 
-    def _changed_mode(self, action: str) -> Mode:
+    def _changed_mode(self, action: MenuAction) -> Mode:
         m, c = self.mode, self.cfg
-        if action in ("cadence_up", "cadence_down"):
-            step = c.cadence_step_rpm if action == "cadence_up" else -c.cadence_step_rpm
+        if action in (MenuAction.CADENCE_UP, MenuAction.CADENCE_DOWN):
+            step = c.cadence_step_rpm if action is MenuAction.CADENCE_UP else -c.cadence_step_rpm
             rpm = min(max(m.cadence_target_rpm + step, c.cadence_min_rpm), c.cadence_max_rpm)
             return replace(m, cadence_target_rpm=round(rpm, 9))
-        if action in ("intensity_up", "intensity_down"):
-            step = c.intensity_step if action == "intensity_up" else -c.intensity_step
+        if action in (MenuAction.INTENSITY_UP, MenuAction.INTENSITY_DOWN):
+            step = c.intensity_step if action is MenuAction.INTENSITY_UP else -c.intensity_step
             return replace(m, intensity=round(min(max(m.intensity + step, 0.0), 1.0), 9))
         i = c.controllers.index(m.controller) if m.controller in c.controllers else -1
         return replace(m, controller=c.controllers[(i + 1) % len(c.controllers)])
