@@ -16,10 +16,10 @@ from bci.node import BciNode
 from bci.online import BrainSwitchDetector
 from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
 from bci.synthetic import EEGUser, make_eeg_session
-from gateway.calibrate import CalibrationKind, bci_schedule, run_live
 from gateway.node import announce_calibration, client_config, serve
 from gateway.recordings import Recording, read_input, write_recording
 from gateway.stim_template import Pulses, chunk_pulses, recording_pulses
+from gateway.tools.calibrate import CalibrationKind, bci_schedule, run_live
 from safety.cli import (
     EXIT_NOT_USABLE,
     EXIT_OK,

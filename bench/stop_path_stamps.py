@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any
 
 import gateway.__main__ as gateway_main
-from gateway.intake import Intake
 from gateway.messages import BciCommand
-from gateway.service import ZenohOutbox
+from gateway.service.intake import Intake
+from gateway.service.runtime import ZenohOutbox
 from safety.supervisor import Supervisor
 
 _now: dict[str, int] = {}

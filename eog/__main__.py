@@ -7,9 +7,9 @@ import sys
 from collections.abc import Sequence
 
 from eog import commands
-from gateway.calibrate import add_live_arguments
 from gateway.node import add_client_arguments
 from gateway.recordings import add_recording_arguments
+from gateway.tools.calibrate import add_live_arguments
 from safety.cli import make_parser, run_main
 
 PROG = "python -m eog"

@@ -15,9 +15,9 @@ from eog.node import EogNode
 from eog.online import GazeCommand, GazeDetector
 from eog.plot import plot_trial
 from eog.synthetic import EOGUser, Trial, make_eog_session
-from gateway.calibrate import CalibrationKind, eog_schedule, run_live
 from gateway.node import announce_calibration, client_config, serve
 from gateway.recordings import Recording, read_input, write_recording
+from gateway.tools.calibrate import CalibrationKind, eog_schedule, run_live
 from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit, table
 from safety.errors import ConfigError
 

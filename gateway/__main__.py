@@ -6,17 +6,9 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from gateway import (
-    console,
-    journal_cli,
-    lsl_node,
-    monitor,
-    moved,
-    replay,
-    run_cli,
-    threshold,
-)
-from gateway.web import server as web_server
+from gateway.service import run_cli
+from gateway.tools import console, journal_cli, lsl_node, monitor, moved, replay, threshold
+from gateway.tools.web import server as web_server
 from safety.cli import make_parser, run_command, run_main
 
 PROG = "python -m gateway"

@@ -29,13 +29,13 @@ from eog.directions import Direction, Size
 from eog.online import GazeDetector
 from eog.synthetic import Trial, make_eog_session
 from gateway import keys
-from gateway.config import load_config
-from gateway.console import console, query_status
 from gateway.links.base import open_link
 from gateway.messages import BciCommand, EogCommand
 from gateway.node import Node, zenoh_config
 from gateway.recordings import read_recording
-from gateway.service import Gateway, gateway_zenoh_config
+from gateway.service.config import load_config
+from gateway.service.runtime import Gateway, gateway_zenoh_config
+from gateway.tools.console import console, query_status
 from plant_sim.e2e import run_scenario
 from plant_sim.ergometer import ConstantCrank
 from plant_sim.report import write_outputs

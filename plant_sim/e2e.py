@@ -44,7 +44,7 @@ from gateway import keys
 from gateway.node import zenoh_config
 from gateway.profile import StimProfile
 from gateway.recordings import read_recording, write_recording
-from gateway.report import write_report
+from gateway.tools.report import write_report
 from safety.journal import read_journal
 from safety.limits import StimLimits
 

@@ -1,9 +1,9 @@
 """Fault drills from the outside: processes, real zenoh, the emulator's own report of output.
 
 Each drill ends in zero output within the documented bound (docs/gateway.md; asserted with 10x
-slack for these VMs) and leaves the journal complete. kill -9 of the bci node, SIGSTOP and the
-serial unplug are in tests/gateway/test_processes.py, CANopen heartbeat loss in the end-to-end
-test, unauthorised identities in tests/gateway/test_security.py.
+slack for these VMs) and leaves the journal complete. kill -9 of the bci node, SIGSTOP and
+the serial unplug are in tests/gateway/service/test_processes.py, CANopen heartbeat loss in the
+end-to-end test, unauthorised identities in tests/gateway/service/test_security.py.
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ from pathlib import Path
 import zenoh
 
 from gateway import keys
-from gateway.console import query_status
 from gateway.messages import BciCommand, EogCommand, PlantState
 from gateway.node import Node, zenoh_config
+from gateway.tools.console import query_status
 from safety.journal import read_journal
 from tests.gateway.helpers import Ergometer, free_port
-from tests.gateway.test_processes import (
+from tests.gateway.service.test_processes import (
     _alive,
     _crank_fresh,
     _phase,
@@ -177,7 +177,7 @@ def test_stream_time_jumps_do_not_confirm_a_start(tmp_path: Path) -> None:
             Ergometer(z, "p"), Node(z, "p", "bci") as bci, Node(z, "p", "eog") as eog:
         assert bci.wait_matching(keys.cmd_bci("p"), 30)
         assert eog.wait_matching(keys.cmd_eog("p"), 30)
-        from gateway.console import console
+        from gateway.tools.console import console
 
         assert wait_until(lambda: _crank_fresh(z), 30)  # a start needs it (not the test)
         console(z, "p", "arm", "dr")

@@ -41,7 +41,7 @@ def _copy_with(tmp_path: Path, module: str, line: str) -> Path:
 def test_the_checkout_keeps_its_layers() -> None:
     p = _lint(ROOT)
     assert p.returncode == 0, p.stdout[-2000:]
-    assert "2 kept, 0 broken" in p.stdout
+    assert "4 kept, 0 broken" in p.stdout
     assert "layers plant_sim > bci | eog > gateway > safety KEPT" in p.stdout
 
 

@@ -193,7 +193,7 @@ def test_an_unknown_label_lists_the_labels_and_output_is_a_table(tmp_path: Path)
 
 
 def test_status_says_why_a_start_is_refused(tmp_path: Path) -> None:
-    from tests.gateway.test_processes import gateway
+    from tests.gateway.service.test_processes import gateway
     from tests.waiting import wait_until
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"

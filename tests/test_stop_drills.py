@@ -23,12 +23,12 @@ import pytest
 import zenoh
 
 from gateway import keys
-from gateway.console import query_status
 from gateway.messages import BciCommand, ClinicianCommand, Heartbeat
 from gateway.node import Node, zenoh_config
+from gateway.tools.console import query_status
 from safety.journal import read_journal
 from tests.gateway.helpers import ROOT, Ergometer, free_port
-from tests.gateway.test_processes import (
+from tests.gateway.service.test_processes import (
     PY,
     Emulator,
     _alive,

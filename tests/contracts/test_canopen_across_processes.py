@@ -14,7 +14,7 @@ from typing import Any
 
 from gateway.links.base import open_link
 from safety.guard import zero
-from tests.links.test_sciencemode2_link import FAST, safe
+from tests.gateway.links.test_sciencemode2_link import FAST, safe
 
 ROOT = Path(__file__).resolve().parents[2]
 

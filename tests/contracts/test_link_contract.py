@@ -15,7 +15,7 @@ from plant_sim.emulators.canopen_node import CanopenStimEmulator
 from safety.command import ChannelRequest, StimRequest
 from safety.errors import DeviceFault, LinkClosed, LinkError, SafetyViolation
 from safety.guard import zero
-from tests.links.test_sciencemode2_link import FAST, safe
+from tests.gateway.links.test_sciencemode2_link import FAST, safe
 from tests.waiting import wait_until
 
 _channels = itertools.count()

@@ -6,8 +6,8 @@ import socket
 from pathlib import Path
 from typing import Any
 
-from gateway.config import SessionConfig, build_config
-from gateway.session import Outbox
+from gateway.service.config import SessionConfig, build_config
+from gateway.service.session import Outbox
 from plant_sim.ergometer import ConstantCrank
 from safety.command import SafeStimCommand
 

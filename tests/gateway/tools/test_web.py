@@ -11,12 +11,12 @@ import pytest
 import zenoh
 
 from gateway import keys
-from gateway.config import build_config
-from gateway.console import console
 from gateway.messages import BciCommand, BciFeedback, Cue, EogCommand
 from gateway.node import Node, zenoh_config
-from gateway.service import Gateway, gateway_zenoh_config
-from gateway.web.server import FeedbackHub, serve_page
+from gateway.service.config import build_config
+from gateway.service.runtime import Gateway, gateway_zenoh_config
+from gateway.tools.console import console
+from gateway.tools.web.server import FeedbackHub, serve_page
 from tests.browser import Browser, chromium_path
 from tests.gateway.helpers import EXAMPLES, free_port
 from tests.waiting import wait_until

@@ -12,8 +12,8 @@ import pytest
 import zenoh
 
 from gateway import keys
-from gateway.lsl_node import LslSource, run, unit_scale_to_uV
 from gateway.node import Node, zenoh_config
+from gateway.tools.lsl_node import LslSource, run, unit_scale_to_uV
 from safety.errors import ConfigError, LinkTimeout
 from tests.gateway.helpers import free_port
 from tests.waiting import wait_until

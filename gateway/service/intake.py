@@ -11,10 +11,10 @@ acted on only when it is within its byte bound and parses, has ``v`` = 1, comes 
   switch that came out of order never starts a session) and journaled.
 - Everything else needs a ``seq`` above the last one of its node, epoch and key
   (:class:`~gateway.messages.SeqTracker`), the bound instance of a required node
-  (:class:`~gateway.admission.InstanceRegistry`) and room in its node's rate
-  (:class:`~gateway.admission.RateLimiter`).
+  (:class:`~gateway.service.admission.InstanceRegistry`) and room in its node's rate
+  (:class:`~gateway.service.admission.RateLimiter`).
 
-Before any of that, a token bucket per key (:class:`~gateway.admission.KeyGate`) drops a
+Before any of that, a token bucket per key (:class:`~gateway.service.admission.KeyGate`) drops a
 flood unparsed (a payload that may be a stop, an ``estop`` or a switch while running, is
 always parsed). Anything refused is counted by reason, logged (the first ten and every
 thousandth per reason) and journaled the same way (rate and flood excess once per second per
@@ -31,7 +31,6 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from gateway import keys
-from gateway.admission import InstanceRegistry, KeyGate, RateLimiter
 from gateway.messages import (
     BciCommand,
     ClinicianCommand,
@@ -41,7 +40,8 @@ from gateway.messages import (
     PlantState,
     SeqTracker,
 )
-from gateway.session import Session
+from gateway.service.admission import InstanceRegistry, KeyGate, RateLimiter
+from gateway.service.session import Session
 from safety.errors import MessageError
 from safety.journal import Journal
 from safety.phases import Phase, Transition

@@ -20,8 +20,8 @@ from typing import Any
 import zenoh
 
 from gateway import keys
-from gateway.console import query_status, status_lines
 from gateway.node import add_client_arguments, client_config, open_session
+from gateway.tools.console import query_status, status_lines
 from safety.errors import LinkError
 
 __all__ = ["Monitor", "add_parser"]

@@ -28,7 +28,7 @@ from safety.errors import ConfigError
 from safety.limits import StimLimits
 
 __all__ = ["ACTIONS", "START_POLICIES", "GatewayConfig", "MenuAction", "SecurityConfig",
-           "SessionConfig", "StartPolicy", "apply_overrides", "load_config"]
+           "SessionConfig", "StartPolicy", "apply_overrides", "journal_path", "load_config"]
 
 class StartPolicy(enum.StrEnum):
     """How a brain switch starts an armed session (``start_policy``)."""
@@ -72,6 +72,11 @@ PATH_KEYS = {"limits", "profile", "journal_dir", "record_dir", "tls_root_ca", "t
 STATE_DIR = Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) / "fesgate"
 DEFAULT_JOURNAL_DIR = STATE_DIR / "journal"
 DEFAULT_RECORD_DIR = STATE_DIR / "recordings"
+
+
+def journal_path(session: str, folder: Path) -> Path:
+    """Return the journal file of a session in ``folder`` (``<session>.jsonl``)."""
+    return folder / f"{session}.jsonl"
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,10 @@ from eog.classify import GazeCalibrator
 from eog.directions import Direction, Size
 from eog.synthetic import Trial, make_eog_session
 from gateway import keys
-from gateway.calibrate import CalibrationSession, bci_schedule, eog_schedule
 from gateway.node import Node, zenoh_config
 from gateway.recordings import Recording, read_recording, write_recording
-from gateway.replay import Stream, replay
+from gateway.tools.calibrate import CalibrationSession, bci_schedule, eog_schedule
+from gateway.tools.replay import Stream, replay
 from tests.gateway.helpers import ROOT, free_port
 
 

@@ -22,7 +22,7 @@ from bci.synthetic import EEGUser, make_eeg_session
 from gateway import keys
 from gateway.node import Node, zenoh_config
 from gateway.recordings import Recording, read_recording, write_recording
-from gateway.replay import Stream, chunks, replay
+from gateway.tools.replay import Stream, chunks, replay
 from tests.gateway.helpers import ROOT, free_port
 from tests.waiting import wait_until
 

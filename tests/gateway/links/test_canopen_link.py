@@ -13,7 +13,7 @@ from gateway.links.canopen_link import CanopenLink
 from plant_sim.emulators.canopen_node import CanopenStimEmulator
 from safety.errors import DeviceFault, LinkTimeout
 from safety.guard import zero
-from tests.links.test_sciencemode2_link import FAST, safe
+from tests.gateway.links.test_sciencemode2_link import FAST, safe
 from tests.waiting import wait_until
 
 _n = itertools.count()

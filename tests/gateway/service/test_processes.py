@@ -22,8 +22,8 @@ import pytest
 import zenoh
 
 from gateway import keys
-from gateway.console import query_status
 from gateway.node import zenoh_config
+from gateway.tools.console import query_status
 from tests.gateway.helpers import EXAMPLES, ROOT, Ergometer, free_port
 from tests.waiting import wait_until
 

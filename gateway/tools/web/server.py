@@ -26,9 +26,9 @@ from typing import Any
 import zenoh
 
 from gateway import keys
-from gateway.config import load_config
-from gateway.console import query_status, status_lines
 from gateway.node import add_client_arguments, client_config, open_session
+from gateway.service.config import load_config
+from gateway.tools.console import query_status, status_lines
 from safety.errors import LinkError
 
 __all__ = ["FeedbackHub", "add_parser", "serve_page"]

@@ -12,7 +12,7 @@ import pytest
 
 from gateway.links.base import open_link
 from gateway.profile import StimProfile
-from gateway.threshold import search_threshold, write_threshold
+from gateway.tools.threshold import search_threshold, write_threshold
 from safety.command import ChannelRequest, StimRequest
 from safety.errors import ConfigError
 from safety.guard import GuardState, Verdict, check_pulse

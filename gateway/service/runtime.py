@@ -1,8 +1,8 @@
 """``python -m gateway run``: the zenoh service serving one or more sessions.
 
 Per session: a safety journal, the stimulator link, a :class:`~safety.supervisor.Supervisor`
-whose output sink is the link, a :class:`~gateway.session.Session`, an
-:class:`~gateway.intake.Intake` on callback subscribers (``cmd/**``, ``plant/state``,
+whose output sink is the link, a :class:`~gateway.service.session.Session`, an
+:class:`~gateway.service.intake.Intake` on callback subscribers (``cmd/**``, ``plant/state``,
 ``hb/*``, liveliness ``alive/*``), the ``status`` queryable, and a control thread stepping at
 the profile's stimulation frequency. One monitor thread checks every loop's watchdog and every
 link's latched fault. The gateway node (``alive/gateway``, ``hb/gateway``) is declared last,
@@ -29,14 +29,13 @@ from typing import Any
 import zenoh
 
 from gateway import keys
-from gateway.config import GatewayConfig, SecurityConfig, SessionConfig
-from gateway.intake import Intake
-from gateway.journal_cli import journal_path
 from gateway.links.base import StimLink, open_link
 from gateway.messages import Ack, ControllerMsg, SeqTracker, SignalChunk, StateMsg, StimMsg
 from gateway.node import Node, zenoh_config
-from gateway.recorder import SessionRecorder
-from gateway.session import Outbox, Session
+from gateway.service.config import GatewayConfig, SecurityConfig, SessionConfig, journal_path
+from gateway.service.intake import Intake
+from gateway.service.recorder import SessionRecorder
+from gateway.service.session import Outbox, Session
 from safety.command import SafeStimCommand
 from safety.errors import DeviceFault, FesError, LinkError, MessageError
 from safety.journal import Journal

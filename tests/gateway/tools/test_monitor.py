@@ -10,11 +10,11 @@ from pathlib import Path
 import zenoh
 
 from gateway import keys
-from gateway.config import build_config
-from gateway.console import console
 from gateway.messages import BciCommand
 from gateway.node import Node, zenoh_config
-from gateway.service import Gateway, gateway_zenoh_config
+from gateway.service.config import build_config
+from gateway.service.runtime import Gateway, gateway_zenoh_config
+from gateway.tools.console import console
 from tests.gateway.helpers import EXAMPLES, ROOT, Ergometer, free_port
 
 

@@ -12,11 +12,11 @@ from typing import Any
 import zenoh
 
 from gateway import keys
-from gateway.config import build_config
-from gateway.console import console, query_status
 from gateway.messages import BciCommand, EogCommand
 from gateway.node import Node, zenoh_config
-from gateway.service import Gateway, gateway_zenoh_config
+from gateway.service.config import build_config
+from gateway.service.runtime import Gateway, gateway_zenoh_config
+from gateway.tools.console import console, query_status
 from tests.gateway.helpers import EXAMPLES, Ergometer, free_port
 from tests.waiting import wait_until
 

@@ -37,9 +37,9 @@ from gateway import keys
 from gateway.gaze import DIRECTIONS, SIZES
 from gateway.messages import Cue, SeqTracker, SignalChunk
 from gateway.node import Node, add_client_arguments, client_config, open_session
-from gateway.recorder import SessionRecorder
 from gateway.recordings import Annotation, Recording, write_recording
-from gateway.web.server import FeedbackHub, serve_page
+from gateway.service.recorder import SessionRecorder
+from gateway.tools.web.server import FeedbackHub, serve_page
 from safety.cli import EXIT_NOT_USABLE, EXIT_OK, print_json
 from safety.errors import ConfigError, LinkTimeout, MessageError
 

@@ -9,9 +9,9 @@ import sys
 import threading
 from typing import Any
 
-from gateway.config import load_config
 from gateway.node import open_session
-from gateway.service import Gateway, gateway_zenoh_config
+from gateway.service.config import load_config
+from gateway.service.runtime import Gateway, gateway_zenoh_config
 
 __all__ = ["add_parser", "run"]
 

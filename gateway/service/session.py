@@ -36,9 +36,9 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
-from gateway.config import MenuAction, SessionConfig, StartPolicy
 from gateway.cycling.controllers import CyclingController, Mode
 from gateway.cycling.registry import ControllerContext, make_controller
+from gateway.service.config import MenuAction, SessionConfig, StartPolicy
 from safety.command import SafeStimCommand, StimRequest
 from safety.errors import ControllerFault
 from safety.guard import zero

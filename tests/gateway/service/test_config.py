@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from gateway.config import apply_overrides, build_config, load_config
+from gateway.service.config import apply_overrides, build_config, load_config
 from safety.errors import ConfigError
 from tests.gateway.helpers import EXAMPLES, session_config
 

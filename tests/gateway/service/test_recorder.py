@@ -16,14 +16,14 @@ from bci.calibrate import BrainSwitchCalibrator
 from bci.commands import run_detector
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway import keys
-from gateway.config import build_config
-from gateway.console import console
 from gateway.messages import BciCommand
 from gateway.node import Node, zenoh_config
-from gateway.recorder import SessionRecorder
 from gateway.recordings import read_recording
-from gateway.replay import Stream, replay
-from gateway.service import Gateway, gateway_zenoh_config
+from gateway.service.config import build_config
+from gateway.service.recorder import SessionRecorder
+from gateway.service.runtime import Gateway, gateway_zenoh_config
+from gateway.tools.console import console
+from gateway.tools.replay import Stream, replay
 from tests.gateway.helpers import EXAMPLES, ROOT, free_port
 from tests.waiting import wait_until
 
@@ -84,7 +84,7 @@ import sys, time
 import numpy as np
 from pathlib import Path
 from gateway.messages import SignalChunk
-from gateway.recorder import SessionRecorder
+from gateway.service.recorder import SessionRecorder
 rec = SessionRecorder(Path(sys.argv[1]), "k")
 for k in range(40):  # 40 chunks of 100 samples at 250 Hz = 16 s
     data = [[float(k * 100 + i) for i in range(100)], [0.0] * 100]

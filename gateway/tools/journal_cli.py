@@ -6,11 +6,11 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from gateway.config import DEFAULT_JOURNAL_DIR, load_config
+from gateway.service.config import DEFAULT_JOURNAL_DIR, journal_path, load_config
 from safety.errors import ConfigError
 from safety.journal import print_journal
 
-__all__ = ["add_parser", "journal_path"]
+__all__ = ["add_parser"]
 
 
 def add_parser(sub: Any) -> None:
@@ -24,11 +24,6 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--kind", action="append", help="only records of this kind (repeatable)")
     p.add_argument("--json", action="store_true", help="JSON lines")
     p.set_defaults(func=_main)
-
-
-def journal_path(session: str, folder: Path) -> Path:
-    """Return the journal file of a session in ``folder``."""
-    return folder / f"{session}.jsonl"
 
 
 def _main(args: argparse.Namespace) -> int:

@@ -18,11 +18,11 @@ import pytest
 import zenoh
 
 from gateway import keys
-from gateway.config import load_config
-from gateway.console import console, query_status
 from gateway.messages import BciCommand, ClinicianCommand
 from gateway.node import Node, zenoh_config
-from gateway.service import Gateway, gateway_zenoh_config
+from gateway.service.config import load_config
+from gateway.service.runtime import Gateway, gateway_zenoh_config
+from gateway.tools.console import console, query_status
 from safety.errors import LinkTimeout
 from tests.gateway.helpers import EXAMPLES, ROOT, Ergometer, free_port
 from tests.waiting import wait_until

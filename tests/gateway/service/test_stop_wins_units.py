@@ -16,10 +16,7 @@ from typing import Any
 import pytest
 
 from gateway import keys
-from gateway.admission import InstanceRegistry, RateLimiter
-from gateway.config import build_config
 from gateway.cycling.controllers import OpenLoop
-from gateway.intake import Intake
 from gateway.messages import (
     BciCommand,
     ClinicianCommand,
@@ -29,7 +26,10 @@ from gateway.messages import (
     SeqTracker,
 )
 from gateway.node import new_epoch
-from gateway.session import Session
+from gateway.service.admission import InstanceRegistry, RateLimiter
+from gateway.service.config import build_config
+from gateway.service.intake import Intake
+from gateway.service.session import Session
 from safety.clock import ManualClock
 from safety.command import SafeStimCommand
 from safety.errors import ConfigError, MessageError
@@ -38,7 +38,7 @@ from safety.limits import StimLimits
 from safety.phases import Event, Phase
 from safety.supervisor import Supervisor
 from tests.gateway.helpers import EXAMPLES, RecordingOutbox, session_config
-from tests.gateway.test_session import PERIOD_NS, Rig
+from tests.gateway.service.test_session import PERIOD_NS, Rig
 
 SID = "t"
 

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from gateway.session import Session
+from gateway.service.session import Session
 from safety.clock import ManualClock
 from safety.command import SafeStimCommand
 from safety.journal import Journal, read_journal
