@@ -31,7 +31,7 @@ from typing import Any
 
 from gateway.cycling.pattern import Arc, StimPattern
 from safety.cli import read_toml_file
-from safety.command import ChannelRequest, StimRequest
+from safety.command import ChannelRequest, SafeStimCommand, StimRequest
 from safety.errors import ConfigError
 from safety.limits import N_CHANNELS, StimLimits
 
@@ -79,6 +79,30 @@ class StimProfile:
             if a > 0.0:
                 out.append(ChannelRequest(ch, a, c.pulse_width_us))
         return StimRequest(t_ns, self.frequency_hz, tuple(out))
+
+    def intensities_of(self, command: SafeStimCommand) -> dict[int, float]:
+        """Return the intensity in [0, 1] each channel of a guard-built command amounts to.
+
+        The inverse of :meth:`request` for what the guard let through: a current at or below
+        a channel's threshold [mA] is 0 (it recruits nothing), ``max_mA`` is 1; a channel the
+        command does not drive is 0. Controllers track it (:meth:`CyclingController.observe`).
+
+        Parameters
+        ----------
+        command : SafeStimCommand
+            The command the guard built for the last request.
+
+        Returns
+        -------
+        dict of int to float
+            Channel -> intensity in [0, 1], for every channel of the profile.
+        """
+        out = {}
+        for ch, c in self.channels.items():
+            span = c.max_mA - c.threshold_mA
+            a = command.amplitude(ch)
+            out[ch] = 0.0 if span <= 0 else min(max((a - c.threshold_mA) / span, 0.0), 1.0)
+        return out
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form (``status``)."""

@@ -201,6 +201,9 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
         decision = check(prof.request(t_ns, levels), guard, cfg.limits, t_ns, running=True,
                          cadence_rad_s=dq)
         guard = decision.state
+        ctrl.observe(prof.intensities_of(decision.command))  # the controller knows what came
+        if cfg.assist_s > 0 and t < cfg.assist_s <= t + period:  # the motor lets go: handover
+            ctrl.handover(t + period, q % (2 * math.pi), dq, mode)
         amps = np.array([decision.command.amplitude(c) for c in chans])
         target = np.zeros(8)
         np.maximum.at(target, rows, np.clip((amps - mp.threshold_mA) / span, 0.0, 1.0))

@@ -24,11 +24,17 @@ from __future__ import annotations
 import itertools
 import math
 from abc import abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from gateway.cycling.controllers import RPM_PER_RAD_S, CyclingController, Mode
+from gateway.cycling.controllers import (
+    RPM_PER_RAD_S,
+    SUSTAINED_SHORTFALL,
+    CyclingController,
+    Mode,
+)
 from gateway.cycling.pattern import StimPattern
 
 __all__ = ["C2CFuzzy", "C2CPid", "C2CSettings", "mamdani_step"]
@@ -113,6 +119,8 @@ class _Channel:
     cadences: list[float] = field(default_factory=list)
     singletons: tuple[float, ...] = ()
     since_adjust: int = 0
+    applied_peak: float | None = None
+    """Highest level the guard let through in this revolution (of 1); None: not told."""
 
 
 class _CycleController(CyclingController):
@@ -165,20 +173,34 @@ class _CycleController(CyclingController):
             self._end_cycle(mode)
             self._cycle_start_t, self._cycle_start_phi = t_s, self._phi
         ceiling = min(max(mode.intensity, 0.0), 1.0)
+        self._weights = weights
         return {chn: min(self.ch[chn].level, ceiling) * w for chn, w in weights.items()}
+
+    def observe(self, applied: Mapping[int, float]) -> None:
+        """Note, per channel, the highest level the guard let through in this revolution."""
+        for chn, w in getattr(self, "_weights", {}).items():
+            if w > 0 and chn in self.ch:
+                c = self.ch[chn]
+                c.applied_peak = max(c.applied_peak or 0.0, applied.get(chn, 0.0) / w)
 
     def _end_cycle(self, mode: Mode) -> None:
         self.cycles += 1
         overall = self._all_sum / self._all_n if self._all_n else 0.0
+        ceiling = min(max(mode.intensity, 0.0), 1.0)
         for c in self.ch.values():
             mean = c.rpm_sum / c.n if c.n else overall
             low = c.rpm_min if c.n else overall
             c.errors.append(mean - mode.cadence_target_rpm)
             c.cadences.append(mean)
+            before = c.level
             self._correct(c, mode, max(mode.cadence_target_rpm - low, 0.0))
+            held_back = (c.n > 0 and c.applied_peak is not None
+                         and c.applied_peak < min(before, ceiling) - SUSTAINED_SHORTFALL)
+            if held_back and c.level > before:  # the guard gave less: no further rise
+                c.level = before
             c.level = min(max(c.level, 0.0), 1.0)
             c.levels.append(c.level)
-            c.rpm_sum, c.n, c.rpm_min = 0.0, 0, math.inf
+            c.rpm_sum, c.n, c.rpm_min, c.applied_peak = 0.0, 0, math.inf, None
         self._all_sum, self._all_n = 0.0, 0
 
     @abstractmethod

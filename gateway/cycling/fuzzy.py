@@ -31,6 +31,7 @@ the patient).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -249,3 +250,12 @@ class FuzzyCycling(CyclingController):
         t = np.minimum(allocate(u, gains, min(g.t_max, ceiling)), ceiling)
         self._cmd = t
         return {ch: float(x) for ch, x in zip(self.map.channels, t, strict=True)}
+
+    def observe(self, applied: Mapping[int, float]) -> None:
+        """Run the inner loop's activation model on what the guard let through.
+
+        The guard's slew, gating and stops are part of the plant the inner loop controls
+        (the seed assumes the intensity it asks for is applied at once).
+        """
+        self._cmd = np.array([min(max(applied.get(ch, 0.0), 0.0), 1.0)
+                              for ch in self.map.channels])

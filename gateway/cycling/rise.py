@@ -81,3 +81,21 @@ class RiseController:
         nu = self.state.nu + dt_s * ((g.ks + 1.0) * g.alpha2 * e2 + g.beta * math.copysign(1.0, e2))
         self.state = RiseState(nu, e2_0)
         return u
+
+    def track(self, u: float, u_applied: float, dt_s: float, tracking_s: float) -> None:
+        """Back-calculation: move nu so that u follows ``u_applied`` (time constant [s]).
+
+        Parameters
+        ----------
+        u : float
+            The input the law computed.
+        u_applied : float
+            The input that was applied (clipped by the controller or limited by the guard).
+        dt_s : float
+            The step's period [s].
+        tracking_s : float
+            Tracking time constant [s].
+        """
+        if u != u_applied:
+            self.state = RiseState(self.state.nu + (u - u_applied) * dt_s / tracking_s,
+                                   self.state.e2_0)

@@ -269,6 +269,8 @@ class Session:
                 self._after(self._ask(Event.CONTROLLER_FAULT, str(err)))
         command = self.sup.step(request)  # outside the session lock: a stop never waits on it
         with self._lock:
+            if request is not None:  # the controller tracks what the guard let through
+                self._ctrl.observe(self.cfg.profile.intensities_of(command))
             self._sync()
             if command is self.sup.last_command:  # else a transition has zeroed it since
                 self._publish_stim(command, self.sup.last_delivered)
