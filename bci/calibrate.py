@@ -90,6 +90,21 @@ class CalibrationData:
         """Take the derivation and the ``target_label`` annotations of a recording.
 
         Annotations without a duration (or shorter than 0.1 s) count as 3 s (contracts).
+
+        Parameters
+        ----------
+        rec : Recording
+            The recording (samples in microvolts).
+        derivation : str
+            ``A-B`` (bipolar) or one label, e.g. ``Cz-FCz``.
+        target_label : str
+            The annotation text of the foot-imagery trials.
+
+        Returns
+        -------
+        CalibrationData
+            The derivation's samples [uV], the rate [Hz] and the trials' onsets and durations
+            [s].
         """
         events = tuple(Event(a.onset_s, a.duration_s if a.duration_s and a.duration_s
                              >= _MIN_DURATION_S else DEFAULT_EVENT_S)
@@ -108,7 +123,20 @@ class CalibrationData:
         return list(self.spans) if self.spans else [(self.start_s, self.stop_s)]
 
     def excluding(self, lo_s: float, hi_s: float) -> CalibrationData:
-        """Return the same data with [lo_s, hi_s) left out (held-out block)."""
+        """Return the same data with [lo_s, hi_s) left out (held-out block).
+
+        Parameters
+        ----------
+        lo_s : float
+            Start of the held-out block [s].
+        hi_s : float
+            End of the held-out block [s].
+
+        Returns
+        -------
+        CalibrationData
+            The data without that block (events in it dropped).
+        """
         kept: list[tuple[float, float]] = []
         for a, b in self.used_spans:
             if a < lo_s:
@@ -218,7 +246,21 @@ class BrainSwitchCalibrator(BaseEstimator):
         raise CalibrationError(f"fit expects a Recording or CalibrationData, got {type(X)}")
 
     def fit(self, X: Recording | CalibrationData, y: None = None) -> BrainSwitchCalibrator:
-        """Calibrate on one recording; return ``self``."""
+        """Calibrate on one recording; return ``self``.
+
+        Parameters
+        ----------
+        X : Recording or CalibrationData
+            The calibration recording with its target annotations (at least 3 trials).
+        y : None
+            Unused (scikit-learn convention: the labels are the annotations).
+
+        Returns
+        -------
+        BrainSwitchCalibrator
+            ``self``, fitted: ``band_hz_``, ``threshold_`` [uV^2], ``dwell_s_``,
+            ``refractory_s_``, ``usable_``, ``quality_``.
+        """
         data = self._data(X)
         spans = data.used_spans
         events = [e for e in data.events if any(a <= e.onset_s and e.window[1] <= b
@@ -340,7 +382,18 @@ class BrainSwitchCalibrator(BaseEstimator):
                 " More training with feedback, or another band or derivation, may help.")
 
     def params(self, fs_hz: float | None = None) -> SwitchParams:
-        """Return the online switch parameters (for another rate with ``fs_hz``)."""
+        """Return the online switch parameters (for another rate with ``fs_hz``).
+
+        Parameters
+        ----------
+        fs_hz : float or None
+            Sampling rate of the stream [Hz] (None: the calibration's).
+
+        Returns
+        -------
+        SwitchParams
+            Band [Hz], threshold [uV^2], dwell [s], refractory [s], averaging window [s].
+        """
         self._check()
         fs = self.fs_hz_ if fs_hz is None else fs_hz
         return SwitchParams(fs, self.band_hz_, self.threshold_, self.dwell_s_,
@@ -355,7 +408,18 @@ class BrainSwitchCalibrator(BaseEstimator):
         return tm if tm is not None and abs(tm.fs_hz - fs_hz) < 1e-9 else None
 
     def detector(self, fs_hz: float | None = None) -> BrainSwitchDetector:
-        """Return a fresh online detector built from this calibration."""
+        """Return a fresh online detector built from this calibration.
+
+        Parameters
+        ----------
+        fs_hz : float or None
+            Sampling rate of the stream [Hz] (None: the calibration's).
+
+        Returns
+        -------
+        BrainSwitchDetector
+            A streaming detector in its initial state.
+        """
         return BrainSwitchDetector(self.params(fs_hz))
 
     def _check(self) -> None:
@@ -382,14 +446,37 @@ class BrainSwitchCalibrator(BaseEstimator):
                              for k, v in self.get_params().items()}}
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the calibration as JSON (no pickle)."""
+        """Write the calibration as JSON (no pickle).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The JSON file to write.
+
+        Returns
+        -------
+        Path
+            The file written.
+        """
         p = Path(path)
         p.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
         return p
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> BrainSwitchCalibrator:
-        """Rebuild a fitted calibrator from :meth:`to_dict` output."""
+        """Rebuild a fitted calibrator from :meth:`to_dict` output.
+
+        Parameters
+        ----------
+        d : dict
+            What :meth:`to_dict` wrote (checked: a broken or out-of-range value is a one-line
+            error).
+
+        Returns
+        -------
+        BrainSwitchCalibrator
+            The fitted calibrator.
+        """
         if d.get("format") != FORMAT:
             raise ConfigError(f"not a brain-switch calibration (format {d.get('format')!r})")
         settings: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v)
@@ -418,7 +505,18 @@ class BrainSwitchCalibrator(BaseEstimator):
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> BrainSwitchCalibrator:
-        """Read a calibration written by :meth:`save`."""
+        """Read a calibration written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            A JSON file written by :meth:`save`.
+
+        Returns
+        -------
+        BrainSwitchCalibrator
+            The fitted calibrator.
+        """
         return cls.from_dict(read_json_file(path, "calibration file"))
 
 
@@ -451,6 +549,16 @@ def plain_calibrator(**kw: Any) -> BrainSwitchCalibrator:
     fesgate's first calibrator (most hits at <= 0.3 false positives per minute counted on
     the calibration, hits minus false positives when its rest is too short to count that),
     so that the baseline does not move with our selection rules.
+
+    Parameters
+    ----------
+    **kw
+        Other :class:`BrainSwitchCalibrator` parameters (``derivation``, ``target_label``...).
+
+    Returns
+    -------
+    BrainSwitchCalibrator
+        An unfitted calibrator of the plain method.
     """
     seed_rule: dict[str, Any] = {"pipelines": ("plain",), "target_fp_per_min": 0.3,
                                  "extrapolate_fp": False, "subtract_stimulation": False}

@@ -55,6 +55,19 @@ def reference_band(fs_hz: float, band_hz: tuple[float, float]) -> tuple[float, f
     """Return the EMG reference band above ``band_hz``: 8 Hz wide, starting 6 Hz above it.
 
     Returns ``None`` when no such band fits below ``0.45 * fs``.
+
+    Parameters
+    ----------
+    fs_hz : float
+        Sampling rate [Hz].
+    band_hz : tuple of float
+        The switch's band (low, high) [Hz].
+
+    Returns
+    -------
+    tuple of float or None
+        The reference band (low, high) [Hz], from max(high + 6, 36) Hz and at most 8 Hz wide
+        below 0.45 fs; None when less than 3 Hz fits.
     """
     lo = max(band_hz[1] + 6.0, 36.0)
     hi = min(lo + 8.0, 0.45 * fs_hz)
@@ -67,6 +80,18 @@ def moving_average(x: Array, n: int) -> Array:
     """Causal moving average over the last ``n`` samples (fewer at the start).
 
     ``y[k] = mean(x[max(0, k - n + 1) : k + 1])``, computed from a cumulative sum.
+
+    Parameters
+    ----------
+    x : ndarray
+        Samples (1-D).
+    n : int
+        Window length [samples], >= 1.
+
+    Returns
+    -------
+    ndarray
+        The average, same length as ``x``.
     """
     if n < 1:
         raise SignalError(f"moving average needs n >= 1, got {n}")
@@ -96,7 +121,7 @@ def band_power(x: Array, fs_hz: float, band_hz: tuple[float, float], *,
     average_s : float
         Moving-average window [s] (the seed: 1 s).
     mains_hz : sequence of float
-        Mains frequencies to notch (empty: none).
+        Mains frequencies to notch [Hz] (empty: none).
     order : int
         Butterworth order.
 
@@ -122,5 +147,22 @@ def band_power(x: Array, fs_hz: float, band_hz: tuple[float, float], *,
 
 def chain_sos(fs_hz: float, band_hz: tuple[float, float],
               mains_hz: Sequence[float] = (50.0, 60.0), order: int = 4) -> Array:
-    """Return the notches followed by the band-pass as one cascade of sections."""
+    """Return the notches followed by the band-pass as one cascade of sections.
+
+    Parameters
+    ----------
+    fs_hz : float
+        Sampling rate [Hz].
+    band_hz : tuple of float
+        Pass band (low, high) [Hz].
+    mains_hz : sequence of float
+        Mains frequencies to notch [Hz].
+    order : int
+        Butterworth band-pass order.
+
+    Returns
+    -------
+    ndarray, shape (n_sections, 6)
+        Second-order sections for :class:`gateway.sosfilter.SosFilter`.
+    """
     return np.vstack([design_notches(fs_hz, mains_hz), design_bandpass(fs_hz, band_hz, order)])

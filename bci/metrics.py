@@ -119,7 +119,26 @@ def _covered_s(windows: Sequence[tuple[float, float]], lo: float, hi: float) -> 
 
 def chance_tpr(detections_s: Sequence[float], events: Sequence[Event], duration_s: float,
                seed: int = 0, n_shuffles: int = 200) -> float:
-    """Mean TPR of the same detections against the events placed at random times (chance)."""
+    """Mean TPR of the same detections against the events placed at random times (chance).
+
+    Parameters
+    ----------
+    detections_s : sequence of float
+        Detection times [s].
+    events : sequence of Event
+        The true events (onset and duration [s]).
+    duration_s : float
+        Length of the recording [s].
+    seed : int
+        Seed of the shuffles.
+    n_shuffles : int
+        How many random placements to average.
+
+    Returns
+    -------
+    float
+        The TPR expected by chance with these detections, in [0, 1].
+    """
     if not events:
         return 0.0
     rng = np.random.default_rng(seed)

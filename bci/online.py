@@ -61,7 +61,19 @@ class StreamingBandPower:
         self._tail = np.zeros(0)
 
     def update(self, x: Array) -> Array:
-        """Return the band power [uV^2] of the samples of ``x`` (1-D, finite)."""
+        """Return the band power [uV^2] of the samples of ``x`` (1-D, finite).
+
+        Parameters
+        ----------
+        x : ndarray
+            The next chunk of the derivation [uV], 1-D.
+
+        Returns
+        -------
+        ndarray
+            Band power [uV^2] of each sample (the 1 s causal average of the squared band-passed
+            signal).
+        """
         if x.size == 0:
             return np.zeros(0)
         y = self._filter(x)
@@ -170,6 +182,12 @@ class BrainSwitchDetector:
         pulses : Pulses, optional
             Stimulation pulses newly known (stream times [s], before the samples they reach):
             their artefacts are subtracted from here on.
+
+        Returns
+        -------
+        DetectorOutput
+            The detection times [s] in this chunk, the band power [uV^2] of its samples and the
+            switch's state (dwell progress, refractory time left).
         """
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 1:

@@ -63,7 +63,21 @@ class SwitchFSM:
         self.state = SwitchState()
 
     def step(self, t_s: float, above: bool) -> bool:
-        """Advance to sample time ``t_s`` [s]; return True if an event fires here."""
+        """Advance to sample time ``t_s`` [s]; return True if an event fires here.
+
+        Parameters
+        ----------
+        t_s : float
+            Time of this sample [s].
+        above : bool
+            Whether the band power is above the threshold at this sample.
+
+        Returns
+        -------
+        bool
+            True when a switch event fires at this sample (held for the dwell, outside the
+            refractory period).
+        """
         st = self.state
         if st.mode is SwitchMode.REFRACTORY:
             if t_s < st.until_s:
@@ -96,8 +110,10 @@ def switch_events(t_s: NDArray[np.float64], above: NDArray[np.bool_], dwell_s: f
         Sample times [s], increasing.
     above : ndarray of bool, shape (n,)
         Whether each sample is above threshold (and valid).
-    dwell_s, refractory_s : float
-        As in :class:`SwitchFSM`.
+    dwell_s : float
+        How long the power must stay above the threshold before an event [s].
+    refractory_s : float
+        Time after an event during which no other fires [s].
     state : SwitchState
         State before the first sample.
     runs : (ndarray, ndarray), optional
@@ -168,7 +184,18 @@ def _first_at_least(t_s: NDArray[np.float64], lo: int, hi: int, start_t: float,
 
 
 def true_runs(above: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Return the start and stop indices of the True runs of ``above``."""
+    """Return the start and stop indices of the True runs of ``above``.
+
+    Parameters
+    ----------
+    above : ndarray of bool
+        One flag per sample.
+
+    Returns
+    -------
+    tuple of ndarray
+        Start and stop indices (stop exclusive) of each run of True, in order.
+    """
     a = np.asarray(above, dtype=bool)
     edges = np.diff(a.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
     return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)

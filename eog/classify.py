@@ -61,12 +61,38 @@ class Prepared:
     blink_peaks_s: tuple[float, ...] = ()
 
     def after_blink(self, t_s: float) -> bool:
-        """Whether ``t_s`` lies in a removed blink's aftermath (-0.2 s to +0.7 s)."""
+        """Whether ``t_s`` lies in a removed blink's aftermath (-0.2 s to +0.7 s).
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s] from the recording's start.
+
+        Returns
+        -------
+        bool
+            True within -0.2 s to +0.7 s of a removed blink.
+        """
         return any(-0.2 <= t_s - b <= 0.7 for b in self.blink_peaks_s)
 
     def excursions(self, onset_s: float, duration_s: float, lookback_s: float = 0.0
                    ) -> list[Excursion]:
-        """Excursions starting inside [onset - lookback, onset + duration]."""
+        """Excursions starting inside [onset - lookback, onset + duration].
+
+        Parameters
+        ----------
+        onset_s : float
+            Trial onset [s].
+        duration_s : float
+            Trial duration [s].
+        lookback_s : float
+            Also excursions starting this long before the onset [s].
+
+        Returns
+        -------
+        list of Excursion
+            In time order.
+        """
         lo = max(0, round((onset_s - lookback_s) * self.fs_hz))
         hi = round((onset_s + duration_s) * self.fs_hz)
         w = round(WINDOW_S * self.fs_hz)
@@ -76,7 +102,22 @@ class Prepared:
                 if i + w < self.hv.shape[1]]
 
     def deblinked(self, blink: BlinkModel, template: BlinkTemplate, tau_s: float) -> Prepared:
-        """Return the recording with every detected blink removed (:mod:`eog.deblink`)."""
+        """Return the recording with every detected blink removed (:mod:`eog.deblink`).
+
+        Parameters
+        ----------
+        blink : BlinkModel
+            The calibrated blink detector.
+        template : BlinkTemplate
+            The user's blink shape.
+        tau_s : float
+            The AC coupling's time constant [s] (0: DC coupled).
+
+        Returns
+        -------
+        Prepared
+            The same recording with the blinks subtracted, re-prepared.
+        """
         hv = self.hv
         peaks = []
         for e in self.excursions(0.0, hv.shape[1] / self.fs_hz):
@@ -107,6 +148,22 @@ def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
     """Return the first excursion at or after ``onset_s`` that is neither blink nor return.
 
     ``None`` if there is none.
+
+    Parameters
+    ----------
+    excursions : list of Excursion
+        A trial's excursions, in time order.
+    blink : BlinkModel
+        The calibrated blink detector.
+    fs_hz : float
+        Sampling rate [Hz].
+    onset_s : float
+        Trial onset [s].
+
+    Returns
+    -------
+    Excursion or None
+        The trial's gaze excursion.
     """
     blink_until = -np.inf
     for e in excursions:
@@ -124,7 +181,26 @@ def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
 
 def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
             mains_hz: tuple[float, ...] = ()) -> Prepared:
-    """Filter H and V as online (causal), compute the speed and the adaptive threshold."""
+    """Filter H and V as online (causal), compute the speed and the adaptive threshold.
+
+    Parameters
+    ----------
+    rec : Recording
+        The recording (samples in microvolts).
+    horizontal : str
+        Label of the horizontal EOG channel.
+    vertical : str
+        Label of the vertical EOG channel.
+    dc_coupled : bool
+        The amplifier is DC coupled (else AC, as the seed's).
+    mains_hz : tuple of float
+        Mains frequencies to notch [Hz] (empty: none).
+
+    Returns
+    -------
+    Prepared
+        Filtered H and V [uV], the speed [uV/s] and the excursions.
+    """
     raw = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
     hv = EOGFilter(rec.fs_hz, dc_coupled=dc_coupled, mains_hz=mains_hz).update(raw)
     spd = speed(hv, rec.fs_hz)
@@ -182,12 +258,37 @@ class GazeCalibrator(BaseEstimator):
         self.cv_folds = cv_folds
 
     def prepare(self, rec: Recording) -> Prepared:
-        """Preprocess a recording with this calibration's settings."""
+        """Preprocess a recording with this calibration's settings.
+
+        Parameters
+        ----------
+        rec : Recording
+            The recording (samples in microvolts).
+
+        Returns
+        -------
+        Prepared
+            Filtered H and V [uV], the speed [uV/s] and the excursions.
+        """
         return prepare(rec, self.horizontal, self.vertical, self.dc_coupled,
                        getattr(self, "mains_hz_", ()))
 
     def fit(self, X: Recording, y: None = None) -> GazeCalibrator:
-        """Calibrate on a recording with ``gaze:``/``blink``/``rest`` annotations."""
+        """Calibrate on a recording with ``gaze:``/``blink``/``rest`` annotations.
+
+        Parameters
+        ----------
+        X : Recording
+            The calibration recording with ``gaze:DIR[:SIZE]``, ``blink`` and ``rest``
+            annotations.
+        y : None
+            Unused (scikit-learn convention: the labels are the annotations).
+
+        Returns
+        -------
+        GazeCalibrator
+            ``self``, fitted: ``classes_``, ``usable_``, ``quality_``.
+        """
         if self.model not in ("auto", "seed", "strong"):
             raise ConfigError(f"Invalid value for 'model': allowed 'auto', 'seed', 'strong', "
                               f"got {self.model!r}")
@@ -341,7 +442,20 @@ class GazeCalibrator(BaseEstimator):
                                      "load() first") from err
 
     def predict_excursion(self, e: Excursion, *, after_blink: bool = False) -> GazeClass | None:
-        """Return the gaze command of one excursion, or None (blink, too small)."""
+        """Return the gaze command of one excursion, or None (blink, too small).
+
+        Parameters
+        ----------
+        e : Excursion
+            One excursion of the prepared signal.
+        after_blink : bool
+            It starts in a blink's aftermath (stricter rule).
+
+        Returns
+        -------
+        GazeClass or None
+            Direction and size, or None for no command.
+        """
         self._check()
         if self._rejected(e, after_blink):
             return None
@@ -356,11 +470,33 @@ class GazeCalibrator(BaseEstimator):
         return bool(e.peak_norm < floor or self.blink_.is_blink(e))
 
     def predict(self, X: list[Excursion]) -> list[GazeClass | None]:
-        """Predict a list of excursions (scikit-learn style)."""
+        """Predict a list of excursions (scikit-learn style).
+
+        Parameters
+        ----------
+        X : list of Excursion
+            Excursions of prepared signals.
+
+        Returns
+        -------
+        list of GazeClass or None
+            One per excursion.
+        """
         return [self.predict_excursion(e) for e in X]
 
     def classify(self, rec: Recording) -> list[TrialResult]:
-        """Cue-based: one result per ``gaze:``/``blink``/``rest`` annotation, in order."""
+        """Cue-based: one result per ``gaze:``/``blink``/``rest`` annotation, in order.
+
+        Parameters
+        ----------
+        rec : Recording
+            The recording (samples in microvolts).
+
+        Returns
+        -------
+        list of TrialResult
+            Onset [s], direction and size (None: no command) per trial.
+        """
         self._check()
         if getattr(self, "pipeline_", "excursion") == "trial-centroid":
             x_trial, _ = trial_features(rec, self.horizontal, self.vertical)
@@ -391,14 +527,36 @@ class GazeCalibrator(BaseEstimator):
                                 if hasattr(self, "trial_model_") else None)}
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the calibration as JSON."""
+        """Write the calibration as JSON.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The JSON file to write.
+
+        Returns
+        -------
+        Path
+            The file written.
+        """
         p = Path(path)
         p.write_text(json.dumps(self.to_dict(), indent=1) + "\n", encoding="utf-8")
         return p
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> GazeCalibrator:
-        """Read a calibration written by :meth:`save` (models are refitted from the data)."""
+        """Read a calibration written by :meth:`save` (models are refitted from the data).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            A JSON file written by :meth:`save`.
+
+        Returns
+        -------
+        GazeCalibrator
+            The fitted calibrator.
+        """
         d = read_json_file(path, "calibration file")
         if d.get("format") != FORMAT:
             raise ConfigError(f"not a gaze calibration (format {d.get('format')!r})")

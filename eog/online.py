@@ -93,7 +93,22 @@ class GazeDetector:
         return self._t_origin + g / self.fs_hz
 
     def update(self, hv: Array, t0_s: float | None = None) -> list[GazeCommand]:
-        """Process a chunk of shape (2, n) [same units as the calibration]; return commands."""
+        """Process a chunk of shape (2, n) [same units as the calibration]; return commands.
+
+        Parameters
+        ----------
+        hv : ndarray, shape (2, n)
+            The next chunk of H and V, in the calibration's units (uV or ADC units); NaN samples
+            are held.
+        t0_s : float or None
+            Stream time of the chunk's first sample [s] (None: continues from the last chunk).
+
+        Returns
+        -------
+        list of GazeCommand
+            The commands decided in this chunk: decision time and saccade onset [s], direction,
+            size.
+        """
         x = np.asarray(hv, dtype=np.float64)
         if x.ndim != 2 or x.shape[0] != 2:
             raise SignalError(f"EOG chunk must have shape (2, n), got {x.shape}")

@@ -44,7 +44,18 @@ def _check(name: str, what: str) -> str:
 
 
 def session_prefix(session: str) -> str:
-    """Return ``fes/<session>``."""
+    """Return ``fes/<session>``.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        ``fes/<session>``; a session id that is not one key chunk is a :class:`ConfigError`.
+    """
     return f"{PREFIX}/{_check(session, 'session id')}"
 
 
@@ -53,105 +64,348 @@ def _key(session: str, tail: str) -> str:
 
 
 def signal_eeg(session: str) -> str:
-    """Return the key of EEG chunks from an acquisition node or replay."""
+    """Return the key of EEG chunks from an acquisition node or replay.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "signal/eeg")
 
 
 def signal_eog(session: str) -> str:
-    """Return the key of EOG chunks from an acquisition node or replay."""
+    """Return the key of EOG chunks from an acquisition node or replay.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "signal/eog")
 
 
 def cmd_bci(session: str) -> str:
-    """Return the key of brain-switch events."""
+    """Return the key of brain-switch events.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "cmd/bci")
 
 
 def cmd_eog(session: str) -> str:
-    """Return the key of gaze commands."""
+    """Return the key of gaze commands.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "cmd/eog")
 
 
 def cmd_clinician(session: str) -> str:
-    """Return the key of clinician actions (arm, disarm, estop, reset)."""
+    """Return the key of clinician actions (arm, disarm, estop, reset).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "cmd/clinician")
 
 
 def commands(session: str) -> str:
-    """Return the expression of every command key of a session (``cmd/**``)."""
+    """Return the expression of every command key of a session (``cmd/**``).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "cmd/**")
 
 
 def feedback_bci(session: str) -> str:
-    """Return the key of the brain switch's live state (band power, threshold, dwell)."""
+    """Return the key of the brain switch's live state (band power, threshold, dwell).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "feedback/bci")
 
 
 def cue(session: str) -> str:
-    """Return the key of calibration cues (what the patient is asked to do now)."""
+    """Return the key of calibration cues (what the patient is asked to do now).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "cue")
 
 
 def controller(session: str) -> str:
-    """Return the key of the controller's on/off and mode (put by the gateway)."""
+    """Return the key of the controller's on/off and mode (put by the gateway).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "controller")
 
 
 def stim(session: str) -> str:
-    """Return the key of what reached the stimulator after the safety layer (gateway)."""
+    """Return the key of what reached the stimulator after the safety layer (gateway).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "stim")
 
 
 def state(session: str) -> str:
-    """Return the key of the session phase and mode, once per change (put by the gateway)."""
+    """Return the key of the session phase and mode, once per change (put by the gateway).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "state")
 
 
 def status(session: str) -> str:
-    """Return the key of the gateway's queryable status."""
+    """Return the key of the gateway's queryable status.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "status")
 
 
 def plant_state(session: str) -> str:
-    """Return the key of crank state from the plant simulation or an ergometer."""
+    """Return the key of crank state from the plant simulation or an ergometer.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "plant/state")
 
 
 def barrier(session: str, node: str) -> str:
-    """Return the key a node queries before it closes (nobody serves it, see ``Node.flush``)."""
+    """Return the key a node queries before it closes (nobody serves it, see ``Node.flush``).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+    node : str
+        The node's name (one key chunk).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, f"barrier/{_check(node, 'node name')}")
 
 
 def hb(session: str, node: str) -> str:
-    """Return the key of a node's heartbeat (4 Hz)."""
+    """Return the key of a node's heartbeat (4 Hz).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+    node : str
+        The node's name (one key chunk).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, f"hb/{_check(node, 'node name')}")
 
 
 def heartbeats(session: str) -> str:
-    """Return the expression of every heartbeat of a session."""
+    """Return the expression of every heartbeat of a session.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "hb/*")
 
 
 def alive(session: str, node: str) -> str:
-    """Return the key of a node's liveliness token."""
+    """Return the key of a node's liveliness token.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+    node : str
+        The node's name (one key chunk).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, f"alive/{_check(node, 'node name')}")
 
 
 def alive_all(session: str) -> str:
-    """Return the expression of every liveliness token of a session."""
+    """Return the expression of every liveliness token of a session.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "alive/*")
 
 
 def instance(session: str, node: str, epoch: int) -> str:
-    """Return the liveliness key of one instance (epoch) of a node (extension)."""
+    """Return the liveliness key of one instance (epoch) of a node (extension).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+    node : str
+        The node's name (one key chunk).
+    epoch : int
+        The instance's epoch (its start time in ms, from its own clock).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, f"instance/{_check(node, 'node name')}/{int(epoch)}")
 
 
 def instances(session: str) -> str:
-    """Return the expression of every node instance's liveliness token of a session."""
+    """Return the expression of every node instance's liveliness token of a session.
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, "instance/*/*")
 
 
 def ack(session: str, node: str) -> str:
-    """Return the key on which the gateway tells ``node`` the fate of its commands (extension)."""
+    """Return the key on which the gateway tells ``node`` the fate of its commands (extension).
+
+    Parameters
+    ----------
+    session : str
+        The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+    node : str
+        The node's name (one key chunk).
+
+    Returns
+    -------
+    str
+        The key expression, under ``fes/<session>/``.
+    """
     return _key(session, f"ack/{_check(node, 'node name')}")

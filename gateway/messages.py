@@ -89,7 +89,18 @@ class Message:
 
     @classmethod
     def from_bytes(cls: type[M], payload: bytes) -> M:
-        """Parse and validate; raise :class:`MessageError` if invalid."""
+        """Parse and validate; raise :class:`MessageError` if invalid.
+
+        Parameters
+        ----------
+        payload : bytes
+            A zenoh sample's payload (UTF-8 JSON, at most ``MAX_BYTES``).
+
+        Returns
+        -------
+        Message
+            The validated message of this class.
+        """
         return decode(cls, payload)
 
     MAX_BYTES: ClassVar[int] = MAX_PAYLOAD_BYTES
@@ -132,7 +143,20 @@ def _shown(value: Any) -> str:
 
 
 def decode(cls: type[M], payload: bytes) -> M:
-    """Parse ``payload`` as a ``cls`` message (see the module docstring)."""
+    """Parse ``payload`` as a ``cls`` message (see the module docstring).
+
+    Parameters
+    ----------
+    cls : type
+        The message class expected on the key.
+    payload : bytes
+        A zenoh sample's payload (UTF-8 JSON).
+
+    Returns
+    -------
+    Message
+        The validated message (fields coerced, ranges checked).
+    """
     if len(payload) > cls.MAX_BYTES:
         raise MessageError(f"{cls.KIND}: payload of {len(payload)} bytes above the bound of "
                            f"{cls.MAX_BYTES}")
@@ -436,7 +460,20 @@ class SeqTracker:
         self.rejected = 0
 
     def verdict(self, key: str, msg: Message) -> str | None:
-        """Return why ``msg`` would be refused (``None``: it is new); changes nothing."""
+        """Return why ``msg`` would be refused (``None``: it is new); changes nothing.
+
+        Parameters
+        ----------
+        key : str
+            The key expression it arrived on.
+        msg : Message
+            The decoded message (its ``node``, ``epoch`` and ``seq``).
+
+        Returns
+        -------
+        str or None
+            ``repeated or old seq N``, ``old epoch``..., or None when it is new.
+        """
         last = self._last.get((msg.node, key))
         if last is None:
             return "too many nodes" if len(self._last) >= self.max_entries else None
@@ -448,7 +485,15 @@ class SeqTracker:
         return None
 
     def commit(self, key: str, msg: Message) -> None:
-        """Record ``msg`` as the last one of its node and key (a new epoch retires the old)."""
+        """Record ``msg`` as the last one of its node and key (a new epoch retires the old).
+
+        Parameters
+        ----------
+        key : str
+            The key expression it arrived on.
+        msg : Message
+            The accepted message.
+        """
         k = (msg.node, key)
         last = self._last.get(k)
         if last is None and len(self._last) >= self.max_entries:
@@ -462,7 +507,20 @@ class SeqTracker:
         self._last[k] = (msg.epoch, msg.seq)
 
     def accept(self, key: str, msg: Message) -> bool:
-        """Whether ``msg`` is new (and record it); a rejection changes nothing but the counter."""
+        """Whether ``msg`` is new (and record it); a rejection changes nothing but the counter.
+
+        Parameters
+        ----------
+        key : str
+            The key expression it arrived on.
+        msg : Message
+            The decoded message.
+
+        Returns
+        -------
+        bool
+            True when it is new (and now recorded).
+        """
         if self.verdict(key, msg) is not None:
             self.rejected += 1
             return False

@@ -56,6 +56,28 @@ def zenoh_config(*, mode: str = "peer", listen: Sequence[str] = (),
     (TLS certificates, user/password: ``docs/security.md``); the arguments override it. A
     client keeps trying to reach its router for ``connect_timeout_s`` before ``zenoh.open``
     fails (nodes may start before the gateway).
+
+    Parameters
+    ----------
+    mode : str
+        ``peer``, ``client`` or ``router``.
+    listen : sequence of str
+        Endpoints to listen on, e.g. ``tcp/127.0.0.1:7447``.
+    connect : sequence of str
+        Endpoints to connect to.
+    multicast : bool
+        Multicast scouting (off: explicit endpoints only).
+    lease_ms : int
+        Transport lease [ms].
+    base_file : str or None
+        A zenoh JSON5 configuration to start from.
+    connect_timeout_s : float
+        How long a client keeps trying to reach a router [s].
+
+    Returns
+    -------
+    zenoh.Config
+        The configuration.
     """
     if base_file is not None:
         try:
@@ -75,7 +97,13 @@ def zenoh_config(*, mode: str = "peer", listen: Sequence[str] = (),
 
 
 def add_client_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--connect`` and ``--zenoh-config`` (the options of every client node)."""
+    """Add ``--connect`` and ``--zenoh-config`` (the options of every client node).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        A subcommand's parser.
+    """
     parser.add_argument("--connect", default="tcp/127.0.0.1:7447",
                         help="gateway endpoint (default tcp/127.0.0.1:7447; tls/... if secured)")
     parser.add_argument("--zenoh-config", metavar="JSON5",
@@ -90,6 +118,18 @@ def open_session(conf: zenoh.Config, *, what: str = "client") -> zenoh.Session:
     A client that reaches no router names the endpoints and how to start a gateway; an
     endpoint that cannot be listened on (in use, malformed) says so. Use the result with
     ``with`` as the session itself.
+
+    Parameters
+    ----------
+    conf : zenoh.Config
+        The session's configuration.
+    what : str
+        Who opens it, for the error message (``client``, ``gateway``...).
+
+    Returns
+    -------
+    zenoh.Session
+        The open session (close it with ``with``).
     """
     try:
         return zenoh.open(conf)
@@ -125,7 +165,18 @@ def _translated(conf: zenoh.Config, text: str, what: str) -> LinkError:
 
 
 def client_config(args: argparse.Namespace) -> zenoh.Config:
-    """Return the client configuration of :func:`add_client_arguments`' options."""
+    """Return the client configuration of :func:`add_client_arguments`' options.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Options of :func:`add_client_arguments`.
+
+    Returns
+    -------
+    zenoh.Config
+        A client configuration.
+    """
     return zenoh_config(mode="client", connect=[args.connect], base_file=args.zenoh_config,
                         connect_timeout_s=getattr(args, "connect_timeout_s", 10.0))
 
@@ -163,7 +214,20 @@ class Node:
             return pub
 
     def wait_matching(self, key: str, timeout_s: float = 10.0) -> bool:
-        """Wait until a subscriber matches ``key``: puts before that can be lost (domain.md)."""
+        """Wait until a subscriber matches ``key``: puts before that can be lost (domain.md).
+
+        Parameters
+        ----------
+        key : str
+            The key expression this node puts on.
+        timeout_s : float
+            How long to wait [s].
+
+        Returns
+        -------
+        bool
+            True when a subscriber matched, False on the timeout.
+        """
         pub = self._publisher(key)
         deadline = time.monotonic() + timeout_s
         while not pub.matching_status.matching:
@@ -173,7 +237,22 @@ class Node:
         return True
 
     def put(self, key: str, msg_type: type[Message], **fields: Any) -> Message:
-        """Build the next message on ``key`` (numbered) and put it."""
+        """Build the next message on ``key`` (numbered) and put it.
+
+        Parameters
+        ----------
+        key : str
+            The key expression to put on.
+        msg_type : type
+            The message class.
+        **fields
+            The message's own fields (``node``, ``epoch`` and ``seq`` are filled in).
+
+        Returns
+        -------
+        Message
+            The message that was put.
+        """
         pub = self._publisher(key)
         with self._lock:
             seq = self._seq.get(key, 0) + 1
@@ -198,6 +277,16 @@ class Node:
         on :func:`gateway.keys.barrier` (served by nobody) goes out behind the puts, at their
         priority and with their congestion control; the router answers it, empty, once it has
         taken everything queued before it. Without a router it returns at once.
+
+        Parameters
+        ----------
+        timeout_s : float
+            How long to wait for the router [s].
+
+        Returns
+        -------
+        bool
+            True when the router took everything, False on the timeout.
         """
         t0 = time.monotonic()
         replies = self.session.get(keys.barrier(self.session_id, self.name), timeout=timeout_s,
@@ -232,7 +321,19 @@ class Node:
 
 def announce_calibration(kind: str, usable: bool, quality: dict[str, Any],
                          summary: str) -> None:
-    """Log a node's calibration at start: INFO when usable, WARNING (with the verdict) if not."""
+    """Log a node's calibration at start: INFO when usable, WARNING (with the verdict) if not.
+
+    Parameters
+    ----------
+    kind : str
+        ``bci`` or ``eog``.
+    usable : bool
+        The calibration's verdict.
+    quality : dict
+        Its quality report (``verdict`` is shown).
+    summary : str
+        One line on what was calibrated.
+    """
     log = logging.getLogger(f"{kind}.run")
     if usable:
         log.info("%s calibration: %s; usable", kind, summary)
@@ -245,6 +346,22 @@ def serve(session_id: str, name: str, conf: zenoh.Config, attach: Callable[[Node
     """Run a node until SIGTERM/SIGINT: open a client session, ``attach`` the work, clean up.
 
     ``attach(node)`` returns an object with ``close()`` (e.g. a subscriber-owning node).
+
+    Parameters
+    ----------
+    session_id : str
+        The session id.
+    name : str
+        The node's name.
+    conf : zenoh.Config
+        A client configuration.
+    attach : callable
+        Builds the node's work on the open :class:`Node`.
+
+    Returns
+    -------
+    int
+        The exit status (0 after a clean stop).
     """
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())

@@ -52,7 +52,18 @@ class ChannelProfile:
     arc: Arc
 
     def amplitude_mA(self, intensity: float) -> float:
-        """Return the current [mA] for a normalised intensity (0 = off)."""
+        """Return the current [mA] for a normalised intensity (0 = off).
+
+        Parameters
+        ----------
+        intensity : float
+            Normalised intensity in [0, 1] (values outside are clipped).
+
+        Returns
+        -------
+        float
+            0 for 0, else ``threshold_mA + intensity (max_mA - threshold_mA)`` [mA].
+        """
         x = min(max(intensity, 0.0), 1.0)
         return 0.0 if x <= 0.0 else self.threshold_mA + x * (self.max_mA - self.threshold_mA)
 
@@ -71,7 +82,20 @@ class StimProfile:
         return StimPattern({ch: c.arc for ch, c in self.channels.items()}, self.lead_s)
 
     def request(self, t_ns: int, intensities: Mapping[int, float]) -> StimRequest:
-        """Turn per-channel intensities into a stimulation request (untrusted: the guard checks)."""
+        """Turn per-channel intensities into a stimulation request (untrusted: the guard checks).
+
+        Parameters
+        ----------
+        t_ns : int
+            Monotonic time of the request [ns].
+        intensities : mapping of int to float
+            Channel -> intensity in [0, 1].
+
+        Returns
+        -------
+        StimRequest
+            Amplitudes [mA] and pulse widths [us] of the channels with a current above 0.
+        """
         out = []
         for ch in sorted(intensities):
             c = self.channels[ch]
@@ -114,7 +138,22 @@ class StimProfile:
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], limits: StimLimits,
                      where: str = "profile") -> StimProfile:
-        """Build and check a profile (see the module docstring); raise :class:`ConfigError`."""
+        """Build and check a profile (see the module docstring); raise :class:`ConfigError`.
+
+        Parameters
+        ----------
+        data : mapping
+            ``frequency_hz``, ``lead_s`` and ``channels`` (see the module docstring).
+        limits : StimLimits
+            The session's limits (caps, pulse width, frequency range).
+        where : str
+            The source, for error messages.
+
+        Returns
+        -------
+        StimProfile
+            The checked profile.
+        """
         unknown = sorted(set(data) - {"frequency_hz", "lead_s", "channels"})
         if unknown:
             raise ConfigError(f"{where}: unknown key(s) {unknown}")
@@ -136,12 +175,38 @@ class StimProfile:
 
     @classmethod
     def from_toml(cls, path: str | Path, limits: StimLimits) -> StimProfile:
-        """Load and check a profile TOML file."""
+        """Load and check a profile TOML file.
+
+        Parameters
+        ----------
+        path : str or Path
+            The profile's TOML file.
+        limits : StimLimits
+            The session's limits.
+
+        Returns
+        -------
+        StimProfile
+            The checked profile.
+        """
         return cls.from_mapping(read_toml_file(path, "profile file"), limits, str(path))
 
 
 def finite_number(value: Any, what: str) -> float:
-    """Return ``value`` as a float if it is a finite number (not a bool), else ConfigError."""
+    """Return ``value`` as a float if it is a finite number (not a bool), else ConfigError.
+
+    Parameters
+    ----------
+    value : object
+        A value read from a file.
+    what : str
+        Its name, for the error message.
+
+    Returns
+    -------
+    float
+        The number.
+    """
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ConfigError(f"{what} must be a finite number, got {value!r}")
     return float(value)

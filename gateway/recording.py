@@ -35,6 +35,16 @@ def normalise_label(label: str) -> str:
     'fcz'
     >>> normalise_label("EOG H")
     'h'
+
+    Parameters
+    ----------
+    label : str
+        A channel label as written in a file.
+
+    Returns
+    -------
+    str
+        The matching form.
     """
     text = _PREFIX.sub("", label.strip())
     return text.replace(".", "").replace(" ", "").lower()
@@ -127,11 +137,32 @@ class Recording:
         return self.n_samples / self.fs_hz
 
     def has_channel(self, label: str) -> bool:
-        """Return whether ``label`` names a channel (matching rules of the module)."""
+        """Return whether ``label`` names a channel (matching rules of the module).
+
+        Parameters
+        ----------
+        label : str
+            A channel label (any case, dots and spaces ignored).
+
+        Returns
+        -------
+        bool
+            True when one channel matches.
+        """
         return normalise_label(label) in self._index
 
     def index(self, label: str) -> int:
         """Return the row of channel ``label``.
+
+        Parameters
+        ----------
+        label : str
+            A channel label (any case, dots and spaces ignored).
+
+        Returns
+        -------
+        int
+            The row in :attr:`data`.
 
         Raises
         ------
@@ -146,7 +177,18 @@ class Recording:
         return self._index[key]
 
     def channel(self, label: str) -> NDArray[np.float64]:
-        """Return the samples of one channel, shape (n_samples,)."""
+        """Return the samples of one channel, shape (n_samples,).
+
+        Parameters
+        ----------
+        label : str
+            A channel label.
+
+        Returns
+        -------
+        ndarray, shape (n_samples,)
+            The samples in physical units (microvolts for voltages).
+        """
         return self.data[self.index(label)]
 
     def derivation(self, spec: str) -> NDArray[np.float64]:
@@ -176,17 +218,52 @@ class Recording:
         raise RecordingError(f"cannot derive {spec!r}")  # pragma: no cover
 
     def events(self, text: str) -> list[Annotation]:
-        """Return the annotations whose text equals ``text`` (stripped, case sensitive)."""
+        """Return the annotations whose text equals ``text`` (stripped, case sensitive).
+
+        Parameters
+        ----------
+        text : str
+            The annotation text, e.g. ``feet`` or ``gaze:UR:long``.
+
+        Returns
+        -------
+        list of Annotation
+            In file order; onset and duration in seconds from the start.
+        """
         return [a for a in self.annotations if a.text.strip() == text]
 
     def select(self, labels: Sequence[str]) -> Recording:
-        """Return a recording with only the named channels, in that order."""
+        """Return a recording with only the named channels, in that order.
+
+        Parameters
+        ----------
+        labels : sequence of str
+            Channel labels to keep.
+
+        Returns
+        -------
+        Recording
+            The same rate, annotations and source.
+        """
         rows = [self.index(label) for label in labels]
         return Recording(self.data[rows], self.fs_hz, tuple(self.labels[r] for r in rows),
                          tuple(self.units[r] for r in rows), self.annotations, self.source)
 
     def crop(self, tmin_s: float, tmax_s: float | None = None) -> Recording:
-        """Return the part in [tmin_s, tmax_s), annotations shifted to the new start."""
+        """Return the part in [tmin_s, tmax_s), annotations shifted to the new start.
+
+        Parameters
+        ----------
+        tmin_s : float
+            Start [s] from the recording's start.
+        tmax_s : float or None
+            End [s] (None: the end).
+
+        Returns
+        -------
+        Recording
+            The part, with the annotations whose onset lies in it.
+        """
         start = max(0, round(tmin_s * self.fs_hz))
         stop = self.n_samples if tmax_s is None else min(self.n_samples, round(tmax_s * self.fs_hz))
         if stop <= start:

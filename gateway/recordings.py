@@ -88,7 +88,13 @@ def read_recording(path: str | os.PathLike[str], *, channels: Sequence[str] | No
 
 
 def add_recording_arguments(parser: Any) -> None:
-    """Add ``--allow-truncated`` (read a recording cut short up to its last complete record)."""
+    """Add ``--allow-truncated`` (read a recording cut short up to its last complete record).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        A subcommand's parser.
+    """
     parser.add_argument("--allow-truncated", action="store_true",
                         help="read an EDF+/BDF+ file cut short (a recorder killed mid-write) "
                              "up to its last complete data record")
@@ -98,7 +104,22 @@ def add_recording_arguments(parser: Any) -> None:
 
 
 def read_input(args: Any, path: str | os.PathLike[str], **kw: Any) -> Recording:
-    """:func:`read_recording` for a CLI: ``--allow-truncated`` and ``--stream`` apply."""
+    """:func:`read_recording` for a CLI: ``--allow-truncated`` and ``--stream`` apply.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Options of :func:`add_recording_arguments` (``allow_truncated``, ``stream``).
+    path : str or os.PathLike
+        The recording.
+    **kw
+        Passed to :func:`read_recording` (e.g. ``channels``).
+
+    Returns
+    -------
+    Recording
+        The recording, samples in physical units.
+    """
     return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False),
                           stream=getattr(args, "stream", None), **kw)
 
@@ -114,6 +135,16 @@ def sniff_format(path: Path) -> str | None:
 
     EDF starts with ``"0"`` and seven spaces, BDF with ``0xFF "BIOSEMI"``, GDF with
     ``"GDF"``, XDF with ``"XDF:"``; BrainVision, EEGLAB and FIF are known by their suffix.
+
+    Parameters
+    ----------
+    path : Path
+        A file.
+
+    Returns
+    -------
+    str or None
+        ``edf``, ``bdf``, ``gdf``, ``xdf``, ``brainvision``, ``eeglab``, ``fif``, or None.
     """
     try:
         with path.open("rb") as f:

@@ -32,6 +32,20 @@ class StreamClock:
         """Advance over a chunk; return why the stream is discontinuous here (None: it is not).
 
         The first chunk is a start (``"start"``).
+
+        Parameters
+        ----------
+        t0_s : float
+            Stream time of the chunk's first sample [s].
+        fs_hz : float
+            The chunk's sampling rate [Hz].
+        n_samples : int
+            Samples in the chunk.
+
+        Returns
+        -------
+        str or None
+            ``start``, or the discontinuity (a gap, a jump back, a new rate), or None.
         """
         reason: str | None = None
         if self.fs_hz is None or self.next_t_s is None:
@@ -48,7 +62,17 @@ class StreamClock:
 
 
 def log_restart(reason: str | None, key: str, chunk: SignalChunk) -> None:
-    """Log a detector (re)start once: INFO at the start and at a new stream, with the rate."""
+    """Log a detector (re)start once: INFO at the start and at a new stream, with the rate.
+
+    Parameters
+    ----------
+    reason : str or None
+        What :meth:`StreamClock.step` returned.
+    key : str
+        The stream's key expression.
+    chunk : SignalChunk
+        The chunk that started it.
+    """
     if reason == "start":
         log.info("streaming %s: %d channels at %g Hz; detector started", key,
                  len(chunk.labels), chunk.fs_hz)

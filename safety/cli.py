@@ -55,7 +55,18 @@ class HelpFormatter(argparse.HelpFormatter):
 
 
 def with_defaults_shown(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Give ``parser`` and all its subcommands' parsers the :class:`HelpFormatter`."""
+    """Give ``parser`` and all its subcommands' parsers the :class:`HelpFormatter`.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The tool's parser; its subcommands' parsers get the same formatter.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The same parser (for chaining).
+    """
     parser.formatter_class = HelpFormatter
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
@@ -65,7 +76,20 @@ def with_defaults_shown(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
 
 
 def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
-    """Return an argument parser with the options every tool shares (``-v``, ``-q``)."""
+    """Return an argument parser with the options every tool shares (``-v``, ``-q``).
+
+    Parameters
+    ----------
+    prog : str
+        The tool's name in usage lines, e.g. ``python -m gateway``.
+    description : str
+        One sentence for ``--help``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        A parser with ``-v``/``--verbose`` (repeatable) and ``-q``/``--quiet``.
+    """
     parser = argparse.ArgumentParser(prog=prog, description=description,
                                      formatter_class=HelpFormatter)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
@@ -86,6 +110,15 @@ def configure_logging(verbose: int = 0, quiet: bool = False, *,
     -------
     callable
         Call it when the command ends: writes what is queued and puts the handlers back.
+
+    Parameters
+    ----------
+    verbose : int
+        Number of ``-v``: 1 shows INFO, 2 and more DEBUG.
+    quiet : bool
+        Only errors.
+    info : bool
+        A long-running command (see above).
     """
     level = logging.ERROR if quiet else (logging.DEBUG if verbose > 1 else
                                          logging.INFO if verbose == 1 or info
@@ -128,7 +161,15 @@ def _write_in_background(root: logging.Logger) -> Callable[[], None]:
 
 
 def print_json(obj: Any, stream: TextIO | None = None) -> None:
-    """Write one JSON object and a newline on stdout (or ``stream``) and flush."""
+    """Write one JSON object and a newline on stdout (or ``stream``) and flush.
+
+    Parameters
+    ----------
+    obj : object
+        Anything :func:`json.dumps` takes (NaN and infinities are refused).
+    stream : file-like or None
+        Where to write (default: ``sys.stdout``).
+    """
     out = stream if stream is not None else sys.stdout
     out.write(json.dumps(obj, allow_nan=False) + "\n")
     out.flush()
@@ -166,6 +207,20 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: 
     """Parse, configure logging, and run the chosen subcommand's ``func(args)``.
 
     Prints the help and returns 2 when no subcommand is given.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The tool's parser; subcommands set ``func`` (and ``long_running``).
+    argv : sequence of str or None
+        The arguments (None: ``sys.argv[1:]``).
+    prog : str
+        The prefix of the one-line error messages.
+
+    Returns
+    -------
+    int
+        The exit status: 0 ok, 1 error, 2 usage, 3 not usable, 130 interrupted.
     """
     args = parse_or_exit(with_defaults_shown(parser), argv)
     stop_logging = configure_logging(args.verbose, args.quiet,
@@ -184,6 +239,15 @@ def emit(args: argparse.Namespace, obj: dict[str, Any],
     """Write ``obj`` as JSON with ``--json``, else ``text(obj)`` or ``key: value`` lines.
 
     ``text`` renders the object for a person (a table); without it, one line per key.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options (``args.json`` chooses JSON).
+    obj : dict
+        The result, JSON-ready.
+    text : callable or None
+        Renders ``obj`` for a person.
     """
     if getattr(args, "json", False):
         print_json(obj)
@@ -195,7 +259,20 @@ def emit(args: argparse.Namespace, obj: dict[str, Any],
 
 
 def table(rows: Sequence[Sequence[Any]], header: Sequence[str]) -> str:
-    """Return an aligned plain-text table (numbers right-aligned, ``-`` for None)."""
+    """Return an aligned plain-text table (numbers right-aligned, ``-`` for None).
+
+    Parameters
+    ----------
+    rows : sequence of sequences
+        The cells, one sequence per row.
+    header : sequence of str
+        The column titles.
+
+    Returns
+    -------
+    str
+        The table, one line per row after the header and a rule, ending in a newline.
+    """
     cells = [[str(h) for h in header]] + [
         ["-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v) for v in r]
         for r in rows]
@@ -206,7 +283,20 @@ def table(rows: Sequence[Sequence[Any]], header: Sequence[str]) -> str:
 
 
 def read_toml_file(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
-    """Read a TOML file; a missing or malformed file is a :class:`ConfigError`."""
+    """Read a TOML file; a missing or malformed file is a :class:`ConfigError`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    what : str
+        What the file is, for the error message (e.g. ``profile``).
+
+    Returns
+    -------
+    dict
+        The parsed document.
+    """
     p = Path(path)
     try:
         return tomllib.loads(p.read_text(encoding="utf-8"))
@@ -217,7 +307,20 @@ def read_toml_file(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
 
 
 def read_json_file(path: str | os.PathLike[str], what: str) -> Any:
-    """Read a JSON file; a missing or malformed file is a :class:`ConfigError`."""
+    """Read a JSON file; a missing or malformed file is a :class:`ConfigError`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    what : str
+        What the file is, for the error message (e.g. ``calibration``).
+
+    Returns
+    -------
+    object
+        The parsed document.
+    """
     p = Path(path)
     try:
         return json.loads(p.read_text(encoding="utf-8"))
@@ -229,5 +332,18 @@ def read_json_file(path: str | os.PathLike[str], what: str) -> Any:
 
 def parse_or_exit(parser: argparse.ArgumentParser,
                   argv: Sequence[str] | None) -> argparse.Namespace:
-    """Parse ``argv``; argparse itself exits 2 with usage on bad arguments."""
+    """Parse ``argv``; argparse itself exits 2 with usage on bad arguments.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The tool's parser.
+    argv : sequence of str or None
+        The arguments (None: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    argparse.Namespace
+        The parsed options.
+    """
     return parser.parse_args(None if argv is None else list(argv))

@@ -55,6 +55,16 @@ class ManualClock:
     def advance_ns(self, dt_ns: int) -> int:
         """Move the clock forward by ``dt_ns`` [ns] and return the new time.
 
+        Parameters
+        ----------
+        dt_ns : int
+            Step [ns], >= 0.
+
+        Returns
+        -------
+        int
+            The new monotonic time [ns].
+
         Raises
         ------
         ValueError
@@ -67,7 +77,18 @@ class ManualClock:
             return self._now_ns
 
     def advance_s(self, dt_s: float) -> int:
-        """Move the clock forward by ``dt_s`` [s]; see :meth:`advance_ns`."""
+        """Move the clock forward by ``dt_s`` [s]; see :meth:`advance_ns`.
+
+        Parameters
+        ----------
+        dt_s : float
+            Step [s], >= 0.
+
+        Returns
+        -------
+        int
+            The new monotonic time [ns].
+        """
         return self.advance_ns(s_to_ns(dt_s))
 
     def __repr__(self) -> str:
@@ -75,12 +96,34 @@ class ManualClock:
 
 
 def s_to_ns(t_s: float) -> int:
-    """Convert seconds to integer nanoseconds (rounded to the nearest ns)."""
+    """Convert seconds to integer nanoseconds (rounded to the nearest ns).
+
+    Parameters
+    ----------
+    t_s : float
+        Time or duration [s].
+
+    Returns
+    -------
+    int
+        The same in nanoseconds [ns].
+    """
     return round(t_s * 1e9)
 
 
 def ns_to_s(t_ns: int) -> float:
-    """Convert integer nanoseconds to seconds."""
+    """Convert integer nanoseconds to seconds.
+
+    Parameters
+    ----------
+    t_ns : int
+        Time or duration [ns].
+
+    Returns
+    -------
+    float
+        The same in seconds [s].
+    """
     return t_ns / 1e9
 
 

@@ -102,7 +102,18 @@ class SafeStimCommand:
         return not self.channels
 
     def amplitude(self, ch: int) -> float:
-        """Return the amplitude [mA] of channel ``ch`` (0 when off)."""
+        """Return the amplitude [mA] of channel ``ch`` (0 when off).
+
+        Parameters
+        ----------
+        ch : int
+            Channel number, 1-8.
+
+        Returns
+        -------
+        float
+            The channel's amplitude [mA].
+        """
         for out in self.channels:
             if out.ch == ch:
                 return out.amplitude_mA
@@ -129,7 +140,18 @@ def _build(t_ns: int, frequency_hz: float, channels: tuple[ChannelOutput, ...]) 
 
 
 def is_sealed(command: object) -> bool:
-    """Whether ``command`` is a :class:`SafeStimCommand` the guard built (not a forgery)."""
+    """Whether ``command`` is a :class:`SafeStimCommand` the guard built (not a forgery).
+
+    Parameters
+    ----------
+    command : object
+        Anything.
+
+    Returns
+    -------
+    bool
+        True only for a command built by :mod:`safety.guard`.
+    """
     ref = _BUILT.get(id(command))
     return ref is not None and ref() is command
 
@@ -139,6 +161,13 @@ def verify(command: SafeStimCommand, limits: StimLimits) -> None:
 
     Defence in depth for links and encoders: the guard already enforced every limit; this
     re-checks the static ones (type, caps, pulse width, charge, frequency).
+
+    Parameters
+    ----------
+    command : SafeStimCommand
+        The command about to be encoded.
+    limits : StimLimits
+        The limits it must respect.
 
     Raises
     ------

@@ -96,6 +96,16 @@ class GuardState:
 
         Slew credit restarts from ``t_ns``. Forced rests and the duty-cycle history are kept:
         they protect the muscle, not the session.
+
+        Parameters
+        ----------
+        t_ns : int
+            Monotonic time of the stop [ns].
+
+        Returns
+        -------
+        GuardState
+            The new state (the old one is unchanged: states are immutable).
         """
         return GuardState(channels=tuple(c.stopped() for c in self.channels), last_t_ns=t_ns,
                           moved=False)
@@ -112,7 +122,20 @@ class Decision:
 
 
 def zero(t_ns: int, frequency_hz: float = 0.0) -> SafeStimCommand:
-    """Return the all-off command (always safe)."""
+    """Return the all-off command (always safe).
+
+    Parameters
+    ----------
+    t_ns : int
+        Monotonic time of the command [ns].
+    frequency_hz : float
+        Stimulation frequency to carry [Hz] (0: none).
+
+    Returns
+    -------
+    SafeStimCommand
+        A sealed command with no channel on.
+    """
     return _build(t_ns, frequency_hz, ())
 
 
@@ -180,6 +203,23 @@ def check_pulse(request: StimRequest | None, state: GuardState, limits: StimLimi
     pulse-width range, charge per phase, and the set-point slew between successive pulses
     (at most ``slew_up_mA_per_s x ramp_credit_max_s`` per pulse; a larger step is clamped and
     reported). A request with another number of channels than one is rejected.
+
+    Parameters
+    ----------
+    request : StimRequest or None
+        One channel's amplitude [mA] and pulse width [us] (None: nothing).
+    state : GuardState
+        The guard's state before this pulse.
+    limits : StimLimits
+        The limits to enforce.
+    t_ns : int
+        Monotonic time of the pulse [ns].
+
+    Returns
+    -------
+    Decision
+        The sealed command (zero if rejected), the new state and the verdicts (clamped or
+        rejected, with reasons).
     """
     if request is None or len(request.channels) != 1:
         new = replace(state, channels=tuple(c.off() for c in state.channels), last_t_ns=t_ns)

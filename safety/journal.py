@@ -79,6 +79,11 @@ class Journal:
 
         Listeners run on the writer thread, in record order, after the record is written:
         never in the caller's thread (a stop does not wait for a recording's annotation).
+
+        Parameters
+        ----------
+        listener : callable
+            Called as ``listener(kind, fields)`` for every record.
         """
         self._listeners.append(listener)
 
@@ -95,7 +100,15 @@ class Journal:
         return json.dumps(rec, default=str, allow_nan=False) + "\n"
 
     def record(self, kind: str, **fields: Any) -> None:
-        """Append a record and make it durable (fsync) before returning."""
+        """Append a record and make it durable (fsync) before returning.
+
+        Parameters
+        ----------
+        kind : str
+            The record's kind (``phase``, ``fault``, ``command``...).
+        **fields
+            JSON-ready fields of the record.
+        """
         line = self._line(kind, fields)
         with self._cond:
             batch, self._pending = self._pending, []
@@ -114,6 +127,15 @@ class Journal:
 
         ``on_durable`` is called by the writer thread once the record is on disk (group
         commit: many records share one fsync); it must not block for long.
+
+        Parameters
+        ----------
+        kind : str
+            The record's kind.
+        on_durable : callable or None
+            Called once the record is on disk.
+        **fields
+            JSON-ready fields of the record.
         """
         line = self._line(kind, fields)
         with self._cond:
@@ -225,12 +247,34 @@ class Journal:
 
 
 def read_journal(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """Return the records of a journal; a last line cut by a crash is skipped."""
+    """Return the records of a journal; a last line cut by a crash is skipped.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The journal file (JSON lines).
+
+    Returns
+    -------
+    list of dict
+        The records in order, each with ``seq``, ``wall``, ``mono_ns`` and ``kind``.
+    """
     return list(iter_journal(path))
 
 
 def iter_journal(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
-    """Yield the records of a journal in order (see :func:`read_journal`)."""
+    """Yield the records of a journal in order (see :func:`read_journal`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The journal file (JSON lines).
+
+    Returns
+    -------
+    iterator of dict
+        The records, one at a time (a journal of any length in constant memory).
+    """
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"journal not found: {p}")
@@ -249,7 +293,18 @@ def iter_journal(path: str | os.PathLike[str]) -> Iterator[dict[str, Any]]:
 
 
 def format_record(record: dict[str, Any]) -> str:
-    """Return one journal record as a readable line (wall time, kind, fields)."""
+    """Return one journal record as a readable line (wall time, kind, fields).
+
+    Parameters
+    ----------
+    record : dict
+        One record as :func:`read_journal` returns it.
+
+    Returns
+    -------
+    str
+        One line, without a newline.
+    """
     extra = {k: v for k, v in record.items() if k not in ("seq", "wall", "mono_ns", "kind")}
     text = " ".join(f"{k}={v}" for k, v in extra.items() if v is not None)
     return f"{record.get('wall', '?'):<32} {record.get('kind', '?'):<15} {text}"
@@ -257,7 +312,24 @@ def format_record(record: dict[str, Any]) -> str:
 
 def print_journal(path: str | os.PathLike[str], *, kinds: list[str] | None = None,
                   as_json: bool = False, stream: TextIO | None = None) -> int:
-    """Print a journal (readable lines, or JSON lines); return the number of records."""
+    """Print a journal (readable lines, or JSON lines); return the number of records.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The journal file.
+    kinds : list of str or None
+        Only these kinds (None: all).
+    as_json : bool
+        JSON lines instead of readable lines.
+    stream : file-like or None
+        Where to write (default: ``sys.stdout``).
+
+    Returns
+    -------
+    int
+        The number of records printed.
+    """
     out = stream if stream is not None else sys.stdout
     records = [r for r in read_journal(path) if not kinds or r.get("kind") in kinds]
     for r in records:

@@ -201,7 +201,18 @@ class StimLimits:
         need(self.command_stale_s > 0 and self.crank_stale_s > 0, "stale timeouts must be > 0")
 
     def channel_cap(self, ch: int) -> float:
-        """Return the current cap [mA] of channel ``ch`` (1-8)."""
+        """Return the current cap [mA] of channel ``ch`` (1-8).
+
+        Parameters
+        ----------
+        ch : int
+            Channel number, 1-8.
+
+        Returns
+        -------
+        float
+            The smaller of the channel's own cap and the global amplitude cap [mA].
+        """
         return self.channel_cap_mA[ch - 1]
 
     def check_ranges(self) -> StimLimits:
@@ -223,7 +234,19 @@ class StimLimits:
 
     @classmethod
     def from_mapping(cls, values: dict[str, Any]) -> StimLimits:
-        """Build limits from a mapping; unknown keys and out-of-range values are an error."""
+        """Build limits from a mapping; unknown keys and out-of-range values are an error.
+
+        Parameters
+        ----------
+        values : dict
+            Limit name -> value in the limit's unit (see :func:`limits_markdown`); missing names
+            keep their defaults.
+
+        Returns
+        -------
+        StimLimits
+            The checked limits.
+        """
         unknown = sorted(set(values) - set(_SPEC))
         if unknown:
             raise ConfigError(f"unknown limit(s) {unknown}; known: {sorted(_SPEC)}")
@@ -234,7 +257,18 @@ class StimLimits:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> StimLimits:
-        """Load limits from a TOML file (keys at top level or in a ``[limits]`` table)."""
+        """Load limits from a TOML file (keys at top level or in a ``[limits]`` table).
+
+        Parameters
+        ----------
+        path : str or Path
+            The TOML file.
+
+        Returns
+        -------
+        StimLimits
+            The checked limits.
+        """
         p = Path(path)
         data = read_toml_file(p, "limits file")
         table = data.get("limits", data)
@@ -250,7 +284,18 @@ class StimLimits:
 
 
 def limits_markdown(limits: StimLimits | None = None) -> str:
-    """Return the Markdown table of every limit with its value, unit and source."""
+    """Return the Markdown table of every limit with its value, unit and source.
+
+    Parameters
+    ----------
+    limits : StimLimits or None
+        Values to show (default: the defaults).
+
+    Returns
+    -------
+    str
+        One row per limit: name, value, unit, safe range and source.
+    """
     lim = limits or StimLimits()
     rows = ["| limit | value | unit | meaning | source | safe range (files) |",
             "|---|---|---|---|---|---|"]

@@ -96,6 +96,20 @@ def next_phase(phase: Phase, event: Event, *, crank_fresh: bool = True) -> Phase
     """Return the phase after ``event``, or ``None`` if the table refuses it.
 
     ``resume`` is refused without fresh crank state (``crank_fresh=False``).
+
+    Parameters
+    ----------
+    phase : Phase
+        The present phase.
+    event : Event
+        What is asked.
+    crank_fresh : bool
+        Whether crank state is fresh (a resume needs it).
+
+    Returns
+    -------
+    Phase or None
+        The next phase, or None if the transition table refuses the event.
     """
     if event is Event.RESUME and not crank_fresh:
         return None
@@ -114,7 +128,22 @@ class PhaseMachine:
         return self._phase
 
     def request(self, event: Event, reason: str = "", *, crank_fresh: bool = True) -> Transition:
-        """Ask for a transition; return what happened (never raises for a refusal)."""
+        """Ask for a transition; return what happened (never raises for a refusal).
+
+        Parameters
+        ----------
+        event : Event
+            What is asked.
+        reason : str
+            Why (kept in the transition).
+        crank_fresh : bool
+            Whether crank state is fresh (a resume needs it).
+
+        Returns
+        -------
+        Transition
+            Before, after, accepted and reason; ``changed`` when the phase moved.
+        """
         before = self._phase
         after = next_phase(before, event, crank_fresh=crank_fresh)
         if after is None:

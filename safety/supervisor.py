@@ -96,7 +96,18 @@ class Supervisor:
         return self._clock.monotonic_ns()
 
     def crank_fresh(self, t_ns: int | None = None) -> bool:
-        """Whether crank state arrived within ``crank_stale_s``."""
+        """Whether crank state arrived within ``crank_stale_s``.
+
+        Parameters
+        ----------
+        t_ns : int or None
+            Monotonic time now [ns] (None: the supervisor's clock).
+
+        Returns
+        -------
+        bool
+            True when the crank watchdog has been kicked within ``crank_stale_s``.
+        """
         return not self.dogs[CRANK].expired(self.now_ns() if t_ns is None else t_ns)
 
     def request(self, event: Event, reason: str = "", *, log_now: bool = True,
@@ -105,6 +116,22 @@ class Supervisor:
 
         ``log_now=False``: the caller logs it with :meth:`log_transition` once it has told
         the others (a log line's cost is then not on the way to the published state).
+
+        Parameters
+        ----------
+        event : Event
+            What is asked (arm, start, stop, pause, resume, estop, a fault...).
+        reason : str
+            Why, for the journal and the ``state`` message.
+        log_now : bool
+            Log the transition before returning (see above).
+        **info
+            More fields for the journal record (e.g. ``node``, ``user``).
+
+        Returns
+        -------
+        Transition
+            What happened: before, after, accepted, reason.
         """
         with self._lock:
             t = self.now_ns()
@@ -134,7 +161,13 @@ class Supervisor:
 
     @staticmethod
     def log_transition(tr: Transition) -> None:
-        """Log a transition: a fault as a warning, a change of phase as info."""
+        """Log a transition: a fault as a warning, a change of phase as info.
+
+        Parameters
+        ----------
+        tr : Transition
+            The transition :meth:`request` returned.
+        """
         if tr.event in FAULT_EVENTS:
             log.warning("fault %s: phase %s -> %s (%s)", tr.event.value, tr.before.value,
                         tr.after.value, tr.reason)
@@ -143,24 +176,62 @@ class Supervisor:
                      tr.event.value, tr.reason)
 
     def crank(self, t_ns: int, cadence_rad_s: float) -> None:
-        """Feed crank state received at ``t_ns`` [ns] (monotonic receive time)."""
+        """Feed crank state received at ``t_ns`` [ns] (monotonic receive time).
+
+        Parameters
+        ----------
+        t_ns : int
+            Monotonic receive time [ns].
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        """
         with self._lock:
             self.dogs.kick(CRANK, t_ns)
             self._cadence_rad_s = cadence_rad_s
 
     def heartbeat(self, node: str, t_ns: int) -> None:
-        """Feed a heartbeat of ``node`` received at ``t_ns`` [ns]."""
+        """Feed a heartbeat of ``node`` received at ``t_ns`` [ns].
+
+        Parameters
+        ----------
+        node : str
+            The node's name.
+        t_ns : int
+            Monotonic receive time [ns].
+        """
         with self._lock:
             self.dogs.kick(f"hb/{node}", t_ns)
 
     def node_gone(self, node: str) -> Transition | None:
-        """Report that ``node`` lost its liveliness; latches estop if it is required."""
+        """Report that ``node`` lost its liveliness; latches estop if it is required.
+
+        Parameters
+        ----------
+        node : str
+            The node whose liveliness token disappeared.
+
+        Returns
+        -------
+        Transition or None
+            The estop transition for a required node, else None.
+        """
         if node not in self.required_nodes:
             return None
         return self.request(Event.NODE_GONE, f"required node {node} gone")
 
     def step(self, request: StimRequest | None) -> SafeStimCommand:
-        """Run one control period: watchdogs, then the guard; emit and return the command."""
+        """Run one control period: watchdogs, then the guard; emit and return the command.
+
+        Parameters
+        ----------
+        request : StimRequest or None
+            What the controller would like (None: nothing, e.g. not running).
+
+        Returns
+        -------
+        SafeStimCommand
+            The sealed command sent to the output (zero unless running and every check passed).
+        """
         with self._lock:
             t = self.now_ns()
             self._watch(t)
@@ -175,6 +246,16 @@ class Supervisor:
         """Latch estop if the control loop has not stepped within ``loop_watchdog_s``.
 
         Meant for a monitor thread independent of the control loop.
+
+        Parameters
+        ----------
+        t_ns : int or None
+            Monotonic time now [ns] (None: the supervisor's clock).
+
+        Returns
+        -------
+        Transition or None
+            The estop transition when the loop watchdog expired, else None.
         """
         with self._lock:
             t = self.now_ns() if t_ns is None else t_ns

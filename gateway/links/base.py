@@ -77,7 +77,13 @@ class StimLink(ABC):
         self._fault, self._fault_kind = None, None
 
     def send(self, command: SafeStimCommand) -> None:
-        """Deliver a guard-built command (zero output included); raise on a link problem."""
+        """Deliver a guard-built command (zero output included); raise on a link problem.
+
+        Parameters
+        ----------
+        command : SafeStimCommand
+            A command the safety guard built.
+        """
         verify(command, self.limits)
         with self._lock:
             self._check_ready()
@@ -168,7 +174,22 @@ class StimLink(ABC):
 
 
 def open_link(url: str, limits: StimLimits, **kwargs: Any) -> StimLink:
-    """Open a link from its URL (``scheme://[host]/path?options``)."""
+    """Open a link from its URL (``scheme://[host]/path?options``).
+
+    Parameters
+    ----------
+    url : str
+        ``scheme://[host]/path?options`` (see the module docstring).
+    limits : StimLimits
+        The limits the link re-checks every command against.
+    **kwargs
+        Passed to the backend (``channels``, ``clock``, ``on_event``...).
+
+    Returns
+    -------
+    StimLink
+        The open link (a context manager).
+    """
     parsed = urlparse(url)
     scheme = parsed.scheme.lower()
     known = backends()
