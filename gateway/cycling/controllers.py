@@ -334,14 +334,8 @@ class RiseCycling(CyclingController):
         if law is None:
             self.reset(t_s, angle_rad, cadence_rad_s, mode)
             return
-        u_now = getattr(self, "_u_out", 0.0)
-        nu = law.state.nu
-        self._last_wrapped, self._turns = None, 0
-        q = self._unwrap(angle_rad)
-        self._t0_s = t_s
-        self._target_rpm = mode.cadence_target_rpm
-        self._law = RiseController(self.gains, q0_rad=q,
-                                   target_rad_s=-mode.cadence_target_rpm / RPM_PER_RAD_S,
-                                   start_rad_s=cadence_rad_s)
+        u_now, nu = self._u_out, law.state.nu
+        self.reset(t_s, angle_rad, cadence_rad_s, mode)
+        assert self._law is not None
         # e2 starts at 0 on the new trajectory: u = (ks + 1) e2(0) - nu = u_now
         self._law.state = RiseState(nu, (u_now + nu) / (self.gains.ks + 1.0))

@@ -99,26 +99,34 @@ def test_eog_calibration_from_cues() -> None:
     assert len(cal.classes_) == 16 and cal.usable_, cal.quality_["verdict"]
 
 
+def _calibrate_live(kind: str, session: str, calibrate_args: list[str], stream: str,
+                    recording: Path) -> dict[str, Any]:
+    """Run ``python -m KIND calibrate --session`` against a replay of ``recording`` at max
+    speed through a router; return its JSON summary."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(zenoh_config(mode="router", listen=[endpoint])):
+        cal = subprocess.Popen([sys.executable, "-m", kind, "calibrate", "--session", session,
+                                *calibrate_args, "--connect", endpoint, "--json",
+                                "--timeout-s", "120"],
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+        rp = subprocess.run([sys.executable, "-m", "gateway", "replay", "--session", session,
+                             stream, str(recording), "--speed", "max", "--connect", endpoint],
+                            cwd=ROOT, capture_output=True, text=True, timeout=120)
+        out, err = cal.communicate(timeout=180)
+    assert rp.returncode == 0, rp.stderr
+    assert cal.returncode == 0, err
+    summary: dict[str, Any] = json.loads(out)
+    return summary
+
+
 def test_calibrate_cli_with_replay(tmp_path: Path) -> None:
     # a rehearsal without an amplifier: synth at calibrate's own cues (issue 18)
     subprocess.run([sys.executable, "-m", "bci", "synth", "--out", str(tmp_path / "patient.edf"),
                     "--schedule", "calibrate", "--n-trials", "10", "--seed", "9"], cwd=ROOT,
                    check=True, capture_output=True)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with zenoh.open(zenoh_config(mode="router", listen=[endpoint])):
-        cal = subprocess.Popen([sys.executable, "-m", "bci", "calibrate", "--session", "p",
-                                "--trials", "10", "--out", str(tmp_path),
-                                "--connect", endpoint, "--json", "--timeout-s", "120"],
-                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
-        rp = subprocess.run([sys.executable, "-m", "gateway", "replay", "--session", "p",
-                             "--eeg", str(tmp_path / "patient.edf"), "--speed", "max",
-                             "--connect", endpoint], cwd=ROOT, capture_output=True, text=True,
-                            timeout=120)
-        out, err = cal.communicate(timeout=180)
-    assert rp.returncode == 0, rp.stderr
-    assert cal.returncode == 0, err
-    summary = json.loads(out)
+    summary = _calibrate_live("bci", "p", ["--trials", "10", "--out", str(tmp_path)], "--eeg",
+                              tmp_path / "patient.edf")
     assert summary["usable"] is True and Path(summary["calibration"]).is_file()
     assert len(read_recording(summary["recording"]).events("feet")) == 10
     live = sorted(tmp_path.glob("p-bci-calibration-*-eeg.bdf"))  # written as it arrived
@@ -139,21 +147,8 @@ def test_eog_calibrate_cli_with_replay(tmp_path: Path) -> None:
     subprocess.run([sys.executable, "-m", "eog", "synth", "--out", str(tmp_path / "eyes.edf"),
                     "--schedule", "calibrate", "--n-per-class", "2", "--schedule-seed", "4"],
                    cwd=ROOT, check=True, capture_output=True)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with zenoh.open(zenoh_config(mode="router", listen=[endpoint])):
-        cal = subprocess.Popen([sys.executable, "-m", "eog", "calibrate", "--session", "e",
-                                "--trials", "2", "--seed", "4", "--out", str(tmp_path / "cal"),
-                                "--connect", endpoint, "--json", "--timeout-s", "120"],
-                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
-        rp = subprocess.run([sys.executable, "-m", "gateway", "replay", "--session", "e",
-                             "--eog", str(tmp_path / "eyes.edf"), "--speed", "max",
-                             "--connect", endpoint], cwd=ROOT, capture_output=True, text=True,
-                            timeout=120)
-        out, err = cal.communicate(timeout=180)
-    assert rp.returncode == 0, rp.stderr
-    assert cal.returncode == 0, err
-    summary = json.loads(out)
+    summary = _calibrate_live("eog", "e", ["--trials", "2", "--seed", "4", "--out",
+                                           str(tmp_path / "cal")], "--eog", tmp_path / "eyes.edf")
     back = GazeCalibrator.load(summary["calibration"])
     assert len(back.classes_) == 16 and summary["usable"] is True
     assert len(read_recording(summary["recording"]).events("gaze:R:short")) == 2
