@@ -71,9 +71,20 @@ def _device_outputs(emu: Emulator) -> list[tuple[float, list[Any]]]:
 
 
 def _first_zero_after(emu: Emulator, t0: float) -> float | None:
+    """When the device's output was first zero at or after ``t0`` [s, monotonic].
+
+    An output already zero at ``t0`` counts as zero at ``t0``: the gateway may have stopped
+    the device before the stop was put (a link error under load latches estop and zeroes it).
+    """
+    before: list[Any] | None = None
     for t, out in _device_outputs(emu):
-        if t >= t0 and not out:
+        if t < t0:
+            before = out
+            continue
+        if not out:
             return t
+    if before is not None and not before:
+        return t0
     return None
 
 
