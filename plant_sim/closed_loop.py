@@ -50,7 +50,18 @@ GROUP_NAMES = {"gluteus": 0, "hamstrings": 1, "gastrocnemius": 2, "quadriceps": 
 
 
 def group_index(muscle: str) -> int:
-    """Plant group row (0-7: right Glut, Ham, Gast, Quad, then left) of a profile muscle name."""
+    """Plant group row (0-7: right Glut, Ham, Gast, Quad, then left) of a profile muscle name.
+
+    Parameters
+    ----------
+    muscle : str
+        A profile's muscle name, e.g. ``quadriceps_R``.
+
+    Returns
+    -------
+    int
+        The plant's group row, 0-7.
+    """
     name, _, side = muscle.rpartition("_")
     if name not in GROUP_NAMES or side not in ("R", "L"):
         raise ConfigError(f"muscle {muscle!r}: the plant knows {sorted(GROUP_NAMES)} _R/_L")
@@ -58,7 +69,22 @@ def group_index(muscle: str) -> int:
 
 
 def torque_map(tables: PlantTables, profile: StimProfile, n: int = 720) -> TorqueMap:
-    """Forward torque of each profile channel at full activation, from a plant model."""
+    """Forward torque of each profile channel at full activation, from a plant model.
+
+    Parameters
+    ----------
+    tables : PlantTables
+        A plant model (the controller's idea of the patient).
+    profile : StimProfile
+        The patient's profile (which channel drives which group).
+    n : int
+        Grid points over one revolution.
+
+    Returns
+    -------
+    TorqueMap
+        Forward torque [N m] of each channel at full activation against crank angle.
+    """
     idx = np.arange(n) * tables.n // n
     chans = sorted(profile.channels)
     rows = [-tables.gains[group_index(profile.channels[c].muscle), idx] * U_SATURATION
@@ -124,7 +150,21 @@ class LoopResult:
     wall_s: float
 
     def summary(self, tolerance_rpm: float = 2.0, onset_rev: int | None = None) -> dict[str, Any]:
-        """Cadence RMSE (t >= 10 s), settling/recovery indices, effort, saturation..."""
+        """Cadence RMSE (t >= 10 s), settling/recovery indices, effort, saturation...
+
+        Parameters
+        ----------
+        tolerance_rpm : float
+            Band around the target that counts as settled [rpm].
+        onset_rev : int or None
+            Revolution at which fatigue starts (for the recovery index).
+
+        Returns
+        -------
+        dict
+            RMS error [rpm] for t >= 10 s, mean cadence of the last 10 s [rpm], settling and
+            recovery indices [rev], effort, saturation.
+        """
         rpm = -self.dq_rad_s * RPM_PER_RAD_S
         err = rpm - self.target_rpm
         late = self.t_s >= 10.0
@@ -168,7 +208,18 @@ def _recovery(errors: list[float], tol: float,
 
 
 def run_loop(cfg: LoopConfig) -> LoopResult:
-    """Run one closed loop and return its time series."""
+    """Run one closed loop and return its time series.
+
+    Parameters
+    ----------
+    cfg : LoopConfig
+        Controller, profile, subject, duration [s], target [rpm], fatigue, limits.
+
+    Returns
+    -------
+    LoopResult
+        Time series at the control rate, revolutions, and the wall time [s].
+    """
     t_wall = time.perf_counter()
     mp = cfg.muscles
     prof = cfg.profile

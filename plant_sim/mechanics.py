@@ -56,6 +56,18 @@ def leg_angles(q3: Array, body: BodyParams) -> tuple[Array, Array]:
     """Inverse kinematics of one leg at crank angle ``q3`` (eq. 18-21); knee above the line.
 
     ``arctan`` of the seed is taken as ``arctan2`` so that the whole revolution is covered.
+
+    Parameters
+    ----------
+    q3 : ndarray
+        Crank angles of this leg [rad].
+    body : BodyParams
+        The subject's segment lengths [m], masses [kg], inertias [kg m^2] and crank centre [m].
+
+    Returns
+    -------
+    tuple of ndarray
+        Hip and knee angles (q1, q2) [rad].
     """
     l1, l2, l3 = body.thigh_length_m, body.shank_length_m, body.crank_length_m
     cx, cy = body.crank_center_m
@@ -120,7 +132,21 @@ def _leg_terms(leg: LegState, body: BodyParams) -> tuple[Array, Array, Array]:
 
 
 def reduced_terms(q: Array | float, body: BodyParams) -> ReducedTerms:
-    """Return M(q), c(q) and g(q) of the reduced dynamics at right-crank angles ``q`` [rad]."""
+    """Return M(q), c(q) and g(q) of the reduced dynamics at right-crank angles ``q`` [rad].
+
+    Parameters
+    ----------
+    q : ndarray or float
+        Right crank angles [rad].
+    body : BodyParams
+        The subject's segment lengths [m], masses [kg], inertias [kg m^2] and crank centre [m].
+
+    Returns
+    -------
+    ReducedTerms
+        Inertia [kg m^2], Coriolis [kg m^2] and gravity [N m] terms, and both legs' joint
+        angles.
+    """
     qa = np.atleast_1d(np.asarray(q, dtype=np.float64))
     right = _leg(qa, body)
     left = _leg(qa + np.pi, body)
@@ -130,7 +156,20 @@ def reduced_terms(q: Array | float, body: BodyParams) -> ReducedTerms:
 
 
 def potential_energy(q: Array | float, body: BodyParams) -> Array:
-    """Gravitational potential energy of both legs and cranks [J] (gravity along -y)."""
+    """Gravitational potential energy of both legs and cranks [J] (gravity along -y).
+
+    Parameters
+    ----------
+    q : ndarray or float
+        Right crank angles [rad].
+    body : BodyParams
+        The subject's segment lengths [m], masses [kg], inertias [kg m^2] and crank centre [m].
+
+    Returns
+    -------
+    ndarray
+        Potential energy [J] at each angle.
+    """
     qa = np.atleast_1d(np.asarray(q, dtype=np.float64))
     total = np.zeros_like(qa)
     for q3 in (qa, qa + np.pi):

@@ -76,6 +76,20 @@ def torque_gains(q: Array, body: BodyParams, mp: MuscleParams = MuscleParams()) 
     """Crank torque per unit input of each group and leg [Nm], shape (2 legs, 4 groups, n).
 
     Leg 0 is the right leg, leg 1 the left; groups in :data:`GROUPS` order.
+
+    Parameters
+    ----------
+    q : ndarray
+        Right crank angles [rad].
+    body : BodyParams
+        The subject's segment lengths [m], masses [kg], inertias [kg m^2] and crank centre [m].
+    mp : MuscleParams
+        The muscle groups' parameters (moment arms, force scales, recruitment in mA).
+
+    Returns
+    -------
+    ndarray, shape (2, 4, n)
+        Crank torque per unit input [Nm] of each leg and group.
     """
     terms = reduced_terms(q, body)
     out = np.empty((2, 4, terms.q.size))
@@ -87,7 +101,22 @@ def torque_gains(q: Array, body: BodyParams, mp: MuscleParams = MuscleParams()) 
 
 
 def activation_pattern(q: Array, body: BodyParams, mp: MuscleParams = MuscleParams()) -> Array:
-    """Activation chi in [0, 1] per leg and group (2, 4, n) for forward pedalling (eq. 39)."""
+    """Activation chi in [0, 1] per leg and group (2, 4, n) for forward pedalling (eq. 39).
+
+    Parameters
+    ----------
+    q : ndarray
+        Right crank angles [rad].
+    body : BodyParams
+        The subject's segment lengths [m], masses [kg], inertias [kg m^2] and crank centre [m].
+    mp : MuscleParams
+        The muscle groups' parameters (moment arms, force scales, recruitment in mA).
+
+    Returns
+    -------
+    ndarray, shape (2, 4, n)
+        chi in [0, 1]: the share of each group in the best forward pair at each angle.
+    """
     terms = reduced_terms(q, body)
     n = terms.q.size
     chi = np.zeros((2, 4, n))

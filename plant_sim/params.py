@@ -64,7 +64,18 @@ class BodyParams:
 
     @classmethod
     def from_json(cls, path: str | os.PathLike[str]) -> BodyParams:
-        """Read BODY.json (``contracts.md``: ``plant_sim model --params``)."""
+        """Read BODY.json (``contracts.md``: ``plant_sim model --params``).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            BODY.json: the fields of :class:`BodyParams` in SI units.
+
+        Returns
+        -------
+        BodyParams
+            The subject's body.
+        """
         p = Path(path)
         data = read_json_file(p, "body parameter file")
         if not isinstance(data, dict):

@@ -46,7 +46,25 @@ class PlantTables:
     @classmethod
     def build(cls, body: BodyParams, ergometer: ErgometerParams = ErgometerParams(),
               muscles: MuscleParams = MuscleParams(), n: int = 4096) -> PlantTables:
-        """Sample every angle-dependent term on ``n`` points of [0, 2 pi)."""
+        """Sample every angle-dependent term on ``n`` points of [0, 2 pi).
+
+        Parameters
+        ----------
+        body : BodyParams
+            The subject's segment lengths [m], masses [kg], inertias [kg m^2] and crank centre
+            [m].
+        ergometer : ErgometerParams
+            The ergometer's inertia [kg m^2], viscous [N m s] and constant [N m] load.
+        muscles : MuscleParams
+            The muscle groups' parameters.
+        n : int
+            Grid points over one revolution.
+
+        Returns
+        -------
+        PlantTables
+            The sampled terms.
+        """
         q = np.arange(n) * TWO_PI / n
         t = reduced_terms(q, body)
         gains = torque_gains(q, body, muscles).reshape(8, n)
@@ -61,7 +79,22 @@ class PlantTables:
         return float(table[i % self.n] * (1 - f) + table[(i + 1) % self.n] * f)
 
     def accel(self, q: float, dq: float, torque: float) -> float:
-        """Crank acceleration [rad/s^2] for a muscle torque [Nm], with the ergometer load."""
+        """Crank acceleration [rad/s^2] for a muscle torque [Nm], with the ergometer load.
+
+        Parameters
+        ----------
+        q : float
+            Crank angle [rad].
+        dq : float
+            Crank velocity [rad/s].
+        torque : float
+            Muscle torque on the crank [N m].
+
+        Returns
+        -------
+        float
+            Crank acceleration [rad/s^2].
+        """
         e = self.ergometer
         load = e.viscous_Nm_s * dq + e.resistance_Nm * math.tanh(
             dq / e.resistance_smoothing_rad_s)
@@ -70,21 +103,74 @@ class PlantTables:
         return (torque - bias - load) / m
 
     def seed_torque(self, q: float, u: float) -> float:
-        """Muscle torque of the seed's scalar input u [Nm] (force = Omega chi u)."""
+        """Muscle torque of the seed's scalar input u [Nm] (force = Omega chi u).
+
+        Parameters
+        ----------
+        q : float
+            Crank angle [rad].
+        u : float
+            The seed's scalar input (saturation at 0.5).
+
+        Returns
+        -------
+        float
+            Muscle torque on the crank [N m].
+        """
         return self._at(self.seed_gain, q) * u
 
     def chi_at(self, q: float) -> Array:
-        """Activation pattern (8,) at ``q`` (nearest grid point)."""
+        """Activation pattern (8,) at ``q`` (nearest grid point).
+
+        Parameters
+        ----------
+        q : float
+            Crank angle [rad].
+
+        Returns
+        -------
+        ndarray, shape (8,)
+            chi of the eight groups (right Glut, Ham, Gast, Quad, then left).
+        """
         return self.chi[:, round((q % TWO_PI) * self.n / TWO_PI) % self.n]
 
     def activation_torque(self, q: float, activations: Array) -> float:
-        """Muscle torque of per-group activations (8,) [Nm]."""
+        """Muscle torque of per-group activations (8,) [Nm].
+
+        Parameters
+        ----------
+        q : float
+            Crank angle [rad].
+        activations : ndarray, shape (8,)
+            Activation of each group in [0, 1] (times fitness).
+
+        Returns
+        -------
+        float
+            Muscle torque on the crank [N m].
+        """
         x = (q % TWO_PI) * self.n / TWO_PI
         i = int(x) % self.n
         return float(self.gains[:, i] @ activations)
 
     def energy(self, q: float, dq: float, body: BodyParams) -> float:
-        """Kinetic + potential energy [J] (exact terms)."""
+        """Kinetic + potential energy [J] (exact terms).
+
+        Parameters
+        ----------
+        q : float
+            Crank angle [rad].
+        dq : float
+            Crank velocity [rad/s].
+        body : BodyParams
+            The subject's segment lengths [m], masses [kg], inertias [kg m^2] and crank centre
+            [m].
+
+        Returns
+        -------
+        float
+            Kinetic plus potential energy [J].
+        """
         m = float(reduced_terms(q, body).inertia_kg_m2[0]) + self.ergometer.inertia_kg_m2
         return 0.5 * m * dq * dq + float(potential_energy(q, body)[0])
 
@@ -92,7 +178,28 @@ class PlantTables:
 def dynamics_exact(t: float, x: Array, u: float, body: BodyParams,
                    ergometer: ErgometerParams = ErgometerParams(),
                    muscles: MuscleParams | None = None) -> Array:
-    """``f(t, x, u, params)`` of the seed's equations without tables: returns (q', q'')."""
+    """``f(t, x, u, params)`` of the seed's equations without tables: returns (q', q'').
+
+    Parameters
+    ----------
+    t : float
+        Time [s] (unused: the system is autonomous).
+    x : ndarray
+        State (q [rad], q' [rad/s]).
+    u : float
+        The seed's scalar input.
+    body : BodyParams
+        The subject's segment lengths [m], masses [kg], inertias [kg m^2] and crank centre [m].
+    ergometer : ErgometerParams
+        The ergometer's load.
+    muscles : MuscleParams or None
+        The muscle groups (None: the defaults).
+
+    Returns
+    -------
+    ndarray
+        (q' [rad/s], q'' [rad/s^2]).
+    """
     q, dq = float(x[0]), float(x[1])
     terms = reduced_terms(q, body)
     torque = 0.0

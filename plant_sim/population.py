@@ -38,7 +38,22 @@ class Subject:
 
 
 def scaled_body(ref: BodyParams, mass: float, length: float) -> BodyParams:
-    """Return ``ref`` with segment masses times ``mass`` and lengths times ``length``."""
+    """Return ``ref`` with segment masses times ``mass`` and lengths times ``length``.
+
+    Parameters
+    ----------
+    ref : BodyParams
+        The reference body.
+    mass : float
+        Factor on every segment mass (and inertia).
+    length : float
+        Factor on every segment length.
+
+    Returns
+    -------
+    BodyParams
+        The scaled body (inertias scale with mass times length squared).
+    """
     ml2 = mass * length**2
     cx, cy = ref.crank_center_m
     d = (cx**2 + cy**2) ** 0.5
@@ -53,7 +68,22 @@ def scaled_body(ref: BodyParams, mass: float, length: float) -> BodyParams:
 
 
 def population(n: int = 20, seed: int = 1, ref: BodyParams = BodyParams()) -> list[Subject]:
-    """Return the reference subject (index 0) and ``n`` subjects drawn with ``seed``."""
+    """Return the reference subject (index 0) and ``n`` subjects drawn with ``seed``.
+
+    Parameters
+    ----------
+    n : int
+        Subjects drawn besides the reference.
+    seed : int
+        Seed of the draw.
+    ref : BodyParams
+        The reference body.
+
+    Returns
+    -------
+    list of Subject
+        ``n + 1`` subjects; index 0 is the reference (force 1, no scaling).
+    """
     rng = np.random.default_rng(seed)
     out = [Subject(0, ref)]
     for i in range(1, n + 1):

@@ -89,7 +89,20 @@ class SimResult:
 
 
 def simulate(cfg: SimConfig = SimConfig(), tables: PlantTables | None = None) -> SimResult:
-    """Run the seed's closed loop (RISE) and return the result."""
+    """Run the seed's closed loop (RISE) and return the result.
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        Duration [s], target cadence [rpm], body, gains and step [s].
+    tables : PlantTables or None
+        Pre-built plant tables (None: built from ``cfg``).
+
+    Returns
+    -------
+    SimResult
+        Time series at the control rate and the summary of ``contracts.md``.
+    """
     t0 = time.perf_counter()
     tab = tables or PlantTables.build(cfg.body, cfg.ergometer, cfg.muscles)
     target = -cfg.target_rpm / RPM_PER_RAD_S

@@ -1,11 +1,12 @@
 """numpydoc on the public API (issue 19, item 8): every parameter named, every result said.
 
 The scope is the safety layer and the modules users program against: the platform's keys,
-messages, nodes, recordings, profile and filters, the link ABC, and the detectors' calibrators
-and streaming detectors. A public function or method there that takes arguments must have a
-``Parameters`` section naming each of them, and one that returns something a ``Returns``
-section. Units go in brackets (``[s]``, ``[mA]``): the style guide's rule, checked where a
-parameter's name carries one.
+messages, nodes, recordings, profile and filters, the link ABC, the detectors' calibrators
+and streaming detectors, and the simulated plant (body, population, mechanics, muscles, the
+seed's loop and the closed loop through the guard). A public function or method there that
+takes arguments must have a ``Parameters`` section naming each of them, and one that returns
+something a ``Returns`` section. Units go in brackets (``[s]``, ``[mA]``): the style guide's
+rule, checked where a parameter's name carries one.
 """
 
 from __future__ import annotations
@@ -24,7 +25,10 @@ SCOPE = sorted(
          "streams.py", "sosfilter.py", "filters.py", "links/base.py")),
      *(ROOT / "bci" / m for m in ("calibrate.py", "online.py", "switch.py", "metrics.py",
                                   "dsp.py")),
-     *(ROOT / "eog" / m for m in ("classify.py", "online.py"))])
+     *(ROOT / "eog" / m for m in ("classify.py", "online.py")),
+     *(ROOT / "plant_sim" / m for m in ("params.py", "population.py", "muscles.py",
+                                        "mechanics.py", "simulate.py", "plant.py",
+                                        "closed_loop.py"))])
 UNIT_SUFFIX = {"_s": "[s]", "_ns": "[ns]", "_hz": "[Hz]", "_mA": "[mA]", "_us": "[us]",
                "_rad": "[rad]", "_rad_s": "[rad/s]", "_rpm": "[rpm]"}
 SKIP = {"main", "add_parser", "add_parsers"}
