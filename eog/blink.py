@@ -57,7 +57,24 @@ class BlinkModel:
     @classmethod
     def fit(cls, blinks: Sequence[Excursion], gazes: Sequence[Excursion],
             polarity: float = 1.0, dc_coupled: bool = False) -> BlinkModel:
-        """Learn from calibration blink trials and gaze trials (rule if too few blinks)."""
+        """Learn from calibration blink trials and gaze trials (rule if too few blinks).
+
+        Parameters
+        ----------
+        blinks : sequence of Excursion
+            Excursions of the calibration's ``blink`` trials.
+        gazes : sequence of Excursion
+            Excursions of its ``gaze:`` trials.
+        polarity : float
+            Sign of a blink on the vertical channel (+1 or -1).
+        dc_coupled : bool
+            The amplifier is DC coupled.
+
+        Returns
+        -------
+        BlinkModel
+            The fitted model (the default rule when fewer than 3 blinks were given).
+        """
         if len(blinks) >= 2:
             polarity = float(np.sign(np.median([b.v_peak for b in blinks])) or 1.0)
         model = cls(polarity=polarity, dc_coupled=dc_coupled)
@@ -79,11 +96,33 @@ class BlinkModel:
         return e.vertical_dominance >= MIN_DOMINANCE and np.sign(e.v_peak) == self.polarity
 
     def is_return(self, e: Excursion) -> bool:
-        """Whether ``e`` looks like a blink's return: vertical, of the opposite polarity."""
+        """Whether ``e`` looks like a blink's return: vertical, of the opposite polarity.
+
+        Parameters
+        ----------
+        e : Excursion
+            One excursion.
+
+        Returns
+        -------
+        bool
+            True for a blink's return swing.
+        """
         return e.vertical_dominance >= MIN_DOMINANCE and np.sign(e.v_peak) == -self.polarity
 
     def is_blink(self, e: Excursion) -> bool:
-        """Whether ``e`` is a blink."""
+        """Whether ``e`` is a blink.
+
+        Parameters
+        ----------
+        e : Excursion
+            One excursion.
+
+        Returns
+        -------
+        bool
+            True for a blink.
+        """
         if not self._vertical(e):
             return False
         if self.coef is None:
@@ -100,7 +139,18 @@ class BlinkModel:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> BlinkModel:
-        """Rebuild from :meth:`to_dict`."""
+        """Rebuild from :meth:`to_dict`.
+
+        Parameters
+        ----------
+        d : dict
+            What :meth:`to_dict` wrote.
+
+        Returns
+        -------
+        BlinkModel
+            The model.
+        """
         return cls(float(d["polarity"]), bool(d.get("dc_coupled", False)), d.get("coef"),
                    float(d.get("intercept", 0.0)), list(d.get("mean", [])),
                    list(d.get("scale", [])))

@@ -18,6 +18,22 @@ def find_blinks(rec: Recording, horizontal: str = "EOG H", vertical: str = "EOG 
 
     The blink polarity is the sign of the recording's largest vertical deflections (blinks
     are the largest vertical events at rest).
+
+    Parameters
+    ----------
+    rec : Recording
+        A recording (no annotations needed).
+    horizontal : str
+        Label of the horizontal channel.
+    vertical : str
+        Label of the vertical channel.
+    dc_coupled : bool
+        The amplifier is DC coupled.
+
+    Returns
+    -------
+    ndarray
+        Blink peak times [s] from the recording's start.
     """
     prep = prepare(rec, horizontal, vertical, dc_coupled)
     ex = prep.excursions(0.0, rec.duration_s)

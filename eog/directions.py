@@ -36,6 +36,11 @@ class GazeClass:
 def parse_trial_label(text: str) -> GazeClass | str | None:
     """Parse an EOG trial annotation.
 
+    Parameters
+    ----------
+    text : str
+        The annotation's text, e.g. ``gaze:UR:long``, ``gaze:L``, ``blink``, ``rest``.
+
     Returns
     -------
     GazeClass for ``gaze:DIR[:SIZE]``; the string ``"blink"`` or ``"rest"``; ``None`` for

@@ -37,6 +37,22 @@ def design_eog_filter(fs_hz: float, *, band_hz: tuple[float, float] = (0.5, 100.
     The upper edge is capped at 0.4 fs (the seed's 100 Hz is above Nyquist at 120 and
     176 Hz). AC-coupled input (the amplifier already high-passed it at ``band_hz[0]``) gets
     the low-pass only; DC-coupled input also gets a first-order 0.05 Hz drift high-pass.
+
+    Parameters
+    ----------
+    fs_hz : float
+        Sampling rate [Hz].
+    band_hz : tuple of float
+        The seed's band (low, high) [Hz]; the low edge is the AC coupling's.
+    dc_coupled : bool
+        The amplifier is DC coupled.
+    mains_hz : tuple of float
+        Mains frequencies to notch [Hz] (with their first harmonics).
+
+    Returns
+    -------
+    ndarray, shape (n_sections, 6)
+        Second-order sections for :class:`gateway.sosfilter.SosFilter`.
     """
     if not 100.0 <= fs_hz <= 2000.0:
         raise SignalError(f"EOG sampling rate must be 100 Hz to 2 kHz, got {fs_hz} Hz")
@@ -65,6 +81,20 @@ def detect_mains(hv: Array, fs_hz: float, *, ratio: float = MAINS_RATIO) -> tupl
     ``ratio`` times the median power 2-8 Hz either side (Welch, 2 s segments). Calibration
     decides once per user; the online filter notches what it found (nothing, when the
     amplifier already removed mains: then the filter is the seed's).
+
+    Parameters
+    ----------
+    hv : ndarray, shape (2, n)
+        H and V samples [uV or ADC units].
+    fs_hz : float
+        Sampling rate [Hz].
+    ratio : float
+        Power ratio above which a mains line counts as present.
+
+    Returns
+    -------
+    tuple of float
+        The mains frequencies found [Hz] (empty: none).
     """
     x = np.nan_to_num(np.asarray(hv, dtype=np.float64))
     if x.shape[1] < round(4 * fs_hz):
@@ -101,7 +131,18 @@ class EOGFilter:
         self._filter.reset()
 
     def update(self, hv: Array) -> Array:
-        """Filter a chunk of shape (2, n) [uV or ADC units]; NaN samples are held."""
+        """Filter a chunk of shape (2, n) [uV or ADC units]; NaN samples are held.
+
+        Parameters
+        ----------
+        hv : ndarray, shape (2, n)
+            H and V samples [uV or ADC units].
+
+        Returns
+        -------
+        ndarray, shape (2, n)
+            The filtered samples, same units.
+        """
         x = np.asarray(hv, dtype=np.float64)
         if x.ndim != 2 or x.shape[0] != 2:
             raise SignalError(f"EOG chunk must have shape (2, n), got {x.shape}")
@@ -129,7 +170,18 @@ class SpeedFilter:
         self._last: Array | None = None
 
     def update(self, hv: Array) -> Array:
-        """Return the speed of each sample of the (2, n) chunk."""
+        """Return the speed of each sample of the (2, n) chunk.
+
+        Parameters
+        ----------
+        hv : ndarray, shape (2, n)
+            H and V samples [uV or ADC units].
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            Speed of the (H, V) trace [units/s].
+        """
         if hv.shape[1] == 0:
             return np.zeros(0)
         if self._last is None:
@@ -141,5 +193,18 @@ class SpeedFilter:
 
 
 def speed(hv: Array, fs_hz: float) -> Array:
-    """One-pass :class:`SpeedFilter` over a whole (2, n) trace [units/s]."""
+    """One-pass :class:`SpeedFilter` over a whole (2, n) trace [units/s].
+
+    Parameters
+    ----------
+    hv : ndarray, shape (2, n)
+        A whole H, V trace [uV or ADC units].
+    fs_hz : float
+        Sampling rate [Hz].
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Speed of the trace [units/s].
+    """
     return SpeedFilter(fs_hz).update(np.asarray(hv, dtype=np.float64))

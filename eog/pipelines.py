@@ -39,12 +39,34 @@ Truth = GazeClass | str
 
 
 def null_label(kind: Truth) -> str:
-    """Class label of a trial kind (``"blink"`` and ``"rest"`` stay themselves)."""
+    """Class label of a trial kind (``"blink"`` and ``"rest"`` stay themselves).
+
+    Parameters
+    ----------
+    kind : GazeClass or str
+        A trial's kind.
+
+    Returns
+    -------
+    str
+        ``DIR:SIZE`` for a gaze, else ``blink`` or ``rest``.
+    """
     return kind.label if isinstance(kind, GazeClass) else str(kind)
 
 
 def to_gaze(label: str) -> GazeClass | None:
-    """Return the gaze command of a label; ``None`` for blink and rest."""
+    """Return the gaze command of a label; ``None`` for blink and rest.
+
+    Parameters
+    ----------
+    label : str
+        A class label of :func:`null_label`.
+
+    Returns
+    -------
+    GazeClass or None
+        The gaze command, or None.
+    """
     d, _, s = label.partition(":")
     try:
         return GazeClass(Direction(d), Size(s) if s else None)
@@ -57,6 +79,18 @@ def fold_indices(kinds: Sequence[Truth], folds: int) -> list[tuple[NDArray[np.in
     """Stratified (train, test) index pairs over the trials, shuffled with seed 0.
 
     Empty when a class has fewer than 2 trials (no fold can hold one out).
+
+    Parameters
+    ----------
+    kinds : sequence
+        Each trial's kind.
+    folds : int
+        Number of folds (fewer when a class is small).
+
+    Returns
+    -------
+    list of tuple
+        (train, test) index arrays, one pair per fold.
     """
     labels = np.array([null_label(k) for k in kinds])
     counts = np.unique(labels, return_counts=True)[1]
@@ -82,7 +116,18 @@ class TrialCentroidModel:
         self.knn = KNeighborsClassifier(n_neighbors=k).fit(self.X, self.y)
 
     def predict(self, X: Array) -> list[GazeClass | None]:
-        """Gaze command per trial centroid (``None``: blink or rest)."""
+        """Gaze command per trial centroid (``None``: blink or rest).
+
+        Parameters
+        ----------
+        X : ndarray, shape (n, 2)
+            Trial centroids [uV].
+
+        Returns
+        -------
+        list of GazeClass or None
+            One per trial.
+        """
         if not len(X):
             return []
         return [to_gaze(str(lab)) for lab in self.knn.predict(np.asarray(X).reshape(-1, 2))]
@@ -93,7 +138,18 @@ class TrialCentroidModel:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrialCentroidModel:
-        """Refit from :meth:`to_dict` output."""
+        """Refit from :meth:`to_dict` output.
+
+        Parameters
+        ----------
+        d : dict
+            What :meth:`to_dict` wrote.
+
+        Returns
+        -------
+        TrialCentroidModel
+            The refitted model.
+        """
         return cls(np.asarray(d["X"], dtype=np.float64).reshape(-1, 2),
                    [str(v) for v in d["y"]], int(d.get("k", 3)))
 
@@ -112,6 +168,20 @@ def pipeline_cv(kinds: Sequence[Truth], folds: list[tuple[NDArray[np.int64],
 
     ``predictors[name](train, test)`` fits on the ``train`` trials and returns the commands
     of the ``test`` trials, in order.
+
+    Parameters
+    ----------
+    kinds : sequence
+        Each trial's kind (a gaze class, ``blink`` or ``rest``).
+    folds : list of tuple
+        (train, test) index arrays of :func:`fold_indices`.
+    predictors : dict
+        Pipeline name -> ``predict(train, test)`` returning the test trials' commands.
+
+    Returns
+    -------
+    dict of str to float
+        Pipeline name -> pooled held-out accuracy in [0, 1] (NaN without folds).
     """
     out: dict[str, float] = {}
     for name, predict in predictors.items():

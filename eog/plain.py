@@ -63,6 +63,23 @@ def trial_features(rec: Recording, horizontal: str, vertical: str, fraction: flo
     """Return the seed's centroid [uV] of every ``gaze:``/``blink``/``rest`` trial and its kind.
 
     The recording is low-passed (20 Hz, zero phase) first; see :func:`trial_centroid`.
+
+    Parameters
+    ----------
+    rec : Recording
+        A recording with ``gaze:``/``blink``/``rest`` annotations.
+    horizontal : str
+        Label of the horizontal channel.
+    vertical : str
+        Label of the vertical channel.
+    fraction : float
+        Samples whose norm is at least this share of the trial's maximum count (the seed: 0.8).
+
+    Returns
+    -------
+    tuple
+        The centroids, shape (n_trials, 2) [uV], and each trial's kind (a gaze class, ``blink``
+        or ``rest``).
     """
     hv = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
     sos = signal.butter(4, min(LOWPASS_HZ, 0.45 * rec.fs_hz), fs=rec.fs_hz, output="sos")
@@ -101,7 +118,20 @@ class PlainGazeClassifier(BaseEstimator):
         return trial_features(rec, self.horizontal, self.vertical, self.fraction)
 
     def fit(self, X: Recording, y: None = None) -> PlainGazeClassifier:
-        """Learn the classes from the calibration recording's ``gaze:`` trials."""
+        """Learn the classes from the calibration recording's ``gaze:`` trials.
+
+        Parameters
+        ----------
+        X : Recording
+            The calibration recording.
+        y : None
+            Unused (the labels are the annotations).
+
+        Returns
+        -------
+        PlainGazeClassifier
+            ``self``, fitted.
+        """
         feats, kinds = self._features(X)
         gaze = [k for k in kinds if isinstance(k, GazeClass)]
         if len(gaze) < 4 or len({g.label for g in gaze}) < 2:
@@ -117,7 +147,18 @@ class PlainGazeClassifier(BaseEstimator):
         return self
 
     def classify(self, rec: Recording) -> list[GazeClass]:
-        """One class per ``gaze:``/``blink``/``rest`` trial, in order (never "no command")."""
+        """One class per ``gaze:``/``blink``/``rest`` trial, in order (never "no command").
+
+        Parameters
+        ----------
+        rec : Recording
+            A recording with trial annotations.
+
+        Returns
+        -------
+        list of GazeClass
+            The nearest class of each trial (the seed has no 'no command').
+        """
         try:
             check_is_fitted(self, ["knn_"])
         except Exception as err:  # sklearn's NotFittedError

@@ -72,7 +72,19 @@ class GazeUser:
 
 
 def draw_user(rng: np.random.Generator) -> GazeUser:
-    """Draw one user from the population's ranges (see the module docstring)."""
+    """Draw one user from the population's ranges (see the module docstring).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The population's random generator.
+
+    Returns
+    -------
+    GazeUser
+        Gains [uV/deg] per axis, cross-talk, coupling, drift, blink rate and shape, saccade
+        dynamics and the recording's preparation.
+    """
     prepared = rng.random()
     blink_lo = float(rng.uniform(100.0, 250.0))
     return GazeUser(

@@ -54,7 +54,18 @@ class Trial:
 
 
 def saccade_profile(n: int) -> Array:
-    """Minimum-jerk position profile from 0 to 1 over ``n`` samples."""
+    """Minimum-jerk position profile from 0 to 1 over ``n`` samples.
+
+    Parameters
+    ----------
+    n : int
+        Number of samples (>= 1).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Positions from 0 to 1.
+    """
     s = np.linspace(0.0, 1.0, max(n, 2))
     return 10 * s**3 - 15 * s**4 + 6 * s**5
 
@@ -126,6 +137,12 @@ def make_eog_session(rng: np.random.Generator, user: EOGUser = EOGUser(), *,
         An explicit schedule (the demo's "gaze commands at chosen moments").
     duration_s : float, optional
         Total length [s]; default 4 s after the last trial.
+
+    Returns
+    -------
+    Recording
+        Channels ``EOG H`` and ``EOG V`` [uV] with ``gaze:DIR:SIZE``, ``blink`` and ``rest``
+        annotations.
     """
     schedule = trials if trials is not None else _schedule(rng, n_per_class, directions, sizes,
                                                            n_blink, n_rest, trial_spacing_s,

@@ -25,7 +25,9 @@ SCOPE = sorted(
          "streams.py", "sosfilter.py", "filters.py", "links/base.py")),
      *(ROOT / "bci" / m for m in ("calibrate.py", "online.py", "switch.py", "metrics.py",
                                   "dsp.py")),
-     *(ROOT / "eog" / m for m in ("classify.py", "online.py")),
+     *(ROOT / "eog" / m for m in ("classify.py", "online.py", "dsp.py", "blink.py", "plain.py",
+                                  "blinks.py", "pipelines.py", "synthetic.py", "directions.py",
+                                  "population.py")),
      *(ROOT / "plant_sim" / m for m in ("params.py", "population.py", "muscles.py",
                                         "mechanics.py", "simulate.py", "plant.py",
                                         "closed_loop.py"))])
