@@ -48,6 +48,16 @@ class BandTrace:
         ERS raises only the band. The gate trips once the reference power has risen by half
         of the excess the band needs to reach the threshold (scaled by the bandwidths), and
         never below the 99.5th percentile of the reference power at rest.
+
+        Parameters
+        ----------
+        threshold : float
+            The switch threshold [uV^2].
+
+        Returns
+        -------
+        float
+            The reference-band power above which the switch is held [uV^2].
         """
         if self.reference_band_hz is None or not np.isfinite(self.reference_median):
             return float("inf")
@@ -65,6 +75,16 @@ class BandTrace:
 
         The power is a 1 s moving average, smooth at a few hertz: selection on a 50 Hz trace
         finds the same thresholds and dwells (to 20 ms) at a fraction of the cost.
+
+        Parameters
+        ----------
+        rate_hz : float
+            Wanted sample rate of the trace [Hz].
+
+        Returns
+        -------
+        BandTrace
+            The decimated trace.
         """
         if self.t_s.size < 2:
             return self
@@ -91,7 +111,26 @@ class Choice:
 
 def candidate_bands(lo_hz: float, hi_hz: float, widths_hz: Sequence[float], step_hz: float,
                     fs_hz: float) -> list[tuple[float, float]]:
-    """Return the sub-bands of [lo, hi] of the given widths, on a ``step_hz`` grid."""
+    """Return the sub-bands of [lo, hi] of the given widths, on a ``step_hz`` grid.
+
+    Parameters
+    ----------
+    lo_hz : float
+        Lowest edge [Hz].
+    hi_hz : float
+        Highest edge [Hz].
+    widths_hz : sequence of float
+        Band widths to try [Hz].
+    step_hz : float
+        Grid step of the lower edges [Hz].
+    fs_hz : float
+        Sampling rate [Hz].
+
+    Returns
+    -------
+    list of tuple
+        (low, high) bands [Hz] below 0.45 fs.
+    """
     top = min(hi_hz, 0.4 * fs_hz)
     bands = []
     for w in widths_hz:
@@ -102,7 +141,28 @@ def candidate_bands(lo_hz: float, hi_hz: float, widths_hz: Sequence[float], step
 
 def trace(x: Array, fs_hz: float, band_hz: tuple[float, float], *, average_s: float,
           mains_hz: tuple[float, ...], t0_s: float = 0.0) -> BandTrace:
-    """Run the online pipeline over ``x`` once (no threshold, no gate) to get both powers."""
+    """Run the online pipeline over ``x`` once (no threshold, no gate) to get both powers.
+
+    Parameters
+    ----------
+    x : ndarray
+        The derivation [uV].
+    fs_hz : float
+        Sampling rate [Hz].
+    band_hz : tuple of float
+        The band (low, high) [Hz].
+    average_s : float
+        Moving-average window [s].
+    mains_hz : tuple of float
+        Mains frequencies to notch [Hz].
+    t0_s : float
+        Time of the first sample [s].
+
+    Returns
+    -------
+    BandTrace
+        Times [s], band and reference power [uV^2] and the validity of each sample.
+    """
     ref_band = reference_band(fs_hz, band_hz)
     det = BrainSwitchDetector(SwitchParams(fs_hz, band_hz, 1.0, 1.0, 1.0, ref_band, np.inf,
                                            average_s, mains_hz))
@@ -140,6 +200,26 @@ def traces(x: Array, fs_hz: float, bands: Sequence[tuple[float, float]], *, aver
     runs over the signal (the first band), its notched segments are kept, and every other
     band (and each distinct reference band) runs its band-pass and average over those
     segments, restarted where the detector restarts its filters (each valid run).
+
+    Parameters
+    ----------
+    x : ndarray
+        The derivation [uV].
+    fs_hz : float
+        Sampling rate [Hz].
+    bands : sequence of tuple
+        The bands (low, high) [Hz].
+    average_s : float
+        Moving-average window [s].
+    mains_hz : tuple of float
+        Mains frequencies to notch [Hz].
+    t0_s : float
+        Time of the first sample [s].
+
+    Returns
+    -------
+    list of BandTrace
+        One per band, in order.
     """
     if not bands:
         return []
@@ -193,6 +273,18 @@ def in_spans(t_s: Array, spans: Sequence[Span]) -> NDArray[np.bool_]:
 
     ``a <= t < b`` for a span (a, b), found by binary search: the same mask as comparing
     every sample with every span, in a fraction of the time.
+
+    Parameters
+    ----------
+    t_s : ndarray
+        Sample times [s], increasing.
+    spans : sequence of tuple
+        The (start, stop) [s] parts of the recording to use.
+
+    Returns
+    -------
+    ndarray of bool
+        True for the samples inside a span.
     """
     mask = np.zeros(t_s.size, dtype=bool)
     if not len(spans):
@@ -205,7 +297,22 @@ def in_spans(t_s: Array, spans: Sequence[Span]) -> NDArray[np.bool_]:
 
 
 def auc(tr: BandTrace, events: Sequence[Event], spans: Sequence[Span]) -> float:
-    """AUC of band power in the events' hit windows against power outside (rest)."""
+    """AUC of band power in the events' hit windows against power outside (rest).
+
+    Parameters
+    ----------
+    tr : BandTrace
+        Band power [uV^2] and reference power of one band over the recording.
+    events : sequence of Event
+        The foot-imagery trials (onset and duration [s]).
+    spans : sequence of tuple
+        The (start, stop) [s] parts of the recording to use.
+
+    Returns
+    -------
+    float
+        Area under the ROC curve in [0, 1] (0.5: chance).
+    """
     span = in_spans(tr.t_s, spans) & tr.usable
     target = in_spans(tr.t_s, [e.window for e in events])
     rest = ~in_spans(tr.t_s, [(e.onset_s - 1.0, e.window[1] + 1.0) for e in events])
@@ -220,7 +327,26 @@ def auc(tr: BandTrace, events: Sequence[Event], spans: Sequence[Span]) -> float:
 
 def detections(tr: BandTrace, threshold: float, dwell_s: float, refractory_s: float,
                spans: Sequence[Span]) -> list[float]:
-    """Return the switch's detections in each span (the switch starts idle in every span)."""
+    """Return the switch's detections in each span (the switch starts idle in every span).
+
+    Parameters
+    ----------
+    tr : BandTrace
+        Band power [uV^2] and reference power of one band over the recording.
+    threshold : float
+        The switch threshold [uV^2].
+    dwell_s : float
+        Dwell time [s].
+    refractory_s : float
+        Refractory period after a detection [s].
+    spans : sequence of tuple
+        The (start, stop) [s] parts of the recording to use.
+
+    Returns
+    -------
+    list of float
+        Detection times [s].
+    """
     return _events(_above(tr, threshold, spans), dwell_s, refractory_s)
 
 
@@ -248,7 +374,22 @@ def _events(segments: Sequence[Segment], dwell_s: float, refractory_s: float) ->
 
 def score_spans(found: Sequence[float], events: Sequence[Event], spans: Sequence[Span]
                 ) -> Metrics:
-    """Pool :func:`score` over several spans (hits, false positives and minutes added)."""
+    """Pool :func:`score` over several spans (hits, false positives and minutes added).
+
+    Parameters
+    ----------
+    found : sequence of float
+        Detection times [s].
+    events : sequence of Event
+        The foot-imagery trials (onset and duration [s]).
+    spans : sequence of tuple
+        The (start, stop) [s] parts of the recording to use.
+
+    Returns
+    -------
+    Metrics
+        Hits, false positives, minutes outside the events, TPR and FP/min.
+    """
     hits = fp = n = 0
     minutes = 0.0
     latencies: list[float] = []
@@ -286,7 +427,18 @@ class SpanScorer:
                                        a).minutes_outside for a, b in self.spans))
 
     def metrics(self, found: Sequence[float]) -> Metrics:
-        """Hits and false positives of ``found`` [s] (latency not computed)."""
+        """Hits and false positives of ``found`` [s] (latency not computed).
+
+        Parameters
+        ----------
+        found : sequence of float
+            Detection times [s].
+
+        Returns
+        -------
+        Metrics
+            Hits and false positives (latency not computed).
+        """
         if not self.fast:
             m = score_spans(found, self.events, self.spans)
             return replace(m, median_latency_s=None)
@@ -323,6 +475,32 @@ def choose(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence
 
     ``extrapolate_fp=False`` trusts a short rest's counts only when it resolves the target
     (the rule of fesgate's first calibrator, kept for the seed's plain baseline).
+
+    Parameters
+    ----------
+    traces : sequence of BandTrace
+        One trace per candidate band.
+    events : sequence of Event
+        The foot-imagery trials (onset and duration [s]).
+    spans : sequence of tuple
+        The (start, stop) [s] parts of the recording to use.
+    dwell_grid_s : sequence of float
+        Dwell times to try [s].
+    refractory_s : float
+        Refractory period after a detection [s].
+    target_fp_per_min : float
+        The false-positive rate aimed at [1/min].
+    n_top_bands : int
+        Bands (by AUC) whose thresholds are searched.
+    n_thresholds : int
+        Thresholds tried per band.
+    extrapolate_fp : bool
+        Certify thresholds by the log-linear false-positive fit (see above).
+
+    Returns
+    -------
+    Choice
+        Band [Hz], threshold [uV^2], dwell [s] and the figures on ``spans``.
     """
     scored = sorted(((auc(tr, events, spans), k) for k, tr in enumerate(traces)), reverse=True)
     scorer = SpanScorer(events, spans)
@@ -361,6 +539,18 @@ def smoothed_false_positives(thresholds: NDArray[np.float64], counts: Sequence[i
     at least one false positive. The estimate at a threshold is the larger of the fit and the
     observed count: the observed zero at a high threshold is not taken at its word. With
     fewer than 3 such points (or a non-decreasing fit) the observed counts are returned.
+
+    Parameters
+    ----------
+    thresholds : ndarray
+        The threshold grid [uV^2], increasing.
+    counts : sequence of int
+        False positives observed at each.
+
+    Returns
+    -------
+    ndarray
+        Expected false-positive counts at each threshold.
     """
     c = np.asarray(counts, dtype=np.float64)
     thr = np.asarray(thresholds, dtype=np.float64)
@@ -439,7 +629,22 @@ def _widest_plateau(results: Sequence[Choice]) -> Choice:
 
 
 def blocks(events: Sequence[Event], spans: Sequence[Span], k: int) -> list[list[Span]]:
-    """Split ``spans`` into ``k`` contiguous blocks, each holding consecutive events."""
+    """Split ``spans`` into ``k`` contiguous blocks, each holding consecutive events.
+
+    Parameters
+    ----------
+    events : sequence of Event
+        The foot-imagery trials (onset and duration [s]).
+    spans : sequence of tuple
+        The (start, stop) [s] parts of the recording to use.
+    k : int
+        Number of blocks.
+
+    Returns
+    -------
+    list of list of tuple
+        ``k`` groups of spans, in time order.
+    """
     ev = sorted(events, key=lambda e: e.onset_s)
     groups = np.array_split(np.arange(len(ev)), k)
     start, stop = min(a for a, _ in spans), max(b for _, b in spans)
@@ -460,6 +665,30 @@ def cross_validate(traces: Sequence[BandTrace], events: Sequence[Event], spans: 
     """Blocked cross-validation of the whole selection.
 
     Returns the pooled held-out metrics and the held-out detections [s].
+
+    Parameters
+    ----------
+    traces : sequence of BandTrace
+        One trace per candidate band.
+    events : sequence of Event
+        The foot-imagery trials (onset and duration [s]).
+    spans : sequence of tuple
+        The (start, stop) [s] parts of the recording to use.
+    folds : int
+        Number of contiguous blocks held out in turn.
+    dwell_grid_s : sequence of float
+        Dwell times to try [s].
+    refractory_s : float
+        Refractory period after a detection [s].
+    target_fp_per_min : float
+        The false-positive rate aimed at [1/min].
+    extrapolate_fp : bool
+        Certify thresholds by the log-linear false-positive fit (see above).
+
+    Returns
+    -------
+    tuple
+        The pooled held-out Metrics and the held-out detection times [s].
     """
     parts = blocks(events, spans, folds)
     found: list[float] = []

@@ -24,7 +24,7 @@ SCOPE = sorted(
          "keys.py", "messages.py", "node.py", "recording.py", "recordings.py", "profile.py",
          "streams.py", "sosfilter.py", "filters.py", "links/base.py")),
      *(ROOT / "bci" / m for m in ("calibrate.py", "online.py", "switch.py", "metrics.py",
-                                  "dsp.py")),
+                                  "dsp.py", "selection.py")),
      *(ROOT / "eog" / m for m in ("classify.py", "online.py", "dsp.py", "blink.py", "plain.py",
                                   "blinks.py", "pipelines.py", "synthetic.py", "directions.py",
                                   "population.py")),
