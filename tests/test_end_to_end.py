@@ -1,10 +1,11 @@
 """The README's main command: the patient session end to end, as processes, and its report.
 
 Runs ``python -m plant_sim demo`` (about 90 s: the session is replayed at real time) with each
-stimulator link and checks the scenario from the outside: the brain switch starts (with the gaze
-confirmation) and stops the session, the gaze raises the cadence target, the blink storm
-changes nothing, the injected link fault ends in zero output and estop, every phase change the
-gateway published is in the journal, and the report opens in headless Chromium with every plot.
+stimulator link, both at once, and checks the scenario from the outside: the brain switch
+starts (with the gaze confirmation) and stops the session, the gaze raises the cadence
+target, the blink storm changes nothing, the injected link fault ends in zero output and
+estop, every phase change the gateway published is in the journal, and the report opens in
+headless Chromium with every plot.
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -24,14 +27,34 @@ from tests.browser import Browser, chromium_path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+DEVICES = ("rehastim2", "canopen")
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, tuple[Any, Path]]]:
+    """Both devices' demos, started together: each is a real-time session that mostly waits,
+    so they share the machine's time (the suite's longest tests, run side by side)."""
+    running = {}
+    for device in DEVICES:
+        out = tmp_path_factory.mktemp(f"demo-{device}")
+        running[device] = (subprocess.Popen(
+            [sys.executable, "-m", "plant_sim", "demo", "--out", str(out), "--device", device],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env={**os.environ}), out)
+    yield running
+    for proc, _ in running.values():
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
 @pytest.mark.timeout(400)
-@pytest.mark.parametrize("device", ["rehastim2", "canopen"])
-def test_demo_session_end_to_end(tmp_path: Path, device: str) -> None:
-    proc = subprocess.run([sys.executable, "-m", "plant_sim", "demo", "--out", str(tmp_path),
-                           "--device", device], cwd=ROOT, capture_output=True, text=True,
-                          timeout=380, env={**os.environ})
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    lines = proc.stdout.strip().splitlines()
+@pytest.mark.parametrize("device", DEVICES)
+def test_demo_session_end_to_end(demos: dict[str, tuple[Any, Path]], device: str) -> None:
+    proc, tmp_path = demos[device]
+    stdout, stderr = proc.communicate(timeout=380)
+    assert proc.returncode == 0, stdout[-2000:] + stderr[-2000:]
+    lines = stdout.strip().splitlines()
     page = Path(lines[-1])
     assert page == tmp_path.resolve() / "report" / "index.html" and page.is_file()
     log = json.loads((tmp_path / "session-log.json").read_text())
