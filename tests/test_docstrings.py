@@ -69,10 +69,10 @@ def _section(doc: str, title: str) -> str | None:
     return m.group(1) if m else None
 
 
-def _problems(path: Path) -> list[str]:
+def _problems(path: Path, root: Path = ROOT) -> list[str]:
     found = []
     for name, fn in _public_callables(path):
-        where = f"{path.relative_to(ROOT)}:{fn.lineno} {name}"
+        where = f"{path.relative_to(root)}:{fn.lineno} {name}"
         doc = ast.get_docstring(fn) or ""
         args = _arguments(fn)
         if args:
@@ -110,15 +110,7 @@ def test_the_check_catches_an_undocumented_parameter(tmp_path: Path) -> None:
     bad.write_text('def f(delay_s: float, n: int) -> int:\n    """Do.\n\n    Parameters\n'
                    '    ----------\n    delay_s : float\n        A delay.\n    """\n'
                    '    return n\n')
-    problems = [p.split(": ", 1)[1] for p in _check_outside(bad)]
+    problems = [p.split(": ", 1)[1] for p in _problems(bad, tmp_path)]
     assert problems == ["delay_s has no unit in brackets", "parameter n not documented",
                         "no Returns section"]
 
-
-def _check_outside(path: Path) -> list[str]:
-    global ROOT
-    saved, ROOT = ROOT, path.parent
-    try:
-        return _problems(path)
-    finally:
-        ROOT = saved

@@ -26,8 +26,7 @@ def add_parsers(sub: Any) -> None:
     """Register each moved subcommand as a pointer to its new place (any options accepted)."""
     for name, where in MOVED.items():
         p = sub.add_parser(name, help=f"moved: {where}", add_help=False)
-        p.add_argument("rest", nargs=argparse.REMAINDER)
-        p.set_defaults(func=_pointer(name, where))
+        p.add_argument("rest", nargs=argparse.REMAINDER)  # for --help; main() answers first
 
 
 def moved_command(argv: Sequence[str]) -> str | None:
@@ -39,10 +38,3 @@ def moved_command(argv: Sequence[str]) -> str | None:
 def refuse(name: str) -> int:
     """Raise the one-line pointer of the moved subcommand ``name``."""
     raise ConfigError(f"'gateway {name}' moved: run {MOVED[name]}")
-
-
-def _pointer(name: str, where: str) -> Any:
-    def run(args: argparse.Namespace) -> int:
-        return refuse(name)
-
-    return run
