@@ -23,6 +23,7 @@ __all__ = [
     "heartbeats",
     "instance",
     "instances",
+    "is_command",
     "plant_state",
     "session_prefix",
     "signal_eeg",
@@ -157,6 +158,25 @@ def commands(session: str) -> str:
         The key expression, under ``fes/<session>/``.
     """
     return _key(session, "cmd/**")
+
+
+def is_command(key: str) -> bool:
+    """Tell whether a key is a command key (``fes/<session>/cmd/...``).
+
+    Commands carry the stops: their publishers put at a higher priority, without batching.
+
+    Parameters
+    ----------
+    key : str
+        A key expression.
+
+    Returns
+    -------
+    bool
+        True for a key under some session's ``cmd/``.
+    """
+    parts = key.split("/")
+    return len(parts) >= 4 and parts[0] == PREFIX and parts[2] == "cmd"
 
 
 def feedback_bci(session: str) -> str:

@@ -45,14 +45,16 @@ STOP_BOUND_S = 0.025
 
 
 @contextmanager
-def flood(endpoint: str, name: str, tail: str, rate: float) -> Iterator[subprocess.Popen[str]]:
+def flood(endpoint: str, name: str, tail: str, rate: float) -> Iterator[dict[str, int]]:
+    """Run a flood node; the dict yielded gets ``sent`` (messages put) when it has stopped."""
     proc = subprocess.Popen([PY, "-m", "tests.gateway.flood_node", "p", endpoint, name, tail,
                              str(rate)], cwd=ROOT, stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    report: dict[str, int] = {}
     try:
         assert proc.stdout is not None
         assert proc.stdout.readline().strip() == "ready"
-        yield proc
+        yield report
     finally:
         if proc.stdin:
             proc.stdin.close()
@@ -62,8 +64,11 @@ def flood(endpoint: str, name: str, tail: str, rate: float) -> Iterator[subproce
             if proc.poll() is None:
                 proc.kill()
             if proc.stdout:
-                print("flood", tail, proc.stdout.read().strip())
+                text = proc.stdout.read().strip()
+                print("flood", tail, text)
                 proc.stdout.close()
+                if text.startswith("sent "):
+                    report["sent"] = int(text.split()[1])
 
 
 def _device_outputs(emu: Emulator) -> list[tuple[float, list[Any]]]:
@@ -130,7 +135,7 @@ def test_a_flood_of_valid_messages_does_not_delay_a_stop(tmp_path: Path, tail: s
     with served(tmp_path, endpoint, "start_policy=switch", "intensity=1.0") as (emu, _gw, z), \
             Ergometer(z, "p"):
         assert wait_until(lambda: _crank_fresh(z), 30)
-        with flood(endpoint, name, tail, 50_000):
+        with flood(endpoint, name, tail, 50_000) as flooded:
             lat = _stop_latencies(z, emu, 20 if tail == "cmd/eog" else 6)
             st = query_status(z, "p")
         journal = tmp_path / "journal" / "p.jsonl"
@@ -138,7 +143,9 @@ def test_a_flood_of_valid_messages_does_not_delay_a_stop(tmp_path: Path, tail: s
     print(f"flood {tail} by {name!r}: stop -> zero at the device p50 {_p(lat, 0.5) * 1e3:.1f} "
           f"ms, max {max(lat) * 1e3:.1f} ms over {len(lat)}; rejected "
           f"{st['counters']['rejected']}; journal {size / 1e3:.0f} kB")
-    assert st["counters"]["rejected_total"] > 10_000  # the flood arrived and was cut
+    assert flooded["sent"] > 50_000  # >= 20 000 a second for the >= 2.5 s of the drill
+    # it reached the intake and was cut there (most of it in zenoh's ring, uncounted)
+    assert st["counters"]["rejected_total"] > 100
     assert statistics.median(lat) <= STOP_BOUND_S
     # the issue's target for the gaze flood; 4x for the others (VM stalls of tens of ms)
     assert _p(lat, 0.99) <= (1 if tail == "cmd/eog" else 4) * STOP_BOUND_S

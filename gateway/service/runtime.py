@@ -2,11 +2,12 @@
 
 Per session: a safety journal, the stimulator link, a :class:`~safety.supervisor.Supervisor`
 whose output sink is the link, a :class:`~gateway.service.session.Session`, an
-:class:`~gateway.service.intake.Intake` on callback subscribers (``cmd/**``, ``plant/state``,
-``hb/*``, liveliness ``alive/*``), the ``status`` queryable, and a control thread stepping at
-the profile's stimulation frequency. One monitor thread checks every loop's watchdog and every
-link's latched fault. The gateway node (``alive/gateway``, ``hb/gateway``) is declared last,
-when the session is ready for commands.
+:class:`~gateway.service.intake.Intake` on one subscriber per key (callbacks for ``cmd/bci`` and
+``cmd/clinician``, paced rings for ``cmd/eog``, ``plant/state`` and ``hb/*``: see
+:mod:`gateway.service.delivery`; liveliness ``alive/*``), the ``status`` queryable, and a
+control thread stepping at the profile's stimulation frequency. One monitor thread checks
+every loop's watchdog and every link's latched fault. The gateway node (``alive/gateway``,
+``hb/gateway``) is declared last, when the session is ready for commands.
 
 Link errors never raise through the supervisor: the sink records them and the control or
 monitor thread turns them into ``link_error`` / ``device_error`` (estop) within one period.
@@ -33,6 +34,7 @@ from gateway.links.base import StimLink, open_link
 from gateway.messages import Ack, ControllerMsg, SeqTracker, SignalChunk, StateMsg, StimMsg
 from gateway.node import Node, zenoh_config
 from gateway.service.config import GatewayConfig, SecurityConfig, SessionConfig, journal_path
+from gateway.service.delivery import PacedSubscriber
 from gateway.service.intake import Intake
 from gateway.service.recorder import SessionRecorder
 from gateway.service.session import Outbox, Session
@@ -232,11 +234,17 @@ class SessionRuntime:
     def declare(self, z: zenoh.Session) -> None:
         """Declare subscribers, the queryable and then the gateway node (ready)."""
         sid = self.cfg.session
-        # one subscriber per key: a flood on one is delivered apart from a stop on another
+        # one subscriber per key: a flood on one is delivered apart from a stop on another;
+        # the keys whose stops are always parsed on callbacks, the others through a ring
+        # (gateway.service.delivery), each required node's heartbeat in a ring of its own
+        own_hb = frozenset(keys.hb(sid, n) for n in self.cfg.required_nodes)
+        handle = self._handle_sample
         self._decls = [
-            *(z.declare_subscriber(k, self._on_sample) for k in (
-                keys.cmd_clinician(sid), keys.cmd_bci(sid), keys.cmd_eog(sid),
-                keys.plant_state(sid), keys.heartbeats(sid))),
+            *(z.declare_subscriber(k, self._on_sample)
+              for k in (keys.cmd_clinician(sid), keys.cmd_bci(sid))),
+            *(PacedSubscriber(z, k, handle) for k in (keys.cmd_eog(sid), keys.plant_state(sid),
+                                                      *sorted(own_hb))),
+            PacedSubscriber(z, keys.heartbeats(sid), handle, skip=own_hb),
             z.liveliness().declare_subscriber(keys.alive_all(sid), self._on_alive, history=True),
             z.liveliness().declare_subscriber(keys.instances(sid), self._on_instance,
                                               history=True),
@@ -257,6 +265,9 @@ class SessionRuntime:
             self.intake.on_sample(str(sample.key_expr), bytes(sample.payload.to_bytes()))
         except Exception:  # a callback must never die silently
             log.exception("intake failed on %s", sample.key_expr)
+
+    def _handle_sample(self, key: str, payload: bytes) -> bool:
+        return self.intake.on_sample(key, payload)
 
     def _on_signal(self, sample: zenoh.Sample) -> None:
         """Record a signal chunk (never acted on: the bci / eog nodes decide)."""

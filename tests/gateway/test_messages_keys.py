@@ -3,6 +3,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import zenoh
 
 from gateway import keys
 from gateway.messages import (
@@ -16,6 +17,7 @@ from gateway.messages import (
     StateMsg,
     StimMsg,
 )
+from gateway.node import Node, zenoh_config
 from safety.errors import ConfigError, MessageError
 
 
@@ -109,3 +111,18 @@ def test_stream_clock_finds_restarts_gaps_and_rate_changes() -> None:
     assert "jumped" in str(c.step(5.0, 250.0, 8))
     assert "went back" in str(c.step(0.0, 250.0, 8))
     assert "rate changed" in str(c.step(0.032, 160.0, 8))
+
+
+def test_command_keys_are_told_apart() -> None:
+    assert keys.is_command(keys.cmd_bci("p")) and keys.is_command(keys.cmd_clinician("a.b"))
+    assert not keys.is_command(keys.plant_state("p"))
+    assert not keys.is_command(keys.hb("cmd", "cmd"))  # a session or node named cmd
+    assert not keys.is_command("other/p/cmd/bci")
+
+
+def test_a_node_puts_commands_ahead_of_data() -> None:
+    with zenoh.open(zenoh_config(mode="peer")) as z, Node(z, "p", "bci") as node:
+        cmd = node._publisher(keys.cmd_bci("p"))
+        data = node._publisher(keys.plant_state("p"))
+        assert cmd.priority == zenoh.Priority.INTERACTIVE_HIGH
+        assert data.priority == zenoh.Priority.DATA
