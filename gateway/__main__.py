@@ -7,7 +7,16 @@ import sys
 from collections.abc import Sequence
 
 from gateway.service import run_cli
-from gateway.tools import console, journal_cli, lsl_node, monitor, moved, replay, threshold
+from gateway.tools import (
+    brainflow_node,
+    console,
+    journal_cli,
+    lsl_node,
+    monitor,
+    moved,
+    replay,
+    threshold,
+)
 from gateway.tools.web import server as web_server
 from safety.cli import make_parser, run_command, run_main
 
@@ -26,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     journal_cli.add_parser(sub)
     monitor.add_parser(sub)
     lsl_node.add_parser(sub)
+    brainflow_node.add_parser(sub)
     web_server.add_parser(sub)
     moved.add_parsers(sub)
     return parser
