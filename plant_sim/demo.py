@@ -37,6 +37,7 @@ from gateway.service.config import load_config
 from gateway.service.runtime import Gateway, gateway_zenoh_config
 from gateway.tools.console import console, query_status
 from plant_sim.e2e import run_scenario
+from plant_sim.emulators.devices import DEVICES
 from plant_sim.ergometer import ConstantCrank
 from plant_sim.report import write_outputs
 from plant_sim.simulate import SimConfig, simulate
@@ -62,8 +63,9 @@ def add_parser(sub: Any) -> None:
     """Register the ``demo`` subcommand."""
     p = sub.add_parser("demo", help="the offline patient session end to end (processes)")
     p.add_argument("--out", default="out", help="output folder (default: out)")
-    p.add_argument("--device", choices=("rehastim2", "canopen"), default="rehastim2",
-                   help="stimulator link: ScienceMode2 on a pty, or CANopen over slcan")
+    p.add_argument("--device", choices=DEVICES, default="rehastim2",
+                   help="stimulator link: ScienceMode2 (rehastim2) or ScienceMode4 (p24) on a "
+                   "pty, or CANopen over slcan")
     p.add_argument("--tour", action="store_true",
                    help="instead: run each part on its own, in this process (quick)")
     p.set_defaults(func=run)

@@ -45,6 +45,7 @@ from gateway.node import zenoh_config
 from gateway.profile import StimProfile
 from gateway.recordings import read_recording, write_recording
 from gateway.tools.report import write_report
+from plant_sim.emulators.devices import link_url
 from safety.journal import read_journal
 from safety.limits import StimLimits
 
@@ -170,8 +171,7 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
         first = json.loads(serve.stdout.readline())
         port = first["port"]
         threading.Thread(target=_drain, args=(serve.stdout,), daemon=True).start()
-        link = (f"sciencemode2://{port}" if device == "rehastim2"
-                else f"canopen+slcan://{port}?node={first['node']}")
+        link = link_url(device, first)
         say(f"[plant] simulated patient on the ergometer, {device} emulator on {port}")
         procs.start("gateway", "-m", "gateway", "run", "--config",
                     str(ROOT / "examples" / "gateway.toml"), "--set", f"session={SESSION}",
@@ -205,7 +205,7 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
                 f"{files['confirm_s'].read_text().strip()} s (confirm), right "
                 "at 22 s (cadence up), blink storm 30-38 s")
             _wait(lambda: time.monotonic() - t0[0] >= FAULT_AT_S, DURATION_S, "the fault time")
-            fault = "unplug" if device == "rehastim2" else "heartbeat_stop"
+            fault = "heartbeat_stop" if device == "canopen" else "unplug"
             serve.stdin.write(json.dumps({"inject": fault}) + "\n")
             serve.stdin.flush()
             say(f"[fault] {fault} injected into the stimulator at {FAULT_AT_S:.0f} s")

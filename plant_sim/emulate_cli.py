@@ -1,19 +1,16 @@
-"""``python -m plant_sim emulate --device rehastim2`` (contracts.md): a device on a new pty."""
+"""``python -m plant_sim emulate --device rehastim2|p24|canopen`` (contracts.md): on a new pty."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import sys
 import threading
 import time
 from typing import Any
 
-from plant_sim.emulators.canopen_node import CanopenStimEmulator
-from plant_sim.emulators.rehastim2 import RehaStim2Emulator
-from plant_sim.emulators.slcan_pty import SlcanPtyAdapter
+from plant_sim.emulators.devices import DEVICES, emulated_device
 
 __all__ = ["add_parser", "emulate"]
 
@@ -35,8 +32,8 @@ def _print(obj: dict[str, Any]) -> None:
 def add_parser(sub: Any) -> None:
     """Register the ``emulate`` subcommand."""
     p = sub.add_parser("emulate", help="a stimulator emulator on a new pty (JSON lines)")
-    p.add_argument("--device", choices=("rehastim2", "canopen"), default="rehastim2",
-                   help="emulated stimulator")
+    p.add_argument("--device", choices=DEVICES, default="rehastim2",
+                   help="emulated stimulator (p24: a HasomedScience P24, ScienceMode4)")
     p.set_defaults(func=emulate)
 
 
@@ -44,16 +41,9 @@ def emulate(args: argparse.Namespace) -> int:
     """Run the emulator until SIGTERM/SIGINT or end of stdin... (stdin carries injections)."""
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
-    if args.device == "canopen":
-        channel = f"fesgate-emulate-{os.getpid()}"
-        with CanopenStimEmulator(channel=channel, on_event=_print) as node, \
-                SlcanPtyAdapter(channel) as adapter:
-            _print({"port": adapter.port, "interface": "slcan", "node": node.node_id})
-            _serve(node, done)
-        return 0
-    with RehaStim2Emulator(on_event=_print) as emu:
-        _print({"port": emu.port})
-        _serve(emu, done)
+    with emulated_device(args.device, _print) as (device, first):
+        _print(first)
+        _serve(device, done)
     return 0
 
 

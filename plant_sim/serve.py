@@ -17,7 +17,6 @@ import argparse
 import contextlib
 import json
 import math
-import os
 import signal
 import sys
 import threading
@@ -34,9 +33,7 @@ from gateway.node import Node, add_client_arguments, client_config, open_session
 from gateway.profile import StimProfile
 from plant_sim.closed_loop import ASSIST_GAIN, ASSIST_MAX_NM, RPM_PER_RAD_S, _rk4, group_index
 from plant_sim.emulate_cli import _read_injections
-from plant_sim.emulators.canopen_node import CanopenStimEmulator
-from plant_sim.emulators.rehastim2 import RehaStim2Emulator
-from plant_sim.emulators.slcan_pty import SlcanPtyAdapter
+from plant_sim.emulators.devices import DEVICES, emulated_device
 from plant_sim.params import ErgometerParams, MuscleParams
 from plant_sim.plant import PlantTables
 from plant_sim.population import population
@@ -116,7 +113,7 @@ def add_parser(sub: Any) -> None:
     """Register ``serve``."""
     p = sub.add_parser("serve", help="the simulated plant with its emulated stimulator, live")
     p.add_argument("--session", required=True, help="session id")
-    p.add_argument("--device", choices=("rehastim2", "canopen"), default="rehastim2",
+    p.add_argument("--device", choices=DEVICES, default="rehastim2",
                    help="emulated stimulator")
     p.add_argument("--profile", default=str(ROOT / "examples" / "profile.toml"),
                    help="patient profile TOML (limits, channels)")
@@ -131,14 +128,8 @@ def _main(args: argparse.Namespace) -> int:
     profile = StimProfile.from_toml(args.profile, StimLimits())
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    if args.device == "canopen":
-        channel = f"fesgate-serve-{os.getpid()}"
-        with CanopenStimEmulator(channel=channel, on_event=_print) as dev, \
-                SlcanPtyAdapter(channel) as adapter:
-            _print({"port": adapter.port, "interface": "slcan", "node": dev.node_id})
-            return _serve(args, dev, profile, stop)
-    with RehaStim2Emulator(on_event=_print) as dev:
-        _print({"port": dev.port})
+    with emulated_device(args.device, _print) as (dev, first):
+        _print(first)
         return _serve(args, dev, profile, stop)
 
 

@@ -27,23 +27,31 @@ from tests.browser import Browser, chromium_path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-DEVICES = ("rehastim2", "canopen")
+DEVICES = ("rehastim2", "canopen", "p24")
+SIDE_BY_SIDE = 2
+"""Demos run together (each mostly waits on real time); a third beside them on 2 cores
+starved the simulated ergometer (crank state 225 ms stale: the session paused), so the
+third starts when the test reaches it, after the first two are done."""
+
+
+def _start(device: str, out: Path) -> tuple[Any, Path]:
+    return (subprocess.Popen(
+        [sys.executable, "-m", "plant_sim", "demo", "--out", str(out), "--device", device],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ}), out)
 
 
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, tuple[Any, Path]]]:
-    """Both devices' demos, started together: each is a real-time session that mostly waits,
-    so they share the machine's time (the suite's longest tests, run side by side)."""
-    running = {}
-    for device in DEVICES:
-        out = tmp_path_factory.mktemp(f"demo-{device}")
-        running[device] = (subprocess.Popen(
-            [sys.executable, "-m", "plant_sim", "demo", "--out", str(out), "--device", device],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            env={**os.environ}), out)
+    """The first devices' demos, started together; the others started on demand."""
+    running: dict[str, tuple[Any, Path]] = {}
+    for device in DEVICES[:SIDE_BY_SIDE]:
+        running[device] = _start(device, tmp_path_factory.mktemp(f"demo-{device}"))
+    for device in DEVICES[SIDE_BY_SIDE:]:
+        running[device] = (None, tmp_path_factory.mktemp(f"demo-{device}"))
     yield running
     for proc, _ in running.values():
-        if proc.poll() is None:
+        if proc is not None and proc.poll() is None:
             proc.kill()
             proc.communicate()
 
@@ -52,6 +60,8 @@ def demos(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, tuple[
 @pytest.mark.parametrize("device", DEVICES)
 def test_demo_session_end_to_end(demos: dict[str, tuple[Any, Path]], device: str) -> None:
     proc, tmp_path = demos[device]
+    if proc is None:
+        demos[device] = proc, _ = _start(device, tmp_path)
     stdout, stderr = proc.communicate(timeout=380)
     assert proc.returncode == 0, stdout[-2000:] + stderr[-2000:]
     lines = stdout.strip().splitlines()
@@ -65,7 +75,7 @@ def test_demo_session_end_to_end(demos: dict[str, tuple[Any, Path]], device: str
     assert targets[0] == 35.0 and targets[-1] == 40.0  # the gaze raised the target once
     assert not log["stim"][-1]["channels"]  # zero output at the end
     assert max(c["amplitude_mA"] for m in log["stim"] for c in m["channels"]) <= 60.0
-    fault = "port lost" if device == "rehastim2" else "heartbeat lost"
+    fault = "heartbeat lost" if device == "canopen" else "port lost"
     assert fault in log["state"][-1]["reason"]
     storm = [m for m in log["cmd/eog"] if 29.0 <= m["t_s"] <= 40.0]
     assert storm == []  # nine deliberate blinks: no gaze command

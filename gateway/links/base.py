@@ -3,6 +3,7 @@
 A link accepts only :class:`safety.command.SafeStimCommand` and re-checks it against the
 limits just before bytes are written (defence in depth). ``close()`` is idempotent; links are
 context managers. Addressed by URL: ``sciencemode2:///dev/ttyUSB0``,
+``sciencemode4:///dev/ttyACM0``,
 ``canopen+virtual://CHANNEL?node=16``, ``canopen+socketcan://can0?node=16``,
 ``canopen+slcan:///dev/ttyACM0?node=16``.
 
@@ -39,6 +40,7 @@ class FaultKind(enum.Enum):
 
 BACKENDS: dict[str, tuple[str, str]] = {
     "sciencemode2": ("gateway.links.sciencemode2", "ScienceMode2Link"),
+    "sciencemode4": ("gateway.links.sciencemode4", "ScienceMode4Link"),
     "canopen+virtual": ("gateway.links.canopen_link", "CanopenLink"),
     "canopen+socketcan": ("gateway.links.canopen_link", "CanopenLink"),
     "canopen+slcan": ("gateway.links.canopen_link", "CanopenLink"),

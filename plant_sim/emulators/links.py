@@ -2,8 +2,9 @@
 
 ``sciencemode2+emulator://`` opens a :class:`plant_sim.emulators.rehastim2.RehaStim2Emulator`
 on a fresh pty inside the process and the ordinary
-:class:`gateway.links.sciencemode2.ScienceMode2Link` on that pty: the whole serial path runs
-(frames, acks, keep-alive, the device's watchdog), with no device. The gateway finds this
+:class:`gateway.links.sciencemode2.ScienceMode2Link` on that pty (``sciencemode4+emulator://``:
+a :class:`~plant_sim.emulators.p24.P24Emulator` and the ScienceMode4 link): the whole serial
+path runs (frames, acks, keep-alive, the device's watchdog), with no device. The gateway finds this
 backend through the entry point (``pyproject.toml``), never by importing the simulator.
 """
 
@@ -14,10 +15,12 @@ from typing import Any
 from urllib.parse import ParseResult
 
 from gateway.links.sciencemode2 import ScienceMode2Link
+from gateway.links.sciencemode4 import ScienceMode4Link
+from plant_sim.emulators.p24 import P24Emulator
 from plant_sim.emulators.rehastim2 import RehaStim2Emulator
 from safety.limits import StimLimits
 
-__all__ = ["EmulatedScienceMode2Link"]
+__all__ = ["EmulatedScienceMode2Link", "EmulatedScienceMode4Link"]
 
 
 class EmulatedScienceMode2Link(ScienceMode2Link):
@@ -48,6 +51,43 @@ class EmulatedScienceMode2Link(ScienceMode2Link):
     def from_url(cls, url: ParseResult, limits: StimLimits, options: dict[str, str],
                  **kw: Any) -> EmulatedScienceMode2Link:
         """``sciencemode2+emulator://`` (no host, path or options)."""
+        return cls(limits, **kw)
+
+    def _close(self) -> None:
+        try:
+            super()._close()
+        finally:
+            self.emulator.close()
+
+
+class EmulatedScienceMode4Link(ScienceMode4Link):
+    """A ScienceMode4 link to a P24 emulator it owns (closed with the link).
+
+    Parameters
+    ----------
+    limits : StimLimits
+        The safety limits the link re-checks every command against.
+    on_event : callable or None
+        Called with each of the emulator's events (a dict: output changes, faults).
+    **kwargs
+        Passed to :class:`~gateway.links.sciencemode4.ScienceMode4Link` (``channels``,
+        ``clock``, ``ready_timeout_s``).
+    """
+
+    def __init__(self, limits: StimLimits, *,
+                 on_event: Callable[[dict[str, Any]], None] | None = None,
+                 **kwargs: Any) -> None:
+        self.emulator = P24Emulator(on_event=on_event)
+        try:
+            super().__init__(self.emulator.port, limits, **kwargs)
+        except BaseException:
+            self.emulator.close()
+            raise
+
+    @classmethod
+    def from_url(cls, url: ParseResult, limits: StimLimits, options: dict[str, str],
+                 **kw: Any) -> EmulatedScienceMode4Link:
+        """``sciencemode4+emulator://`` (no host, path or options)."""
         return cls(limits, **kw)
 
     def _close(self) -> None:

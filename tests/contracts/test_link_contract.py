@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -26,29 +27,31 @@ class Backend:
     """A link, its emulated device and the ways to break it."""
 
     link: StimLink
-    output: Callable[[], list[tuple[int, int, int]]]
+    output: Callable[[], list[tuple[int, float, int]]]
     lose_link: Callable[[], None]
     device_fault: Callable[[], None]
     reopen: Callable[[], StimLink]
     closers: list[Callable[[], None]]
+    step_mA: float = 1.0
+    """The device's current step: amplitudes are rounded down to it."""
 
 
-def _sm2() -> Backend:
-    link = open_link("sciencemode2+emulator://", FAST, channels=(1, 2, 3))
+def _serial(scheme: str, fault: str, step_mA: float) -> Backend:
+    """A serial link with its emulator on a pty (RehaStim2 or P24)."""
+    link = open_link(f"{scheme}+emulator://", FAST, channels=(1, 2, 3))
     emu = link.emulator  # type: ignore[attr-defined]
 
-    def out() -> list[tuple[int, int, int]]:
+    def out() -> list[tuple[int, float, int]]:
         return [(o.ch, o.amplitude_mA, o.pulse_width_us) for o in emu.output()]
 
     extra: list[StimLink] = []
 
     def reopen() -> StimLink:
-        extra.append(open_link("sciencemode2+emulator://", FAST))
+        extra.append(open_link(f"{scheme}+emulator://", FAST))
         return extra[-1]
 
-    return Backend(link, out, lambda: emu.inject("unplug"),
-                   lambda: emu.inject("emergency_switch"), reopen,
-                   [link.close, lambda: [x.close() for x in extra]])
+    return Backend(link, out, lambda: emu.inject("unplug"), lambda: emu.inject(fault), reopen,
+                   [link.close, lambda: [x.close() for x in extra]], step_mA)
 
 
 def _canopen() -> Backend:
@@ -56,7 +59,7 @@ def _canopen() -> Backend:
     emu = CanopenStimEmulator(channel=channel)
     link = open_link(f"canopen+virtual://{channel}?node=16", FAST)
 
-    def out() -> list[tuple[int, int, int]]:
+    def out() -> list[tuple[int, float, int]]:
         return [(o.ch, o.amplitude_mA, o.pulse_width_us) for o in emu.output()]
 
     extra: list[StimLink] = []
@@ -71,21 +74,28 @@ def _canopen() -> Backend:
                    [link.close, lambda: [x.close() for x in extra], emu.close])
 
 
-@pytest.fixture(params=["sciencemode2", "canopen"])
+@pytest.fixture(params=["sciencemode2", "sciencemode4", "canopen"])
 def backend(request: pytest.FixtureRequest) -> Iterator[Backend]:
-    b = _sm2() if request.param == "sciencemode2" else _canopen()
+    if request.param == "sciencemode2":
+        b = _serial("sciencemode2", "emergency_switch", 1.0)
+    elif request.param == "sciencemode4":
+        pytest.importorskip("science_mode_4", reason="science-mode-4 (extra 'devices')")
+        b = _serial("sciencemode4", "electrode_error", 0.5)
+    else:
+        b = _canopen()
     yield b
     for close in b.closers:
         close()
 
 
-def _settled(b: Backend, want: list[tuple[int, int, int]]) -> bool:
+def _settled(b: Backend, want: list[tuple[int, float, int]]) -> bool:
     return wait_until(lambda: b.output() == want, timeout=1.0)
 
 
 def test_start_update_stop(backend: Backend) -> None:
     backend.link.send(safe((1, 20.9, 300.0), (2, 30.0, 250.0)))
-    assert _settled(backend, [(1, 20, 300), (2, 30, 250)])  # rounded down
+    down = math.floor(20.9 / backend.step_mA) * backend.step_mA
+    assert _settled(backend, [(1, down, 300), (2, 30, 250)])  # rounded down
     backend.link.send(safe((2, 35.0, 250.0)))
     assert _settled(backend, [(2, 35, 250)])
     backend.link.send(zero(0))
@@ -104,7 +114,8 @@ def test_owner_hangs_device_stops(backend: Backend) -> None:
     assert _settled(backend, [(1, 20, 300)])
     t0 = time.monotonic()
     assert wait_until(lambda: backend.output() == [], timeout=8.0)
-    assert time.monotonic() - t0 < 6.0  # device watchdog 1.2 s / heartbeat 0.3 s, plus slack
+    # device watchdog 1.2 s / P24 update timeout 2 s / heartbeat 0.3 s, plus slack
+    assert time.monotonic() - t0 < 6.0
 
 
 def test_link_loss_is_a_clear_error_and_zero_output(backend: Backend) -> None:
