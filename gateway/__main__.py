@@ -15,6 +15,7 @@ from gateway.tools import (
     monitor,
     moved,
     replay,
+    router,
     threshold,
 )
 from gateway.tools.web import server as web_server
@@ -36,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     monitor.add_parser(sub)
     lsl_node.add_parser(sub)
     brainflow_node.add_parser(sub)
+    router.add_parser(sub)
     web_server.add_parser(sub)
     moved.add_parsers(sub)
     return parser

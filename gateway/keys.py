@@ -18,6 +18,7 @@ __all__ = [
     "commands",
     "controller",
     "cue",
+    "every_session",
     "feedback_bci",
     "hb",
     "heartbeats",
@@ -25,6 +26,7 @@ __all__ = [
     "instances",
     "is_command",
     "plant_state",
+    "session_of",
     "session_prefix",
     "signal_eeg",
     "signal_eog",
@@ -158,6 +160,43 @@ def commands(session: str) -> str:
         The key expression, under ``fes/<session>/``.
     """
     return _key(session, "cmd/**")
+
+
+def every_session(tail: str) -> str:
+    """Return the expression of one key in every session (``fes/*/<tail>``): the clinic view.
+
+    Parameters
+    ----------
+    tail : str
+        A key under a session (``state``, ``stim``, ``plant/state``, ``alive/gateway``).
+
+    Returns
+    -------
+    str
+        ``fes/*/<tail>``.
+    """
+    if tail not in ("state", "stim", "plant/state", "alive/gateway", "status"):
+        raise ConfigError(f"no clinic-wide expression for {tail!r}")
+    return f"{PREFIX}/*/{tail}"
+
+
+def session_of(key: str) -> str:
+    """Return the session id of a key under ``fes/<session>/``.
+
+    Parameters
+    ----------
+    key : str
+        A key expression of some session.
+
+    Returns
+    -------
+    str
+        ``<session>``; a key outside ``fes/`` is a :class:`ConfigError`.
+    """
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != PREFIX:
+        raise ConfigError(f"{key[:80]!r} is not a session key")
+    return parts[1]
 
 
 def is_command(key: str) -> bool:

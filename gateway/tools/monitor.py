@@ -1,8 +1,11 @@
-"""``python -m gateway monitor --session S``: a live terminal view for the clinician.
+"""``python -m gateway monitor --session S | --all``: a live terminal view for the clinician.
 
 Redraws, a few times a second: the phase and why, the mode, the cadence, every channel's
 output as a bar against its cap, the last commands and the link's health (from ``status``).
-``--once`` prints one frame after ``--after-s`` and exits (for scripts and tests).
+``--all`` is the clinic view (issue 22): one line per session reachable on the network (every
+``fes/*/alive/gateway``), with its phase, cadence, total output and alarm (estop, pause, a
+gateway gone). ``--once`` prints one frame after ``--after-s`` and exits (for scripts and
+tests).
 """
 
 from __future__ import annotations
@@ -22,9 +25,9 @@ import zenoh
 from gateway import keys
 from gateway.node import add_client_arguments, client_config, open_session
 from gateway.tools.console import query_status, status_lines
-from safety.errors import LinkError
+from safety.errors import ConfigError, LinkError
 
-__all__ = ["Monitor", "add_parser"]
+__all__ = ["ClinicMonitor", "Monitor", "add_parser"]
 
 RPM = 60.0 / 6.283185307179586
 STATUS_PERIOD_S = 1.0
@@ -99,10 +102,79 @@ class Monitor:
             return "\n".join(lines)
 
 
+class ClinicMonitor:
+    """Every session on the network, one line each, updated from zenoh callbacks."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, dict[str, Any]] = {}
+        self._lock = threading.Lock()
+
+    def declare(self, z: zenoh.Session) -> list[Any]:
+        """Subscribe to every session's gateway, state, crank and output; return them."""
+        def on(kind: str) -> Any:
+            def cb(sample: zenoh.Sample) -> None:
+                try:
+                    sid = keys.session_of(str(sample.key_expr))
+                    m = json.loads(bytes(sample.payload.to_bytes()))
+                except (ValueError, ConfigError):
+                    return
+                if not isinstance(m, dict):
+                    return
+                with self._lock:
+                    self._take(sid, kind, m)
+            return cb
+
+        def alive(sample: zenoh.Sample) -> None:
+            sid = keys.session_of(str(sample.key_expr))
+            with self._lock:
+                row = self.rows.setdefault(sid, {})
+                row["gateway"] = sample.kind == zenoh.SampleKind.PUT
+
+        return [z.liveliness().declare_subscriber(keys.every_session("alive/gateway"), alive,
+                                                  history=True),
+                z.declare_subscriber(keys.every_session("state"), on("state")),
+                z.declare_subscriber(keys.every_session("plant/state"), on("plant")),
+                z.declare_subscriber(keys.every_session("stim"), on("stim"))]
+
+    def _take(self, sid: str, kind: str, m: dict[str, Any]) -> None:
+        row = self.rows.setdefault(sid, {"gateway": True})
+        if kind == "state":
+            row["phase"], row["reason"] = m.get("phase"), m.get("reason", "")
+        elif kind == "plant":
+            row["cadence_rpm"] = -float(m.get("cadence_rad_s", 0.0)) * RPM
+        else:
+            row["output_mA"] = sum(float(c.get("amplitude_mA", 0.0))
+                                   for c in m.get("channels", []))
+
+    def frame(self) -> str:
+        """Return the view as text: a header and one line per session."""
+        with self._lock:
+            rows = {k: dict(v) for k, v in sorted(self.rows.items())}
+        lines = [f"fesgate clinic: {len(rows)} session(s)",
+                 f"{'session':<14} {'phase':<8} {'cadence':>9} {'output':>9}  alarm"]
+        for sid, r in rows.items():
+            cad = "-" if r.get("cadence_rpm") is None else f"{r['cadence_rpm']:5.1f} rpm"
+            out = "-" if r.get("output_mA") is None else f"{r['output_mA']:5.1f} mA"
+            lines.append(f"{sid:<14} {r.get('phase') or '?':<8} {cad:>9} {out:>9}  "
+                         f"{_alarm(r)}")
+        return "\n".join(lines)
+
+
+def _alarm(row: dict[str, Any]) -> str:
+    if not row.get("gateway", True):
+        return "GATEWAY GONE (the bedside keeps its own safety loop)"
+    if row.get("phase") in ("estop", "paused"):
+        return f"{str(row['phase']).upper()}: {row.get('reason', '')}"[:80]
+    return ""
+
+
 def add_parser(sub: Any) -> None:
     """Register ``monitor``."""
     p = sub.add_parser("monitor", help="live terminal view of a session (clinician)")
-    p.add_argument("--session", required=True, help="session id")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--session", help="session id")
+    which.add_argument("--all", action="store_true",
+                       help="every session on the network, one line each (the clinic view)")
     p.add_argument("--period-s", type=float, default=0.5, help="redraw period [s]")
     p.add_argument("--once", action="store_true", help="print one frame and exit")
     p.add_argument("--after-s", type=float, default=1.0, help="with --once: wait this long")
@@ -111,6 +183,8 @@ def add_parser(sub: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    if args.all:
+        return _clinic(args)
     mon = Monitor(args.session)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
@@ -132,6 +206,27 @@ def _main(args: argparse.Namespace) -> int:
                         last = time.monotonic()
                         with contextlib.suppress(LinkError, ValueError, zenoh.ZError):
                             mon.status = query_status(z, args.session, 0.5)
+                    sys.stdout.write("\x1b[H\x1b[2J" + mon.frame() + "\n")
+                    sys.stdout.flush()
+        except KeyboardInterrupt:
+            pass
+        for s in subs:
+            s.undeclare()
+    return 0
+
+
+def _clinic(args: argparse.Namespace) -> int:
+    mon = ClinicMonitor()
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    with open_session(client_config(args), what="monitor") as z:
+        subs = mon.declare(z)
+        try:
+            if args.once:
+                done.wait(args.after_s)
+                sys.stdout.write(mon.frame() + "\n")
+            else:
+                while not done.wait(args.period_s):
                     sys.stdout.write("\x1b[H\x1b[2J" + mon.frame() + "\n")
                     sys.stdout.flush()
         except KeyboardInterrupt:
