@@ -117,7 +117,24 @@ class ScienceMode4Link(StimLink):
     @classmethod
     def from_url(cls, url: ParseResult, limits: StimLimits, options: dict[str, str],
                  **kw: Any) -> ScienceMode4Link:
-        """``sciencemode4:///dev/ttyACM0``."""
+        """Open ``sciencemode4:///dev/ttyACM0``.
+
+        Parameters
+        ----------
+        url : ParseResult
+            The parsed URL (its path is the port).
+        limits : StimLimits
+            The limits every command is checked against again.
+        options : dict
+            URL query options (none are used).
+        **kw
+            Passed to the constructor (``channels``, ``clock``, ``ready_timeout_s``).
+
+        Returns
+        -------
+        ScienceMode4Link
+            The open link.
+        """
         return cls(url.path, limits, **kw)
 
     @property

@@ -92,7 +92,13 @@ class PacedSubscriber:
                 time.sleep(self._pause_s)
 
     def undeclare(self, timeout_s: float = 2.0) -> None:
-        """Undeclare the subscriber and wait for its thread (at most ``timeout_s`` [s])."""
+        """Undeclare the subscriber and wait for its thread.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Longest wait for the thread [s].
+        """
         self._sub.undeclare()
         if self._thread is not threading.current_thread():
             self._thread.join(timeout_s)

@@ -152,7 +152,15 @@ class P24Emulator:
             return self._output
 
     def inject(self, fault: str, **kw: Any) -> None:
-        """Inject a fault (see the module docstring)."""
+        """Inject a fault (see the module docstring).
+
+        Parameters
+        ----------
+        fault : str
+            ``unplug``, ``electrode_error``, ``drop_acks``, ``delay_acks`` or ``corrupt_next``.
+        **kw
+            ``ch`` (electrode error), ``n`` (acks dropped), ``s`` (ack delay [s]).
+        """
         with self._lock:
             if fault == "unplug":
                 self._unplug()

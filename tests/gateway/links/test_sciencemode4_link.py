@@ -9,6 +9,7 @@ from collections.abc import Iterator
 import pytest
 
 from gateway.links.base import open_link
+from gateway.links.sciencemode4 import ScienceMode4Link
 from plant_sim.emulators.p24 import P24Emulator
 from safety.errors import DeviceFault, LinkConfigError, LinkTimeout
 from safety.guard import zero
@@ -17,8 +18,6 @@ from tests.plant_sim.test_p24_emulator import Host, _update
 from tests.waiting import wait_until
 
 pytest.importorskip("science_mode_4", reason="science-mode-4 (extra 'devices')")
-
-from gateway.links.sciencemode4 import ScienceMode4Link  # noqa: E402
 
 
 @pytest.fixture
