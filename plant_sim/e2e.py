@@ -44,6 +44,7 @@ from gateway import keys
 from gateway.node import zenoh_config
 from gateway.profile import StimProfile
 from gateway.recordings import read_recording, write_recording
+from gateway.tools.console import query_status
 from gateway.tools.report import write_report
 from plant_sim.emulators.devices import link_url
 from safety.journal import read_journal
@@ -184,6 +185,7 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
             subs = [z.declare_subscriber(fn(SESSION), _logger(name, log, lock, t0))
                     for name, fn in LOGGED.items()]
             _wait(lambda: "gateway" in _alive(z), 60, "the gateway")
+            _initial_state(z, log, lock, t0)
             say(f"[gateway] router on {endpoint}, link {link}")
             for kind, cal in (("bci", files["bci"]), ("eog", files["eog"])):
                 procs.start(f"{kind}-run", "-m", kind, "run", "--session", SESSION,
@@ -217,6 +219,25 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
     finally:
         codes = procs.stop()
     return _finish(out, files, log, codes, say)
+
+
+def _initial_state(z: zenoh.Session, log: dict[str, list[dict[str, Any]]],
+                   lock: threading.Lock, t0: list[float]) -> None:
+    """Log the gateway's first state if it was put before our subscriber existed.
+
+    The gateway is the router the demo connects to: it can publish its initial ``state``
+    between the moment the port listens and the moment our subscriber is declared. Its
+    status says the phase it is in, which is that state.
+    """
+    with lock:
+        if log["state"]:
+            return
+    st = query_status(z, SESSION)
+    with lock:
+        if not log["state"]:
+            log["state"].append({"t_s": 0.0, "phase": st["phase"], "mode": st["mode"],
+                                 "reason": st.get("reason", ""), "from": "status",
+                                 "t": round(time.monotonic() - t0[0], 4)})
 
 
 def _header(files: dict[str, Path]) -> dict[str, Any]:

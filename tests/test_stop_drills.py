@@ -120,6 +120,15 @@ def _stop_latencies(z: zenoh.Session, emu: Emulator, n: int) -> list[float]:
     return out
 
 
+def _machine_load() -> str:
+    """The load average and the busiest processes now (printed with a drill's figures: a
+    failure in a long suite then says what else was running)."""
+    ps = subprocess.run(["ps", "-eo", "pcpu,etimes,args", "--sort=-pcpu"], capture_output=True,
+                        text=True, timeout=10).stdout.splitlines()[1:6]
+    return (f"load {os.getloadavg()[0]:.2f}; busiest (%cpu, age s, command): "
+            + " | ".join(" ".join(ln.split()[:2] + ln.split()[3:7])[:90] for ln in ps))
+
+
 def _p(xs: list[float], q: float) -> float:
     s = sorted(xs)
     return s[min(len(s) - 1, round(q * (len(s) - 1)))]
@@ -138,6 +147,7 @@ def test_a_flood_of_valid_messages_does_not_delay_a_stop(tmp_path: Path, tail: s
         with flood(endpoint, name, tail, 50_000) as flooded:
             lat = _stop_latencies(z, emu, 20 if tail == "cmd/eog" else 6)
             st = query_status(z, "p")
+            print(_machine_load())
         journal = tmp_path / "journal" / "p.jsonl"
         size = journal.stat().st_size
     print(f"flood {tail} by {name!r}: stop -> zero at the device p50 {_p(lat, 0.5) * 1e3:.1f} "
