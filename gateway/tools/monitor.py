@@ -136,6 +136,30 @@ class ClinicMonitor:
                 z.declare_subscriber(keys.every_session("plant/state"), on("plant")),
                 z.declare_subscriber(keys.every_session("stim"), on("stim"))]
 
+    def refresh(self, z: zenoh.Session, timeout_s: float = 0.5) -> None:
+        """Ask the status of each session whose phase no ``state`` told yet.
+
+        ``state`` is put on changes only: a session that has been idle or running since
+        before the view started says its phase in its status.
+
+        Parameters
+        ----------
+        z : zenoh.Session
+            The view's session.
+        timeout_s : float
+            Longest wait for each status [s].
+        """
+        with self._lock:
+            unknown = [sid for sid, r in self.rows.items()
+                       if r.get("phase") is None and r.get("gateway", True)]
+        for sid in unknown:
+            with contextlib.suppress(LinkError, ValueError, zenoh.ZError):
+                st = query_status(z, sid, timeout_s)
+                with self._lock:
+                    row = self.rows.setdefault(sid, {"gateway": True})
+                    if row.get("phase") is None:
+                        row["phase"], row["reason"] = st.get("phase"), st.get("reason", "")
+
     def _take(self, sid: str, kind: str, m: dict[str, Any]) -> None:
         row = self.rows.setdefault(sid, {"gateway": True})
         if kind == "state":
@@ -224,9 +248,11 @@ def _clinic(args: argparse.Namespace) -> int:
         try:
             if args.once:
                 done.wait(args.after_s)
+                mon.refresh(z)
                 sys.stdout.write(mon.frame() + "\n")
             else:
                 while not done.wait(args.period_s):
+                    mon.refresh(z)
                     sys.stdout.write("\x1b[H\x1b[2J" + mon.frame() + "\n")
                     sys.stdout.flush()
         except KeyboardInterrupt:
