@@ -44,7 +44,7 @@ from safety.journal import Journal
 from safety.phases import Event
 from safety.supervisor import Supervisor
 
-__all__ = ["Gateway", "gateway_zenoh_config"]
+__all__ = ["Gateway", "apply_security", "gateway_zenoh_config"]
 
 log = logging.getLogger(__name__)
 
@@ -56,11 +56,20 @@ DeviceEvents = Callable[[str, dict[str, Any]], None]
 def gateway_zenoh_config(cfg: GatewayConfig) -> zenoh.Config:
     """Return the zenoh configuration: mode, endpoints, TLS, user/password, access control."""
     conf = zenoh_config(mode=cfg.mode, listen=cfg.listen, connect=cfg.connect)
-    _apply_security(conf, cfg.security)
+    apply_security(conf, cfg.security)
     return conf
 
 
-def _apply_security(conf: zenoh.Config, sec: SecurityConfig) -> None:
+def apply_security(conf: zenoh.Config, sec: SecurityConfig) -> None:
+    """Put TLS / mTLS, user/password and access control into a zenoh configuration.
+
+    Parameters
+    ----------
+    conf : zenoh.Config
+        The configuration to change (in place).
+    sec : SecurityConfig
+        The files and settings (``[security]`` of a gateway configuration).
+    """
     if sec.tls_root_ca is not None:
         tls = {"root_ca_certificate": str(sec.tls_root_ca),
                "listen_certificate": str(sec.tls_cert), "listen_private_key": str(sec.tls_key),
