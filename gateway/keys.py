@@ -175,7 +175,7 @@ def every_session(tail: str) -> str:
     str
         ``fes/*/<tail>``.
     """
-    if tail not in ("state", "stim", "plant/state", "alive/gateway", "status"):
+    if tail not in ("state", "stim", "plant/state", "alive/gateway", "status", "signal/**"):
         raise ConfigError(f"no clinic-wide expression for {tail!r}")
     return f"{PREFIX}/*/{tail}"
 

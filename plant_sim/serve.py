@@ -46,6 +46,8 @@ _print_lock = threading.Lock()
 
 
 def _print(obj: dict[str, Any]) -> None:
+    if "t_s" in obj:  # the device's events carry this machine's monotonic clock, as emulate
+        obj = {**obj, "mono_s": round(time.monotonic(), 6)}
     with _print_lock:
         sys.stdout.write(json.dumps(obj) + "\n")
         sys.stdout.flush()
