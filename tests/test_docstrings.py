@@ -23,6 +23,8 @@ SCOPE = sorted(
      *(ROOT / "gateway" / m for m in (
          "keys.py", "messages.py", "node.py", "recording.py", "recordings.py", "profile.py",
          "streams.py", "sosfilter.py", "filters.py", "links/base.py", "links/sciencemode4.py",
+         "links/sciencemode2.py", "links/sm2_frames.py", "links/canopen_link.py",
+         "links/canopen_profile.py",
          "service/delivery.py", "tools/brainflow_node.py", "tools/router.py")),
      *(ROOT / "bci" / m for m in ("calibrate.py", "online.py", "switch.py", "metrics.py",
                                   "dsp.py", "selection.py")),
@@ -32,7 +34,8 @@ SCOPE = sorted(
      *(ROOT / "plant_sim" / m for m in ("params.py", "population.py", "muscles.py",
                                         "mechanics.py", "simulate.py", "plant.py",
                                         "closed_loop.py", "emulators/p24.py",
-                                        "emulators/sm4_frames.py", "emulators/devices.py"))])
+                                        "emulators/sm4_frames.py", "emulators/devices.py",
+                                        "emulators/links.py"))])
 UNIT_SUFFIX = {"_s": "[s]", "_ns": "[ns]", "_hz": "[Hz]", "_mA": "[mA]", "_us": "[us]",
                "_rad": "[rad]", "_rad_s": "[rad/s]", "_rpm": "[rpm]"}
 SKIP = {"main", "add_parser", "add_parsers"}

@@ -75,7 +75,24 @@ class CanopenLink(StimLink):
     @classmethod
     def from_url(cls, url: ParseResult, limits: StimLimits, options: dict[str, str],
                  **kw: Any) -> CanopenLink:
-        """Build from ``canopen+<interface>://<channel>?node=N`` (slcan: the tty path)."""
+        """Build from ``canopen+<interface>://<channel>?node=N`` (slcan: the tty path).
+
+        Parameters
+        ----------
+        url : ParseResult
+            The parsed URL (scheme ``canopen+virtual``, ``+socketcan`` or ``+slcan``).
+        limits : StimLimits
+            The limits every command is checked against again.
+        options : dict
+            URL query options: ``node`` (the node id, 1-127).
+        **kw
+            Passed to the constructor.
+
+        Returns
+        -------
+        CanopenLink
+            The open link.
+        """
         interface = url.scheme.split("+", 1)[1]
         channel = url.path if interface == "slcan" else (url.netloc or url.path.lstrip("/"))
         return cls(limits, interface=interface, channel=channel,
@@ -153,7 +170,13 @@ class CanopenLink(StimLink):
                 self._latch(FaultKind.LINK_LOST, "node heartbeat lost")
 
     def send(self, command: SafeStimCommand) -> None:
-        """Deliver a command; a lost node heartbeat is :class:`LinkClosed`."""
+        """Deliver a command; a lost node heartbeat is :class:`LinkClosed`.
+
+        Parameters
+        ----------
+        command : SafeStimCommand
+            A command the safety guard built.
+        """
         if self.link_lost:
             raise LinkClosed(f"{self.name}: {self._fault}")
         super().send(command)

@@ -23,12 +23,34 @@ DBC_NAME = "fesgate_stim.dbc"
 
 
 def profile_text(name: str) -> str:
-    """Return the text of one of the profile's files (``EDS_NAME`` or ``DBC_NAME``)."""
+    """Return the text of one of the profile's files.
+
+    Parameters
+    ----------
+    name : str
+        ``EDS_NAME`` or ``DBC_NAME``.
+
+    Returns
+    -------
+    str
+        The file's text (from the installed package).
+    """
     return resources.files(__package__).joinpath(name).read_text(encoding="utf-8")
 
 
 def object_dictionary(node_id: int) -> canopen.ObjectDictionary:
-    """Return the profile's object dictionary for the node ``node_id`` (1-127)."""
+    """Return the profile's object dictionary for one node.
+
+    Parameters
+    ----------
+    node_id : int
+        The node id (1-127).
+
+    Returns
+    -------
+    canopen.ObjectDictionary
+        The object dictionary of the EDS for that node.
+    """
     stream = io.StringIO(profile_text(EDS_NAME))
     stream.name = EDS_NAME  # canopen picks the parser by the name
     return canopen.import_od(stream, node_id)

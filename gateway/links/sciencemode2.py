@@ -79,7 +79,24 @@ class ScienceMode2Link(StimLink):
     @classmethod
     def from_url(cls, url: ParseResult, limits: StimLimits, options: dict[str, str],
                  **kw: Any) -> ScienceMode2Link:
-        """``sciencemode2:///dev/ttyUSB0``."""
+        """Open ``sciencemode2:///dev/ttyUSB0``.
+
+        Parameters
+        ----------
+        url : ParseResult
+            The parsed URL (its path is the port).
+        limits : StimLimits
+            The limits every command is checked against again.
+        options : dict
+            URL query options (none are used).
+        **kw
+            Passed to the constructor.
+
+        Returns
+        -------
+        ScienceMode2Link
+            The open link.
+        """
         return cls(url.path, limits, **kw)
 
     @property
@@ -127,6 +144,11 @@ class ScienceMode2Link(StimLink):
         """Send one pulse (SinglePulse) of a guard-built one-channel command; not while running.
 
         For the threshold search of a patient's profile: each pulse still passes the guard.
+
+        Parameters
+        ----------
+        command : SafeStimCommand
+            A guard-built command with exactly one channel.
         """
         verify(command, self.limits)
         if len(command.channels) != 1:

@@ -58,7 +58,18 @@ class Frame:
 
 
 def crc8(data: Iterable[int]) -> int:
-    """CRC-8/SMBUS: polynomial 0x07, init 0, no reflection, no final xor."""
+    """CRC-8/SMBUS: polynomial 0x07, init 0, no reflection, no final xor.
+
+    Parameters
+    ----------
+    data : iterable of int
+        The bytes (the stuffed frame body).
+
+    Returns
+    -------
+    int
+        The CRC (0-255).
+    """
     crc = 0
     for byte in data:
         crc ^= byte
@@ -68,7 +79,18 @@ def crc8(data: Iterable[int]) -> int:
 
 
 def stuff(body: bytes) -> bytes:
-    """Escape every F0, 0F and 81 of ``body`` as ``81, byte ^ 55``."""
+    """Escape every F0, 0F and 81 of ``body`` as ``81, byte ^ 55``.
+
+    Parameters
+    ----------
+    body : bytes
+        Packet number, command and data.
+
+    Returns
+    -------
+    bytes
+        The stuffed body.
+    """
     out = bytearray()
     for b in body:
         if b in _SPECIAL:
@@ -79,7 +101,18 @@ def stuff(body: bytes) -> bytes:
 
 
 def unstuff(stuffed: bytes) -> bytes:
-    """Undo :func:`stuff`; a dangling escape or a raw F0/0F is a :class:`ProtocolError`."""
+    """Undo :func:`stuff`; a dangling escape or a raw F0/0F is a :class:`ProtocolError`.
+
+    Parameters
+    ----------
+    stuffed : bytes
+        A stuffed frame body.
+
+    Returns
+    -------
+    bytes
+        The raw body.
+    """
     out = bytearray()
     it = iter(stuffed)
     for b in it:
@@ -96,7 +129,22 @@ def unstuff(stuffed: bytes) -> bytes:
 
 
 def encode(packet_no: int, command: int, data: bytes = b"") -> bytes:
-    """Build a complete frame."""
+    """Build a complete frame.
+
+    Parameters
+    ----------
+    packet_no : int
+        Packet number (0-255).
+    command : int
+        Command number (0-255).
+    data : bytes
+        The command's data.
+
+    Returns
+    -------
+    bytes
+        The complete frame.
+    """
     if not 0 <= packet_no <= 255 or not 0 <= command <= 255:
         raise ProtocolError(f"packet number and command must be bytes, got {packet_no}, {command}")
     body = stuff(bytes((packet_no, command)) + bytes(data))
@@ -107,7 +155,18 @@ def encode(packet_no: int, command: int, data: bytes = b"") -> bytes:
 
 
 def decode(frame: bytes) -> Frame:
-    """Decode one complete frame (``F0 ... 0F``); raise :class:`ProtocolError` if invalid."""
+    """Decode one complete frame (``F0 ... 0F``); raise :class:`ProtocolError` if invalid.
+
+    Parameters
+    ----------
+    frame : bytes
+        One frame, start to stop byte.
+
+    Returns
+    -------
+    Frame
+        Its packet number, command and data.
+    """
     if len(frame) < 8 or frame[0] != START or frame[-1] != STOP:
         raise ProtocolError(f"not a complete frame: {frame.hex(' ')}")
     if frame[1] != ESCAPE or frame[3] != ESCAPE:
@@ -145,7 +204,18 @@ class FrameDecoder:
         self.last_bad = b""
 
     def feed(self, data: bytes) -> Iterator[Frame]:
-        """Yield every complete valid frame in ``data`` (plus what was buffered)."""
+        """Yield every complete valid frame in ``data`` (plus what was buffered).
+
+        Parameters
+        ----------
+        data : bytes
+            Bytes as they came off the line.
+
+        Returns
+        -------
+        iterator of Frame
+            The complete, valid frames, in order.
+        """
         self._buf += data
         while True:
             start = self._buf.find(START)
@@ -194,17 +264,52 @@ def _u16(value: int) -> bytes:
 
 
 def watchdog(packet_no: int) -> bytes:
-    """Watchdog (4): keep the device's 1.2 s watchdog fed."""
+    """Watchdog (4): keep the device's 1.2 s watchdog fed.
+
+    Parameters
+    ----------
+    packet_no : int
+        Packet number (0-255).
+
+    Returns
+    -------
+    bytes
+        The complete frame.
+    """
     return encode(packet_no, Command.WATCHDOG)
 
 
 def init_ack(packet_no: int, result: int = 0) -> bytes:
-    """InitAck (2) echoing the device's Init packet number; result 0 ok, -5 version."""
+    """InitAck (2) echoing the device's Init packet number.
+
+    Parameters
+    ----------
+    packet_no : int
+        The packet number of the device's Init.
+    result : int
+        0 ok, -5 version mismatch.
+
+    Returns
+    -------
+    bytes
+        The complete frame.
+    """
     return encode(packet_no, Command.INIT_ACK, bytes((result & 0xFF,)))
 
 
 def get_stimulation_mode(packet_no: int) -> bytes:
-    """GetStimulationMode (10)."""
+    """GetStimulationMode (10).
+
+    Parameters
+    ----------
+    packet_no : int
+        Packet number (0-255).
+
+    Returns
+    -------
+    bytes
+        The complete frame.
+    """
     return encode(packet_no, Command.GET_STIMULATION_MODE)
 
 
@@ -214,6 +319,26 @@ def init_channel_list_mode(packet_no: int, channels: Sequence[int], *, t1_ms: fl
     """InitChannelListMode (30): active channels 1-8, main period t1, inter-pulse t2 [ms].
 
     t1 = 0.5 c + 1 ms (c >= 14: t1 >= 8 ms), t2 = 0.5 c + 1.5 ms.
+
+    Parameters
+    ----------
+    packet_no : int
+        Packet number (0-255).
+    channels : sequence of int
+        The active channels (1-8).
+    t1_ms : float
+        Main period [ms] (1 / stimulation frequency).
+    t2_ms : float
+        Inter-pulse time of doublets and triplets [ms].
+    low_frequency_factor : int
+        Channels in ``low_frequency_channels`` stimulate every (factor + 1)-th period (0-7).
+    low_frequency_channels : sequence of int
+        Those channels (1-8).
+
+    Returns
+    -------
+    bytes
+        The complete frame.
     """
     c1 = round((t1_ms - 1.0) / 0.5)
     c2 = round((t2_ms - 1.5) / 0.5)
@@ -227,7 +352,21 @@ def init_channel_list_mode(packet_no: int, channels: Sequence[int], *, t1_ms: fl
 
 def start_channel_list_mode(packet_no: int,
                             pulses: Sequence[tuple[int, int, int]]) -> bytes:
-    """StartChannelListMode (32): per active channel, ascending, (mode, pulse width us, mA)."""
+    """StartChannelListMode (32): one pulse per active channel, in ascending channel order.
+
+    Parameters
+    ----------
+    packet_no : int
+        Packet number (0-255).
+    pulses : sequence of (int, int, int)
+        Per active channel: mode (0 single, 1 doublet, 2 triplet), pulse width [us] (0-500),
+        current [mA] (0-130).
+
+    Returns
+    -------
+    bytes
+        The complete frame.
+    """
     data = bytearray()
     for mode, pw_us, current_ma in pulses:
         if not 0 <= mode <= 2 or not 0 <= pw_us <= 500 or not 0 <= current_ma <= 130:
@@ -237,12 +376,40 @@ def start_channel_list_mode(packet_no: int,
 
 
 def stop_channel_list_mode(packet_no: int) -> bytes:
-    """StopChannelListMode (34)."""
+    """StopChannelListMode (34).
+
+    Parameters
+    ----------
+    packet_no : int
+        Packet number (0-255).
+
+    Returns
+    -------
+    bytes
+        The complete frame.
+    """
     return encode(packet_no, Command.STOP_CHANNEL_LIST_MODE)
 
 
 def single_pulse(packet_no: int, channel: int, pw_us: int, current_ma: int) -> bytes:
-    """SinglePulse (36) on channel 1-8 (the wire format's 0-based number is made here)."""
+    """SinglePulse (36) on channel 1-8 (the wire format's 0-based number is made here).
+
+    Parameters
+    ----------
+    packet_no : int
+        Packet number (0-255).
+    channel : int
+        Channel 1-8.
+    pw_us : int
+        Pulse width [us] (0-500).
+    current_ma : int
+        Current [mA] (0-130).
+
+    Returns
+    -------
+    bytes
+        The complete frame.
+    """
     if not 1 <= channel <= 8 or not 0 <= pw_us <= 500 or not 0 <= current_ma <= 130:
         raise ProtocolError(f"single pulse ch {channel}, {pw_us} us, {current_ma} mA invalid")
     return encode(packet_no, Command.SINGLE_PULSE,

@@ -50,7 +50,24 @@ class EmulatedScienceMode2Link(ScienceMode2Link):
     @classmethod
     def from_url(cls, url: ParseResult, limits: StimLimits, options: dict[str, str],
                  **kw: Any) -> EmulatedScienceMode2Link:
-        """``sciencemode2+emulator://`` (no host, path or options)."""
+        """Open ``sciencemode2+emulator://`` (no host, path or options).
+
+        Parameters
+        ----------
+        url : ParseResult
+            The parsed URL.
+        limits : StimLimits
+            The limits every command is checked against again.
+        options : dict
+            URL query options (none are used).
+        **kw
+            Passed to the constructor.
+
+        Returns
+        -------
+        EmulatedScienceMode2Link
+            The open link.
+        """
         return cls(limits, **kw)
 
     def _close(self) -> None:
@@ -87,7 +104,24 @@ class EmulatedScienceMode4Link(ScienceMode4Link):
     @classmethod
     def from_url(cls, url: ParseResult, limits: StimLimits, options: dict[str, str],
                  **kw: Any) -> EmulatedScienceMode4Link:
-        """``sciencemode4+emulator://`` (no host, path or options)."""
+        """Open ``sciencemode4+emulator://`` (no host, path or options).
+
+        Parameters
+        ----------
+        url : ParseResult
+            The parsed URL.
+        limits : StimLimits
+            The limits every command is checked against again.
+        options : dict
+            URL query options (none are used).
+        **kw
+            Passed to the constructor.
+
+        Returns
+        -------
+        EmulatedScienceMode4Link
+            The open link.
+        """
         return cls(limits, **kw)
 
     def _close(self) -> None:
