@@ -86,6 +86,20 @@ class RateLimiter:
 
         The second value is the number of messages dropped since the last report, returned
         at most once per ``report_s`` per bucket (on the first drop after the interval).
+
+        Parameters
+        ----------
+        node : str
+            The node's name.
+        tail : str
+            The key tail (``cmd/bci``, ``hb``...).
+        t_ns : int
+            Now [ns, monotonic].
+
+        Returns
+        -------
+        tuple of (bool, int)
+            Whether the message may pass, and the excess to report now (0: nothing to report).
         """
         rate = self.rates.get(tail)
         if rate is None:
@@ -137,7 +151,22 @@ class KeyGate:
         self._protected = frozenset(protected)
 
     def allow(self, key: str, tail: str, t_ns: int) -> tuple[bool, int]:
-        """Take one token of ``key`` (tail ``tail``); return (allowed, excess to report)."""
+        """Take one token of ``key`` (tail ``tail``); return (allowed, excess to report).
+
+        Parameters
+        ----------
+        key : str
+            The full key expression.
+        tail : str
+            Its tail (``hb/<node>`` as ``hb``).
+        t_ns : int
+            Now [ns, monotonic].
+
+        Returns
+        -------
+        tuple of (bool, int)
+            Whether the payload may be parsed, and the excess to report now.
+        """
         if len(self._limiter) >= self._room and key not in self._protected and \
                 (key, tail) not in self._limiter:
             return False, 0
@@ -168,7 +197,20 @@ class InstanceRegistry:
         self._heard_ns: dict[str, int] = {}
 
     def token(self, node: str, epoch: int) -> bool:
-        """Note a new instance token; return whether it is a second instance (refused)."""
+        """Note a new instance token; return whether it is a second instance (refused).
+
+        Parameters
+        ----------
+        node : str
+            The node's name.
+        epoch : int
+            The instance's epoch.
+
+        Returns
+        -------
+        bool
+            True when another instance of a required node is bound (this one is refused).
+        """
         if node not in self.required:
             return False
         live = self._tokens[node]
@@ -183,6 +225,18 @@ class InstanceRegistry:
         """Note a token gone; return whether it was the bound one (the node is gone).
 
         Another live instance, if any, is bound next (the session is latched in estop by then).
+
+        Parameters
+        ----------
+        node : str
+            The node's name.
+        epoch : int
+            The instance's epoch.
+
+        Returns
+        -------
+        bool
+            True when the bound instance of a required node went.
         """
         if node not in self.required:
             return False
@@ -198,7 +252,22 @@ class InstanceRegistry:
         return True
 
     def admit(self, node: str, epoch: int, t_ns: int) -> str | None:
-        """Return why a message of ``node``'s instance ``epoch`` is refused (``None``: admit)."""
+        """Return why a message of ``node``'s instance ``epoch`` is refused (``None``: admit).
+
+        Parameters
+        ----------
+        node : str
+            The node's name.
+        epoch : int
+            The message's epoch.
+        t_ns : int
+            Now [ns, monotonic].
+
+        Returns
+        -------
+        str or None
+            Why the message is refused, or None to admit it.
+        """
         if node not in self.required:
             return None
         bound = self.bound.get(node)

@@ -75,7 +75,20 @@ DEFAULT_RECORD_DIR = STATE_DIR / "recordings"
 
 
 def journal_path(session: str, folder: Path) -> Path:
-    """Return the journal file of a session in ``folder`` (``<session>.jsonl``)."""
+    """Return the journal file of a session in ``folder`` (``<session>.jsonl``).
+
+    Parameters
+    ----------
+    session : str
+        The session's id.
+    folder : Path
+        The journal folder.
+
+    Returns
+    -------
+    Path
+        ``<folder>/<session>.jsonl``.
+    """
     return folder / f"{session}.jsonl"
 
 
@@ -101,7 +114,20 @@ class SessionConfig:
     record: bool = True
 
     def action(self, direction: str, size: str | None) -> MenuAction | None:
-        """Return the menu action of a gaze command (``DIR:SIZE`` first, then ``DIR``)."""
+        """Return the menu action of a gaze command (``DIR:SIZE`` first, then ``DIR``).
+
+        Parameters
+        ----------
+        direction : str
+            The gaze direction (``U``, ``DR``...).
+        size : str or None
+            ``short`` or ``long`` (None: any).
+
+        Returns
+        -------
+        MenuAction or None
+            The action, or None when the menu has none for it.
+        """
         if size is not None and f"{direction}:{size}" in self.menu:
             return self.menu[f"{direction}:{size}"]
         return self.menu.get(direction)
@@ -148,6 +174,20 @@ def apply_overrides(doc: dict[str, Any], overrides: Sequence[str],
     KEY is a path of table keys split on ``.`` only (``menu.UR:long``); VALUE is read as a TOML
     value when it parses as one, else as a string. Relative paths of path keys are resolved
     against ``base`` (default: the working directory).
+
+    Parameters
+    ----------
+    doc : dict
+        The configuration document (changed in place).
+    overrides : sequence of str
+        ``KEY=VALUE`` items (``--set``); a value is TOML.
+    base : Path or None
+        Folder that relative paths in values are relative to.
+
+    Returns
+    -------
+    dict
+        ``doc``.
     """
     for item in overrides:
         key, sep, text = item.partition("=")
@@ -181,7 +221,20 @@ def _resolve_paths(doc: dict[str, Any], base: Path) -> None:
 
 
 def load_config(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> GatewayConfig:
-    """Read a gateway TOML file, apply ``--set`` overrides and check everything."""
+    """Read a gateway TOML file, apply ``--set`` overrides and check everything.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The gateway TOML file.
+    overrides : sequence of str
+        ``KEY=VALUE`` items (``--set``).
+
+    Returns
+    -------
+    GatewayConfig
+        The checked configuration (a one-line :class:`ConfigError` otherwise).
+    """
     p = Path(path)
     doc = read_toml_file(p, "configuration file")
     _resolve_paths(doc, p.parent.resolve())
@@ -193,7 +246,18 @@ def load_config(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> 
 
 
 def build_config(doc: Mapping[str, Any]) -> GatewayConfig:
-    """Check a configuration mapping (paths already absolute) and build the configuration."""
+    """Check a configuration mapping (paths already absolute) and build the configuration.
+
+    Parameters
+    ----------
+    doc : mapping
+        The configuration document, paths already absolute.
+
+    Returns
+    -------
+    GatewayConfig
+        The checked configuration.
+    """
     unknown = sorted(set(doc) - NODE_KEYS - SESSION_KEYS)
     if unknown:
         raise ConfigError(f"unknown key(s) {unknown}; known: {sorted(NODE_KEYS | SESSION_KEYS)}")

@@ -82,12 +82,36 @@ class Intake:
         self.stops_out_of_order = 0
 
     def tail(self, key: str) -> str:
-        """Return the key without the session prefix, ``hb/<node>`` as ``hb``."""
+        """Return the key without the session prefix, ``hb/<node>`` as ``hb``.
+
+        Parameters
+        ----------
+        key : str
+            A key of this session.
+
+        Returns
+        -------
+        str
+            The tail (``cmd/bci``, ``plant/state``, ``hb``...).
+        """
         tail = key.removeprefix(self._prefix)
         return "hb" if tail.startswith("hb/") else tail
 
     def on_sample(self, key: str, payload: bytes) -> bool:
-        """Handle one sample; return whether it was accepted."""
+        """Handle one sample; return whether it was accepted.
+
+        Parameters
+        ----------
+        key : str
+            The sample's key expression.
+        payload : bytes
+            Its payload (JSON).
+
+        Returns
+        -------
+        bool
+            Whether it was accepted (a refusal is counted by reason).
+        """
         t_ns = self._clock_ns()
         tail = self.tail(key)
         cls = TYPES.get(tail)
@@ -238,6 +262,20 @@ class Intake:
 
         ``True`` means the bound instance of a required node is gone (the caller reports the
         node gone).
+
+        Parameters
+        ----------
+        node : str
+            The node's name.
+        epoch : int
+            The instance's epoch.
+        present : bool
+            True: the token was declared; False: it went.
+
+        Returns
+        -------
+        bool
+            True when the bound instance of a required node went.
         """
         if present:
             if self.instances.token(node, epoch):

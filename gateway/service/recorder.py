@@ -43,7 +43,20 @@ any amplifier's LSB; samples beyond it are clipped and the clipping is annotated
 
 
 def annotation_text(kind: str, fields: dict[str, Any]) -> str | None:
-    """Return the annotation of a journal record, or None for records not annotated."""
+    """Return the annotation of a journal record, or None for records not annotated.
+
+    Parameters
+    ----------
+    kind : str
+        The journal record's kind.
+    fields : dict
+        Its fields.
+
+    Returns
+    -------
+    str or None
+        The annotation text, or None for records that are not annotated.
+    """
     f = fields
     if kind == "command":
         m = f.get("message", {})
@@ -168,7 +181,15 @@ class SessionRecorder:
         self._synced = time.monotonic()
 
     def chunk(self, kind: str, chunk: SignalChunk) -> None:
-        """Record a validated chunk of stream ``kind`` (``eeg`` or ``eog``)."""
+        """Record a validated chunk of stream ``kind`` (``eeg`` or ``eog``).
+
+        Parameters
+        ----------
+        kind : str
+            ``eeg`` or ``eog``.
+        chunk : SignalChunk
+            The chunk, validated (order, rate, labels).
+        """
         with self._lock:
             if self._closed:
                 return
@@ -197,7 +218,15 @@ class SessionRecorder:
         return max((f.position_s for f in self.files.values()), default=0.0)
 
     def on_journal(self, kind: str, fields: dict[str, Any]) -> None:
-        """Journal listener: annotate what the session did."""
+        """Journal listener: annotate what the session did.
+
+        Parameters
+        ----------
+        kind : str
+            The journal record's kind.
+        fields : dict
+            Its fields.
+        """
         text = annotation_text(kind, fields)
         if text is None:
             return
@@ -207,7 +236,15 @@ class SessionRecorder:
                       text)
 
     def annotate(self, onset_s: float | None, text: str) -> None:
-        """Add one annotation at ``onset_s`` [s, stream time] (None: the newest sample)."""
+        """Add one annotation at ``onset_s`` [s, stream time] (None: the newest sample).
+
+        Parameters
+        ----------
+        onset_s : float or None
+            Onset [s, stream time]; None: at the newest sample.
+        text : str
+            The annotation.
+        """
         with self._lock:
             if self._closed:
                 return

@@ -54,7 +54,18 @@ DeviceEvents = Callable[[str, dict[str, Any]], None]
 
 
 def gateway_zenoh_config(cfg: GatewayConfig) -> zenoh.Config:
-    """Return the zenoh configuration: mode, endpoints, TLS, user/password, access control."""
+    """Return the zenoh configuration: mode, endpoints, TLS, user/password, access control.
+
+    Parameters
+    ----------
+    cfg : GatewayConfig
+        The gateway's configuration.
+
+    Returns
+    -------
+    zenoh.Config
+        The configuration of the gateway's zenoh session.
+    """
     conf = zenoh_config(mode=cfg.mode, listen=cfg.listen, connect=cfg.connect)
     apply_security(conf, cfg.security)
     return conf
@@ -102,27 +113,71 @@ class ZenohOutbox(Outbox):
         self.node.put(key, cls, **fields)
 
     def attach(self, node: Node) -> None:
-        """Start publishing through ``node`` (what came before goes out first)."""
+        """Start publishing through ``node`` (what came before goes out first).
+
+        Parameters
+        ----------
+        node : Node
+            The gateway node of the session.
+        """
         self.node = node
         for key, cls, fields in self._pending:
             node.put(key, cls, **fields)
         self._pending.clear()
 
     def state(self, t_s: float, phase: str, mode: dict[str, Any], reason: str) -> None:
-        """Put ``state``."""
+        """Put ``state``.
+
+        Parameters
+        ----------
+        t_s : float
+            Session time [s].
+        phase : str
+            The phase.
+        mode : dict
+            Controller, cadence target [rpm] and intensity.
+        reason : str
+            Why the phase is what it is.
+        """
         self._put(keys.state(self.sid), StateMsg, t_s=t_s, phase=phase, mode=mode, reason=reason)
 
     def controller(self, on: bool, mode: dict[str, Any]) -> None:
-        """Put ``controller``."""
+        """Put ``controller``.
+
+        Parameters
+        ----------
+        on : bool
+            Whether the cycling controller runs.
+        mode : dict
+            Controller, cadence target [rpm] and intensity.
+        """
         self._put(keys.controller(self.sid), ControllerMsg, on=on, mode=mode)
 
     def ack(self, node: str, fields: dict[str, Any]) -> None:
-        """Put ``ack/<node>``: the fate of one of that node's commands."""
+        """Put ``ack/<node>``: the fate of one of that node's commands.
+
+        Parameters
+        ----------
+        node : str
+            The node whose command it was.
+        fields : dict
+            The fields of :class:`~gateway.messages.Ack`.
+        """
         self._put(keys.ack(self.sid, node), Ack, **fields)
 
     def stim(self, t_s: float, command: SafeStimCommand,
              train_t0_s: float | None = None) -> None:
-        """Put ``stim``."""
+        """Put ``stim``.
+
+        Parameters
+        ----------
+        t_s : float
+            Session time [s].
+        command : SafeStimCommand
+            What the link took.
+        train_t0_s : float or None
+            When the present pulse train began [s, session time].
+        """
         chans = [{"ch": o.ch, "amplitude_mA": round(o.amplitude_mA, 3),
                   "pulse_width_us": round(o.pulse_width_us, 1)} for o in command.channels]
         self._put(keys.stim(self.sid), StimMsg, t_s=t_s, frequency_hz=command.frequency_hz,
@@ -241,7 +296,13 @@ class SessionRuntime:
 
     # --- zenoh ----------------------------------------------------------------------
     def declare(self, z: zenoh.Session) -> None:
-        """Declare subscribers, the queryable and then the gateway node (ready)."""
+        """Declare subscribers, the queryable and then the gateway node (ready).
+
+        Parameters
+        ----------
+        z : zenoh.Session
+            The gateway's open session.
+        """
         sid = self.cfg.session
         # one subscriber per key: a flood on one is delivered apart from a stop on another;
         # the keys whose stops are always parsed on callbacks, the others through a ring
@@ -419,7 +480,18 @@ class Gateway:
                     log.exception("monitor failed on %r", rt.cfg.session)
 
     def runtime(self, session_id: str) -> SessionRuntime:
-        """Return the runtime of a session."""
+        """Return the runtime of a session.
+
+        Parameters
+        ----------
+        session_id : str
+            The session's id.
+
+        Returns
+        -------
+        SessionRuntime
+            Its runtime (a :class:`KeyError` for an unknown id).
+        """
         for rt in self.runtimes:
             if rt.cfg.session == session_id:
                 return rt
