@@ -26,7 +26,7 @@ SCOPE = sorted(
          "links/sciencemode2.py", "links/sm2_frames.py", "links/canopen_link.py",
          "links/canopen_profile.py",
          "service/delivery.py", "service/admission.py", "service/intake.py",
-         "service/recorder.py", "service/runtime.py", "service/config.py",
+         "service/recorder.py", "service/runtime.py", "service/config.py", "service/session.py",
          "tools/brainflow_node.py", "tools/router.py")),
      *(ROOT / "bci" / m for m in ("calibrate.py", "online.py", "switch.py", "metrics.py",
                                   "dsp.py", "selection.py")),

@@ -61,16 +61,46 @@ class Outbox(ABC):
 
     @abstractmethod
     def state(self, t_s: float, phase: str, mode: dict[str, Any], reason: str) -> None:
-        """Publish ``state``."""
+        """Publish ``state``.
+
+        Parameters
+        ----------
+        t_s : float
+            Session time [s].
+        phase : str
+            The phase.
+        mode : dict
+            Controller, cadence target [rpm] and intensity.
+        reason : str
+            Why the phase is what it is.
+        """
 
     @abstractmethod
     def controller(self, on: bool, mode: dict[str, Any]) -> None:
-        """Publish ``controller``."""
+        """Publish ``controller``.
+
+        Parameters
+        ----------
+        on : bool
+            Whether the cycling controller runs.
+        mode : dict
+            Controller, cadence target [rpm] and intensity.
+        """
 
     @abstractmethod
     def stim(self, t_s: float, command: SafeStimCommand,
              train_t0_s: float | None = None) -> None:
-        """Publish ``stim`` (what went to the link; when its pulse train began [s])."""
+        """Publish ``stim`` (what went to the link; when its pulse train began [s]).
+
+        Parameters
+        ----------
+        t_s : float
+            Session time [s].
+        command : SafeStimCommand
+            What the link took.
+        train_t0_s : float or None
+            When the present pulse train began [s, session time].
+        """
 
 
 class Session:
@@ -125,13 +155,37 @@ class Session:
 
     # --- time -----------------------------------------------------------------------
     def t_s(self, t_ns: int | None = None) -> float:
-        """Session time [s]: seconds since the session started (``state``/``stim`` ``t_s``)."""
+        """Session time [s]: seconds since the session started (``state``/``stim`` ``t_s``).
+
+        Parameters
+        ----------
+        t_ns : int or None
+            A monotonic time [ns] (None: now).
+
+        Returns
+        -------
+        float
+            Seconds since the session started [s].
+        """
         t = self.sup.now_ns() if t_ns is None else t_ns
         return round((t - self._t0_ns) / 1e9, 6)
 
     # --- intake ---------------------------------------------------------------------
     def clinician(self, action: str, user: str) -> Transition:
-        """Apply a clinician action (arm, disarm, estop, reset)."""
+        """Apply a clinician action (arm, disarm, estop, reset).
+
+        Parameters
+        ----------
+        action : str
+            ``arm``, ``disarm``, ``estop`` or ``reset``.
+        user : str
+            Who asked (journaled).
+
+        Returns
+        -------
+        Transition
+            The transition, accepted or refused (with its reason).
+        """
         event = CLINICIAN_EVENTS[action]
         why = f"clinician {action} by {user}"
         if event is Event.ESTOP:  # first the supervisor (zero output), then the session lock
@@ -166,6 +220,20 @@ class Session:
 
         ``stop_only``: the message is acted on only as a stop (it bypassed the ordering
         rules, which a stop never needs); in an armed session it then does nothing.
+
+        Parameters
+        ----------
+        t_s : float
+            Stream time of the switch [s].
+        node : str
+            The node that put it.
+        stop_only : bool
+            Act only as a stop.
+
+        Returns
+        -------
+        Transition or None
+            The transition it caused (None: none).
         """
         if self.switch_stops():  # the stop goes first, before the session lock
             tr = self._ask(Event.STOP, f"patient switch at {t_s:.3f} s", node=node)
@@ -193,7 +261,20 @@ class Session:
             return None
 
     def gaze_stops(self, direction: str, size: str | None) -> bool:
-        """Whether this gaze command is the menu's ``pause`` (a stop: never ordered out)."""
+        """Whether this gaze command is the menu's ``pause`` (a stop: never ordered out).
+
+        Parameters
+        ----------
+        direction : str
+            The gaze direction.
+        size : str or None
+            ``short``, ``long`` or None.
+
+        Returns
+        -------
+        bool
+            True when the menu maps it to ``pause``.
+        """
         return self.cfg.action(direction, size) is MenuAction.PAUSE
 
     def gaze(self, t_s: float, direction: str, size: str | None,
@@ -201,6 +282,24 @@ class Session:
         """Apply a gaze command through the menu; return the transition it caused, if any.
 
         ``stop_only``: act only if the command is the menu's ``pause``.
+
+        Parameters
+        ----------
+        t_s : float
+            Stream time of the command [s].
+        direction : str
+            The gaze direction.
+        size : str or None
+            ``short``, ``long`` or None.
+        node : str
+            The node that put it.
+        stop_only : bool
+            Act only if it is the menu's ``pause``.
+
+        Returns
+        -------
+        Transition or None
+            The transition it caused (None: none).
         """
         action = self.cfg.action(direction, size)
         if action is MenuAction.PAUSE:  # a stop: the supervisor first, then the session lock
@@ -219,23 +318,53 @@ class Session:
             return self._act(action, t_s, node)
 
     def crank(self, t_ns: int, angle_rad: float, cadence_rad_s: float) -> None:
-        """Feed crank state received at ``t_ns`` [ns]."""
+        """Feed crank state received at ``t_ns`` [ns].
+
+        Parameters
+        ----------
+        t_ns : int
+            When it was received [ns, monotonic].
+        angle_rad : float
+            Right-crank angle [rad].
+        cadence_rad_s : float
+            Cadence [rad/s], as ``plant/state`` carries it.
+        """
         with self._lock:
             self._crank = (t_ns, angle_rad, cadence_rad_s)
         self.sup.crank(t_ns, cadence_rad_s)
 
     def heartbeat(self, node: str, t_ns: int) -> None:
-        """Feed a heartbeat of ``node`` received at ``t_ns`` [ns]."""
+        """Feed a heartbeat of ``node`` received at ``t_ns`` [ns].
+
+        Parameters
+        ----------
+        node : str
+            The node's name.
+        t_ns : int
+            When it was received [ns, monotonic].
+        """
         self.sup.heartbeat(node, t_ns)
 
     def node_alive(self, node: str) -> None:
-        """Record that ``node`` declared its liveliness token (at most 256 names are kept)."""
+        """Record that ``node`` declared its liveliness token (at most 256 names are kept).
+
+        Parameters
+        ----------
+        node : str
+            The node's name.
+        """
         with self._lock:
             if len(self._alive) < MAX_ALIVE_NODES or node in self.cfg.required_nodes:
                 self._alive.add(node)
 
     def node_gone(self, node: str) -> None:
-        """Record that ``node`` lost its token; a required node latches estop."""
+        """Record that ``node`` lost its token; a required node latches estop.
+
+        Parameters
+        ----------
+        node : str
+            The node's name.
+        """
         with self._lock:
             self._alive.discard(node)
             tr = self.sup.node_gone(node)
@@ -243,7 +372,13 @@ class Session:
                 self._after(tr)
 
     def shutdown(self, reason: str = "gateway shutdown") -> None:
-        """End the session cleanly: stop (zero output) and disarm; estop stays latched."""
+        """End the session cleanly: stop (zero output) and disarm; estop stays latched.
+
+        Parameters
+        ----------
+        reason : str
+            Journaled with the transitions.
+        """
         with self._lock:
             self._pending_s = None
             for event in (Event.STOP, Event.DISARM):
@@ -251,7 +386,15 @@ class Session:
                     self._after(self._ask(event, reason))
 
     def fault(self, event: Event, reason: str) -> None:
-        """Report a link or device error (latches estop)."""
+        """Report a link or device error (latches estop).
+
+        Parameters
+        ----------
+        event : Event
+            ``LINK_ERROR``, ``DEVICE_ERROR`` or ``LOOP_OVERRUN``.
+        reason : str
+            What happened (journaled, in ``state``).
+        """
         with self._lock:
             self._after(self._ask(event, reason))
 
