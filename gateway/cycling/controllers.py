@@ -90,7 +90,19 @@ class CyclingController(ABC):
 
     @abstractmethod
     def reset(self, t_s: float, angle_rad: float, cadence_rad_s: float, mode: Mode) -> None:
-        """Start afresh at time ``t_s`` [s] from the present crank state."""
+        """Start afresh at time ``t_s`` [s] from the present crank state.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+        """
 
     def handover(self, t_s: float, angle_rad: float, cadence_rad_s: float, mode: Mode) -> None:
         """Re-base on the present crank state, keeping the integrators (default: nothing).
@@ -111,11 +123,51 @@ class CyclingController(ABC):
     @abstractmethod
     def step(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
              mode: Mode) -> float:
-        """Return the stimulation level in [0, 1] at ``t_s`` [s]."""
+        """Return the stimulation level in [0, 1] at ``t_s`` [s].
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        dt_s : float
+            The control period [s].
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+
+        Returns
+        -------
+        float
+            The stimulation level in [0, 1].
+        """
 
     def intensities(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
                     mode: Mode, pattern: StimPattern) -> dict[int, float]:
-        """Return the intensity in [0, 1] of every channel of ``pattern`` at ``t_s`` [s]."""
+        """Return the intensity in [0, 1] of every channel of ``pattern`` at ``t_s`` [s].
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        dt_s : float
+            The control period [s].
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+        pattern : StimPattern
+            Which channel stimulates in which crank-angle arc.
+
+        Returns
+        -------
+        dict of int to float
+            Channel -> intensity in [0, 1].
+        """
         level = self.step(t_s, angle_rad, cadence_rad_s, dt_s, mode)
         asked = {ch: level * w for ch, w in pattern.weights(angle_rad, cadence_rad_s).items()}
         self._asked = (level, asked, dt_s)
@@ -189,11 +241,42 @@ class OpenLoop(CyclingController):
     name = "open_loop"
 
     def reset(self, t_s: float, angle_rad: float, cadence_rad_s: float, mode: Mode) -> None:
-        """Nothing to forget."""
+        """Nothing to forget.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+        """
 
     def step(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
              mode: Mode) -> float:
-        """Return ``mode.intensity`` clipped to [0, 1]."""
+        """Return ``mode.intensity`` clipped to [0, 1].
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        dt_s : float
+            The control period [s].
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+
+        Returns
+        -------
+        float
+            The stimulation level in [0, 1].
+        """
         return min(max(mode.intensity, 0.0), 1.0)
 
 
@@ -217,13 +300,44 @@ class PidCadence(CyclingController):
         self._last_increment = 0.0
 
     def reset(self, t_s: float, angle_rad: float, cadence_rad_s: float, mode: Mode) -> None:
-        """Forget the integrator and the derivative filter."""
+        """Forget the integrator and the derivative filter.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+        """
         self._integral, self._filtered = 0.0, None
         self._shortfall, self._last_increment = 0.0, 0.0
 
     def step(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
              mode: Mode) -> float:
-        """Return the level for the present cadence."""
+        """Return the level for the present cadence.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        dt_s : float
+            The control period [s].
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+
+        Returns
+        -------
+        float
+            The stimulation level in [0, 1].
+        """
         rpm = -cadence_rad_s * RPM_PER_RAD_S
         e = mode.cadence_target_rpm - rpm
         prev = rpm if self._filtered is None else self._filtered
@@ -245,6 +359,15 @@ class PidCadence(CyclingController):
         ripple of every revolution's rising half, which is not windup (tracking it would bias
         the integral low); a shortfall that lasts (the guard's start-up ramp, a burst or stall
         stop, a ceiling) freezes the integral's growth.
+
+        Parameters
+        ----------
+        applied_level : float
+            The level that came through the guard, in [0, 1].
+        asked_level : float
+            The level the last :meth:`step` returned, in [0, 1].
+        dt_s : float
+            That step's period [s].
         """
         a = min(dt_s / self.tracking_s, 1.0)
         self._shortfall += a * (max(asked_level - applied_level, 0.0) - self._shortfall)
@@ -288,7 +411,19 @@ class RiseCycling(CyclingController):
         return angle_rad + 2.0 * math.pi * self._turns
 
     def reset(self, t_s: float, angle_rad: float, cadence_rad_s: float, mode: Mode) -> None:
-        """Re-base the desired trajectory at the present angle and cadence."""
+        """Re-base the desired trajectory at the present angle and cadence.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+        """
         self._last_wrapped, self._turns = None, 0
         q = self._unwrap(angle_rad)
         self._t0_s = t_s
@@ -299,7 +434,26 @@ class RiseCycling(CyclingController):
 
     def step(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
              mode: Mode) -> float:
-        """Return the level; a new cadence target re-bases the trajectory first."""
+        """Return the level; a new cadence target re-bases the trajectory first.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        dt_s : float
+            The control period [s].
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+
+        Returns
+        -------
+        float
+            The stimulation level in [0, 1].
+        """
         if self._law is None:
             self.reset(t_s, angle_rad, cadence_rad_s, mode)
         elif mode.cadence_target_rpm != self._target_rpm:
@@ -319,7 +473,17 @@ class RiseCycling(CyclingController):
         return u_out / U_SATURATION
 
     def track(self, applied_level: float, asked_level: float, dt_s: float) -> None:
-        """Back-calculation of nu towards the input the guard let through."""
+        """Back-calculation of nu towards the input the guard let through.
+
+        Parameters
+        ----------
+        applied_level : float
+            The level that came through the guard, in [0, 1].
+        asked_level : float
+            The level the last :meth:`step` returned, in [0, 1].
+        dt_s : float
+            That step's period [s].
+        """
         if self._law is not None and applied_level < asked_level:
             self._law.track(self._u_out, applied_level * U_SATURATION, dt_s, self.tracking_s)
 
@@ -329,6 +493,17 @@ class RiseCycling(CyclingController):
         The proportional part restarts at the present error (``e2(0)`` re-based), so the input
         goes on from what it was: no bump when the motor lets go, at a resume, or at a new
         target.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
         """
         law = self._law
         if law is None:

@@ -57,6 +57,15 @@ def allocate(u: float, gains: Array, t_max: float = 0.9, max_iter: int = 20) -> 
         Torque to produce [N m].
     gains : ndarray (n,)
         Torque of each channel at full intensity at this angle [N m].
+    t_max : float
+        Highest intensity of a channel, in [0, 1].
+    max_iter : int
+        Most re-solves after clipping.
+
+    Returns
+    -------
+    ndarray (n,)
+        The intensities, in [0, t_max].
     """
     t = np.zeros_like(gains)
     free = np.ones(gains.size, dtype=bool)
@@ -92,7 +101,24 @@ class TrackingDifferentiator:
 
     @staticmethod
     def fhan(x1: float, x2: float, r: float, h: float) -> float:
-        """Han's time-optimal synthesis function."""
+        """Han's time-optimal synthesis function.
+
+        Parameters
+        ----------
+        x1 : float
+            Tracking error of the value.
+        x2 : float
+            Its rate.
+        r : float
+            Speed factor (the largest acceleration).
+        h : float
+            Step [s].
+
+        Returns
+        -------
+        float
+            The acceleration to apply.
+        """
         d = r * h
         d0 = h * d
         y = x1 + h * x2
@@ -101,7 +127,20 @@ class TrackingDifferentiator:
         return -r * math.copysign(1.0, a) if abs(a) > d else -r * a / d
 
     def update(self, v: float, h: float) -> tuple[float, float, float]:
-        """Track ``v`` over a step ``h`` [s]; return (value, rate, acceleration)."""
+        """Track ``v`` over a step ``h`` [s]; return (value, rate, acceleration).
+
+        Parameters
+        ----------
+        v : float
+            The signal to track.
+        h : float
+            Step [s].
+
+        Returns
+        -------
+        tuple of float
+            The tracked value, its rate [1/s] and its acceleration [1/s^2].
+        """
         if self.x1 is None:
             self.x1 = v
         if h <= 0:
@@ -150,7 +189,20 @@ class AdaptiveFuzzy:
         self.w[:] = 0.0
 
     def basis(self, e: float, de: float) -> Array:
-        """Fuzzy basis functions xi(x) (eq. 14): normalised products of memberships."""
+        """Fuzzy basis functions xi(x) (eq. 14): normalised products of memberships.
+
+        Parameters
+        ----------
+        e : float
+            Angle error [rad].
+        de : float
+            Its rate [rad/s].
+
+        Returns
+        -------
+        ndarray
+            The normalised basis (one value per rule).
+        """
         g = self.g
         e = min(max(e, g.e_centres_rad[0]), g.e_centres_rad[-1])  # the universe of discourse:
         de = min(max(de, g.de_centres_rad_s[0]), g.de_centres_rad_s[-1])  # edge rules fire
@@ -160,7 +212,22 @@ class AdaptiveFuzzy:
         return prod / max(float(prod.sum()), 1e-12)
 
     def step(self, e: float, de: float, dt_s: float) -> float:
-        """Return tau_d = w^T xi(x) and adapt w (projected onto |w| <= w_max)."""
+        """Return tau_d = w^T xi(x) and adapt w (projected onto |w| <= w_max).
+
+        Parameters
+        ----------
+        e : float
+            Angle error [rad].
+        de : float
+            Its rate [rad/s].
+        dt_s : float
+            Step [s].
+
+        Returns
+        -------
+        float
+            The fuzzy torque tau_d [N m].
+        """
         xi = self.basis(e, de)
         tau = float(self.w @ xi)
         self.w += dt_s * self.g.gamma * (e * self.pb[0] + de * self.pb[1]) * xi
@@ -191,7 +258,19 @@ class FuzzyCycling(CyclingController):
         self._last: float | None = None
 
     def reset(self, t_s: float, angle_rad: float, cadence_rad_s: float, mode: Mode) -> None:
-        """Re-base the desired trajectory (ramp from the present cadence); keep the weights."""
+        """Re-base the desired trajectory (ramp from the present cadence); keep the weights.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+        """
         self._t0, self._w0 = t_s, -cadence_rad_s
         self._target = mode.cadence_target_rpm
         self._last = None
@@ -216,13 +295,53 @@ class FuzzyCycling(CyclingController):
 
     def step(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
              mode: Mode) -> float:
-        """Return the mean channel intensity (for a single-level view; see intensities)."""
+        """Return the mean channel intensity (for a single-level view; see intensities).
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        dt_s : float
+            The control period [s].
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+
+        Returns
+        -------
+        float
+            The stimulation level in [0, 1].
+        """
         out = self.intensities(t_s, angle_rad, cadence_rad_s, dt_s, mode, StimPattern({}))
         return float(np.mean(list(out.values()))) if out else 0.0
 
     def intensities(self, t_s: float, angle_rad: float, cadence_rad_s: float, dt_s: float,
                     mode: Mode, pattern: StimPattern) -> dict[int, float]:
-        """Outer fuzzy torque -> inner composite -> allocation over the channels."""
+        """Outer fuzzy torque -> inner composite -> allocation over the channels.
+
+        Parameters
+        ----------
+        t_s : float
+            Time [s].
+        angle_rad : float
+            Right crank angle [rad], wrapped to [0, 2 pi).
+        cadence_rad_s : float
+            Crank angular velocity [rad/s] (negative = forward).
+        dt_s : float
+            The control period [s].
+        mode : Mode
+            The patient's mode (its cadence target [rpm] and intensity ceiling).
+        pattern : StimPattern
+            Which channel stimulates in which crank-angle arc.
+
+        Returns
+        -------
+        dict of int to float
+            Channel -> intensity in [0, 1].
+        """
         if self._target is None or mode.cadence_target_rpm != self._target:
             self.reset(t_s, angle_rad, cadence_rad_s, mode)
         g = self.g
@@ -256,6 +375,11 @@ class FuzzyCycling(CyclingController):
 
         The guard's slew, gating and stops are part of the plant the inner loop controls
         (the seed assumes the intensity it asks for is applied at once).
+
+        Parameters
+        ----------
+        applied : mapping of int to float
+            Channel -> applied intensity in [0, 1] (a missing channel: 0).
         """
         self._cmd = np.array([min(max(applied.get(ch, 0.0), 0.0), 1.0)
                               for ch in self.map.channels])
