@@ -89,7 +89,24 @@ class C2CSettings:
 
 def mamdani_step(error_rpm: float, range_rpm: float, s: C2CSettings,
                  singletons: tuple[float, ...]) -> float:
-    """Return the crisp intensity change of one cycle (Tables 2-4, eq. 3), in [-1, 1] x step."""
+    """Return the crisp intensity change of one cycle (Tables 2-4, eq. 3), in [-1, 1] x step.
+
+    Parameters
+    ----------
+    error_rpm : float
+        Mean cadence error of the last cycle [rpm].
+    range_rpm : float
+        Cadence range within the last cycle [rpm].
+    s : C2CSettings
+        The controller's settings.
+    singletons : tuple of float
+        Output singletons of the rule base.
+
+    Returns
+    -------
+    float
+        The crisp intensity change of the cycle.
+    """
     me = _tri(error_rpm / s.error_scale_rpm, s.error_centres)
     mr = _tri(range_rpm / s.range_scale_rpm, s.range_centres)
     mu = dict.fromkeys(OUTPUT_TERMS, 0.0)

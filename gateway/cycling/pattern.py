@@ -31,6 +31,11 @@ def in_arc(angle_rad: ArrayLike, on_rad: float, off_rad: float) -> NDArray[np.bo
         Crank angles [rad], any range (wrapped here).
     on_rad, off_rad : float
         Start and end of the arc [rad], counter-clockwise; ``on == off`` is an empty arc.
+
+    Returns
+    -------
+    ndarray of bool
+        Whether each angle lies in the arc.
     """
     a = np.mod(np.asarray(angle_rad, dtype=np.float64) - on_rad, TWO_PI)
     width = (off_rad - on_rad) % TWO_PI
@@ -50,7 +55,18 @@ class Arc:
         return (self.off_deg - self.on_deg) % 360.0
 
     def contains(self, angle_rad: ArrayLike) -> NDArray[np.bool_]:
-        """Return whether the angles [rad] lie in the arc."""
+        """Return whether the angles [rad] lie in the arc.
+
+        Parameters
+        ----------
+        angle_rad : array_like
+            Crank angles [rad], any range.
+
+        Returns
+        -------
+        ndarray of bool
+            Whether each angle lies in the arc.
+        """
         return in_arc(angle_rad, math.radians(self.on_deg), math.radians(self.off_deg))
 
 
@@ -70,6 +86,19 @@ class StimPattern:
     lead_s: float = 0.0
 
     def weights(self, angle_rad: float, cadence_rad_s: float) -> dict[int, float]:
-        """Return channel -> 1.0 for the channels whose arc holds the (led) angle, else 0.0."""
+        """Return channel -> 1.0 for the channels whose arc holds the (led) angle, else 0.0.
+
+        Parameters
+        ----------
+        angle_rad : float
+            Crank angle [rad].
+        cadence_rad_s : float
+            Cadence [rad/s] (the lead moves the angle by cadence x lead).
+
+        Returns
+        -------
+        dict of int to float
+            Channel -> 1.0 inside its arc, 0.0 outside.
+        """
         led = angle_rad + cadence_rad_s * self.lead_s
         return {ch: float(arc.contains(led)) for ch, arc in self.arcs.items()}

@@ -40,7 +40,20 @@ CONTROLLERS: dict[str, Callable[[ControllerContext], CyclingController]] = {
 
 
 def make_controller(name: str, context: ControllerContext) -> CyclingController:
-    """Return a new controller by name; raise :class:`ConfigError` for an unknown one."""
+    """Return a new controller by name; raise :class:`ConfigError` for an unknown one.
+
+    Parameters
+    ----------
+    name : str
+        A name of :data:`CONTROLLERS` (``pid``, ``rise``, ...).
+    context : ControllerContext
+        The stimulation pattern and, if known, a torque map.
+
+    Returns
+    -------
+    CyclingController
+        A fresh controller.
+    """
     try:
         factory = CONTROLLERS[name]
     except KeyError:

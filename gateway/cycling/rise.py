@@ -26,13 +26,45 @@ U_SATURATION = 0.5
 
 def desired_cadence(t_s: float, target_rad_s: float = TARGET_RAD_S,
                     start_rad_s: float = 0.0) -> float:
-    """Return qd'(t) [rad/s]: eq. 55, ramping from ``start_rad_s`` (0 in the seed)."""
+    """Return qd'(t) [rad/s]: eq. 55, ramping from ``start_rad_s`` (0 in the seed).
+
+    Parameters
+    ----------
+    t_s : float
+        Time since the start [s].
+    target_rad_s : float
+        Target cadence [rad/s].
+    start_rad_s : float
+        Cadence at the start [rad/s].
+
+    Returns
+    -------
+    float
+        The desired cadence [rad/s].
+    """
     return target_rad_s + (start_rad_s - target_rad_s) * math.exp(-t_s / RAMP_S)
 
 
 def desired_angle(t_s: float, q0_rad: float = 0.0, target_rad_s: float = TARGET_RAD_S,
                   start_rad_s: float = 0.0) -> float:
-    """Return qd(t) [rad], the integral of :func:`desired_cadence` from ``q0_rad``."""
+    """Return qd(t) [rad], the integral of :func:`desired_cadence` from ``q0_rad``.
+
+    Parameters
+    ----------
+    t_s : float
+        Time since the start [s].
+    q0_rad : float
+        Crank angle at the start [rad].
+    target_rad_s : float
+        Target cadence [rad/s].
+    start_rad_s : float
+        Cadence at the start [rad/s].
+
+    Returns
+    -------
+    float
+        The desired crank angle [rad] (not wrapped).
+    """
     return (q0_rad + target_rad_s * t_s
             + (start_rad_s - target_rad_s) * RAMP_S * (1.0 - math.exp(-t_s / RAMP_S)))
 
@@ -71,7 +103,24 @@ class RiseController:
         self.state = RiseState()
 
     def step(self, t_s: float, q_rad: float, dq_rad_s: float, dt_s: float) -> float:
-        """Return the control input u at time ``t_s`` and advance nu by ``dt_s``."""
+        """Return the control input u at time ``t_s`` and advance nu by ``dt_s``.
+
+        Parameters
+        ----------
+        t_s : float
+            Time since the start [s].
+        q_rad : float
+            Crank angle [rad] (unwrapped).
+        dq_rad_s : float
+            Cadence [rad/s].
+        dt_s : float
+            Step [s].
+
+        Returns
+        -------
+        float
+            The control input u (the stimulation level before saturation).
+        """
         g = self.gains
         e1 = desired_angle(t_s, self.q0_rad, self.target_rad_s, self.start_rad_s) - q_rad
         de1 = desired_cadence(t_s, self.target_rad_s, self.start_rad_s) - dq_rad_s

@@ -47,7 +47,18 @@ class TorqueMap:
         object.__setattr__(self, "table", t)
 
     def at(self, angle_rad: float) -> NDArray[np.float64]:
-        """Return the torques (n_channels,) at a crank angle (linear interpolation)."""
+        """Return the torques (n_channels,) at a crank angle (linear interpolation).
+
+        Parameters
+        ----------
+        angle_rad : float
+            Crank angle [rad], any range.
+
+        Returns
+        -------
+        ndarray (n_channels,)
+            Torque of each channel at full intensity [N m].
+        """
         n = self.table.shape[1]
         x = (angle_rad % TWO_PI) * n / TWO_PI
         i = int(x) % n
@@ -55,12 +66,38 @@ class TorqueMap:
         return self.table[:, i] * (1.0 - f) + self.table[:, (i + 1) % n] * f
 
     def scaled(self, factor: float) -> TorqueMap:
-        """Return the map with every torque multiplied by ``factor``."""
+        """Return the map with every torque multiplied by ``factor``.
+
+        Parameters
+        ----------
+        factor : float
+            Scale factor.
+
+        Returns
+        -------
+        TorqueMap
+            A new map.
+        """
         return TorqueMap(self.channels, self.table * factor)
 
     @classmethod
     def from_pattern(cls, pattern: StimPattern, gain_Nm: float = 5.0, n: int = 360) -> TorqueMap:
-        """Return a map without a model: ``gain_Nm`` forward inside each arc, 0 outside."""
+        """Return a map without a model: ``gain_Nm`` forward inside each arc, 0 outside.
+
+        Parameters
+        ----------
+        pattern : StimPattern
+            The channels' arcs.
+        gain_Nm : float
+            Torque inside an arc [N m].
+        n : int
+            Angles in the table (over one revolution).
+
+        Returns
+        -------
+        TorqueMap
+            The map.
+        """
         q = np.arange(n) * TWO_PI / n
         chans = sorted(pattern.arcs)
         table = np.array([pattern.arcs[ch].contains(q) * gain_Nm for ch in chans], dtype=float)
