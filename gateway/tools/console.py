@@ -30,7 +30,13 @@ EXPECTED = {"arm": "armed", "disarm": "idle", "estop": "estop", "reset": "idle"}
 
 
 def add_status_parser(sub: Any) -> None:
-    """Register ``status``: the status query, the last refusal and what a start needs."""
+    """Register ``status``: the status query, the last refusal and what a start needs.
+
+    Parameters
+    ----------
+    sub : argparse subparsers
+        Where ``status`` is added.
+    """
     p = sub.add_parser("status", help="a session's status: phase, last refusal, what a start "
                                       "needs")
     p.add_argument("--session", required=True, help="session id")
@@ -64,7 +70,22 @@ def add_parser(sub: Any) -> None:
 
 
 def query_status(z: zenoh.Session, session_id: str, timeout_s: float = 2.0) -> dict[str, Any]:
-    """Ask the gateway's ``status`` queryable; raise :class:`LinkTimeout` without an answer."""
+    """Ask the gateway's ``status`` queryable; raise :class:`LinkTimeout` without an answer.
+
+    Parameters
+    ----------
+    z : zenoh.Session
+        An open session reaching the gateway.
+    session_id : str
+        The session's id.
+    timeout_s : float
+        Longest wait for an answer [s].
+
+    Returns
+    -------
+    dict
+        The ``status`` answer (``contracts.md``).
+    """
     for reply in z.get(keys.status(session_id), timeout=timeout_s):
         if reply.ok is not None:
             obj: dict[str, Any] = json.loads(bytes(reply.ok.payload.to_bytes()))
@@ -77,6 +98,16 @@ def start_blockers(status: dict[str, Any]) -> list[str]:
 
     Empty when a start would be accepted as far as the gateway's preconditions go (the
     patient's switch, or the start policy, still has to ask for it).
+
+    Parameters
+    ----------
+    status : dict
+        A ``status`` answer.
+
+    Returns
+    -------
+    list of str
+        What keeps the session from starting now (empty: nothing).
     """
     out: list[str] = []
     phase = status.get("phase")
@@ -102,7 +133,18 @@ def start_blockers(status: dict[str, Any]) -> list[str]:
 
 
 def status_lines(status: dict[str, Any]) -> list[str]:
-    """Phase, the last refusal and the start blockers, for a person."""
+    """Phase, the last refusal and the start blockers, for a person.
+
+    Parameters
+    ----------
+    status : dict
+        A ``status`` answer.
+
+    Returns
+    -------
+    list of str
+        Lines for a person to read.
+    """
     lines = [f"phase {status.get('phase')} ({status.get('reason')})"]
     refusal = status.get("last_refusal")
     if refusal:
@@ -116,6 +158,26 @@ def status_lines(status: dict[str, Any]) -> list[str]:
 def console(z: zenoh.Session, session_id: str, action: str, user: str = "clinician", *,
             node_name: str = "console", timeout_s: float = 5.0) -> dict[str, Any]:
     """Send one clinician action and return its fate and the resulting state.
+
+    Parameters
+    ----------
+    z : zenoh.Session
+        An open session reaching the gateway.
+    session_id : str
+        The session's id.
+    action : str
+        ``arm``, ``disarm``, ``estop`` or ``reset``.
+    user : str
+        Who asks (journaled with the command).
+    node_name : str
+        The console node's name (``allowed_nodes`` may name it).
+    timeout_s : float
+        Longest wait for the fate and the state [s].
+
+    Returns
+    -------
+    dict
+        ``phase``, ``reason`` and the fate of the message.
 
     Raises
     ------

@@ -35,7 +35,20 @@ UNITS = {"microvolts": 1.0, "microvolt": 1.0, "uv": 1.0, "µv": 1.0, "millivolts
 
 
 def unit_scale_to_uV(unit: str, default: str | None = None) -> float:
-    """Return the factor from an LSL channel unit to microvolts (raise on an unknown unit)."""
+    """Return the factor from an LSL channel unit to microvolts (raise on an unknown unit).
+
+    Parameters
+    ----------
+    unit : str
+        The channel's declared unit.
+    default : str or None
+        The unit to take when the stream declares none (``--unit``).
+
+    Returns
+    -------
+    float
+        The factor to microvolts.
+    """
     u = (unit or default or "").strip().lower()
     if u not in UNITS:
         raise ConfigError(f"LSL channel unit {unit!r} is not a voltage unit ({sorted(UNITS)}); "
@@ -75,7 +88,18 @@ class LslSource:
         self._pending = np.empty((0, len(self.labels)))
 
     def read(self, timeout_s: float = 0.1) -> list[dict[str, Any]]:
-        """Return the chunk fields completed since the last call (stream time from samples)."""
+        """Return the chunk fields completed since the last call (stream time from samples).
+
+        Parameters
+        ----------
+        timeout_s : float
+            Longest wait for samples [s].
+
+        Returns
+        -------
+        list of dict
+            ``SignalChunk`` fields of the chunks completed (stream time from the sample count).
+        """
         data, _ts = self.inlet.pull_chunk(timeout=timeout_s)
         if data:
             self._pending = np.vstack([self._pending, np.asarray(data, dtype=np.float64)])
@@ -114,7 +138,24 @@ def add_parser(sub: Any) -> None:
 
 
 def run(node: Node, source: LslSource, kind: str, stop: threading.Event) -> int:
-    """Publish the source's chunks until ``stop``; return the number of chunks."""
+    """Publish the source's chunks until ``stop``; return the number of chunks.
+
+    Parameters
+    ----------
+    node : Node
+        The node that puts the chunks.
+    source : LslSource
+        The resolved stream.
+    kind : {"eeg", "eog"}
+        Which key the chunks go to.
+    stop : threading.Event
+        Set to stop.
+
+    Returns
+    -------
+    int
+        Chunks published.
+    """
     key = keys.signal_eeg(node.session_id) if kind == "eeg" else keys.signal_eog(node.session_id)
     n = 0
     while not stop.is_set():

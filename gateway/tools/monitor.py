@@ -47,7 +47,18 @@ class Monitor:
         self._lock = threading.Lock()
 
     def declare(self, z: zenoh.Session) -> list[Any]:
-        """Subscribe; return the subscribers."""
+        """Subscribe; return the subscribers.
+
+        Parameters
+        ----------
+        z : zenoh.Session
+            The view's session.
+
+        Returns
+        -------
+        list
+            The subscribers (undeclare them when done).
+        """
         def on(kind: str) -> Any:
             def cb(sample: zenoh.Sample) -> None:
                 try:
@@ -76,7 +87,18 @@ class Monitor:
             self.commands.appendleft(f"{time.strftime('%H:%M:%S')} {m.get('node')}: {what}")
 
     def frame(self, width: int = 60) -> str:
-        """Return the view as text."""
+        """Return the view as text.
+
+        Parameters
+        ----------
+        width : int
+            Line width for the phase's reason [characters].
+
+        Returns
+        -------
+        str
+            The view.
+        """
         with self._lock:
             st, mode = self.state, self.state.get("mode", {})
             cad = "-" if self.cadence_rpm is None else f"{self.cadence_rpm:5.1f} rpm"
@@ -110,7 +132,18 @@ class ClinicMonitor:
         self._lock = threading.Lock()
 
     def declare(self, z: zenoh.Session) -> list[Any]:
-        """Subscribe to every session's gateway, state, crank and output; return them."""
+        """Subscribe to every session's gateway, state, crank and output; return them.
+
+        Parameters
+        ----------
+        z : zenoh.Session
+            The view's session.
+
+        Returns
+        -------
+        list
+            The subscribers (undeclare them when done).
+        """
         def on(kind: str) -> Any:
             def cb(sample: zenoh.Sample) -> None:
                 try:

@@ -30,11 +30,33 @@ def add_parsers(sub: Any) -> None:
 
 
 def moved_command(argv: Sequence[str]) -> str | None:
-    """Return the moved subcommand ``argv`` asks for (before any option parsing), if any."""
+    """Return the moved subcommand ``argv`` asks for (before any option parsing), if any.
+
+    Parameters
+    ----------
+    argv : sequence of str
+        The command line after ``python -m gateway``.
+
+    Returns
+    -------
+    str or None
+        The moved subcommand, or None.
+    """
     first = next((a for a in argv if not a.startswith("-")), None)
     return first if first in MOVED else None
 
 
 def refuse(name: str) -> int:
-    """Raise the one-line pointer of the moved subcommand ``name``."""
+    """Raise the one-line pointer of the moved subcommand ``name``.
+
+    Parameters
+    ----------
+    name : str
+        The moved subcommand.
+
+    Returns
+    -------
+    int
+        Never: it raises :class:`ConfigError` with the pointer.
+    """
     raise ConfigError(f"'gateway {name}' moved: run {MOVED[name]}")

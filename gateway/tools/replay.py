@@ -43,7 +43,20 @@ class Stream:
 
 
 def chunks(rec: Recording, chunk_s: float = CHUNK_S) -> Iterator[tuple[float, dict[str, Any]]]:
-    """Yield ``(t0_s, fields)`` of the chunks of a recording (samples in uV)."""
+    """Yield ``(t0_s, fields)`` of the chunks of a recording (samples in uV).
+
+    Parameters
+    ----------
+    rec : Recording
+        The recording.
+    chunk_s : float
+        Chunk length [s].
+
+    Returns
+    -------
+    iterator of (float, dict)
+        Stream time of each chunk [s] and its ``SignalChunk`` fields.
+    """
     n = max(1, round(rec.fs_hz * chunk_s))
     labels = list(rec.labels)
     for start in range(0, rec.n_samples, n):
@@ -69,6 +82,11 @@ def replay(node: Node, streams: Sequence[Stream], *, speed: float = math.inf,
         How long to wait for a subscriber on each key before giving up [s].
     progress : callable, optional
         Called with (stream time done, total) [s] about every 2 s of wall time.
+
+    Returns
+    -------
+    dict of str to int
+        Chunks published per key.
     """
     if not speed > 0:
         raise ConfigError(f"speed must be > 0 or max, got {speed}")

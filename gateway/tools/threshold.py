@@ -39,6 +39,34 @@ def search_threshold(send: Callable[[Any], None], ask: Callable[[float], str],
 
     ``send(command)`` delivers a guard-built command as one pulse; ``ask(amplitude)`` returns
     ``"y"``, ``"n"`` or ``"q"``. Returns None when stopped or ``max_mA`` is reached.
+
+    Parameters
+    ----------
+    send : callable
+        Delivers one guard-built command as a single pulse.
+    ask : callable
+        ``ask(amplitude_mA)`` -> ``"y"`` (contraction seen), ``"n"`` or ``"q"`` (stop).
+    limits : StimLimits
+        The limits the guard checks every pulse against.
+    ch : int
+        The channel (1-8).
+    pulse_width_us : float
+        Pulse width [us].
+    start_mA : float
+        First amplitude [mA].
+    step_mA : float
+        Step between pulses [mA] (within the guard's slew).
+    max_mA : float
+        Highest amplitude tried [mA].
+    journal : Journal or None
+        Where every pulse is journaled.
+    frequency_hz : float
+        Stimulation rate of the commands the guard builds [Hz].
+
+    Returns
+    -------
+    float or None
+        The amplitude of the first visible contraction [mA], or None.
     """
     per_step = limits.slew_up_mA_per_s * limits.ramp_credit_max_s
     if step_mA > per_step + 1e-9:
@@ -83,7 +111,24 @@ def search_threshold(send: Callable[[Any], None], ask: Callable[[float], str],
 
 def write_threshold(profile_path: Path, ch: int, threshold_mA: float,
                     limits: StimLimits) -> StimProfile:
-    """Set ``threshold_mA`` of ``[channels.<ch>]`` in the file and validate the result."""
+    """Set ``threshold_mA`` of ``[channels.<ch>]`` in the file and validate the result.
+
+    Parameters
+    ----------
+    profile_path : Path
+        The patient's profile TOML.
+    ch : int
+        The channel.
+    threshold_mA : float
+        The threshold found [mA].
+    limits : StimLimits
+        The limits the profile is checked against.
+
+    Returns
+    -------
+    StimProfile
+        The profile as written.
+    """
     text = profile_path.read_text(encoding="utf-8")
     block = re.compile(rf"(^\[channels\.{ch}\]\s*$)(.*?)(?=^\[|\Z)", re.M | re.S)
     m = block.search(text)
