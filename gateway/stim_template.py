@@ -92,13 +92,37 @@ class Pulses:
         return np.asarray(self.amplitude_mA * self.pulse_width_us / 300.0)
 
     def between(self, lo_s: float, hi_s: float) -> Pulses:
-        """Return the pulses with ``lo_s <= t_s < hi_s``."""
+        """Return the pulses with ``lo_s <= t_s < hi_s``.
+
+        Parameters
+        ----------
+        lo_s : float
+            From [s] (included).
+        hi_s : float
+            To [s] (excluded).
+
+        Returns
+        -------
+        Pulses
+            Those pulses.
+        """
         a, b = np.searchsorted(self.t_s, [lo_s, hi_s])
         return Pulses(self.t_s[a:b], self.ch[a:b], self.amplitude_mA[a:b],
                       self.pulse_width_us[a:b])
 
     def of_channels(self, channels: Sequence[int]) -> Pulses:
-        """Return the pulses of ``channels`` only."""
+        """Return the pulses of ``channels`` only.
+
+        Parameters
+        ----------
+        channels : sequence of int
+            The channels kept.
+
+        Returns
+        -------
+        Pulses
+            Those pulses.
+        """
         keep = np.isin(self.ch, np.asarray(channels, dtype=np.int64))
         if keep.all():
             return self
@@ -113,7 +137,18 @@ class Pulses:
 
     @classmethod
     def concat(cls, parts: Sequence[Pulses]) -> Pulses:
-        """Merge pulse sets, sorted by time."""
+        """Merge pulse sets, sorted by time.
+
+        Parameters
+        ----------
+        parts : sequence of Pulses
+            The sets.
+
+        Returns
+        -------
+        Pulses
+            One set, sorted by time.
+        """
         if not parts:
             return cls.empty()
         t = np.concatenate([p.t_s for p in parts])
@@ -124,7 +159,20 @@ class Pulses:
 
 
 def trains_to_annotations(pulses: Pulses, frequency_hz: float) -> list[tuple[float, float, str]]:
-    """Return (onset, duration, text) per run of consecutive pulses of one channel."""
+    """Return (onset, duration, text) per run of consecutive pulses of one channel.
+
+    Parameters
+    ----------
+    pulses : Pulses
+        Pulse times [s, stream time] and channels.
+    frequency_hz : float
+        Stimulation rate [Hz] (a gap longer than 1.5 periods ends a train).
+
+    Returns
+    -------
+    list of (float, float, str)
+        Onset [s], duration [s] and text of each train (``contracts.md``'s ``stim`` annotation).
+    """
     out: list[tuple[float, float, str]] = []
     period = 1.0 / frequency_hz
     for ch in np.unique(pulses.ch):
@@ -139,7 +187,18 @@ def trains_to_annotations(pulses: Pulses, frequency_hz: float) -> list[tuple[flo
 
 
 def pulses_from_annotations(annotations: Sequence[tuple[float, float, str]]) -> Pulses:
-    """Rebuild the pulses from ``stim`` train annotations (others are ignored)."""
+    """Rebuild the pulses from ``stim`` train annotations (others are ignored).
+
+    Parameters
+    ----------
+    annotations : sequence of (float, float, str)
+        Onset [s], duration [s] and text.
+
+    Returns
+    -------
+    Pulses
+        The pulses of the trains.
+    """
     parts = []
     for onset, duration, text in annotations:
         m = TRAIN_PATTERN.match(text.strip())
@@ -159,6 +218,24 @@ def chunk_pulses(pulses: Pulses | None, start: int, n: int, size: int,
 
     The first chunk also gets the pulses before the recording, the last those after it:
     each pulse comes with the chunk where it happens, before the samples it reaches.
+
+    Parameters
+    ----------
+    pulses : Pulses or None
+        All pulses of the recording (None: not stimulated).
+    start : int
+        First sample of the chunk.
+    n : int
+        Samples in the chunk.
+    size : int
+        Samples in the recording.
+    fs_hz : float
+        Sampling rate [Hz].
+
+    Returns
+    -------
+    Pulses or None
+        The chunk's pulses.
     """
     if pulses is None:
         return None
@@ -167,7 +244,18 @@ def chunk_pulses(pulses: Pulses | None, start: int, n: int, size: int,
 
 
 def recording_pulses(rec: Recording) -> Pulses | None:
-    """Return the pulses of a recording's ``stim`` train annotations (None: not stimulated)."""
+    """Return the pulses of a recording's ``stim`` train annotations (None: not stimulated).
+
+    Parameters
+    ----------
+    rec : Recording
+        A recording with annotations.
+
+    Returns
+    -------
+    Pulses or None
+        Its pulses, or None when it has no ``stim`` train annotation.
+    """
     pulses = pulses_from_annotations([(a.onset_s, a.duration_s or 0.0, a.text)
                                       for a in rec.annotations])
     return pulses if pulses.t_s.size else None
@@ -206,6 +294,11 @@ class ArtifactTemplate:
             Ridge damping, relative to the mean diagonal of the normal equations.
         mains_hz : sequence of float
             Mains frequencies notched on both sides of the fit [Hz].
+
+        Returns
+        -------
+        ArtifactTemplate
+            The learned waveforms (a :class:`CalibrationError` with too few pulses).
         """
         if pulses.t_s.size < MIN_PULSES:
             raise CalibrationError(f"artefact template needs >= {MIN_PULSES} stimulation "
@@ -226,7 +319,20 @@ class ArtifactTemplate:
         return template
 
     def predict(self, t_s: Array, pulses: Pulses) -> Array:
-        """Return the artefact at the sample times ``t_s`` [uV] from ``pulses`` before them."""
+        """Return the artefact at the sample times ``t_s`` [uV] from ``pulses`` before them.
+
+        Parameters
+        ----------
+        t_s : ndarray
+            Sample times [s].
+        pulses : Pulses
+            Pulse times [s, stream time] and channels.
+
+        Returns
+        -------
+        ndarray
+            The artefact [uV] at each sample.
+        """
         t_s = np.asarray(t_s, dtype=np.float64)
         out = np.zeros(t_s.size)
         if t_s.size == 0 or pulses.t_s.size == 0:
@@ -237,7 +343,22 @@ class ArtifactTemplate:
         return out
 
     def subtract(self, x: Array, t_s: Array, pulses: Pulses) -> Array:
-        """Return ``x`` minus the artefact of ``pulses`` at times ``t_s``."""
+        """Return ``x`` minus the artefact of ``pulses`` at times ``t_s``.
+
+        Parameters
+        ----------
+        x : ndarray
+            The derivation [uV].
+        t_s : ndarray
+            Its sample times [s].
+        pulses : Pulses
+            Pulse times [s, stream time] and channels.
+
+        Returns
+        -------
+        ndarray
+            ``x`` with the artefact subtracted [uV].
+        """
         return np.asarray(x, dtype=np.float64) - self.predict(t_s, pulses)
 
     def to_dict(self) -> dict[str, object]:
@@ -247,7 +368,18 @@ class ArtifactTemplate:
 
     @classmethod
     def from_dict(cls, d: dict[str, object]) -> ArtifactTemplate:
-        """Rebuild from :meth:`to_dict` output."""
+        """Rebuild from :meth:`to_dict` output.
+
+        Parameters
+        ----------
+        d : dict
+            What :meth:`to_dict` wrote.
+
+        Returns
+        -------
+        ArtifactTemplate
+            The template.
+        """
         kernels = np.asarray(d["kernels"], dtype=np.float64)
         chans = tuple(int(c) for c in d["channels"])  # type: ignore[attr-defined]
         if kernels.ndim != 2 or kernels.shape[0] != len(chans) or not np.isfinite(kernels).all():
@@ -340,7 +472,17 @@ class TemplateEstimator:
         self._summed = False
 
     def update(self, x: Array, t0_s: float, pulses: Pulses) -> None:
-        """Add a chunk: samples ``x`` from ``t0_s`` [s] and the pulses that reach them."""
+        """Add a chunk: samples ``x`` from ``t0_s`` [s] and the pulses that reach them.
+
+        Parameters
+        ----------
+        x : ndarray
+            The chunk [uV].
+        t0_s : float
+            Time of its first sample [s].
+        pulses : Pulses
+            The pulses that reach it.
+        """
         if x.size == 0:
             return
         t = t0_s + np.arange(x.size) / self.fs_hz
@@ -413,7 +555,18 @@ class TemplateEstimator:
         self._pend_i = [int(v) for v in at]
 
     def solve(self, min_pulses: float = MIN_PULSES) -> ArtifactTemplate | None:
-        """Return the current estimate (None while the sums hold fewer than ``min_pulses``)."""
+        """Return the current estimate (None while the sums hold fewer than ``min_pulses``).
+
+        Parameters
+        ----------
+        min_pulses : float
+            Fewest pulses per channel before an estimate is given.
+
+        Returns
+        -------
+        ArtifactTemplate or None
+            The estimate, or None while there are too few pulses.
+        """
         diag = float(np.trace(self.gram)) / self.gram.shape[0]
         if self.n_pulses < min_pulses or diag <= 0:
             return None
@@ -483,7 +636,13 @@ class ArtifactSubtractor:
             self._est.reset()
 
     def add_pulses(self, pulses: Pulses) -> None:
-        """Tell the subtractor of pulses given (stream times [s])."""
+        """Tell the subtractor of pulses given (stream times [s]).
+
+        Parameters
+        ----------
+        pulses : Pulses
+            Pulse times [s, stream time] and channels.
+        """
         if pulses.t_s.size:
             self._pulses.append(pulses)
 
@@ -495,7 +654,20 @@ class ArtifactSubtractor:
         return self._known
 
     def update(self, x: Array, t0_s: float) -> Array:
-        """Return the chunk (first sample at ``t0_s`` [s]) with the artefacts subtracted."""
+        """Return the chunk (first sample at ``t0_s`` [s]) with the artefacts subtracted.
+
+        Parameters
+        ----------
+        x : ndarray
+            The chunk [uV].
+        t0_s : float
+            Time of its first sample [s].
+
+        Returns
+        -------
+        ndarray
+            The chunk with the artefacts subtracted [uV].
+        """
         x = np.asarray(x, dtype=np.float64)
         if self._t_origin is None:
             self._t_origin = t0_s

@@ -29,6 +29,7 @@ SCOPE = sorted(
          "service/recorder.py", "service/runtime.py", "service/config.py", "service/session.py",
          "tools/brainflow_node.py", "tools/router.py", "tools/console.py", "tools/lsl_node.py",
          "tools/monitor.py", "tools/moved.py", "tools/threshold.py", "tools/replay.py",
+         "tools/calibrate.py", "stim_template.py",
          "cycling/controllers.py",
          "cycling/fuzzy.py", "cycling/rise.py", "cycling/torque_map.py", "cycling/pattern.py",
          "cycling/c2c.py", "cycling/registry.py")),

@@ -63,7 +63,18 @@ class CalibrationKind(enum.StrEnum):
         return "eeg" if self is CalibrationKind.BCI else "eog"
 
     def signal_key(self, session_id: str) -> str:
-        """Return the key expression of the signal this calibration follows."""
+        """Return the key expression of the signal this calibration follows.
+
+        Parameters
+        ----------
+        session_id : str
+            The session's id.
+
+        Returns
+        -------
+        str
+            ``signal/eeg`` or ``signal/eog`` of that session.
+        """
         return (keys.signal_eeg if self is CalibrationKind.BCI else keys.signal_eog)(session_id)
 
 
@@ -93,7 +104,26 @@ class CueSpec:
 def bci_schedule(n_trials: int = 20, *, imagery_s: float = 4.0,
                  rest_s: tuple[float, float] = (8.0, 12.0), lead_s: float = 10.0,
                  seed: int = 0) -> list[CueSpec]:
-    """Foot-imagery cues with jittered rests (the seed's protocol); ends with ``done``."""
+    """Foot-imagery cues with jittered rests (the seed's protocol); ends with ``done``.
+
+    Parameters
+    ----------
+    n_trials : int
+        Foot-imagery trials.
+    imagery_s : float
+        Imagery (cue) duration [s].
+    rest_s : tuple of float
+        Range of the rests between trials [s].
+    lead_s : float
+        Time before the first cue [s].
+    seed : int
+        Seed of the jitter.
+
+    Returns
+    -------
+    list of CueSpec
+        The cues, in order.
+    """
     rng = np.random.default_rng(seed)
     out = [CueSpec(0.0, "rest", lead_s)]
     t = lead_s
@@ -108,7 +138,30 @@ def bci_schedule(n_trials: int = 20, *, imagery_s: float = 4.0,
 def eog_schedule(n_per_class: int = 3, *, target_s: float = 2.0, centre_s: float = 2.0,
                  n_blink: int = 5, n_rest: int = 5, lead_s: float = 3.0,
                  seed: int = 0) -> list[CueSpec]:
-    """16 gaze classes x ``n_per_class``, blink and rest trials, shuffled; ends with ``done``."""
+    """16 gaze classes x ``n_per_class``, blink and rest trials, shuffled; ends with ``done``.
+
+    Parameters
+    ----------
+    n_per_class : int
+        Trials per gaze class.
+    target_s : float
+        Time on the target [s].
+    centre_s : float
+        Time back at the centre [s].
+    n_blink : int
+        Blink trials.
+    n_rest : int
+        Rest trials.
+    lead_s : float
+        Time before the first cue [s].
+    seed : int
+        Seed of the shuffle.
+
+    Returns
+    -------
+    list of CueSpec
+        The cues, in order.
+    """
     rng = np.random.default_rng(seed)
     trials: list[tuple[str, str | None, str | None]] = [
         ("gaze", d, s) for d in DIRECTIONS for s in SIZES for _ in range(n_per_class)]
@@ -237,7 +290,18 @@ class Calibration(Protocol):
     quality_: dict[str, Any]
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the calibration as JSON; return its path."""
+        """Write the calibration as JSON; return its path.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The JSON file.
+
+        Returns
+        -------
+        Path
+            The file written.
+        """
         ...
 
 
@@ -259,6 +323,15 @@ def add_live_arguments(p: argparse.ArgumentParser, source: Any, *, trials_help: 
 
     ``source`` is the mutually exclusive group of ``--input FILE`` (offline) and
     ``--session ID`` (live: cues, recording, fit, verdict).
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The ``calibrate`` parser.
+    source : argparse group
+        The mutually exclusive group of ``--input`` and ``--session``.
+    trials_help : str
+        Help of ``--trials`` (what a trial is for this detector).
     """
     source.add_argument("--session", action=_LiveSession,
                         help="live: follow the cue schedule on this session's signal stream, "
@@ -274,7 +347,18 @@ def add_live_arguments(p: argparse.ArgumentParser, source: Any, *, trials_help: 
 
 
 def output_folder(path: str) -> Path:
-    """Return the output folder, created and checked writable before the first cue."""
+    """Return the output folder, created and checked writable before the first cue.
+
+    Parameters
+    ----------
+    path : str
+        The folder (created if missing).
+
+    Returns
+    -------
+    Path
+        The folder, writable.
+    """
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} is a file, not a folder: name a folder for the "
