@@ -48,7 +48,18 @@ def _crop(rec: Recording, spec: str | None) -> Recording:
 
 
 def load_calibration(args: argparse.Namespace) -> BrainSwitchCalibrator:
-    """Load a JSON calibration, or fit one on a recording (``--calibration``)."""
+    """Load a JSON calibration, or fit one on a recording (``--calibration``).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``--calibration`` (a JSON file, or a recording to fit on) and its options.
+
+    Returns
+    -------
+    BrainSwitchCalibrator
+        The fitted calibration.
+    """
     path = Path(args.calibration)
     if path.suffix.lower() == ".json":
         return BrainSwitchCalibrator.load(path)
@@ -69,6 +80,24 @@ def run_detector(detector: BrainSwitchDetector, x: np.ndarray, fs_hz: float,
     The default is live-sized (32 ms); the offline commands use :data:`OFFLINE_CHUNK_S`.
     ``pulses``: the stimulation given meanwhile (each chunk gets those up to its end, as a
     live node learns them from the gateway's ``stim`` before the EEG they reach).
+
+    Parameters
+    ----------
+    detector : BrainSwitchDetector
+        A fresh streaming detector.
+    x : ndarray
+        The derivation [uV].
+    fs_hz : float
+        Its rate [Hz].
+    chunk_s : float
+        Chunk length [s] (as live).
+    pulses : Pulses or None
+        The stimulation pulses of the recording, if any.
+
+    Returns
+    -------
+    list of float
+        Detection times [s].
     """
     n = max(1, round(chunk_s * fs_hz))
     found: list[float] = []
@@ -84,7 +113,18 @@ def _input(args: argparse.Namespace) -> tuple[Recording, np.ndarray]:
 
 
 def detect(args: argparse.Namespace) -> int:
-    """``detect``: calibrate, then run the streaming switch over the input as if live."""
+    """``detect``: calibrate, then run the streaming switch over the input as if live.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     cal = load_calibration(args)
     rec, x = _input(args)
     found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s,
@@ -112,7 +152,18 @@ def _detections_text(obj: dict[str, Any]) -> str:
 
 
 def evaluate(args: argparse.Namespace) -> int:
-    """``evaluate``: :func:`detect` plus the scores against the input's target events."""
+    """``evaluate``: :func:`detect` plus the scores against the input's target events.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     cal = load_calibration(args)
     rec, x = _input(args)
     found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s,
@@ -126,7 +177,18 @@ def evaluate(args: argparse.Namespace) -> int:
 
 
 def calibrate(args: argparse.Namespace) -> int:
-    """``calibrate``: fit on a recording (or a live session), write the JSON, say if usable."""
+    """``calibrate``: fit on a recording (or a live session), write the JSON, say if usable.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status: 0 when the calibration is usable, 3 when it is not.
+    """
     if args.session is not None:
         return run_live(args, CalibrationKind.BCI, bci_schedule(args.trials or 20, seed=args.seed),
                         BrainSwitchCalibrator(derivation=args.derivation,
@@ -147,7 +209,18 @@ def calibrate(args: argparse.Namespace) -> int:
 
 
 def erds(args: argparse.Namespace) -> int:
-    """``erds``: ERD/ERS time-frequency maps around the target events, saved as PNG."""
+    """``erds``: ERD/ERS time-frequency maps around the target events, saved as PNG.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     rec = read_input(args, args.input)
     derivations = [args.derivation, *(args.derivation_list or [])]
     maps = [erds_map(rec, d, args.target_label) for d in derivations]
@@ -158,7 +231,18 @@ def erds(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """``run``: the brain switch as a zenoh node until SIGTERM/SIGINT."""
+    """``run``: the brain switch as a zenoh node until SIGTERM/SIGINT.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     cal = load_calibration(args)
     announce_calibration("bci", cal.usable_, cal.quality_,
                          f"band {cal.band_hz_[0]:g}-{cal.band_hz_[1]:g} Hz, dwell "
@@ -168,7 +252,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def synth(args: argparse.Namespace) -> int:
-    """``synth``: write a synthetic EEG recording (EDF+) with ``feet`` annotations."""
+    """``synth``: write a synthetic EEG recording (EDF+) with ``feet`` annotations.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     rng = np.random.default_rng(args.seed)
     user = EEGUser(responder=not args.non_responder)
     at = [float(v) for v in args.imagery_at.split(",")] if args.imagery_at else None

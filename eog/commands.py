@@ -26,7 +26,18 @@ __all__ = ["blinks", "calibrate", "classify", "detect", "run_detector", "synth"]
 
 
 def load_calibration(args: argparse.Namespace) -> GazeCalibrator:
-    """Load a JSON calibration, or fit one on a recording (``--calibration``)."""
+    """Load a JSON calibration, or fit one on a recording (``--calibration``).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``--calibration`` (a JSON file, or a recording to fit on) and its options.
+
+    Returns
+    -------
+    GazeCalibrator
+        The fitted calibration.
+    """
     path = Path(args.calibration)
     if path.suffix.lower() == ".json":
         cal = GazeCalibrator.load(path)
@@ -40,7 +51,26 @@ def load_calibration(args: argparse.Namespace) -> GazeCalibrator:
 
 def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: str,
                  chunk_s: float = 0.032) -> list[GazeCommand]:
-    """Feed a recording to the cue-free detector in live-sized chunks."""
+    """Feed a recording to the cue-free detector in live-sized chunks.
+
+    Parameters
+    ----------
+    det : GazeDetector
+        A fresh cue-free detector.
+    rec : Recording
+        The EOG recording.
+    horizontal : str
+        Label of the horizontal channel.
+    vertical : str
+        Label of the vertical channel.
+    chunk_s : float
+        Chunk length [s] (as live).
+
+    Returns
+    -------
+    list of GazeCommand
+        The commands, in order.
+    """
     hv = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
     n = max(1, round(chunk_s * rec.fs_hz))
     out: list[GazeCommand] = []
@@ -50,7 +80,18 @@ def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: s
 
 
 def classify(args: argparse.Namespace) -> int:
-    """``classify``: cue-based, one result per gaze/blink/rest annotation of the input."""
+    """``classify``: cue-based, one result per gaze/blink/rest annotation of the input.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     cal = load_calibration(args)
     rec = read_input(args, args.input)
     emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]}, lambda o: table(
@@ -60,7 +101,18 @@ def classify(args: argparse.Namespace) -> int:
 
 
 def detect(args: argparse.Namespace) -> int:
-    """``detect``: cue-free over the input, ignoring its annotations."""
+    """``detect``: cue-free over the input, ignoring its annotations.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     cal = load_calibration(args)
     rec = read_input(args, args.input)
     cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, args.horizontal, args.vertical,
@@ -73,7 +125,18 @@ def detect(args: argparse.Namespace) -> int:
 
 
 def calibrate(args: argparse.Namespace) -> int:
-    """``calibrate``: fit on a recording (or a live session) and write the JSON calibration."""
+    """``calibrate``: fit on a recording (or a live session) and write the JSON calibration.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status: 0 when the calibration is usable, 3 when it is not.
+    """
     if args.session is not None:
         return run_live(args, CalibrationKind.EOG, eog_schedule(args.trials or 3, seed=args.seed),
                         GazeCalibrator(horizontal=args.horizontal, vertical=args.vertical).fit)
@@ -88,7 +151,18 @@ def calibrate(args: argparse.Namespace) -> int:
 
 
 def blinks(args: argparse.Namespace) -> int:
-    """``blinks``: blink times of an unlabelled recording (default shape rule)."""
+    """``blinks``: blink times of an unlabelled recording (default shape rule).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     rec = read_input(args, args.input)
     t = find_blinks(rec, args.horizontal, args.vertical, dc_coupled=args.dc_coupled)
     emit(args, {"blinks_s": [float(x) for x in t], "per_min": len(t) / rec.duration_s * 60})
@@ -96,7 +170,18 @@ def blinks(args: argparse.Namespace) -> int:
 
 
 def plot(args: argparse.Namespace) -> int:
-    """``plot``: the seed's Fig. 1 for one trial of the input."""
+    """``plot``: the seed's Fig. 1 for one trial of the input.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     cal = load_calibration(args)
     path = plot_trial(cal, read_input(args, args.input), args.trial, args.out)
     emit(args, {"png": str(path)})
@@ -104,7 +189,18 @@ def plot(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """``run``: cue-free gaze commands as a zenoh node until SIGTERM/SIGINT."""
+    """``run``: cue-free gaze commands as a zenoh node until SIGTERM/SIGINT.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     cal = load_calibration(args)
     announce_calibration("eog", getattr(cal, "usable_", False), cal.quality_,
                          f"{len(cal.classes_)} gaze classes")
@@ -112,7 +208,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def synth(args: argparse.Namespace) -> int:
-    """``synth``: synthetic EOG with cue annotations (EDF+)."""
+    """``synth``: synthetic EOG with cue annotations (EDF+).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0; an error raises and the CLI prints one line, status 1).
+    """
     rng = np.random.default_rng(args.seed)
     user = EOGUser(gain_h_uV_per_deg=args.gain)
     sizes = (Size.LONG,) if args.one_size else (Size.SHORT, Size.LONG)
