@@ -61,7 +61,18 @@ class ChannelStim:
     pulse_width_us: float = 300.0
 
     def active(self, angle_rad: Array) -> NDArray[np.bool_]:
-        """Whether the channel's arc holds each crank angle [rad]."""
+        """Whether the channel's arc holds each crank angle [rad].
+
+        Parameters
+        ----------
+        angle_rad : ndarray
+            Right crank angles [rad].
+
+        Returns
+        -------
+        ndarray of bool
+            Whether the channel stimulates at each angle.
+        """
         return in_arc(angle_rad, math.radians(self.on_deg), math.radians(self.off_deg))
 
 
@@ -86,12 +97,34 @@ class StimPeriod:
     """Scales every channel's amplitude (a calibration's low-level stimulation: < 1)."""
 
     def crank_angle(self, t_s: Array) -> Array:
-        """Right crank angle [rad] at times ``t_s``; forward pedalling decreases it."""
+        """Right crank angle [rad] at times ``t_s``; forward pedalling decreases it.
+
+        Parameters
+        ----------
+        t_s : ndarray
+            Times [s] (recording time).
+
+        Returns
+        -------
+        ndarray
+            The angles [rad], not wrapped.
+        """
         return self.angle0_rad - 2 * math.pi * self.cadence_rpm / 60.0 * (t_s - self.start_s)
 
 
 def pulses_of(periods: Sequence[StimPeriod]) -> Pulses:
-    """Return the pulses the stimulator gives in ``periods`` (channels only inside their arcs)."""
+    """Return the pulses the stimulator gives in ``periods`` (channels only inside their arcs).
+
+    Parameters
+    ----------
+    periods : sequence of StimPeriod
+        The stimulated periods.
+
+    Returns
+    -------
+    Pulses
+        Every pulse [s, recording time] with its channel.
+    """
     parts: list[tuple[Array, Array, Array, Array]] = []
     for p in periods:
         base = np.arange(p.start_s, p.stop_s, 1.0 / p.frequency_hz)
@@ -140,6 +173,11 @@ class ArtifactPatient:
             The user's upper-beta RMS at Cz [uV].
         channels : mapping
             The channels stimulated (their amplitudes set the scale).
+
+        Returns
+        -------
+        ArtifactPatient
+            The drawn patient.
         """
         rel = {ch: float(rng.uniform(0.3, 1.0)) for ch in channels}
         strongest = max(rel[ch] * c.amplitude_mA * c.pulse_width_us / 300.0
@@ -156,7 +194,18 @@ class ArtifactPatient:
                    motion_fcz_ratio=float(rng.uniform(0.5, 1.0)))
 
     def kernel(self, fs_hz: float) -> Array:
-        """Return the sampled spike for each sub-sample offset, shape (phases, taps), peak 1."""
+        """Return the sampled spike for each sub-sample offset, shape (phases, taps), peak 1.
+
+        Parameters
+        ----------
+        fs_hz : float
+            Sampling rate [Hz].
+
+        Returns
+        -------
+        ndarray, shape (phases, taps)
+            The spike sampled at each sub-sample offset, peak 1.
+        """
         fine_fs = fs_hz * _FINE_PER_SAMPLE
         t = np.arange(round((_KERNEL_S + 1.0 / fs_hz) * fine_fs)) / fine_fs
         tau, rec = self.decay_ms / 1e3, self.recovery_ms / 1e3
@@ -189,6 +238,11 @@ def artifact_signals(n: int, fs_hz: float, periods: Sequence[StimPeriod],
         The patient's transfer.
     rng : numpy.random.Generator
         Source of the motion artefact's phases.
+
+    Returns
+    -------
+    ndarray, shape (2, n)
+        The artefacts at Cz and FCz [uV].
     """
     out = np.zeros((2, n))
     pulses = pulses_of(periods)
@@ -218,7 +272,18 @@ def artifact_signals(n: int, fs_hz: float, periods: Sequence[StimPeriod],
 
 
 def period_annotations(periods: Sequence[StimPeriod]) -> tuple[Annotation, ...]:
-    """Return one ``stimulation`` annotation per period and one ``stim`` per pulse train."""
+    """Return one ``stimulation`` annotation per period and one ``stim`` per pulse train.
+
+    Parameters
+    ----------
+    periods : sequence of StimPeriod
+        The stimulated periods.
+
+    Returns
+    -------
+    tuple of Annotation
+        ``stimulation`` per period and ``stim`` per pulse train.
+    """
     out = [Annotation(p.start_s, p.stop_s - p.start_s, f"{STIM_LABEL} {p.frequency_hz:g}Hz")
            for p in periods]
     for p in periods:
@@ -241,6 +306,11 @@ def with_stimulation(rec: Recording, periods: Sequence[StimPeriod], patient: Art
         How stimulation and pedalling reach the scalp.
     rng : numpy.random.Generator
         Source of the motion artefact's phases.
+
+    Returns
+    -------
+    Recording
+        A new recording with the artefacts added and the periods and trains annotated.
     """
     art = artifact_signals(rec.data.shape[1], rec.fs_hz, periods, patient, rng)
     data = rec.data.copy()
