@@ -63,6 +63,11 @@ def erds_map(rec: Recording, derivation: str, target_label: str, *,
         Reference interval relative to onset [s].
     smooth_s : float
         Smoothing of the power envelope [s].
+
+    Returns
+    -------
+    ErdsMap
+        The ERD% map (bands x times) and its axes.
     """
     events = rec.events(target_label)
     if not events:
@@ -94,7 +99,20 @@ def erds_map(rec: Recording, derivation: str, target_label: str, *,
 
 
 def plot_erds(maps: list[ErdsMap], path: str | os.PathLike[str]) -> Path:
-    """Save the maps side by side as a PNG (diverging colours: blue ERD, red ERS)."""
+    """Save the maps side by side as a PNG (diverging colours: blue ERD, red ERS).
+
+    Parameters
+    ----------
+    maps : list of ErdsMap
+        One map per derivation.
+    path : str or os.PathLike
+        The PNG to write.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     plt = pyplot()
     from matplotlib.colors import TwoSlopeNorm
 

@@ -101,7 +101,20 @@ def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
 
 
 def draw_user(rng: np.random.Generator, *, fs_hz: float | None = None) -> BrainUser:
-    """Draw one user from the population's ranges (see the module docstring)."""
+    """Draw one user from the population's ranges (see the module docstring).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of randomness (seeded per user).
+    fs_hz : float or None
+        Sampling rate [Hz] (None: drawn from :data:`RATES_HZ`).
+
+    Returns
+    -------
+    BrainUser
+        The user.
+    """
     low_rest = float(rng.uniform(4.0, 8.0))
     return BrainUser(
         fs_hz=float(rng.choice(RATES_HZ)) if fs_hz is None else fs_hz,

@@ -47,7 +47,26 @@ class EEGUser:
 
 def pink_noise(rng: np.random.Generator, n: int, fs_hz: float, rms: float = 1.0,
                fmin_hz: float = 0.5) -> Array:
-    """Return ``n`` samples of 1/f noise with the given RMS (flat below ``fmin_hz``)."""
+    """Return ``n`` samples of 1/f noise with the given RMS (flat below ``fmin_hz``).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of randomness.
+    n : int
+        Samples.
+    fs_hz : float
+        Sampling rate [Hz].
+    rms : float
+        RMS of the result.
+    fmin_hz : float
+        Below it the spectrum is flat [Hz].
+
+    Returns
+    -------
+    ndarray
+        The noise.
+    """
     spec = rng.normal(size=n // 2 + 1) + 1j * rng.normal(size=n // 2 + 1)
     f = np.fft.rfftfreq(n, 1.0 / fs_hz)
     spec /= np.sqrt(np.maximum(f, fmin_hz))

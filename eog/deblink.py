@@ -35,14 +35,40 @@ class BlinkTemplate:
 
     @classmethod
     def default(cls, fs_hz: float) -> BlinkTemplate:
-        """Return the published shape: fast rise, slower fall, ~100 ms half-height width."""
+        """Return the published shape: fast rise, slower fall, ~100 ms half-height width.
+
+        Parameters
+        ----------
+        fs_hz : float
+            Sampling rate [Hz].
+
+        Returns
+        -------
+        BlinkTemplate
+            The template.
+        """
         t = np.arange(-round(BEFORE_S * fs_hz), round(AFTER_S * fs_hz) + 1) / fs_hz
         sig = np.where(t < 0, 0.035, 0.06)
         return cls(fs_hz, tuple(np.exp(-0.5 * (t / sig) ** 2).tolist()))
 
     @classmethod
     def from_blinks(cls, v: Array, peaks: list[int], fs_hz: float) -> BlinkTemplate:
-        """Median of peak-normalised blinks of the vertical trace ``v`` at ``peaks``."""
+        """Median of peak-normalised blinks of the vertical trace ``v`` at ``peaks``.
+
+        Parameters
+        ----------
+        v : ndarray
+            The vertical EOG [uV].
+        peaks : list of int
+            Samples of the blinks' peaks.
+        fs_hz : float
+            Sampling rate [Hz].
+
+        Returns
+        -------
+        BlinkTemplate
+            The user's template.
+        """
         lo, hi = round(BEFORE_S * fs_hz), round(AFTER_S * fs_hz)
         rows = []
         for p in peaks:
@@ -57,7 +83,18 @@ class BlinkTemplate:
         return cls(fs_hz, tuple((med - med[0]).tolist()))
 
     def at(self, t_s: Array) -> Array:
-        """Template values at times ``t_s`` relative to the peak (0 outside its span)."""
+        """Template values at times ``t_s`` relative to the peak (0 outside its span).
+
+        Parameters
+        ----------
+        t_s : ndarray
+            Times relative to the peak [s].
+
+        Returns
+        -------
+        ndarray
+            The template's values (peak 1).
+        """
         vals = np.asarray(self.values)
         x = t_s * self.fs_hz + round(BEFORE_S * self.fs_hz)
         return np.interp(x, np.arange(vals.size), vals, left=0.0, right=float(vals[-1]))
@@ -77,6 +114,25 @@ def remove_blink(hv: Array, fs_hz: float, peak: int, template: BlinkTemplate,
 
     Also returns the fitted saccade's position in the window (``None`` when no saccade fits
     better than the blink alone).
+
+    Parameters
+    ----------
+    hv : ndarray, shape (2, n)
+        Horizontal and vertical EOG [uV].
+    fs_hz : float
+        Sampling rate [Hz].
+    peak : int
+        Sample of the blink's peak.
+    template : BlinkTemplate
+        The blink's shape.
+    tau_s : float
+        Time constant of the AC coupling [s] (inf: DC).
+
+    Returns
+    -------
+    tuple of (ndarray, float or None)
+        ``hv`` without the blink, and the fitted saccade's position in the window [s] (None:
+        no saccade fits better than the blink alone).
     """
     lo = max(0, peak - round(0.3 * fs_hz))
     hi = min(hv.shape[1], peak + round(AFTER_S * fs_hz))

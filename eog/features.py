@@ -60,12 +60,38 @@ class Excursion:
 
 
 def noise_level(spd: Array) -> float:
-    """Robust scale of the speed (median-based, as Engbert & Kliegl): ``sqrt(med(s^2))``."""
+    """Robust scale of the speed (median-based, as Engbert & Kliegl): ``sqrt(med(s^2))``.
+
+    Parameters
+    ----------
+    spd : ndarray
+        Eye speed [uV/s].
+
+    Returns
+    -------
+    float
+        Its robust scale [uV/s].
+    """
     return float(np.sqrt(np.median(spd**2))) + 1e-12
 
 
 def saccade_onsets(spd: Array, threshold: float, refractory_n: int) -> NDArray[np.int64]:
-    """Return where the speed first rises above ``threshold`` (one per ``refractory_n``)."""
+    """Return where the speed first rises above ``threshold`` (one per ``refractory_n``).
+
+    Parameters
+    ----------
+    spd : ndarray
+        Eye speed [uV/s].
+    threshold : float
+        Speed threshold [uV/s].
+    refractory_n : int
+        Fewest samples between two onsets.
+
+    Returns
+    -------
+    ndarray of int
+        Onset samples.
+    """
     above = spd > threshold
     rises = np.flatnonzero(above & ~np.concatenate(([False], above[:-1])))
     kept: list[int] = []
@@ -82,6 +108,22 @@ def excursion(hv: Array, fs_hz: float, onset: int, window_s: float = WINDOW_S) -
     features (half-height width, return fraction, rise time, vertical dominance) describe
     the vertical channel alone, where a blink lives, so that a horizontal saccade during a
     blink does not hide it.
+
+    Parameters
+    ----------
+    hv : ndarray, shape (2, n)
+        Horizontal and vertical EOG [uV].
+    fs_hz : float
+        Sampling rate [Hz].
+    onset : int
+        The saccade's onset sample.
+    window_s : float
+        Length of the excursion looked at [s].
+
+    Returns
+    -------
+    Excursion
+        Its centroid, peak and shape features.
     """
     b0 = max(0, onset - round(BASELINE_S * fs_hz))
     base = np.median(hv[:, b0:onset + 1], axis=1)

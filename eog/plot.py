@@ -21,7 +21,24 @@ __all__ = ["plot_trial"]
 
 def plot_trial(cal: GazeCalibrator, rec: Recording, trial: int, path: str | os.PathLike[str]
                ) -> Path:
-    """Plot trial number ``trial`` (0-based, among gaze annotations) of ``rec`` to a PNG."""
+    """Plot trial number ``trial`` (0-based, among gaze annotations) of ``rec`` to a PNG.
+
+    Parameters
+    ----------
+    cal : GazeCalibrator
+        The fitted calibration.
+    rec : Recording
+        The EOG recording with its annotations.
+    trial : int
+        The trial (0-based, among gaze annotations).
+    path : str or os.PathLike
+        The PNG to write.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     plt = pyplot()
 
     gaze = [a for a in rec.annotations if a.text.startswith("gaze:")]

@@ -20,7 +20,22 @@ def pyplot() -> Any:
 
 
 def save_figure(fig: Any, path: str | os.PathLike[str], dpi: int = 110) -> Path:
-    """Lay out, save as PNG (creating the folder) and close ``fig``; return the path."""
+    """Lay out, save as PNG (creating the folder) and close ``fig``; return the path.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure (closed here).
+    path : str or os.PathLike
+        The PNG to write.
+    dpi : int
+        Resolution [dots per inch].
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     fig.tight_layout()
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)

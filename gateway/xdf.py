@@ -103,6 +103,11 @@ def read_xdf(path: str | Path, *, channels: Sequence[str] | None = None,
     ------
     RecordingError
         Not XDF, no or several candidate streams, gaps, non-finite samples.
+
+    Returns
+    -------
+    Recording
+        The stream's samples [uV] on its own clock, the markers as annotations.
     """
     p = Path(path)
     try:

@@ -80,7 +80,26 @@ def _run(job: Job) -> dict[str, Any]:
 def run_benchmark(n_subjects: int = 20, controllers: tuple[str, ...] = CONTROLLERS,
                   conditions: tuple[str, ...] = tuple(CONDITIONS), workers: int | None = None,
                   progress: bool = True) -> list[dict[str, Any]]:
-    """Run every (controller, subject, condition) in parallel; return one record per run."""
+    """Run every (controller, subject, condition) in parallel; return one record per run.
+
+    Parameters
+    ----------
+    n_subjects : int
+        Simulated subjects (plus the reference).
+    controllers : tuple of str
+        Controller names.
+    conditions : tuple of str
+        Conditions (``fresh``, ``fatigue``, ...).
+    workers : int or None
+        Processes (None: one per core).
+    progress : bool
+        Print progress on stderr.
+
+    Returns
+    -------
+    list of dict
+        One record per (controller, subject, condition).
+    """
     jobs = [Job(c, s, k, n_subjects) for c in controllers for s in range(n_subjects + 1)
             for k in conditions]
     out: list[dict[str, Any]] = []
@@ -107,7 +126,18 @@ def _count(values: list[Any]) -> str:
 
 
 def tables(records: list[dict[str, Any]]) -> str:
-    """Markdown tables in the seeds' form (mean +/- SD over subjects)."""
+    """Markdown tables in the seeds' form (mean +/- SD over subjects).
+
+    Parameters
+    ----------
+    records : list of dict
+        What :func:`run_benchmark` returned.
+
+    Returns
+    -------
+    str
+        Markdown tables.
+    """
     lines = []
     for cond in CONDITIONS:
         rows = [r for r in records if r["condition"] == cond]
@@ -133,7 +163,18 @@ def tables(records: list[dict[str, Any]]) -> str:
 
 
 def claims(records: list[dict[str, Any]]) -> list[str]:
-    """Check the seeds' claims on these runs (measured figures, nothing asserted)."""
+    """Check the seeds' claims on these runs (measured figures, nothing asserted).
+
+    Parameters
+    ----------
+    records : list of dict
+        What :func:`run_benchmark` returned.
+
+    Returns
+    -------
+    list of str
+        One line per claim, with the figures measured.
+    """
     def pick(c: str, cond: str) -> list[dict[str, Any]]:
         return [r for r in records if r["controller"] == c and r["condition"] == cond]
 
@@ -179,7 +220,22 @@ def claims(records: list[dict[str, Any]]) -> list[str]:
 
 
 def write_report(records: list[dict[str, Any]], out: Path, wall_s: float) -> Path:
-    """Write ``controllers.md`` and its plots into ``out``."""
+    """Write ``controllers.md`` and its plots into ``out``.
+
+    Parameters
+    ----------
+    records : list of dict
+        What :func:`run_benchmark` returned.
+    out : Path
+        The output folder.
+    wall_s : float
+        The run's wall time [s].
+
+    Returns
+    -------
+    Path
+        ``controllers.md``.
+    """
     out.mkdir(parents=True, exist_ok=True)
     plt = pyplot()
     fig, axes = plt.subplots(1, len(CONDITIONS), figsize=(15, 4), sharey=True)

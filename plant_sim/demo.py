@@ -200,7 +200,18 @@ def _plant(out: TextIO, folder: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the closed-loop patient session (or, with ``--tour``, each part on its own)."""
+    """Run the closed-loop patient session (or, with ``--tour``, each part on its own).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0: done; errors raise and exit 1 with one line).
+    """
     out = sys.stdout
     folder = Path(args.out)
     if not args.tour:

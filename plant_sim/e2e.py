@@ -73,7 +73,21 @@ REACTION_S = 1.0
 
 
 def make_patient(folder: Path, seed: int = 2) -> dict[str, Path]:
-    """Write the synthetic patient's calibration and session recordings; fit calibrations."""
+    """Write the synthetic patient's calibration and session recordings; fit calibrations.
+
+    Parameters
+    ----------
+    folder : Path
+        Where the files go.
+    seed : int
+        The patient's seed.
+
+    Returns
+    -------
+    dict of str to Path
+        The calibrations (``bci``, ``eog``), the session recordings (``eeg``, ``eog_rec``)
+        and the confirmation time (``confirm_s``).
+    """
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     user = EEGUser()
@@ -154,7 +168,22 @@ def _wait(pred: Any, timeout_s: float, what: str) -> None:
 
 
 def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> Path:
-    """Run the scenario (see the module docstring); return the report's path."""
+    """Run the scenario (see the module docstring); return the report's path.
+
+    Parameters
+    ----------
+    out : Path
+        The output folder.
+    device : str
+        ``rehastim2``, ``p24`` or ``canopen``.
+    say : callable
+        Where the progress lines go.
+
+    Returns
+    -------
+    Path
+        The session report (``report/index.html``).
+    """
     out = out.resolve()
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)

@@ -38,7 +38,18 @@ def add_parser(sub: Any) -> None:
 
 
 def emulate(args: argparse.Namespace) -> int:
-    """Run the emulator until SIGTERM/SIGINT or end of stdin... (stdin carries injections)."""
+    """Run the emulator until SIGTERM/SIGINT or end of stdin... (stdin carries injections).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0: done; errors raise and exit 1 with one line).
+    """
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     with emulated_device(args.device, _print) as (device, first):

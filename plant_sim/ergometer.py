@@ -42,7 +42,18 @@ class ConstantCrank:
                           crank_angle_rad=angle, cadence_rad_s=self.cadence_rad_s)
 
     def start(self, wait_s: float = 30.0) -> ConstantCrank:
-        """Wait for the gateway's subscriber, then start publishing."""
+        """Wait for the gateway's subscriber, then start publishing.
+
+        Parameters
+        ----------
+        wait_s : float
+            Longest wait for the gateway's subscriber [s].
+
+        Returns
+        -------
+        ConstantCrank
+            ``self``, publishing.
+        """
         self.node.wait_matching(self.key, wait_s)
         self._thread.start()
         return self

@@ -18,7 +18,22 @@ __all__ = ["write_loop_outputs", "write_outputs"]
 
 
 def write_outputs(res: SimResult, body: BodyParams, out: str | os.PathLike[str]) -> list[Path]:
-    """Write ``timeseries.csv``, ``fig8_angle.png``, ``fig9_cadence.png``, ``legs.png``."""
+    """Write ``timeseries.csv``, ``fig8_angle.png``, ``fig9_cadence.png``, ``legs.png``.
+
+    Parameters
+    ----------
+    res : SimResult
+        The simulation.
+    body : BodyParams
+        The body it ran on.
+    out : str or os.PathLike
+        The output folder.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
     plt = pyplot()
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
@@ -60,7 +75,20 @@ def _strip(body: BodyParams, path: Path, plt: object) -> Path:
 
 
 def write_loop_outputs(res: LoopResult, out: str | os.PathLike[str]) -> list[Path]:
-    """Write ``timeseries.csv`` and ``cadence.png`` / ``stimulation.png`` of a closed loop."""
+    """Write ``timeseries.csv`` and ``cadence.png`` / ``stimulation.png`` of a closed loop.
+
+    Parameters
+    ----------
+    res : LoopResult
+        The closed-loop run.
+    out : str or os.PathLike
+        The output folder.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
     plt = pyplot()
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)

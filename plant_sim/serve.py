@@ -96,7 +96,15 @@ class PlantRunner:
         self.t_s += self.period_s
 
     def run(self, node: Node, stop: threading.Event) -> None:
-        """Step in real time (absolute due times) and publish until ``stop``."""
+        """Step in real time (absolute due times) and publish until ``stop``.
+
+        Parameters
+        ----------
+        node : Node
+            The ergometer node (puts ``plant/state``).
+        stop : threading.Event
+            Set to stop.
+        """
         key = keys.plant_state(node.session_id)
         node.wait_matching(key, 30.0)
         due = time.monotonic()

@@ -1,11 +1,8 @@
 """numpydoc on the public API (issue 19, item 8): every parameter named, every result said.
 
-The scope is the safety layer and the modules users program against: the platform's keys,
-messages, nodes, recordings, profile and filters, the link ABC, the detectors' calibrators
-and streaming detectors, and the simulated plant (body, population, mechanics, muscles, the
-seed's loop and the closed loop through the guard). A public function or method there that
-takes arguments must have a ``Parameters`` section naming each of them, and one that returns
-something a ``Returns`` section. Units go in brackets (``[s]``, ``[mA]``): the style guide's
+The scope is every module of ``safety``, ``gateway``, ``bci``, ``eog`` and ``plant_sim``. A
+public function or method that takes arguments must have a ``Parameters`` section naming each
+of them, and one that returns something a ``Returns`` section. Units go in brackets (``[s]``, ``[mA]``): the style guide's
 rule, checked where a parameter's name carries one.
 """
 
@@ -18,32 +15,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SCOPE = sorted(
-    [*(ROOT / "safety").glob("*.py"),
-     *(ROOT / "gateway" / m for m in (
-         "keys.py", "messages.py", "node.py", "recording.py", "recordings.py", "profile.py",
-         "streams.py", "sosfilter.py", "filters.py", "links/base.py", "links/sciencemode4.py",
-         "links/sciencemode2.py", "links/sm2_frames.py", "links/canopen_link.py",
-         "links/canopen_profile.py",
-         "service/delivery.py", "service/admission.py", "service/intake.py",
-         "service/recorder.py", "service/runtime.py", "service/config.py", "service/session.py",
-         "tools/brainflow_node.py", "tools/router.py", "tools/console.py", "tools/lsl_node.py",
-         "tools/monitor.py", "tools/moved.py", "tools/threshold.py", "tools/replay.py",
-         "tools/calibrate.py", "stim_template.py",
-         "cycling/controllers.py",
-         "cycling/fuzzy.py", "cycling/rise.py", "cycling/torque_map.py", "cycling/pattern.py",
-         "cycling/c2c.py", "cycling/registry.py")),
-     *(ROOT / "bci" / m for m in ("calibrate.py", "online.py", "switch.py", "metrics.py",
-                                  "dsp.py", "selection.py", "commands.py",
-                                  "stim_artifacts.py")),
-     *(ROOT / "eog" / m for m in ("classify.py", "online.py", "dsp.py", "blink.py", "plain.py",
-                                  "blinks.py", "pipelines.py", "synthetic.py", "directions.py",
-                                  "population.py", "commands.py")),
-     *(ROOT / "plant_sim" / m for m in ("params.py", "population.py", "muscles.py",
-                                        "mechanics.py", "simulate.py", "plant.py",
-                                        "closed_loop.py", "emulators/p24.py",
-                                        "emulators/sm4_frames.py", "emulators/devices.py",
-                                        "emulators/links.py"))])
+PACKAGES = ("safety", "gateway", "bci", "eog", "plant_sim")
+SCOPE = sorted(p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py"))
+"""Every module of the five packages (issue 19, item 8: the scope grew module by module)."""
 UNIT_SUFFIX = {"_s": "[s]", "_ns": "[ns]", "_hz": "[Hz]", "_mA": "[mA]", "_us": "[us]",
                "_rad": "[rad]", "_rad_s": "[rad/s]", "_rpm": "[rpm]"}
 SKIP = {"main", "add_parser", "add_parsers"}

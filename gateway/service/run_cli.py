@@ -33,7 +33,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run until SIGTERM / SIGINT; every session ends with zero output."""
+    """Run until SIGTERM / SIGINT; every session ends with zero output.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status (0: done; errors raise and exit 1 with one line).
+    """
     cfg = load_config(args.config, args.set)
     if args.check:
         for s in cfg.sessions:

@@ -176,6 +176,30 @@ def write_report(folder: Path, log: dict[str, list[dict[str, Any]]],
 
     ``header``: who and when (patient, session, date) and the calibrations' quality, shown
     first.
+
+    Parameters
+    ----------
+    folder : Path
+        The report's folder.
+    log : dict
+        Messages per key (``state``, ``stim``, ``plant/state``, ...), each with ``t`` [s].
+    journal : list of dict
+        The session's journal records.
+    summary : dict
+        The figures of the summary table.
+    profile : StimProfile
+        The patient's profile (channels, caps).
+    limits : StimLimits
+        The limits in force.
+    eog : Recording or None
+        The session's EOG, plotted with the gaze decisions.
+    header : dict or None
+        Patient, session, date and the calibrations' quality.
+
+    Returns
+    -------
+    Path
+        ``index.html``.
     """
     folder.mkdir(parents=True, exist_ok=True)
     times = [m.get("t", 0.0) for v in log.values() for m in v]

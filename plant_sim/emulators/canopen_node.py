@@ -135,7 +135,13 @@ class CanopenStimEmulator:
                     self._stop_output()
 
     def inject(self, fault: str) -> None:
-        """Inject ``emergency_switch`` or ``heartbeat_stop``."""
+        """Inject ``emergency_switch`` or ``heartbeat_stop``.
+
+        Parameters
+        ----------
+        fault : str
+            ``emergency_switch`` or ``heartbeat_stop``.
+        """
         with self._lock:
             if fault == "emergency_switch":
                 self._latched = fault

@@ -107,7 +107,16 @@ class RehaStim2Emulator:
         return self._initialised
 
     def inject(self, fault: str, **kw: Any) -> None:
-        """Inject a fault (see the module docstring)."""
+        """Inject a fault (see the module docstring).
+
+        Parameters
+        ----------
+        fault : str
+            ``unplug``, ``emergency_switch``, ``electrode_error``, ``drop_acks``, ``delay_acks`` or
+            ``corrupt_next``.
+        **kw
+            ``ch`` (electrode error), ``n`` (acks dropped), ``s`` (ack delay [s]).
+        """
         with self._lock:
             if fault == "unplug":
                 self._unplug()

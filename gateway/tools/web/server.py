@@ -50,7 +50,15 @@ class FeedbackHub:
         self._last_stim = 0.0
 
     def update(self, part: str, value: dict[str, Any]) -> None:
-        """Set one part of the snapshot and push it to every page (never blocks)."""
+        """Set one part of the snapshot and push it to every page (never blocks).
+
+        Parameters
+        ----------
+        part : str
+            ``state``, ``stim``, ``feedback``, ...
+        value : dict
+            Its new value.
+        """
         if part == "stim":
             now = time.monotonic()
             if now - self._last_stim < STIM_PERIOD_S and value.get("channels"):
@@ -72,7 +80,13 @@ class FeedbackHub:
         return q
 
     def unsubscribe(self, q: queue.Queue[str]) -> None:
-        """Forget a closed page."""
+        """Forget a closed page.
+
+        Parameters
+        ----------
+        q : queue.Queue
+            The page's queue.
+        """
         with self._lock:
             if q in self._clients:
                 self._clients.remove(q)
@@ -86,7 +100,18 @@ class FeedbackHub:
         return html.encode("utf-8")
 
     def declare(self, z: zenoh.Session) -> list[Any]:
-        """Subscribe to what the page shows; return the subscribers (undeclare them)."""
+        """Subscribe to what the page shows; return the subscribers (undeclare them).
+
+        Parameters
+        ----------
+        z : zenoh.Session
+            The page server's session.
+
+        Returns
+        -------
+        list
+            The subscribers.
+        """
         sid = self.session_id
         parts = {keys.state(sid): "state", keys.feedback_bci(sid): "bci",
                  keys.cmd_bci(sid): "switch", keys.cmd_eog(sid): "gaze", keys.cue(sid): "cue",
@@ -151,7 +176,20 @@ def _handler(hub: FeedbackHub, stop: threading.Event) -> type[BaseHTTPRequestHan
 
 
 def serve_page(hub: FeedbackHub, port: int = 8765) -> tuple[ThreadingHTTPServer, threading.Event]:
-    """Start the page server on 127.0.0.1:``port`` in a thread; return it and its stop event."""
+    """Start the page server on 127.0.0.1:``port`` in a thread; return it and its stop event.
+
+    Parameters
+    ----------
+    hub : FeedbackHub
+        What the page shows.
+    port : int
+        TCP port on 127.0.0.1.
+
+    Returns
+    -------
+    tuple of (ThreadingHTTPServer, threading.Event)
+        The server and the event that stops it.
+    """
     stop = threading.Event()
     server = ThreadingHTTPServer(("127.0.0.1", port), _handler(hub, stop))
     server.daemon_threads = True
