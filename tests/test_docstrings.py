@@ -2,8 +2,8 @@
 
 The scope is every module of ``safety``, ``gateway``, ``bci``, ``eog`` and ``plant_sim``. A
 public function or method that takes arguments must have a ``Parameters`` section naming each
-of them, and one that returns something a ``Returns`` section. Units go in brackets (``[s]``, ``[mA]``): the style guide's
-rule, checked where a parameter's name carries one.
+of them, and one that returns something a ``Returns`` section. Units go in brackets (``[s]``,
+``[mA]``): the style guide's rule, checked where a parameter's name carries one.
 """
 
 from __future__ import annotations
