@@ -4,10 +4,12 @@ view (``monitor --all``, ``console``) reaching them only through the clinic rout
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import time
+import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -50,6 +52,32 @@ def _view(clinic: str, *args: str) -> subprocess.CompletedProcess[str]:
                           capture_output=True, text=True, timeout=60)
 
 
+def _web_rows(clinic: str) -> dict[str, object]:
+    """``gateway web --all`` on the clinic router: its ``/clinic`` rows, session -> phase."""
+    port = free_port()
+    proc = subprocess.Popen([PY, "-m", "gateway", "web", "--all", "--port", str(port),
+                             "--connect", clinic], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    got: dict[str, object] = {}
+
+    def fetch() -> bool:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/clinic", timeout=2) as r:
+                got.clear()
+                got.update({row["session"]: row["phase"] for row in json.loads(r.read())})
+        except OSError:
+            return False
+        return len(got) == 2 and None not in got.values()
+
+    try:
+        wait_until(fetch, 30)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+        if proc.stderr:
+            proc.stderr.close()
+    return got
+
+
 def _stimulating(emu: object) -> bool:
     outs = emu.outputs()  # type: ignore[attr-defined]
     return bool(outs) and bool(outs[-1][1])
@@ -80,6 +108,7 @@ def test_a_clinic_view_through_the_mesh_and_a_bedside_that_outlives_its_router(
         assert table.returncode == 0, table.stderr
         rows = {ln.split()[0]: ln.split()[1] for ln in table.stdout.splitlines()[2:]}
         assert rows == {"p": "running", "q": "idle"}, table.stdout
+        assert _web_rows(clinic) == {"p": "running", "q": "idle"}  # the clinic's page
 
         os.kill(router.pid, signal.SIGKILL)  # the clinic router dies mid-session
         router.wait(timeout=10)

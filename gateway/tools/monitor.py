@@ -203,17 +203,31 @@ class ClinicMonitor:
             row["output_mA"] = sum(float(c.get("amplitude_mA", 0.0))
                                    for c in m.get("channels", []))
 
-    def frame(self) -> str:
-        """Return the view as text: a header and one line per session."""
+    def table(self) -> list[dict[str, Any]]:
+        """Return one row per session, sorted by id (the web page's ``/clinic``).
+
+        Returns
+        -------
+        list of dict
+            ``session``, ``phase`` (None: not known yet), ``cadence_rpm``, ``output_mA``
+            (total of the channels) and ``alarm`` ('' when none).
+        """
         with self._lock:
             rows = {k: dict(v) for k, v in sorted(self.rows.items())}
+        return [{"session": sid, "phase": r.get("phase"), "cadence_rpm": r.get("cadence_rpm"),
+                 "output_mA": r.get("output_mA"), "alarm": _alarm(r)}
+                for sid, r in rows.items()]
+
+    def frame(self) -> str:
+        """Return the view as text: a header and one line per session."""
+        rows = self.table()
         lines = [f"fesgate clinic: {len(rows)} session(s)",
                  f"{'session':<14} {'phase':<8} {'cadence':>9} {'output':>9}  alarm"]
-        for sid, r in rows.items():
-            cad = "-" if r.get("cadence_rpm") is None else f"{r['cadence_rpm']:5.1f} rpm"
-            out = "-" if r.get("output_mA") is None else f"{r['output_mA']:5.1f} mA"
-            lines.append(f"{sid:<14} {r.get('phase') or '?':<8} {cad:>9} {out:>9}  "
-                         f"{_alarm(r)}")
+        for r in rows:
+            cad = "-" if r["cadence_rpm"] is None else f"{r['cadence_rpm']:5.1f} rpm"
+            out = "-" if r["output_mA"] is None else f"{r['output_mA']:5.1f} mA"
+            lines.append(f"{r['session']:<14} {r['phase'] or '?':<8} {cad:>9} {out:>9}  "
+                         f"{r['alarm']}")
         return "\n".join(lines)
 
 

@@ -7,6 +7,10 @@ band power as a bar against the threshold with the dwell progress and the refrac
 gaze menu with the last selection, the cue, and the session phase. It needs no keyboard and
 reconnects by itself. Served on 127.0.0.1 only. A slow page never slows zenoh: each page has a
 bounded queue and drops its oldest updates.
+
+``--all`` serves the clinic's page instead (``clinic.html``, issue 22): every session reachable
+on the network (``fes/*/alive/gateway``), one row each with its phase, cadence, total output and
+alarm, from :class:`~gateway.tools.monitor.ClinicMonitor` (``/clinic`` as JSON).
 """
 
 from __future__ import annotations
@@ -29,21 +33,25 @@ from gateway import keys
 from gateway.node import add_client_arguments, client_config, open_session
 from gateway.service.config import load_config
 from gateway.tools.console import query_status, status_lines
+from gateway.tools.monitor import ClinicMonitor
 from safety.errors import LinkError
 
 __all__ = ["FeedbackHub", "add_parser", "serve_page"]
 
 log = logging.getLogger(__name__)
 PAGE = Path(__file__).with_name("page.html")
+CLINIC_PAGE = Path(__file__).with_name("clinic.html")
 STIM_PERIOD_S = 0.1
 
 
 class FeedbackHub:
     """The latest of everything a page shows, and the open pages' queues."""
 
-    def __init__(self, session_id: str, menu: dict[str, str] | None = None) -> None:
+    def __init__(self, session_id: str, menu: dict[str, str] | None = None, *,
+                 clinic: ClinicMonitor | None = None) -> None:
         self.session_id = session_id
         self.menu = dict(menu or {})
+        self.clinic = clinic
         self.snapshot: dict[str, Any] = {}
         self._clients: list[queue.Queue[str]] = []
         self._lock = threading.Lock()
@@ -134,7 +142,12 @@ def _handler(hub: FeedbackHub, stop: threading.Event) -> type[BaseHTTPRequestHan
             log.debug("page: " + fmt, *args)
 
         def do_GET(self) -> None:
-            if self.path in ("/", "/index.html"):
+            clinic = hub.clinic
+            if clinic is not None and self.path in ("/", "/clinic.html"):
+                self._send(200, "text/html; charset=utf-8", CLINIC_PAGE.read_bytes())
+            elif clinic is not None and self.path == "/clinic":
+                self._send(200, "application/json", json.dumps(clinic.table()).encode())
+            elif self.path in ("/", "/index.html"):
                 self._send(200, "text/html; charset=utf-8", hub.page())
             elif self.path == "/snapshot":
                 self._send(200, "application/json", json.dumps(hub.snapshot).encode())
@@ -200,7 +213,10 @@ def serve_page(hub: FeedbackHub, port: int = 8765) -> tuple[ThreadingHTTPServer,
 def add_parser(sub: Any) -> None:
     """Register ``web``."""
     p = sub.add_parser("web", help="the live page (phase, switch bar, gaze menu, cues)")
-    p.add_argument("--session", required=True, help="session id")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--session", help="session id")
+    which.add_argument("--all", action="store_true",
+                       help="the clinic's page: every session on the network, one row each")
     p.add_argument("--port", type=int, default=8765, help="local port (127.0.0.1 only)")
     p.add_argument("--config", help="gateway TOML, for the menu's labels")
     add_client_arguments(p)
@@ -208,6 +224,8 @@ def add_parser(sub: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    if args.all:
+        return _clinic(args)
     menu: dict[str, str] = {}
     if args.config:
 
@@ -229,6 +247,28 @@ def _main(args: argparse.Namespace) -> int:
                     with contextlib.suppress(LinkError, ValueError, zenoh.ZError):  # keep the last
                         st = query_status(z, args.session, 0.5)
                         hub.update("status", {"lines": status_lines(st)[1:]})
+        except KeyboardInterrupt:
+            pass
+        stop.set()
+        server.shutdown()
+        server.server_close()
+        for s in subs:
+            s.undeclare()
+    return 0
+
+
+def _clinic(args: argparse.Namespace) -> int:
+    clinic = ClinicMonitor()
+    hub = FeedbackHub("", clinic=clinic)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    with open_session(client_config(args), what="web") as z:
+        subs = clinic.declare(z)
+        server, stop = serve_page(hub, args.port)
+        log.info("clinic page on http://127.0.0.1:%d/", args.port)
+        try:
+            while not done.wait(1.0):
+                clinic.refresh(z)
         except KeyboardInterrupt:
             pass
         stop.set()

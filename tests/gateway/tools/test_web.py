@@ -11,11 +11,12 @@ import pytest
 import zenoh
 
 from gateway import keys
-from gateway.messages import BciCommand, BciFeedback, Cue, EogCommand
+from gateway.messages import BciCommand, BciFeedback, Cue, EogCommand, PlantState, StateMsg, StimMsg
 from gateway.node import Node, zenoh_config
 from gateway.service.config import build_config
 from gateway.service.runtime import Gateway, gateway_zenoh_config
 from gateway.tools.console import console
+from gateway.tools.monitor import ClinicMonitor
 from gateway.tools.web.server import FeedbackHub, serve_page
 from tests.browser import Browser, chromium_path
 from tests.gateway.helpers import EXAMPLES, free_port
@@ -104,6 +105,51 @@ def test_page_in_chromium_follows_a_real_session(tmp_path: Path) -> None:
                     assert wait_until(lambda: "Look at the dot" in text("cue-text"), 10)
                 page.screenshot(str(tmp_path / "page.png"))
             assert (tmp_path / "page.png").stat().st_size > 5000
+        finally:
+            stop.set()
+            server.shutdown()
+            server.server_close()
+            for s in subs:
+                s.undeclare()
+
+
+def test_the_clinic_page_lists_every_session_with_its_alarm() -> None:
+    """``gateway web --all``: the rows come from a clinic monitor on a real zenoh session (two
+    sessions' ``state``, ``plant/state`` and ``stim``); the page renders them."""
+    clinic = ClinicMonitor()
+    port = free_port()
+    with zenoh.open(zenoh_config(mode="peer")) as z, Node(z, "room1", "gateway") as g1, \
+            Node(z, "room2", "gateway") as g2:
+        subs = clinic.declare(z)
+        server, stop = serve_page(FeedbackHub("", clinic=clinic), port)
+        try:
+            g1.put(keys.state("room1"), StateMsg, t_s=1.0, phase="running", mode={}, reason="")
+            g1.put(keys.plant_state("room1"), PlantState, t_s=1.0, crank_angle_rad=1.0,
+                   cadence_rad_s=-4.0)
+            g1.put(keys.stim("room1"), StimMsg, t_s=1.0, channels=[
+                {"ch": 1, "amplitude_mA": 20.0, "pulse_width_us": 300.0},
+                {"ch": 2, "amplitude_mA": 10.5, "pulse_width_us": 300.0}], frequency_hz=40.0)
+            g2.put(keys.state("room2"), StateMsg, t_s=1.0, phase="estop", mode={},
+                   reason="sciencemode2: port lost")
+
+            def rows() -> list[dict[str, object]]:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/clinic", timeout=10) as r:
+                    return list(json.loads(r.read()))
+
+            assert wait_until(lambda: len(rows()) == 2 and rows()[0]["output_mA"] is not None
+                              and rows()[1]["phase"] == "estop", 10)
+            r1, r2 = rows()
+            assert (r1["session"], r1["phase"], r1["output_mA"], r1["alarm"]) == \
+                ("room1", "running", 30.5, "")
+            assert abs(float(str(r1["cadence_rpm"])) - 4.0 * 60 / 6.283185307179586) < 1e-6
+            assert r2["session"] == "room2" and str(r2["alarm"]).startswith("ESTOP: ")
+            if chromium_path() is not None or os.environ.get("CI"):
+                _need_chromium()
+                with Browser(f"http://127.0.0.1:{port}/") as page:
+                    assert wait_until(lambda: page.evaluate(
+                        "document.querySelectorAll('#rows tr').length") == 2, 10)
+                    assert page.evaluate(
+                        "document.querySelector('#rows tr.alarm').dataset.session") == "room2"
         finally:
             stop.set()
             server.shutdown()
