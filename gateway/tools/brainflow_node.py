@@ -23,8 +23,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
-import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,9 +30,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway import keys
-from gateway.messages import SignalChunk
-from gateway.node import Node, add_client_arguments, client_config, open_session
+from gateway.node import add_client_arguments
+from gateway.tools.acquisition import run, serve
 from safety.errors import ConfigError, LinkError
 
 __all__ = ["BoardSpec", "BrainFlowSource", "add_parser", "board_id", "fill_gaps", "run"]
@@ -315,34 +312,6 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=_main, long_running=True)
 
 
-def run(node: Node, source: BrainFlowSource, kind: str, stop: threading.Event) -> int:
-    """Publish the source's chunks until ``stop``; return the number of chunks.
-
-    Parameters
-    ----------
-    node : Node
-        The node that puts the chunks.
-    source : BrainFlowSource
-        The open board.
-    kind : {"eeg", "eog"}
-        Which key the chunks go to.
-    stop : threading.Event
-        Set to stop.
-
-    Returns
-    -------
-    int
-        Chunks published.
-    """
-    key = keys.signal_eeg(node.session_id) if kind == "eeg" else keys.signal_eog(node.session_id)
-    n = 0
-    while not stop.is_set():
-        for fields in source.read():
-            node.put(key, SignalChunk, **fields)
-            n += 1
-    return n
-
-
 def _spec(args: argparse.Namespace) -> BoardSpec:
     channels = tuple(c.strip() for c in (args.channels or "").split(",") if c.strip())
     return BoardSpec(args.board, args.serial_port, args.mac_address, args.ip_address,
@@ -353,21 +322,7 @@ def _spec(args: argparse.Namespace) -> BoardSpec:
 def _main(args: argparse.Namespace) -> int:
     _brainflow().BoardShim.disable_board_logger()
     source = BrainFlowSource(_spec(args))
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        with open_session(client_config(args), what="brainflow") as z, \
-                Node(z, args.session, args.name) as node:
-            log.warning("BrainFlow %s (%d ch %s at %g Hz) -> fes/%s/signal/%s", args.board,
-                        len(source.labels), ",".join(source.labels), source.fs_hz,
-                        args.session, args.kind)
-            try:
-                n = run(node, source, args.kind, stop)
-            except KeyboardInterrupt:
-                n = -1
-            node.flush()
-            log.warning("stopped after %d chunks (%d gaps, %d samples missing)", n,
-                        source.gaps, source.missed)
-    finally:
-        source.close()
-    return 0
+    banner = (f"BrainFlow {args.board} ({len(source.labels)} ch {','.join(source.labels)} "
+              f"at {source.fs_hz:g} Hz)")
+    return serve(args, source, "brainflow", banner,
+                 lambda: f" ({source.gaps} gaps, {source.missed} samples missing)")

@@ -14,18 +14,15 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
-import threading
 from typing import Any
 
 import numpy as np
 
-from gateway import keys
-from gateway.messages import SignalChunk
-from gateway.node import Node, add_client_arguments, client_config, open_session
+from gateway.node import add_client_arguments
+from gateway.tools.acquisition import run, serve
 from safety.errors import ConfigError, LinkTimeout
 
-__all__ = ["LslSource", "add_parser", "unit_scale_to_uV"]
+__all__ = ["LslSource", "add_parser", "run", "unit_scale_to_uV"]
 
 log = logging.getLogger(__name__)
 
@@ -137,51 +134,10 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=_main, long_running=True)
 
 
-def run(node: Node, source: LslSource, kind: str, stop: threading.Event) -> int:
-    """Publish the source's chunks until ``stop``; return the number of chunks.
-
-    Parameters
-    ----------
-    node : Node
-        The node that puts the chunks.
-    source : LslSource
-        The resolved stream.
-    kind : {"eeg", "eog"}
-        Which key the chunks go to.
-    stop : threading.Event
-        Set to stop.
-
-    Returns
-    -------
-    int
-        Chunks published.
-    """
-    key = keys.signal_eeg(node.session_id) if kind == "eeg" else keys.signal_eog(node.session_id)
-    n = 0
-    while not stop.is_set():
-        for fields in source.read():
-            node.put(key, SignalChunk, **fields)
-            n += 1
-    return n
-
-
 def _main(args: argparse.Namespace) -> int:
     prop, value = (("name", args.stream_name) if args.stream_name else
                    ("type", args.stream_type) if args.stream_type else
                    ("source_id", args.source_id))
     source = LslSource(prop, value, timeout_s=args.resolve_timeout_s, unit=args.unit)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        with open_session(client_config(args), what="lsl") as z, \
-                Node(z, args.session, args.name) as node:
-            log.warning("LSL %r (%d ch at %g Hz) -> fes/%s/signal/%s", source.name,
-                        len(source.labels), source.fs_hz, args.session, args.kind)
-            try:
-                n = run(node, source, args.kind, stop)
-            except KeyboardInterrupt:
-                n = -1
-            log.warning("stopped after %d chunks", n)
-    finally:
-        source.close()
-    return 0
+    return serve(args, source, "lsl",
+                 f"LSL {source.name!r} ({len(source.labels)} ch at {source.fs_hz:g} Hz)")

@@ -11,7 +11,7 @@ backend through the entry point (``pyproject.toml``), never by importing the sim
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar, Self
 from urllib.parse import ParseResult
 
 from gateway.links.sciencemode2 import ScienceMode2Link
@@ -23,8 +23,8 @@ from safety.limits import StimLimits
 __all__ = ["EmulatedScienceMode2Link", "EmulatedScienceMode4Link"]
 
 
-class EmulatedScienceMode2Link(ScienceMode2Link):
-    """A ScienceMode2 link to a RehaStim2 emulator it owns (closed with the link).
+class _OwnsEmulator:
+    """A serial link that opens its own emulated device on a fresh pty (closed with it).
 
     Parameters
     ----------
@@ -33,24 +33,26 @@ class EmulatedScienceMode2Link(ScienceMode2Link):
     on_event : callable or None
         Called with each of the emulator's events (a dict: output changes, faults).
     **kwargs
-        Passed to :class:`~gateway.links.sciencemode2.ScienceMode2Link` (``channels``,
-        ``clock``, ``ready_timeout_s``).
+        Passed to the link (``channels``, ``clock``, ``ready_timeout_s``).
     """
+
+    EMULATOR: ClassVar[Callable[..., Any]]
+    """The emulated device's class (its ``port`` is what the link opens)."""
 
     def __init__(self, limits: StimLimits, *,
                  on_event: Callable[[dict[str, Any]], None] | None = None,
                  **kwargs: Any) -> None:
-        self.emulator = RehaStim2Emulator(on_event=on_event)
+        self.emulator = type(self).EMULATOR(on_event=on_event)
         try:
-            super().__init__(self.emulator.port, limits, **kwargs)
+            super().__init__(self.emulator.port, limits, **kwargs)  # type: ignore[call-arg]
         except BaseException:
             self.emulator.close()
             raise
 
     @classmethod
     def from_url(cls, url: ParseResult, limits: StimLimits, options: dict[str, str],
-                 **kw: Any) -> EmulatedScienceMode2Link:
-        """Open ``sciencemode2+emulator://`` (no host, path or options).
+                 **kw: Any) -> Self:
+        """Open ``<scheme>+emulator://`` (no host, path or options).
 
         Parameters
         ----------
@@ -65,67 +67,25 @@ class EmulatedScienceMode2Link(ScienceMode2Link):
 
         Returns
         -------
-        EmulatedScienceMode2Link
-            The open link.
+        _OwnsEmulator
+            The open link with its emulator.
         """
         return cls(limits, **kw)
 
     def _close(self) -> None:
         try:
-            super()._close()
+            super()._close()  # type: ignore[misc]
         finally:
             self.emulator.close()
 
 
-class EmulatedScienceMode4Link(ScienceMode4Link):
-    """A ScienceMode4 link to a P24 emulator it owns (closed with the link).
+class EmulatedScienceMode2Link(_OwnsEmulator, ScienceMode2Link):
+    """A ScienceMode2 link to a :class:`RehaStim2Emulator` it owns (``sciencemode2+emulator://``)."""
 
-    Parameters
-    ----------
-    limits : StimLimits
-        The safety limits the link re-checks every command against.
-    on_event : callable or None
-        Called with each of the emulator's events (a dict: output changes, faults).
-    **kwargs
-        Passed to :class:`~gateway.links.sciencemode4.ScienceMode4Link` (``channels``,
-        ``clock``, ``ready_timeout_s``).
-    """
+    EMULATOR = RehaStim2Emulator
 
-    def __init__(self, limits: StimLimits, *,
-                 on_event: Callable[[dict[str, Any]], None] | None = None,
-                 **kwargs: Any) -> None:
-        self.emulator = P24Emulator(on_event=on_event)
-        try:
-            super().__init__(self.emulator.port, limits, **kwargs)
-        except BaseException:
-            self.emulator.close()
-            raise
 
-    @classmethod
-    def from_url(cls, url: ParseResult, limits: StimLimits, options: dict[str, str],
-                 **kw: Any) -> EmulatedScienceMode4Link:
-        """Open ``sciencemode4+emulator://`` (no host, path or options).
+class EmulatedScienceMode4Link(_OwnsEmulator, ScienceMode4Link):
+    """A ScienceMode4 link to a :class:`P24Emulator` it owns (``sciencemode4+emulator://``)."""
 
-        Parameters
-        ----------
-        url : ParseResult
-            The parsed URL.
-        limits : StimLimits
-            The limits every command is checked against again.
-        options : dict
-            URL query options (none are used).
-        **kw
-            Passed to the constructor.
-
-        Returns
-        -------
-        EmulatedScienceMode4Link
-            The open link.
-        """
-        return cls(limits, **kw)
-
-    def _close(self) -> None:
-        try:
-            super()._close()
-        finally:
-            self.emulator.close()
+    EMULATOR = P24Emulator

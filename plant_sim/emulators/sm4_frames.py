@@ -4,7 +4,9 @@ A frame is ``0xF0``, the frame length (2 bytes) and the CRC (2 bytes), each byte
 stuffed (``0x81``, ``byte ^ 0x55``), then the stuffed payload and ``0x0F``. The payload is a
 16-bit big-endian header, command in bits 0-9 and packet number in bits 10-15, then the
 command's data; stuffing replaces ``0xF0``, ``0x0F`` and ``0x81`` in it. The length counts the
-whole frame (stuffed payload + 10); the CRC is CRC-16/XMODEM of the stuffed payload.
+whole frame (stuffed payload + 10); the CRC is CRC-16/XMODEM of the stuffed payload. The
+stuffing is ScienceMode2's (``gateway.links.sm2_frames``); the header, length and CRC are
+ScienceMode4's own.
 """
 
 from __future__ import annotations
@@ -12,37 +14,14 @@ from __future__ import annotations
 import binascii
 from dataclasses import dataclass
 
+from gateway.links.sm2_frames import stuff, unstuff
+from safety.errors import ProtocolError
+
 __all__ = ["Frame", "FrameDecoder", "encode"]
 
 START, STOP, STUFF, KEY = 0xF0, 0x0F, 0x81, 0x55
 HEAD = 9
 """Bytes before the payload: start, stuffed length (4), stuffed CRC (4)."""
-
-
-def _stuff(data: bytes) -> bytes:
-    out = bytearray()
-    for b in data:
-        if b in (START, STOP, STUFF):
-            out += bytes((STUFF, KEY ^ b))
-        else:
-            out.append(b)
-    return bytes(out)
-
-
-def _unstuff(data: bytes) -> bytes | None:
-    out = bytearray()
-    it = iter(data)
-    for b in it:
-        if b == STUFF:
-            nxt = next(it, None)
-            if nxt is None:
-                return None
-            out.append(KEY ^ nxt)
-        elif b in (START, STOP):
-            return None
-        else:
-            out.append(b)
-    return bytes(out)
 
 
 def _forced(b: int) -> bytes:
@@ -67,7 +46,7 @@ def encode(number: int, command: int, data: bytes = b"") -> bytes:
         The frame on the wire.
     """
     header = (((number & 0x3F) << 10) | (command & 0x3FF)).to_bytes(2, "big")
-    body = _stuff(header + data)
+    body = stuff(header + data)
     length = len(body) + 10
     crc = binascii.crc_hqx(body, 0)
     return (bytes((START,)) + _forced(length >> 8) + _forced(length) + _forced(crc >> 8)
@@ -128,9 +107,13 @@ class FrameDecoder:
             if b[length - 1] != STOP or binascii.crc_hqx(body, 0) != crc:
                 self._bad(1)
                 continue
-            payload = _unstuff(body)
             del self._buf[:length]
-            if payload is None or len(payload) < 2:
+            try:
+                payload = unstuff(body)
+            except ProtocolError:
+                self.errors += 1
+                continue
+            if len(payload) < 2:
                 self.errors += 1
                 continue
             head = int.from_bytes(payload[:2], "big")
