@@ -27,11 +27,12 @@ from tests.browser import Browser, chromium_path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-DEVICES = ("rehastim2", "canopen", "p24")
+DEVICES = ("rehastim2", "canopen")
+"""The two demos run side by side (each mostly waits on real time). ``--device p24`` is the
+same scenario on the P24 link: its session through the gateway is tested as processes in
+``tests/test_p24_session.py`` (a third demo beside these on 2 cores starved the simulated
+ergometer, and one after them took the suite past 10 minutes)."""
 SIDE_BY_SIDE = 2
-"""Demos run together (each mostly waits on real time); a third beside them on 2 cores
-starved the simulated ergometer (crank state 225 ms stale: the session paused), so the
-third starts when the test reaches it, after the first two are done."""
 
 
 def _start(device: str, out: Path) -> tuple[Any, Path]:

@@ -64,8 +64,8 @@ def _pump(stream: IO[str], sink: list[tuple[float, dict[str, Any]]]) -> None:
 
 
 @contextmanager
-def emulator() -> Iterator[Emulator]:
-    proc = subprocess.Popen([PY, "-m", "plant_sim", "emulate", "--device", "rehastim2"],
+def emulator(device: str = "rehastim2") -> Iterator[Emulator]:
+    proc = subprocess.Popen([PY, "-m", "plant_sim", "emulate", "--device", device],
                             cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True)
     try:
