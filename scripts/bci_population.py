@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python scripts/bci_population.py [--population dev|test] [--n 60] [--jobs 2]
-        [--out docs/results/bci_population] [--seeds-from 0]
+        [--out docs/results/bci_population] [--seeds-from 0] [--ours-average-s 2]
 
 Each user (``bci.population.draw_user``, seeded) gives a calibration recording and a test
 recording (20 feet trials, the user's hand distractors, 2 min of idle EEG at the end). Both
@@ -32,6 +32,8 @@ from bci.metrics import score
 from bci.population import draw_user, make_session
 
 METHODS = ("ours", "plain")
+OURS: dict[str, Any] = {}
+"""Settings of ours for an experiment (``--ours-average-s``); the workers inherit them."""
 
 
 def evaluate_user(seed: int) -> dict[str, Any]:
@@ -46,7 +48,7 @@ def evaluate_user(seed: int) -> dict[str, Any]:
                            "non_responder": user.non_responder, "peak_gain": user.peak_gain,
                            "fs_hz": user.fs_hz, "n_cal_trials": user.n_calibration_trials,
                            "user": user.as_dict()}
-    for name, est in (("ours", BrainSwitchCalibrator()), ("plain", plain_calibrator())):
+    for name, est in (("ours", BrainSwitchCalibrator(**OURS)), ("plain", plain_calibrator())):
         t0 = time.perf_counter()
         fitted = est.fit(cal)
         fit_s = time.perf_counter() - t0
@@ -119,7 +121,11 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_arguments(ap, "docs/results/bci_population")
+    ap.add_argument("--ours-average-s", type=float,
+                    help="an experiment: ours with this moving-average window [s] (default 1)")
     args = ap.parse_args(argv)
+    if args.ours_average_s is not None:
+        OURS["average_s"] = args.ours_average_s
     rows, wall_s = run(evaluate_user, seeds(args), args.jobs, _describe)
     out = Path(args.out)
     lines = [f"# Brain switch on the {args.population} population", "",
