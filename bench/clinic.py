@@ -229,7 +229,7 @@ def run(args: argparse.Namespace, work: Path) -> dict[str, Any]:
                 procs.start(f"replay-{b.sid}", "gateway", "-q", "replay", "--session", b.sid,
                             "--eeg", str(files["eeg"]), "--eog", str(files["eog_rec"]),
                             "--speed", "1", "--connect", ep)
-            result = _drive(args, view, beds, endpoints, floors, floor_procs, procs)
+            result = _drive(args, view, beds, endpoints, clinic, floors, floor_procs, procs)
             sub.undeclare()
             result["chunks"] = {"received": sum(len(s) for s in seqs.values()),
                                 "lost": lost(seqs, [b.sid for b in beds]),
@@ -240,8 +240,8 @@ def run(args: argparse.Namespace, work: Path) -> dict[str, Any]:
 
 
 def _drive(args: argparse.Namespace, view: zenoh.Session, beds: list[Bedside],
-           endpoints: list[str], floors: list[str], floor_procs: list[subprocess.Popen[str]],
-           procs: Procs) -> dict[str, Any]:
+           endpoints: list[str], clinic: str, floors: list[str],
+           floor_procs: list[subprocess.Popen[str]], procs: Procs) -> dict[str, Any]:
     stop = threading.Event()
     paused = {0: threading.Event(), 1: threading.Event()}
     sessions = [zenoh.open(zenoh_config(mode="client", connect=[ep])) for ep in endpoints]
@@ -267,7 +267,7 @@ def _drive(args: argparse.Namespace, view: zenoh.Session, beds: list[Bedside],
                                               list(b.outputs))]
         still = {b.sid: b.stimulating() for b in under}
         procs.start("router-floor1-restarted", "gateway", "router", "--listen", floors[0],
-                    "--connect", procs_clinic(procs))
+                    "--connect", clinic)
         t_back = time.monotonic()
         back = _wait(lambda: all(_phase(view, b.sid) is not None for b in under), 60,
                      threading.Event())
@@ -290,15 +290,6 @@ def _drive(args: argparse.Namespace, view: zenoh.Session, beds: list[Bedside],
             "stop_latency_ms": {b.sid: _dist(b.stops_s) for b in beds},
             "all_stops_ms": _dist([x for b in beds for x in b.stops_s]),
             "cpu_percent": cpu}
-
-
-def procs_clinic(procs: Procs) -> str:
-    """The clinic router's endpoint (the first router's --listen)."""
-    name, p = procs.all[0]
-    assert name == "router-clinic"
-    args = p.args
-    assert isinstance(args, list)
-    return str(args[args.index("--listen") + 1])
 
 
 def _dist(xs: list[float]) -> dict[str, Any]:

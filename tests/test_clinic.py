@@ -13,6 +13,7 @@ import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -40,7 +41,7 @@ def clinic_router(endpoint: str) -> Iterator[subprocess.Popen[str]]:
             proc.stderr.close()
 
 
-def _status(z: zenoh.Session, sid: str) -> dict[str, object] | None:
+def _status(z: zenoh.Session, sid: str) -> dict[str, Any] | None:
     try:
         return query_status(z, sid, 1.0)
     except Exception:
@@ -78,11 +79,6 @@ def _web_rows(clinic: str) -> dict[str, object]:
     return got
 
 
-def _stimulating(emu: object) -> bool:
-    outs = emu.outputs()  # type: ignore[attr-defined]
-    return bool(outs) and bool(outs[-1][1])
-
-
 def test_a_clinic_view_through_the_mesh_and_a_bedside_that_outlives_its_router(
         tmp_path: Path) -> None:
     clinic = f"tcp/127.0.0.1:{free_port()}"
@@ -103,7 +99,7 @@ def test_a_clinic_view_through_the_mesh_and_a_bedside_that_outlives_its_router(
         assert arm.returncode == 0, arm.stderr
         assert bci.wait_matching(keys.cmd_bci("p"))
         bci.put(keys.cmd_bci("p"), BciCommand, t_s=1.0, kind="switch")
-        assert wait_until(lambda: _stimulating(emu_p), 30)
+        assert wait_until(emu_p.stimulating, 30)
         table = _view(clinic, "monitor", "--all", "--once", "--after-s", "2")
         assert table.returncode == 0, table.stderr
         rows = {ln.split()[0]: ln.split()[1] for ln in table.stdout.splitlines()[2:]}

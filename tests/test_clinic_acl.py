@@ -11,7 +11,6 @@ import subprocess
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
 
 import pytest
 import zenoh
@@ -19,11 +18,11 @@ import zenoh
 from gateway import keys
 from gateway.messages import BciCommand, ClinicianCommand
 from gateway.node import Node, zenoh_config
-from gateway.tools.console import query_status
 from safety.journal import read_journal
 from tests.gateway.helpers import ROOT, Ergometer, free_port
 from tests.gateway.service.test_processes import PY
 from tests.gateway.service.test_security import _client_file
+from tests.test_clinic import _status
 from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl"),
@@ -73,13 +72,6 @@ def _room(room: str, tmp: Path, certs: Path, clinic: str) -> Iterator[str]:
 def _open(endpoint: str, certs: Path, name: str) -> zenoh.Session:
     return zenoh.open(zenoh_config(mode="client", connect=[endpoint],
                                    base_file=_client_file(certs, name)))
-
-
-def _status(z: zenoh.Session, sid: str) -> dict[str, Any] | None:
-    try:
-        return query_status(z, sid, 1.0)
-    except Exception:
-        return None
 
 
 def _phase(z: zenoh.Session, sid: str) -> str | None:

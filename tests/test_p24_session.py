@@ -23,11 +23,6 @@ from tests.waiting import wait_until
 pytest.importorskip("science_mode_4", reason="science-mode-4 (extra 'devices')")
 
 
-def _stimulating(emu: object) -> bool:
-    outs = emu.outputs()  # type: ignore[attr-defined]
-    return bool(outs) and bool(outs[-1][1])
-
-
 def test_a_p24_session_starts_stops_and_latches_estop_when_unplugged(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with emulator("p24") as emu, gateway(tmp_path, endpoint, f"sciencemode4://{emu.port}",
@@ -41,7 +36,7 @@ def test_a_p24_session_starts_stops_and_latches_estop_when_unplugged(tmp_path: P
         con.put(keys.cmd_clinician("p"), ClinicianCommand, action="arm", user="dr")
         assert wait_until(lambda: _phase(z) == "armed", 30)
         bci.put(keys.cmd_bci("p"), BciCommand, t_s=1.0, kind="switch")
-        assert wait_until(lambda: _stimulating(emu), 30)
+        assert wait_until(emu.stimulating, 30)
         assert wait_until(lambda: any(o["amplitude_mA"] >= 5 for _, out in emu.outputs()
                                       for o in out), 30)  # the start-up ramp came through
         assert all(o["period_ms"] == 25.0 for _, out in emu.outputs() for o in out)  # 40 Hz
@@ -52,7 +47,7 @@ def test_a_p24_session_starts_stops_and_latches_estop_when_unplugged(tmp_path: P
         assert wait_until(lambda: _phase(z) == "armed", 10)
         time.sleep(0.3)
         bci.put(keys.cmd_bci("p"), BciCommand, t_s=4.0, kind="switch")
-        assert wait_until(lambda: _stimulating(emu), 30)
+        assert wait_until(emu.stimulating, 30)
         emu.inject("unplug")
         assert wait_until(lambda: _phase(z) == "estop", 10)
         reason = str(query_status(z, "p")["reason"])
@@ -73,7 +68,7 @@ def test_kill_9_of_the_gateway_the_p24_stops_by_itself(tmp_path: Path) -> None:
         con.put(keys.cmd_clinician("p"), ClinicianCommand, action="arm", user="dr")
         assert wait_until(lambda: _phase(z) == "armed", 30)
         bci.put(keys.cmd_bci("p"), BciCommand, t_s=1.0, kind="switch")
-        assert wait_until(lambda: _stimulating(emu), 30)
+        assert wait_until(emu.stimulating, 30)
         t_kill = time.monotonic()
         os.kill(gw.pid, signal.SIGKILL)
         assert wait_until(lambda: emu.zero_since(t_kill) is not None, 10)

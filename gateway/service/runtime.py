@@ -308,7 +308,7 @@ class SessionRuntime:
         # the keys whose stops are always parsed on callbacks, the others through a ring
         # (gateway.service.delivery), each required node's heartbeat in a ring of its own
         own_hb = frozenset(keys.hb(sid, n) for n in self.cfg.required_nodes)
-        handle = self._handle_sample
+        handle = self.intake.on_sample
         self._decls = [
             *(z.declare_subscriber(k, self._on_sample)
               for k in (keys.cmd_clinician(sid), keys.cmd_bci(sid))),
@@ -335,9 +335,6 @@ class SessionRuntime:
             self.intake.on_sample(str(sample.key_expr), bytes(sample.payload.to_bytes()))
         except Exception:  # a callback must never die silently
             log.exception("intake failed on %s", sample.key_expr)
-
-    def _handle_sample(self, key: str, payload: bytes) -> bool:
-        return self.intake.on_sample(key, payload)
 
     def _on_signal(self, sample: zenoh.Sample) -> None:
         """Record a signal chunk (never acted on: the bci / eog nodes decide)."""

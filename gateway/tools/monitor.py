@@ -34,6 +34,15 @@ STATUS_PERIOD_S = 1.0
 """How often the view asks the gateway's status (last refusal, what a start needs) [s]."""
 
 
+def _payload(sample: zenoh.Sample) -> dict[str, Any] | None:
+    """Return a sample's JSON object; None for anything else (a view never raises)."""
+    try:
+        m = json.loads(bytes(sample.payload.to_bytes()))
+    except ValueError:
+        return None
+    return m if isinstance(m, dict) else None
+
+
 class Monitor:
     """What the view shows, updated from zenoh callbacks."""
 
@@ -61,12 +70,10 @@ class Monitor:
         """
         def on(kind: str) -> Any:
             def cb(sample: zenoh.Sample) -> None:
-                try:
-                    m = json.loads(bytes(sample.payload.to_bytes()))
-                except ValueError:
-                    return
-                with self._lock:
-                    self._take(kind, m)
+                m = _payload(sample)
+                if m is not None:
+                    with self._lock:
+                        self._take(kind, m)
             return cb
 
         return [z.declare_subscriber(keys.state(self.sid), on("state")),
@@ -146,15 +153,12 @@ class ClinicMonitor:
         """
         def on(kind: str) -> Any:
             def cb(sample: zenoh.Sample) -> None:
-                try:
+                m = _payload(sample)
+                with contextlib.suppress(ConfigError):  # a key outside fes/<session>/
                     sid = keys.session_of(str(sample.key_expr))
-                    m = json.loads(bytes(sample.payload.to_bytes()))
-                except (ValueError, ConfigError):
-                    return
-                if not isinstance(m, dict):
-                    return
-                with self._lock:
-                    self._take(sid, kind, m)
+                    if m is not None:
+                        with self._lock:
+                            self._take(sid, kind, m)
             return cb
 
         def alive(sample: zenoh.Sample) -> None:

@@ -23,6 +23,7 @@ import queue
 import signal
 import threading
 import time
+from collections.abc import Callable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
@@ -233,42 +234,38 @@ def _main(args: argparse.Namespace) -> int:
         menu = dict(next((s.menu for s in cfg.sessions if s.session == args.session),
                          cfg.sessions[0].menu))
     hub = FeedbackHub(args.session, menu)
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
-    with open_session(client_config(args), what="web") as z:
-        subs = hub.declare(z)
-        server, stop = serve_page(hub, args.port)
-        log.info("page of session %r on http://127.0.0.1:%d/", args.session, args.port)
-        last = 0.0
-        try:
-            while not done.wait(0.2):
-                if time.monotonic() - last >= 1.0:  # the last refusal, what a start needs
-                    last = time.monotonic()
-                    with contextlib.suppress(LinkError, ValueError, zenoh.ZError):  # keep the last
-                        st = query_status(z, args.session, 0.5)
-                        hub.update("status", {"lines": status_lines(st)[1:]})
-        except KeyboardInterrupt:
-            pass
-        stop.set()
-        server.shutdown()
-        server.server_close()
-        for s in subs:
-            s.undeclare()
-    return 0
+
+    def status(z: zenoh.Session) -> None:  # the last refusal, what a start needs
+        with contextlib.suppress(LinkError, ValueError, zenoh.ZError):  # else keep the last
+            st = query_status(z, args.session, 0.5)
+            hub.update("status", {"lines": status_lines(st)[1:]})
+
+    return _serve(args, hub, hub.declare, status,
+                  f"page of session {args.session!r} on http://127.0.0.1:{args.port}/")
 
 
 def _clinic(args: argparse.Namespace) -> int:
     clinic = ClinicMonitor()
-    hub = FeedbackHub("", clinic=clinic)
+    return _serve(args, FeedbackHub("", clinic=clinic), clinic.declare, clinic.refresh,
+                  f"clinic page on http://127.0.0.1:{args.port}/")
+
+
+def _serve(args: argparse.Namespace, hub: FeedbackHub,
+           declare: Callable[[zenoh.Session], list[Any]],
+           tick: Callable[[zenoh.Session], None], banner: str) -> int:
+    """Subscribe, serve the page and call ``tick`` once a second until SIGTERM or Ctrl-C."""
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     with open_session(client_config(args), what="web") as z:
-        subs = clinic.declare(z)
+        subs = declare(z)
         server, stop = serve_page(hub, args.port)
-        log.info("clinic page on http://127.0.0.1:%d/", args.port)
+        log.info("%s", banner)
+        last = 0.0
         try:
-            while not done.wait(1.0):
-                clinic.refresh(z)
+            while not done.wait(0.2):
+                if time.monotonic() - last >= 1.0:
+                    last = time.monotonic()
+                    tick(z)
         except KeyboardInterrupt:
             pass
         stop.set()

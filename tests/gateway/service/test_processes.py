@@ -41,6 +41,11 @@ class Emulator:
     def outputs(self) -> list[tuple[float, list[Any]]]:
         return [(t, m["output"]) for t, m in list(self.lines) if "output" in m]
 
+    def stimulating(self) -> bool:
+        """Whether the device's last reported output is not zero."""
+        outs = self.outputs()
+        return bool(outs) and bool(outs[-1][1])
+
     def zero_since(self, t0: float) -> float | None:
         """Time after ``t0`` from which the output stayed zero (None if it is not zero)."""
         outs = [(t, out) for t, out in self.outputs() if t > t0]
