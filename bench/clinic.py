@@ -62,8 +62,12 @@ class Procs:
         self.all: list[tuple[str, subprocess.Popen[str]]] = []
 
     def start(self, name: str, *args: str, stdout: bool = False) -> subprocess.Popen[str]:
+        return self.start_argv(name, [PY, "-m", *args], stdout=stdout)
+
+    def start_argv(self, name: str, argv: list[str], *,
+                   stdout: bool = False) -> subprocess.Popen[str]:
         err = open(self.logs / f"{name}.log", "w")  # noqa: SIM115 (closed with the process)
-        proc = subprocess.Popen([PY, "-m", *args], cwd=ROOT, text=True, stderr=err,
+        proc = subprocess.Popen(argv, cwd=ROOT, text=True, stderr=err,
                                 stdout=subprocess.PIPE if stdout else subprocess.DEVNULL,
                                 stdin=subprocess.DEVNULL)
         self.all.append((name, proc))
