@@ -29,7 +29,7 @@ from sklearn.utils.validation import check_is_fitted
 from eog.blink import BlinkModel
 from eog.deblink import BlinkTemplate, remove_blink
 from eog.directions import GazeClass, parse_trial_label
-from eog.dsp import EOGFilter, detect_mains, speed
+from eog.dsp import SEED_LOWPASS_HZ, EOGFilter, detect_mains, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, noise_level, saccade_onsets
 from eog.pipelines import (
     PIPELINES,
@@ -180,7 +180,7 @@ def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
 
 
 def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
-            mains_hz: tuple[float, ...] = ()) -> Prepared:
+            mains_hz: tuple[float, ...] = (), lowpass_hz: float = SEED_LOWPASS_HZ) -> Prepared:
     """Filter H and V as online (causal), compute the speed and the adaptive threshold.
 
     Parameters
@@ -195,6 +195,8 @@ def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
         The amplifier is DC coupled (else AC, as the seed's).
     mains_hz : tuple of float
         Mains frequencies to notch [Hz] (empty: none).
+    lowpass_hz : float
+        The extra low-pass of :func:`eog.dsp.design_eog_filter` [Hz].
 
     Returns
     -------
@@ -202,7 +204,8 @@ def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
         Filtered H and V [uV], the speed [uV/s] and the excursions.
     """
     raw = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
-    hv = EOGFilter(rec.fs_hz, dc_coupled=dc_coupled, mains_hz=mains_hz).update(raw)
+    hv = EOGFilter(rec.fs_hz, dc_coupled=dc_coupled, mains_hz=mains_hz,
+                   lowpass_hz=lowpass_hz).update(raw)
     spd = speed(hv, rec.fs_hz)
     return Prepared(hv, rec.fs_hz, spd, LAMBDA * noise_level(spd))
 
@@ -245,17 +248,21 @@ class GazeCalibrator(BaseEstimator):
         ``auto`` picks the stronger model only if it cross-validates better.
     cv_folds : int
         Stratified folds for the model comparison.
+    lowpass_hz : float
+        Upper edge of the preprocessing [Hz]: the seed's 100 Hz, or lower (a 4th-order
+        low-pass that keeps stimulation pulses out, issue 23).
     """
 
     def __init__(self, *, horizontal: str = "EOG H", vertical: str = "EOG V",
                  dc_coupled: bool = False, n_neighbors: int = 3, model: str = "auto",
-                 cv_folds: int = 5) -> None:
+                 cv_folds: int = 5, lowpass_hz: float = SEED_LOWPASS_HZ) -> None:
         self.horizontal = horizontal
         self.vertical = vertical
         self.dc_coupled = dc_coupled
         self.n_neighbors = n_neighbors
         self.model = model
         self.cv_folds = cv_folds
+        self.lowpass_hz = lowpass_hz
 
     def prepare(self, rec: Recording) -> Prepared:
         """Preprocess a recording with this calibration's settings.
@@ -271,7 +278,7 @@ class GazeCalibrator(BaseEstimator):
             Filtered H and V [uV], the speed [uV/s] and the excursions.
         """
         return prepare(rec, self.horizontal, self.vertical, self.dc_coupled,
-                       getattr(self, "mains_hz_", ()))
+                       getattr(self, "mains_hz_", ()), self.lowpass_hz)
 
     def fit(self, X: Recording, y: None = None) -> GazeCalibrator:
         """Calibrate on a recording with ``gaze:``/``blink``/``rest`` annotations.
@@ -576,7 +583,7 @@ class GazeCalibrator(BaseEstimator):
 
     @classmethod
     def _from_dict(cls, d: dict[str, Any]) -> GazeCalibrator:
-        self = cls(**d["settings"])
+        self = cls(**{"lowpass_hz": SEED_LOWPASS_HZ, **d["settings"]})  # older files: seed's
         self.blink_ = BlinkModel.from_dict(d["blink"])
         self.template_ = BlinkTemplate(float(d["fs_hz"]), tuple(d["template"]))
         self.tau_s_ = float(d["tau_s"]) if d.get("tau_s") is not None else float("inf")

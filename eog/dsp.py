@@ -25,13 +25,16 @@ __all__ = ["EOGFilter", "SpeedFilter", "design_eog_filter", "detect_mains", "spe
 Array = NDArray[np.float64]
 DRIFT_HZ = 0.05
 """High-pass of DC-coupled input against electrode drift [Hz]."""
+SEED_LOWPASS_HZ = 100.0
+"""The seed's upper band edge [Hz] (its amplifier's)."""
 MAINS_Q = 30.0
 MAINS_RATIO = 10.0
 """Power at a mains frequency over its neighbourhood that counts as mains present."""
 
 
-def design_eog_filter(fs_hz: float, *, band_hz: tuple[float, float] = (0.5, 100.0),
-                      dc_coupled: bool = False, mains_hz: tuple[float, ...] = ()) -> Array:
+def design_eog_filter(fs_hz: float, *, band_hz: tuple[float, float] = (0.5, SEED_LOWPASS_HZ),
+                      dc_coupled: bool = False, mains_hz: tuple[float, ...] = (),
+                      lowpass_hz: float = SEED_LOWPASS_HZ) -> Array:
     """Return the preprocessing filter as second-order sections.
 
     The upper edge is capped at 0.4 fs (the seed's 100 Hz is above Nyquist at 120 and
@@ -48,6 +51,10 @@ def design_eog_filter(fs_hz: float, *, band_hz: tuple[float, float] = (0.5, 100.
         The amplifier is DC coupled.
     mains_hz : tuple of float
         Mains frequencies to notch [Hz] (with their first harmonics).
+    lowpass_hz : float
+        Below the seed's band edge: a 4th-order Butterworth low-pass at this frequency as well
+        [Hz] (eye movements lie below it; stimulation pulses at 20-50 Hz and their harmonics
+        above it, issue 23). At or above the band edge: the seed's filter alone.
 
     Returns
     -------
@@ -59,6 +66,10 @@ def design_eog_filter(fs_hz: float, *, band_hz: tuple[float, float] = (0.5, 100.
     hi = min(band_hz[1], 0.4 * fs_hz)
     lp = signal.butter(2, hi, btype="lowpass", fs=fs_hz, output="sos")
     parts = [_mains_notches(fs_hz, mains_hz), lp]
+    if not lowpass_hz >= 5.0:
+        raise SignalError(f"EOG low-pass must be at least 5 Hz, got {lowpass_hz} Hz")
+    if lowpass_hz < hi:
+        parts.append(signal.butter(4, lowpass_hz, btype="lowpass", fs=fs_hz, output="sos"))
     if dc_coupled:
         parts.insert(0, signal.butter(1, DRIFT_HZ, btype="highpass", fs=fs_hz, output="sos"))
     return np.vstack([p for p in parts if len(p)])
@@ -121,10 +132,11 @@ class EOGFilter:
     """
 
     def __init__(self, fs_hz: float, *, dc_coupled: bool = False,
-                 mains_hz: tuple[float, ...] = ()) -> None:
+                 mains_hz: tuple[float, ...] = (), lowpass_hz: float = SEED_LOWPASS_HZ) -> None:
         self.fs_hz = fs_hz
         self._filter = SosFilter(design_eog_filter(fs_hz, dc_coupled=dc_coupled,
-                                                   mains_hz=mains_hz), hold_nan=True)
+                                                   mains_hz=mains_hz, lowpass_hz=lowpass_hz),
+                                 hold_nan=True)
 
     def reset(self) -> None:
         """Forget the filter state."""

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from eog.classify import GazeCalibrator
 from eog.deblink import remove_blink
 from eog.directions import Direction, GazeClass, Size
-from eog.dsp import EOGFilter, SpeedFilter, speed
+from eog.dsp import SEED_LOWPASS_HZ, EOGFilter, SpeedFilter, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, saccade_onsets
 from safety.errors import SignalError
 
@@ -74,7 +74,8 @@ class GazeDetector:
     def reset(self) -> None:
         """Forget all history."""
         self._filter = EOGFilter(self.fs_hz, dc_coupled=self.cal.dc_coupled,
-                                 mains_hz=getattr(self.cal, "mains_hz_", ()))
+                                 mains_hz=getattr(self.cal, "mains_hz_", ()),
+                                 lowpass_hz=getattr(self.cal, "lowpass_hz", SEED_LOWPASS_HZ))
         self._speed = SpeedFilter(self.fs_hz)
         self._buf = np.zeros((2, 0))
         self._buf_start = 0

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 import warnings
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -29,12 +30,13 @@ from population_common import add_arguments, distribution, run, seeds, write
 from eog.classify import GazeCalibrator
 from eog.commands import run_detector
 from eog.directions import GazeClass, parse_trial_label
+from eog.dsp import SEED_LOWPASS_HZ
 from eog.online import GazeDetector
 from eog.plain import PlainGazeClassifier
 from eog.population import draw_user, make_session
 
 
-def evaluate_user(seed: int) -> dict[str, Any]:
+def evaluate_user(seed: int, lowpass_hz: float = SEED_LOWPASS_HZ) -> dict[str, Any]:
     """Both methods on one user: cue-based accuracy, null trials, ours cue-free."""
     warnings.simplefilter("ignore")
     rng = np.random.default_rng(seed)
@@ -43,7 +45,7 @@ def evaluate_user(seed: int) -> dict[str, Any]:
     kinds = [parse_trial_label(a.text) for a in test.annotations]
     row: dict[str, Any] = {"seed": seed, "user": user.as_dict()}
     try:
-        ours = GazeCalibrator().fit(cal_rec)
+        ours = GazeCalibrator(lowpass_hz=lowpass_hz).fit(cal_rec)
         got = [r.gaze for r in ours.classify(test)]
     except Exception as err:  # a calibration that fails is a result, not a crash
         row["ours"] = {"error": str(err)[:200], "acc16": 0.0, "null_quiet": 0.0}
@@ -113,11 +115,15 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_arguments(ap, "docs/results/eog_population")
+    ap.add_argument("--lowpass-hz", type=float, default=SEED_LOWPASS_HZ,
+                    help="ours: the preprocessing's upper edge [Hz] (default: the seed's)")
     args = ap.parse_args(argv)
-    rows, wall_s = run(evaluate_user, seeds(args), args.jobs, _describe)
+    rows, wall_s = run(partial(evaluate_user, lowpass_hz=args.lowpass_hz), seeds(args),
+                       args.jobs, _describe)
     lines = [f"# Gaze commands on the {args.population} population", "",
              f"`.venv/bin/python scripts/eog_population.py --population {args.population} "
-             f"--n {args.n}` ({wall_s:.0f} s)", "", *summary(rows), ""]
+             f"--n {args.n} --lowpass-hz {args.lowpass_hz:g}` ({wall_s:.0f} s)", "",
+             *summary(rows), ""]
     write(Path(args.out), rows, lines)
     print("\n".join(lines[4:]))
     return 0

@@ -31,6 +31,7 @@ from population_common import add_arguments, distribution, report, run, seeds
 from bci.stim_artifacts import ArtifactPatient, StimPeriod, artifact_signals
 from eog.classify import GazeCalibrator
 from eog.directions import parse_trial_label
+from eog.dsp import SEED_LOWPASS_HZ
 from eog.population import draw_user, make_session
 from gateway.recordings import Recording
 
@@ -49,7 +50,8 @@ def with_artifacts(rec: Recording, rng: np.random.Generator, peak_ratio: float) 
     return Recording(data, rec.fs_hz, rec.labels, rec.units, rec.annotations, rec.source)
 
 
-def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
+def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO,
+                  lowpass_hz: float = SEED_LOWPASS_HZ) -> dict[str, Any]:
     """Calibrate without stimulation; run the cue-free detector with stimulation off and on."""
     warnings.simplefilter("ignore")
     rng = np.random.default_rng(seed)
@@ -59,7 +61,7 @@ def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
     kinds = [parse_trial_label(a.text) for a in test.annotations]
     row: dict[str, Any] = {"seed": seed, "fs_hz": user.fs_hz}
     try:
-        fitted = GazeCalibrator().fit(cal)
+        fitted = GazeCalibrator(lowpass_hz=lowpass_hz).fit(cal)
     except Exception as err:  # a calibration that fails is a result, not a crash
         row["error"] = str(err)[:200]
         return row
@@ -88,13 +90,16 @@ def main(argv: list[str] | None = None) -> int:
     add_arguments(ap, "docs/results/eog_stimulation")
     ap.add_argument("--peak-ratio", type=float, default=PEAK_RATIO,
                     help="pulse spike over 1.2 uV at the channel that takes most")
+    ap.add_argument("--lowpass-hz", type=float, default=SEED_LOWPASS_HZ,
+                    help="the preprocessing's upper edge [Hz] (default: the seed's)")
     args = ap.parse_args(argv)
-    rows, wall_s = run(partial(evaluate_user, peak_ratio=args.peak_ratio), seeds(args),
-                       args.jobs, _describe)
+    rows, wall_s = run(partial(evaluate_user, peak_ratio=args.peak_ratio,
+                               lowpass_hz=args.lowpass_hz), seeds(args), args.jobs, _describe)
     out = Path(args.out)
     lines = [f"# Gaze commands with stimulation off and on ({args.population} population)", "",
              f"`.venv/bin/python scripts/eog_stimulation.py --population {args.population} "
-             f"--n {args.n} --peak-ratio {args.peak_ratio:g}` ({wall_s:.0f} s)", "",
+             f"--n {args.n} --peak-ratio {args.peak_ratio:g} --lowpass-hz {args.lowpass_hz:g}` "
+             f"({wall_s:.0f} s)", "",
              *summary(rows), ""]
     report(out, rows, lines)
     return 0
