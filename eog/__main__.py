@@ -20,6 +20,9 @@ def _channels(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vertical", default="EOG V", help="vertical channel label")
     p.add_argument("--dc-coupled", action="store_true",
                    help="input is DC coupled (default: AC coupled as the seed's amplifier)")
+    p.add_argument("--lowpass-hz", type=float, default=None,
+                   help="calibrate with a low-pass at this frequency [Hz] (15 for sessions "
+                        "steered by gaze while stimulating; default: the seed's 100 Hz band)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     add_recording_arguments(p)
 

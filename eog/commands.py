@@ -11,12 +11,14 @@ import numpy as np
 from eog.blinks import find_blinks
 from eog.classify import GazeCalibrator
 from eog.directions import Direction, Size
+from eog.dsp import SEED_LOWPASS_HZ
 from eog.node import EogNode
 from eog.online import GazeCommand, GazeDetector
 from eog.plot import plot_trial
 from eog.synthetic import EOGUser, Trial, make_eog_session
 from gateway.node import announce_calibration, client_config, serve
 from gateway.recordings import Recording, read_input, write_recording
+from gateway.stim_template import chunk_pulses, recording_pulses
 from gateway.tools.calibrate import CalibrationKind, eog_schedule, run_live
 from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit, table
 from safety.errors import ConfigError
@@ -44,14 +46,28 @@ def load_calibration(args: argparse.Namespace) -> GazeCalibrator:
         if getattr(args, "dc_coupled", False) and not cal.dc_coupled:
             raise ConfigError(f"--dc-coupled does not apply to {path}: it was calibrated AC "
                               "coupled; calibrate again on a recording with --dc-coupled")
+        lowpass_hz = getattr(args, "lowpass_hz", None)
+        if lowpass_hz is not None and lowpass_hz != cal.lowpass_hz:
+            raise ConfigError(f"--lowpass-hz {lowpass_hz:g} does not apply to {path}: it was "
+                              f"calibrated with {cal.lowpass_hz:g} Hz; calibrate again")
         return cal
+    return _calibrator(args).fit(read_input(args, path))
+
+
+def _calibrator(args: argparse.Namespace) -> GazeCalibrator:
+    """Return the unfitted calibrator of the command line's settings."""
+    lowpass_hz = getattr(args, "lowpass_hz", None)
     return GazeCalibrator(horizontal=args.horizontal, vertical=args.vertical,
-                          dc_coupled=args.dc_coupled).fit(read_input(args, path))
+                          dc_coupled=getattr(args, "dc_coupled", False),
+                          lowpass_hz=SEED_LOWPASS_HZ if lowpass_hz is None else lowpass_hz)
 
 
 def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: str,
                  chunk_s: float = 0.032) -> list[GazeCommand]:
-    """Feed a recording to the cue-free detector in live-sized chunks.
+    """Feed a recording to the cue-free detector in live-sized chunks, with its pulses.
+
+    The recording's ``stim`` train annotations (if any) are given to the detector with the
+    chunk where each pulse happens, as the gateway's ``stim`` messages are live.
 
     Parameters
     ----------
@@ -73,9 +89,11 @@ def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: s
     """
     hv = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
     n = max(1, round(chunk_s * rec.fs_hz))
+    pulses = recording_pulses(rec)
     out: list[GazeCommand] = []
     for i in range(0, hv.shape[1], n):
-        out.extend(det.update(hv[:, i:i + n], i / rec.fs_hz))
+        out.extend(det.update(hv[:, i:i + n], i / rec.fs_hz,
+                              chunk_pulses(pulses, i, n, hv.shape[1], rec.fs_hz)))
     return out
 
 
@@ -139,7 +157,7 @@ def calibrate(args: argparse.Namespace) -> int:
     """
     if args.session is not None:
         return run_live(args, CalibrationKind.EOG, eog_schedule(args.trials or 3, seed=args.seed),
-                        GazeCalibrator(horizontal=args.horizontal, vertical=args.vertical).fit)
+                        _calibrator(args).fit)
     cal = load_calibration(args)
     if args.out:
         cal.save(args.out)

@@ -138,6 +138,11 @@ class EOGFilter:
                                                    mains_hz=mains_hz, lowpass_hz=lowpass_hz),
                                  hold_nan=True)
 
+    @property
+    def sos(self) -> Array:
+        """The filter's second-order sections, shape (n_sections, 6)."""
+        return self._filter.sos
+
     def reset(self) -> None:
         """Forget the filter state."""
         self._filter.reset()

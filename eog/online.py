@@ -29,6 +29,8 @@ from eog.deblink import remove_blink
 from eog.directions import Direction, GazeClass, Size
 from eog.dsp import SEED_LOWPASS_HZ, EOGFilter, SpeedFilter, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, saccade_onsets
+from eog.stim_cancel import PulseCanceller
+from gateway.stim_template import Pulses
 from safety.errors import SignalError
 
 __all__ = ["GazeCommand", "GazeDetector", "Mode"]
@@ -76,6 +78,7 @@ class GazeDetector:
         self._filter = EOGFilter(self.fs_hz, dc_coupled=self.cal.dc_coupled,
                                  mains_hz=getattr(self.cal, "mains_hz_", ()),
                                  lowpass_hz=getattr(self.cal, "lowpass_hz", SEED_LOWPASS_HZ))
+        self._cancel = PulseCanceller(self.fs_hz, self._filter.sos)
         self._speed = SpeedFilter(self.fs_hz)
         self._buf = np.zeros((2, 0))
         self._buf_start = 0
@@ -88,12 +91,15 @@ class GazeDetector:
         self._hold_until = 0
         self._after_blink_until = -1
         self._await: tuple[float, float, float] | None = None  # (h, v, until_s)
+        self.muted_ = 0
+        """Commands not issued: decided while stimulated before the canceller had weights."""
 
     def _t(self, g: int) -> float:
         assert self._t_origin is not None
         return self._t_origin + g / self.fs_hz
 
-    def update(self, hv: Array, t0_s: float | None = None) -> list[GazeCommand]:
+    def update(self, hv: Array, t0_s: float | None = None,
+               pulses: Pulses | None = None) -> list[GazeCommand]:
         """Process a chunk of shape (2, n) [same units as the calibration]; return commands.
 
         Parameters
@@ -103,6 +109,9 @@ class GazeDetector:
             are held.
         t0_s : float or None
             Stream time of the chunk's first sample [s] (None: continues from the last chunk).
+        pulses : Pulses, optional
+            Stimulation pulses newly known (stream times [s], before the samples they reach):
+            their artefacts are regressed out of the filtered EOG (:mod:`eog.stim_cancel`).
 
         Returns
         -------
@@ -115,7 +124,9 @@ class GazeDetector:
             raise SignalError(f"EOG chunk must have shape (2, n), got {x.shape}")
         if self._t_origin is None:
             self._t_origin = 0.0 if t0_s is None else float(t0_s)
-        y = self._filter.update(x)
+        if pulses is not None:
+            self._cancel.add_pulses(pulses)
+        y = self._cancel.update(self._filter.update(x), self._t(self._count))
         spd = self._speed.update(y)
         self._buf = np.concatenate([self._buf, y], axis=1)
         out: list[GazeCommand] = []
@@ -131,9 +142,13 @@ class GazeDetector:
                     self._noise2 += alpha * (spd[j] ** 2 - self._noise2)
             elif g >= self._decide_at:
                 self._mode = Mode.IDLE
+                onset = self._pending
                 cmd = self._decide(g, thr)
-                if cmd is not None:
+                if cmd is not None and not (self._cancel.learning_at(onset)
+                                            or self._cancel.learning_at(g)):
                     out.append(cmd)
+                elif cmd is not None:
+                    self.muted_ += 1
         self._count += x.shape[1]
         self._trim()
         return out

@@ -66,8 +66,9 @@ def _cue_scores(got: list[GazeClass | None], kinds: list[Any]) -> dict[str, floa
             "null_quiet": float(np.mean([g is None for g in null])) if null else 1.0}
 
 
-def _cue_free(cal: Any, test: Any, kinds: list[Any]) -> dict[str, float]:
-    cmds = run_detector(GazeDetector(cal, test.fs_hz), test, "EOG H", "EOG V")
+def _cue_free(cal: Any, test: Any, kinds: list[Any], fed: Any = None) -> dict[str, float]:
+    """Score the cue-free detector over ``fed`` (default ``test``) against ``test``'s trials."""
+    cmds = run_detector(GazeDetector(cal, test.fs_hz), fed or test, "EOG H", "EOG V")
     windows = [(a.onset_s, a.onset_s + a.duration_s + 0.5, k)
                for a, k in zip(test.annotations, kinds, strict=True)]
     ok = false = 0

@@ -3,17 +3,18 @@
 Usage::
 
     .venv/bin/python scripts/eog_stimulation.py [--population dev|test] [--n 30] [--jobs 2]
-        [--peak-ratio 50] [--out docs/results/eog_stimulation]
+        [--peak-ratio 50] [--lowpass-hz 15] [--out docs/results/eog_stimulation]
 
 Each user (``eog.population``, seeded) calibrates on a session without stimulation; the
 cue-free detector (``eog detect``'s) then runs over a test session as recorded ("off") and with
 FES cycling's artefacts on both EOG channels for its whole length ("on": the example
 profile's eight channels at 40 Hz and 35 rpm; pulse spikes ``--peak-ratio`` x 1.2 uV at the
 channel that takes most, per-channel and per-electrode transfer drawn per user; head and cable
-motion at the cadence, 5-30 uV; ``bci.stim_artifacts``). The gaze detector does not yet
-handle stimulation artefacts (issue 23, item 4, open): this measures what they do to it.
-False commands per minute outside the gaze trials and correct commands are compared; issue
-23's target: <= 0.2 false commands per minute from stimulation and pedalling.
+motion at the cadence, 5-30 uV; ``bci.stim_artifacts``), once with the pulse trains
+annotated as the gateway's ``stim`` tells them (the detector regresses them out,
+``eog.stim_cancel``: "on") and once without ("on-blind"). False commands per minute outside the
+gaze trials and correct commands are compared; issue 23's target: <= 0.2 false commands per
+minute added by stimulation and pedalling.
 """
 
 from __future__ import annotations
@@ -26,9 +27,9 @@ from typing import Any
 
 import numpy as np
 from eog_population import _cue_free
-from population_common import add_arguments, distribution, report, run, seeds
+from population_common import add_arguments, distribution, report, run, save_figure, seeds
 
-from bci.stim_artifacts import ArtifactPatient, StimPeriod, artifact_signals
+from bci.stim_artifacts import ArtifactPatient, StimPeriod, artifact_signals, period_annotations
 from eog.classify import GazeCalibrator
 from eog.directions import parse_trial_label
 from eog.dsp import SEED_LOWPASS_HZ
@@ -36,10 +37,19 @@ from eog.population import draw_user, make_session
 from gateway.recordings import Recording
 
 PEAK_RATIO = 50.0
+TARGET_ADDED_PER_MIN = 0.2
+"""Issue 23's bound on the false gaze commands stimulation and pedalling add [1/min]."""
+CONDITIONS = ("off", "on", "on-blind")
+"""No stimulation; stimulated with the pulses known to the detector; stimulated, not known."""
 
 
-def with_artifacts(rec: Recording, rng: np.random.Generator, peak_ratio: float) -> Recording:
-    """Return the EOG recording with FES-cycling artefacts on ``EOG H`` and ``EOG V``."""
+def with_artifacts(rec: Recording, rng: np.random.Generator, peak_ratio: float,
+                   annotate: bool) -> Recording:
+    """Return the EOG recording with FES-cycling artefacts on ``EOG H`` and ``EOG V``.
+
+    ``annotate``: the pulse trains as ``stim`` annotations too (what the gateway commanded,
+    which the detector then uses), otherwise the detector is blind to them.
+    """
     n = rec.data.shape[1]
     patient = ArtifactPatient.draw(rng, peak_ratio=peak_ratio, beta_uV=1.2)
     period = StimPeriod(0.0, n / rec.fs_hz, angle0_rad=float(rng.uniform(0, 2 * np.pi)))
@@ -47,7 +57,8 @@ def with_artifacts(rec: Recording, rng: np.random.Generator, peak_ratio: float) 
     data = rec.data.copy()
     data[rec.labels.index("EOG H")] += art[0]
     data[rec.labels.index("EOG V")] += art[1]
-    return Recording(data, rec.fs_hz, rec.labels, rec.units, rec.annotations, rec.source)
+    notes = rec.annotations + (period_annotations([period]) if annotate else ())
+    return Recording(data, rec.fs_hz, rec.labels, rec.units, notes, rec.source)
 
 
 def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO,
@@ -57,7 +68,8 @@ def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO,
     rng = np.random.default_rng(seed)
     user = draw_user(rng)
     cal, test = make_session(rng, user), make_session(rng, user)
-    stim = with_artifacts(test, np.random.default_rng([seed, 23]), peak_ratio)
+    stim = {c: with_artifacts(test, np.random.default_rng([seed, 23]), peak_ratio, c == "on")
+            for c in ("on", "on-blind")}
     kinds = [parse_trial_label(a.text) for a in test.annotations]
     row: dict[str, Any] = {"seed": seed, "fs_hz": user.fs_hz}
     try:
@@ -67,7 +79,8 @@ def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO,
         return row
     row["usable"] = bool(fitted.usable_)
     row["off"] = _cue_free(fitted, test, kinds)
-    row["on"] = _cue_free(fitted, stim, kinds)
+    for c, rec in stim.items():
+        row[c] = _cue_free(fitted, test, kinds, rec)
     return row
 
 
@@ -76,13 +89,40 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
     ok = [r for r in rows if "on" in r]
     lines = [f"{len(ok)} of {len(rows)} users calibrated.", "",
              "| condition | false commands/min | correct commands |", "|---|---|---|"]
-    for c in ("off", "on"):
+    for c in CONDITIONS:
         lines.append(f"| {c} | {distribution([r[c]['cf_false_per_min'] for r in ok], 'high')} "
                      f"| {distribution([r[c]['cf_correct'] for r in ok])} |")
-    added = [r["on"]["cf_false_per_min"] - r["off"]["cf_false_per_min"] for r in ok]
-    lines += ["", f"False commands the stimulation added (mean on - off): "
-                  f"{np.mean(added):+.3f}/min"]
+    for c in CONDITIONS[1:]:
+        added = [r[c]["cf_false_per_min"] - r["off"]["cf_false_per_min"] for r in ok]
+        over = sum(a > TARGET_ADDED_PER_MIN for a in added)
+        lines += ["", f"False commands the stimulation added ({c}, mean {c} - off): "
+                      f"{np.mean(added):+.3f}/min; users above +{TARGET_ADDED_PER_MIN:g}/min: "
+                      f"{over}/{len(added)}"]
     return lines
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    """Per user: false commands/min and correct commands while stimulating against off."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in rows if "on" in r]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.2))
+    for ax, (k, lim, label) in zip(axes, (("cf_false_per_min", 3.0, "false commands/min"),
+                                          ("cf_correct", 1.0, "correct commands")), strict=True):
+        for c, mark in (("on", "o"), ("on-blind", "x")):
+            ax.scatter([r["off"][k] for r in ok], [r[c][k] for r in ok], s=18, marker=mark,
+                       label=c)
+        top = max([lim, *[min(r[c][k], 20.0) for r in ok for c in CONDITIONS]])
+        ax.plot([0, top], [0, top], "k:")
+        ax.set_xlim(0, top)
+        ax.set_ylim(0, top)
+        ax.set_xlabel(f"{label} without stimulation")
+        ax.set_ylabel(f"{label} while stimulating")
+        ax.legend()
+    save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,8 +140,9 @@ def main(argv: list[str] | None = None) -> int:
              f"`.venv/bin/python scripts/eog_stimulation.py --population {args.population} "
              f"--n {args.n} --peak-ratio {args.peak_ratio:g} --lowpass-hz {args.lowpass_hz:g}` "
              f"({wall_s:.0f} s)", "",
-             *summary(rows), ""]
-    report(out, rows, lines)
+             *summary(rows), "",
+             f"![on against off per user]({out.with_suffix('.png').name})", ""]
+    report(out, rows, lines, plot)
     return 0
 
 
@@ -109,7 +150,7 @@ def _describe(r: dict[str, Any]) -> str:
     if "on" not in r:
         return "calibration failed"
     return "  ".join(f"{c} {r[c]['cf_false_per_min']:.2f}/min {r[c]['cf_correct']:.2f}"
-                     for c in ("off", "on"))
+                     for c in CONDITIONS)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,265 @@
+"""Stimulation artefacts out of the filtered EOG: a streaming regression on the known pulses.
+
+The gateway knows every pulse it commanded (``stim``'s train, ``gateway.stim_template``'s
+:class:`~gateway.stim_template.Pulses`). Each stimulation channel's pulse train, weighted by
+its charge and passed through the very filter of the EOG (:func:`eog.dsp.design_eog_filter`:
+linear, so the artefact's filtered part is the filtered train convolved with that channel's
+unknown transfer), gives a regressor; its copies delayed by :data:`LAGS_S` span the transfer's
+short shape. The weights (stimulation channels x lags, per EOG channel) are fitted by ridge
+least squares over the last :data:`MEMORY_S` of stream, solved every :data:`REFIT_S` at sample
+counts that do not depend on the chunking, and the prediction is subtracted from the filtered
+EOG before the detector looks at it.
+
+Why this shape: after the EOG's low-pass the pulse train is no longer a train of spikes but its
+slow envelope, on and off at the cadence, which looks like a saccade. One gain per channel
+removes about half of it (the 80 ms pulse with its recovery tail is not a delta at 15 Hz);
+six lags 0-80 ms remove about nine tenths (issue 23, item 4; ``docs/results/eog_stimulation.md``).
+Nothing is done, and nothing costs, until a pulse is known.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from gateway.stim_template import Pulses
+
+__all__ = ["LAGS_S", "MEMORY_S", "REFIT_S", "PulseCanceller"]
+
+Array = NDArray[np.float64]
+LAGS_S = (0.0, 0.016, 0.032, 0.048, 0.064, 0.080)
+"""Delays of each channel's filtered train in the regression [s] (the pulse's 80 ms)."""
+MEMORY_S = 120.0
+"""Time constant of the fit's forgetting [s] (the normal equations decay by this)."""
+REFIT_S = 1.0
+"""The weights are solved every this much stream [s]."""
+FIT_HIGHPASS_HZ = 2.0
+"""The weights are fitted above this [Hz] (both sides of the regression), where the pulse
+trains' on/off edges are and the gaze's fixation plateaus are not."""
+HUBER = 1.345
+"""Huber's constant of the fit's sample weights (in robust standard deviations)."""
+RIDGE = 1e-3
+"""Ridge, relative to the normal equations' mean diagonal."""
+MIN_FIT_S = 20.0
+"""Stream in the fit (since the first pulse, decayed) before its weights are used [s]: fewer
+seconds hold too few of the trains' on/off edges against the eye movements."""
+
+
+class PulseCanceller:
+    """Streaming cancellation (``reset()`` forgets): one pass and any chunking agree.
+
+    Parameters
+    ----------
+    fs_hz : float
+        Sampling rate [Hz].
+    sos : ndarray, shape (n_sections, 6)
+        The EOG's own filter (the regressors go through the same).
+    channels : sequence of int
+        Stimulation channels modelled (pulses of others are ignored).
+    lags_s : sequence of float
+        Delays of the regressors [s].
+
+    Notes
+    -----
+    Pulses are given as they become known (:meth:`add_pulses`, before the samples they
+    reach); a pulse that arrives after its sample was processed is not modelled.
+    """
+
+    def __init__(self, fs_hz: float, sos: Array, channels: Sequence[int] = tuple(range(1, 9)),
+                 lags_s: Sequence[float] = LAGS_S) -> None:
+        self.fs_hz = float(fs_hz)
+        self.sos = np.asarray(sos, dtype=np.float64).reshape(-1, 6)
+        self.channels = tuple(int(c) for c in channels)
+        self._row = {c: i for i, c in enumerate(self.channels)}
+        self._lags = np.array(sorted({round(s * self.fs_hz) for s in lags_s}), dtype=np.int64)
+        self._refit_n = max(1, round(REFIT_S * self.fs_hz))
+        self._decay = math.exp(-REFIT_S / MEMORY_S)
+        self._fit_sos = signal.butter(2, FIT_HIGHPASS_HZ, btype="highpass", fs=self.fs_hz,
+                                      output="sos")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the pulses, the fit and the stream position."""
+        n_ch, n_lag = len(self.channels), self._lags.size
+        self._count = 0
+        self._t_origin: float | None = None
+        self._pending: list[Pulses] = []
+        self._queue = Pulses.empty()
+        self._queue_at = np.zeros(0, dtype=np.int64)
+        self._queue_frac = np.zeros(0)
+        self._carry = np.zeros(len(self.channels))
+        self._active = False
+        self._zi = np.zeros((self.sos.shape[0], n_ch, 2))
+        self._history = np.zeros((n_ch, int(self._lags[-1])))
+        self._history_fit = self._history.copy()
+        self._zi_fit = np.zeros((self._fit_sos.shape[0], n_ch, 2))
+        self._zi_y: Array | None = None
+        self._xtx = np.zeros((2, n_ch * n_lag, n_ch * n_lag))
+        self._xty = np.zeros((2, n_ch * n_lag))
+        self._block_x: list[Array] = []
+        self._block_y: list[Array] = []
+        self._fit_s = 0.0
+        self.weights_: Array | None = None
+        self._first_pulse: int | None = None
+        self._ready_from: int | None = None
+        self._previous = np.zeros((n_ch * n_lag, 2))
+
+    def add_pulses(self, pulses: Pulses) -> None:
+        """Tell the canceller of pulses given (stream times [s]).
+
+        Parameters
+        ----------
+        pulses : Pulses
+            Pulse times [s, stream time], channels, amplitudes [mA] and widths [us].
+        """
+        if pulses.t_s.size:
+            self._pending.append(pulses)
+
+    def update(self, y: Array, t0_s: float) -> Array:
+        """Return the filtered chunk (first sample at ``t0_s`` [s]) with the artefacts removed.
+
+        Parameters
+        ----------
+        y : ndarray, shape (2, n)
+            The filtered H and V [uV or ADC units].
+        t0_s : float
+            Stream time of its first sample [s].
+
+        Returns
+        -------
+        ndarray, shape (2, n)
+            The same with the predicted artefacts subtracted.
+        """
+        y = np.asarray(y, dtype=np.float64)
+        if self._t_origin is None:
+            self._t_origin = float(t0_s)
+        if not self._active and not self._pending:
+            self._count += y.shape[1]
+            return y
+        self._active = True
+        out = []
+        a = 0
+        while a < y.shape[1]:
+            b = min(y.shape[1], a + self._refit_n - self._count % self._refit_n)
+            out.append(self._segment(y[:, a:b]))
+            if self._count % self._refit_n == 0:
+                self._solve()
+            a = b
+        return np.concatenate(out, axis=1) if out else y.copy()
+
+    def learning_at(self, sample: int) -> bool:
+        """Whether ``sample`` (stream sample index) is stimulated with no weights yet.
+
+        Parameters
+        ----------
+        sample : int
+            Index of the sample since the first chunk.
+
+        Returns
+        -------
+        bool
+            True from the first pulse's sample until the first weights are used.
+        """
+        if self._first_pulse is None or sample < self._first_pulse:
+            return False
+        return self._ready_from is None or sample < self._ready_from
+
+    def _impulses(self, n: int) -> Array:
+        """Charge of each channel's pulses at samples ``[count, count + n)``, shape (ch, n)."""
+        assert self._t_origin is not None
+        if self._pending:
+            p = Pulses.concat([self._queue, *self._pending])
+            keep = np.isin(p.ch, np.asarray(self.channels, dtype=np.int64))
+            self._queue = Pulses(p.t_s[keep], p.ch[keep], p.amplitude_mA[keep],
+                                 p.pulse_width_us[keep])
+            pos = (self._queue.t_s - self._t_origin) * self.fs_hz
+            self._queue_at = np.floor(pos).astype(np.int64)
+            self._queue_frac = pos - self._queue_at
+            self._pending = []
+        # a pulse between samples k and k+1 is split between them (linear fractional delay:
+        # at 128 Hz, rounding to a sample would shift a 15 Hz component by up to 0.7 rad);
+        # its share of sample k is kept for the next chunk when k+1 is not in this one
+        u = np.zeros((len(self.channels), n + 1))
+        u[:, 0] = self._carry
+        a, b = np.searchsorted(self._queue_at, [self._count, self._count + n])
+        q = self._queue
+        if b > a:
+            rows = np.array([self._row[int(c)] for c in q.ch[a:b]], dtype=np.int64)
+            at = self._queue_at[a:b] - self._count
+            if self._first_pulse is None:
+                self._first_pulse = self._count + int(at.min())
+            frac, charge = self._queue_frac[a:b], q.charge[a:b]
+            np.add.at(u, (rows, at + 1), charge * frac)
+            np.add.at(u, (rows, at), charge * (1.0 - frac))  # ... and not the next sample
+        if b:  # pulses before these samples are done (late ones are not modelled)
+            self._queue = Pulses(q.t_s[b:], q.ch[b:], q.amplitude_mA[b:], q.pulse_width_us[b:])
+            self._queue_at, self._queue_frac = self._queue_at[b:], self._queue_frac[b:]
+        self._carry = u[:, n].copy()
+        return u[:, :n]
+
+    def _segment(self, y: Array) -> Array:
+        n = y.shape[1]
+        r, self._zi = signal.sosfilt(self.sos, self._impulses(n), axis=1, zi=self._zi)
+        x = self._lagged(r, "_history")
+        r_fit, self._zi_fit = signal.sosfilt(self._fit_sos, r, axis=1, zi=self._zi_fit)
+        if self._zi_y is None:  # the fit's high-pass starts in the trace's steady state
+            self._zi_y = signal.sosfilt_zi(self._fit_sos)[:, None, :] * y[None, :, :1]
+        y_fit, self._zi_y = signal.sosfilt(self._fit_sos, y, axis=1, zi=self._zi_y)
+        self._block_x.append(self._lagged(r_fit, "_history_fit"))
+        self._block_y.append(y_fit.T)
+        at = self._count % self._refit_n
+        self._count += n
+        if self.weights_ is None:
+            return y.copy()
+        # the new weights fade in over the block, so a refit never puts a step in the trace
+        fade = np.minimum(1.0, (at + 1.0 + np.arange(n)) / self._refit_n)[:, None]
+        prediction = x @ self._previous + fade * (x @ (self.weights_ - self._previous))
+        return np.asarray(y - prediction.T)
+
+    def _lagged(self, r: Array, history: str) -> Array:
+        """Return the design (n, channels x lags) of ``r`` with its kept past."""
+        n = r.shape[1]
+        past = getattr(self, history)
+        full = np.concatenate([past, r], axis=1)
+        lag0 = past.shape[1]
+        if lag0:
+            setattr(self, history, full[:, -lag0:])
+        return np.concatenate([full[:, lag0 - k: lag0 - k + n] for k in self._lags]).T
+
+    def _solve(self) -> None:
+        """Fold the block that ended into the fit; solve new weights (used from the next sample).
+
+        Each EOG channel has its own normal equations, weighted per sample (Huber, on the
+        residual of the present weights over the block's robust scale): the eyes' own fast
+        movements, blinks and saccades, count as outliers instead of pulling the weights.
+        """
+        if self.weights_ is not None:  # the fade of the block that ended is complete
+            self._previous = self.weights_
+        x, y = np.concatenate(self._block_x), np.concatenate(self._block_y)
+        self._block_x, self._block_y = [], []
+        residual = y - x @ self._previous  # zeros before the first weights
+        scale = 1.4826 * np.median(np.abs(residual), axis=0) + 1e-12
+        w = np.minimum(1.0, HUBER * scale / np.maximum(np.abs(residual), 1e-300))
+        self._xtx *= self._decay
+        self._xty *= self._decay
+        for i in range(2):
+            xw = x * w[:, i:i + 1]
+            self._xtx[i] += xw.T @ x
+            self._xty[i] += xw.T @ y[:, i]
+        self._fit_s = self._fit_s * self._decay + REFIT_S
+        if self._fit_s < MIN_FIT_S:
+            return
+        d = self._xtx.shape[1]
+        solved = np.zeros((d, 2))
+        for i in range(2):
+            ridge = RIDGE * float(np.trace(self._xtx[i])) / d
+            if ridge <= 0.0:
+                return
+            solved[:, i] = np.linalg.solve(self._xtx[i] + ridge * np.eye(d), self._xty[i])
+        self.weights_ = solved
+        if self._ready_from is None:
+            self._ready_from = self._count
