@@ -270,12 +270,21 @@ class C2CFuzzy(_CycleController):
         return float(np.dot(mu, self.s.weights) / max(sum(mu), 1e-12))
 
 
+GAIN = 0.025
+"""PID gain G of eq. 7 [level per rpm]. Chosen on a tuning population (``population(20,
+seed=2)``, not the benchmark's): 0.012, 0.02, 0.025, 0.03, 0.045 gave fresh median RMS 6.1
+(20/21 pedalling), 5.1, 5.2, 5.4, 6.9 rpm (21/21); 0.025 also pedals 19/21 with fast fatigue.
+The earlier 0.006 pedalled 13 of the benchmark's 21: the levels rose too slowly after the
+start-up assist, the crank stalled at an angle whose muscles were too weak, the guard holds the
+stimulation of a stalled crank, and no cycle correction could raise it (issue 20)."""
+
+
 class C2CPid(_CycleController):
     """The seed's PID comparison (eq. 7) per channel."""
 
     name = "c2c_pid"
 
-    def __init__(self, pattern: StimPattern, gain: float = 0.006, z1: float = 0.5,
+    def __init__(self, pattern: StimPattern, gain: float = GAIN, z1: float = 0.5,
                  z2: float = 0.2) -> None:
         super().__init__(pattern)
         self.gain, self.z1, self.z2 = gain, z1, z2

@@ -101,6 +101,14 @@ def test_rise_pedals_through_the_profile_and_the_guard(subject: int) -> None:
     assert abs(res.summary()["cadence_mean_rpm_last_10s"] - 30.0) < 2.0
 
 
+@pytest.mark.parametrize("subject", [4, 10])
+def test_cycle_to_cycle_pid_pedals_the_subjects_it_stalled_on(subject: int) -> None:
+    # with G = 0.006 the crank stalled after the start-up assist on these (and 6 more)
+    subj = population()[subject]
+    res = run_loop(LoopConfig("c2c_pid", PROFILE, subj, duration_s=40.0, target_rpm=30.0))
+    assert abs(res.summary()["cadence_mean_rpm_last_10s"] - 30.0) < 3.0
+
+
 def test_the_session_hands_the_applied_output_back_to_its_controller() -> None:
     r = Rig(start_policy="switch", controller="open_loop", intensity=1.0).armed()
     seen: list[dict[int, float]] = []
