@@ -136,9 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     rows, wall_s = run(partial(evaluate_user, peak_ratio=args.peak_ratio,
                                lowpass_hz=args.lowpass_hz), seeds(args), args.jobs, _describe)
     out = Path(args.out)
+    from_seed = f"--seeds-from {args.seeds_from} " if args.seeds_from else ""
     lines = [f"# Gaze commands with stimulation off and on ({args.population} population)", "",
              f"`.venv/bin/python scripts/eog_stimulation.py --population {args.population} "
-             f"--n {args.n} --peak-ratio {args.peak_ratio:g} --lowpass-hz {args.lowpass_hz:g}` "
+             f"{from_seed}--n {args.n} --peak-ratio {args.peak_ratio:g} "
+             f"--lowpass-hz {args.lowpass_hz:g}` "
              f"({wall_s:.0f} s)", "",
              *summary(rows), "",
              f"![on against off per user]({out.with_suffix('.png').name})", ""]
