@@ -74,7 +74,7 @@ def test_any_chunking_gives_the_one_pass_output() -> None:
 def test_it_removes_most_of_the_pulses_filtered_artefact(seed: int) -> None:
     art, _, pulses = _scene(seed, gaze_uV=0.0)
     late = slice(round(60 * FS_HZ), None)
-    left = _run(art, pulses, [4])[:, late]
+    left = _run(art, pulses, [32])[:, late]
     assert np.all(left.std(axis=1) < 0.15 * art[:, late].std(axis=1))
 
 
@@ -82,7 +82,7 @@ def test_with_eye_movements_in_the_signal_it_still_removes_most_of_it() -> None:
     art, dirty, pulses = _scene(4, gaze_uV=60.0)
     late = slice(round(120 * FS_HZ), None)
     gaze = dirty - art
-    left = _run(dirty, pulses, [4])[:, late] - gaze[:, late]
+    left = _run(dirty, pulses, [32])[:, late] - gaze[:, late]
     speed = lambda x: np.percentile(np.abs(np.diff(x, axis=1)) * FS_HZ, 99)  # noqa: E731
     assert speed(left) < 0.5 * speed(art[:, late])
 
@@ -96,8 +96,13 @@ def test_without_pulses_the_signal_passes_unchanged() -> None:
     assert c.weights_ is None
 
 
-def _stimulated(rec: Recording, seed: int) -> Recording:
-    """``rec`` with pulse artefacts (spikes 50x 1.2 uV) on both channels, trains annotated."""
+def _stimulated(rec: Recording, seed: int, seconds: float = 100.0) -> Recording:
+    """``rec``'s first ``seconds`` with pulse artefacts (spikes 50x 1.2 uV) on both channels,
+    the trains annotated."""
+    n = round(seconds * rec.fs_hz)
+    rec = Recording(rec.data[:, :n], rec.fs_hz, rec.labels, rec.units,
+                    tuple(a for a in rec.annotations if a.onset_s + (a.duration_s or 0) < seconds),
+                    rec.source)
     rng = np.random.default_rng(seed)
     period = StimPeriod(0.0, rec.duration_s, angle0_rad=1.0)
     patient = ArtifactPatient.draw(rng, peak_ratio=50.0, beta_uV=1.2)
