@@ -109,7 +109,21 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
               "Pipelines chosen by cross-validation (ours): " + ", ".join(
                   f"{p} {sum(r['ours'].get('pipeline') == p for r in rows)}"
                   for p in ("excursion", "trial-centroid")),
-              "(cue-free detection runs the excursion pipeline for every user)"]
+              "(cue-free detection runs the excursion pipeline for every user)", "",
+              *cue_free_by_recording(rows)]
+    return lines
+
+
+def cue_free_by_recording(rows: list[dict[str, Any]]) -> list[str]:
+    """Markdown: ours cue-free, continuous recordings apart from stitched baseline-corrected."""
+    lines = ["| recordings | users | cue-free correct | cue-free false/min |", "|---|---|---|---|"]
+    for name, stitched in (("continuous", False), ("baseline-corrected epochs end to end", True)):
+        sel = [r["ours"] for r in rows
+               if "cf_correct" in r["ours"] and bool(r["user"]["baseline_corrected"]) == stitched]
+        if sel:
+            lines.append(f"| {name} | {len(sel)} | "
+                         f"{distribution([c['cf_correct'] for c in sel])} | "
+                         f"{distribution([c['cf_false_per_min'] for c in sel], 'high')} |")
     return lines
 
 
