@@ -38,6 +38,13 @@ __all__ = ["GazeCommand", "GazeDetector", "Mode"]
 Array = NDArray[np.float64]
 RETURN_WINDOW_S = 4.0
 """An opposite excursion this soon after a command is its return to centre [s]."""
+STEP_RISE_S = 0.008
+"""An excursion that covers its amplitude faster than this at its steepest sample is a step of
+the recording (an epoch seam of a baseline-corrected set, an electrode pop), not an eye
+movement: amplitude over peak speed is 10 ms and more for a saccade (main sequence: 2.2 ms/deg
++ 21 ms, peak speed about twice the mean) and 25 ms and more for a blink. The filter's own step
+time counts in it (12 ms at 128 Hz, 6 ms at 250 Hz, 4 ms at 500 Hz), so below about 200 Hz
+nothing is a step [s]."""
 BUFFER_S = 3.0
 NOISE_TAU_S = 5.0
 
@@ -92,6 +99,8 @@ class GazeDetector:
         self._after_blink_until = -1
         self._await: tuple[float, float, float] | None = None  # (h, v, until_s)
         self.muted_ = 0
+        self.steps_ = 0
+        """Excursions not issued: steps of the recording (:data:`STEP_RISE_S`)."""
         """Commands not issued: decided while stimulated before the canceller had weights."""
 
     def _t(self, g: int) -> float:
@@ -212,6 +221,9 @@ class GazeDetector:
 
     def _issue(self, e: Excursion, g: int) -> GazeCommand | None:
         t = self._t(g)
+        if self._is_step(e):
+            self.steps_ += 1
+            return None
         after_blink = e.onset_index + self._buf_start <= self._after_blink_until
         if self._await is not None and t > self._await[2]:
             self._await = None
@@ -224,6 +236,16 @@ class GazeDetector:
             return None
         self._await = (e.centroid_h, e.centroid_v, t + RETURN_WINDOW_S)
         return _command(gaze, t, self._t(e.onset_index + self._buf_start))
+
+
+    def _is_step(self, e: Excursion) -> bool:
+        """Whether ``e`` covers its amplitude faster than an eye can (:data:`STEP_RISE_S`)."""
+        lo = max(0, e.onset_index - 3)
+        hi = min(self._buf.shape[1], e.onset_index + round(0.15 * self.fs_hz))
+        if hi - lo < 2 or e.peak_norm <= 0:
+            return False
+        steepest = float(np.hypot(*np.diff(self._buf[:, lo:hi], axis=1)).max())
+        return steepest * self.fs_hz * STEP_RISE_S > e.peak_norm
 
 
 def _opposite(a: tuple[float, float], b: tuple[float, float]) -> bool:
