@@ -99,9 +99,9 @@ class GazeDetector:
         self._after_blink_until = -1
         self._await: tuple[float, float, float] | None = None  # (h, v, until_s)
         self.muted_ = 0
+        """Commands not issued: decided while stimulated before the canceller had weights."""
         self.steps_ = 0
         """Excursions not issued: steps of the recording (:data:`STEP_RISE_S`)."""
-        """Commands not issued: decided while stimulated before the canceller had weights."""
 
     def _t(self, g: int) -> float:
         assert self._t_origin is not None
@@ -153,11 +153,12 @@ class GazeDetector:
                 self._mode = Mode.IDLE
                 onset = self._pending
                 cmd = self._decide(g, thr)
-                if cmd is not None and not (self._cancel.learning_at(onset)
-                                            or self._cancel.learning_at(g)):
-                    out.append(cmd)
-                elif cmd is not None:
+                if cmd is None:
+                    continue
+                if self._cancel.learning_at(onset) or self._cancel.learning_at(g):
                     self.muted_ += 1
+                else:
+                    out.append(cmd)
         self._count += x.shape[1]
         self._trim()
         return out
@@ -236,7 +237,6 @@ class GazeDetector:
             return None
         self._await = (e.centroid_h, e.centroid_v, t + RETURN_WINDOW_S)
         return _command(gaze, t, self._t(e.onset_index + self._buf_start))
-
 
     def _is_step(self, e: Excursion) -> bool:
         """Whether ``e`` covers its amplitude faster than an eye can (:data:`STEP_RISE_S`)."""

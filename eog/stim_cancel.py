@@ -74,7 +74,8 @@ class PulseCanceller:
         self.fs_hz = float(fs_hz)
         self.sos = np.asarray(sos, dtype=np.float64).reshape(-1, 6)
         self.channels = tuple(int(c) for c in channels)
-        self._row = {c: i for i, c in enumerate(self.channels)}
+        self._row_of = np.full(max(self.channels) + 1, -1, dtype=np.int64)
+        self._row_of[list(self.channels)] = np.arange(len(self.channels))
         self._lags = np.array(sorted({round(s * self.fs_hz) for s in lags_s}), dtype=np.int64)
         self._refit_n = max(1, round(REFIT_S * self.fs_hz))
         self._decay = math.exp(-REFIT_S / MEMORY_S)
@@ -88,14 +89,14 @@ class PulseCanceller:
         self._count = 0
         self._t_origin: float | None = None
         self._pending: list[Pulses] = []
-        self._queue = Pulses.empty()
-        self._queue_at = np.zeros(0, dtype=np.int64)
-        self._queue_frac = np.zeros(0)
+        self._queue_pos = np.zeros(0)  # sample position of each pulse not yet reached
+        self._queue_row = np.zeros(0, dtype=np.int64)
+        self._queue_charge = np.zeros(0)
         self._carry = np.zeros(len(self.channels))
         self._active = False
         self._zi = np.zeros((self.sos.shape[0], n_ch, 2))
-        self._history = np.zeros((n_ch, int(self._lags[-1])))
-        self._history_fit = self._history.copy()
+        self._lagged = _Lagged(n_ch, self._lags)
+        self._lagged_fit = _Lagged(n_ch, self._lags)
         self._zi_fit = np.zeros((self._fit_sos.shape[0], n_ch, 2))
         self._zi_y: Array | None = None
         self._xtx = np.zeros((2, n_ch * n_lag, n_ch * n_lag))
@@ -170,46 +171,49 @@ class PulseCanceller:
 
     def _impulses(self, n: int) -> Array:
         """Charge of each channel's pulses at samples ``[count, count + n)``, shape (ch, n)."""
-        assert self._t_origin is not None
         if self._pending:
-            p = Pulses.concat([self._queue, *self._pending])
-            keep = np.isin(p.ch, np.asarray(self.channels, dtype=np.int64))
-            self._queue = Pulses(p.t_s[keep], p.ch[keep], p.amplitude_mA[keep],
-                                 p.pulse_width_us[keep])
-            pos = (self._queue.t_s - self._t_origin) * self.fs_hz
-            self._queue_at = np.floor(pos).astype(np.int64)
-            self._queue_frac = pos - self._queue_at
-            self._pending = []
+            self._merge_pending()
         # a pulse between samples k and k+1 is split between them (linear fractional delay:
         # at 128 Hz, rounding to a sample would shift a 15 Hz component by up to 0.7 rad);
         # its share of sample k is kept for the next chunk when k+1 is not in this one
         u = np.zeros((len(self.channels), n + 1))
         u[:, 0] = self._carry
-        a, b = np.searchsorted(self._queue_at, [self._count, self._count + n])
-        q = self._queue
+        at_all = np.floor(self._queue_pos).astype(np.int64)
+        a, b = np.searchsorted(at_all, [self._count, self._count + n])
         if b > a:
-            rows = np.array([self._row[int(c)] for c in q.ch[a:b]], dtype=np.int64)
-            at = self._queue_at[a:b] - self._count
+            at = at_all[a:b] - self._count
             if self._first_pulse is None:
                 self._first_pulse = self._count + int(at.min())
-            frac, charge = self._queue_frac[a:b], q.charge[a:b]
+            frac = self._queue_pos[a:b] - at_all[a:b]
+            rows, charge = self._queue_row[a:b], self._queue_charge[a:b]
             np.add.at(u, (rows, at + 1), charge * frac)
-            np.add.at(u, (rows, at), charge * (1.0 - frac))  # ... and not the next sample
+            np.add.at(u, (rows, at), charge * (1.0 - frac))
         if b:  # pulses before these samples are done (late ones are not modelled)
-            self._queue = Pulses(q.t_s[b:], q.ch[b:], q.amplitude_mA[b:], q.pulse_width_us[b:])
-            self._queue_at, self._queue_frac = self._queue_at[b:], self._queue_frac[b:]
+            self._queue_pos = self._queue_pos[b:]
+            self._queue_row, self._queue_charge = self._queue_row[b:], self._queue_charge[b:]
         self._carry = u[:, n].copy()
         return u[:, :n]
+
+    def _merge_pending(self) -> None:
+        """Put the pulses given since the last chunk into the queue, in sample order."""
+        assert self._t_origin is not None
+        p = Pulses.concat(self._pending).of_channels(self.channels)
+        self._pending = []
+        pos = np.concatenate([self._queue_pos, (p.t_s - self._t_origin) * self.fs_hz])
+        order = np.argsort(pos, kind="stable")
+        self._queue_pos = pos[order]
+        self._queue_row = np.concatenate([self._queue_row, self._row_of[p.ch]])[order]
+        self._queue_charge = np.concatenate([self._queue_charge, p.charge])[order]
 
     def _segment(self, y: Array) -> Array:
         n = y.shape[1]
         r, self._zi = signal.sosfilt(self.sos, self._impulses(n), axis=1, zi=self._zi)
-        x = self._lagged(r, "_history")
+        x = self._lagged(r)
         r_fit, self._zi_fit = signal.sosfilt(self._fit_sos, r, axis=1, zi=self._zi_fit)
         if self._zi_y is None:  # the fit's high-pass starts in the trace's steady state
             self._zi_y = signal.sosfilt_zi(self._fit_sos)[:, None, :] * y[None, :, :1]
         y_fit, self._zi_y = signal.sosfilt(self._fit_sos, y, axis=1, zi=self._zi_y)
-        self._block_x.append(self._lagged(r_fit, "_history_fit"))
+        self._block_x.append(self._lagged_fit(r_fit))
         self._block_y.append(y_fit.T)
         at = self._count % self._refit_n
         self._count += n
@@ -219,16 +223,6 @@ class PulseCanceller:
         fade = np.minimum(1.0, (at + 1.0 + np.arange(n)) / self._refit_n)[:, None]
         prediction = x @ self._previous + fade * (x @ (self.weights_ - self._previous))
         return np.asarray(y - prediction.T)
-
-    def _lagged(self, r: Array, history: str) -> Array:
-        """Return the design (n, channels x lags) of ``r`` with its kept past."""
-        n = r.shape[1]
-        past = getattr(self, history)
-        full = np.concatenate([past, r], axis=1)
-        lag0 = past.shape[1]
-        if lag0:
-            setattr(self, history, full[:, -lag0:])
-        return np.concatenate([full[:, lag0 - k: lag0 - k + n] for k in self._lags]).T
 
     def _solve(self) -> None:
         """Fold the block that ended into the fit; solve new weights (used from the next sample).
@@ -263,3 +257,18 @@ class PulseCanceller:
         self.weights_ = solved
         if self._ready_from is None:
             self._ready_from = self._count
+
+
+class _Lagged:
+    """The design (n, channels x lags) of a streamed multichannel signal, with its kept past."""
+
+    def __init__(self, n_channels: int, lags: NDArray[np.int64]) -> None:
+        self.lags = lags
+        self.past = np.zeros((n_channels, int(lags[-1])))
+
+    def __call__(self, r: Array) -> Array:
+        n, lag0 = r.shape[1], self.past.shape[1]
+        full = np.concatenate([self.past, r], axis=1)
+        if lag0:
+            self.past = full[:, -lag0:]
+        return np.concatenate([full[:, lag0 - k: lag0 - k + n] for k in self.lags]).T
