@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,8 @@ from gateway import keys
 from gateway.messages import BciCommand, BciFeedback, SeqTracker, SignalChunk
 from gateway.node import Node
 from gateway.recordings import normalise_label
+from gateway.stim_follow import PulsedFeed
+from gateway.stim_template import Pulses
 from gateway.streams import StreamClock, log_restart
 from safety.errors import FesError, MessageError, RecordingError
 
@@ -49,9 +52,16 @@ class BciNode:
         self._fb = keys.feedback_bci(node.session_id)
         self.feedback_period_s = 0.1
         self._last_feedback_s = -np.inf
+        uses = calibration.detector().params.subtract_stimulation
+        self.feed: PulsedFeed[tuple[SignalChunk, np.ndarray]] = PulsedFeed(
+            node.session, keys.stim(node.session_id), "eeg", self._process, use_pulses=uses)
+        if self.feed.use_pulses:
+            log.info("following %s: the stimulation's pulses go to the detector with the "
+                     "samples they reach", keys.stim(node.session_id))
         self._sub = node.session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, sample: Any) -> None:
+        arrival_s = time.monotonic()
         key = str(sample.key_expr)
         try:
             chunk = SignalChunk.from_bytes(bytes(sample.payload.to_bytes()))
@@ -62,12 +72,19 @@ class BciNode:
             self.counters["rejected"] += 1
             log.warning("signal/eeg rejected: %s", err)
             return
+        self.feed.push((chunk, x), chunk.t0_s + x.size / chunk.fs_hz, arrival_s)
+
+    def _process(self, item: tuple[SignalChunk, np.ndarray], pulses: Pulses | None) -> None:
+        """Feed one chunk and the pulses that reach it to the detector; publish."""
+        chunk, x = item
         with self._lock:
             restart = self._clock.step(chunk.t0_s, chunk.fs_hz, len(chunk.data[0]))
             if restart is not None or self._detector is None:
                 self._detector = self.cal.detector(chunk.fs_hz)
                 log_restart(restart, "signal/eeg", chunk)
-            out = self._detector.update(x, chunk.t0_s)
+                if restart != "start":
+                    self.feed.restart()
+            out = self._detector.update(x, chunk.t0_s, pulses=pulses)
             self.counters["chunks"] += 1
             feedback = self._feedback(out)
         for t in out.detections_s:
@@ -103,8 +120,9 @@ class BciNode:
         return data[a] - data[b] if b is not None else data[a]
 
     def close(self) -> None:
-        """Undeclare the subscriber."""
+        """Undeclare the subscribers; process the chunks still held."""
         self._sub.undeclare()
+        self.feed.close()
 
 
 def _rows(labels: list[str], spec: str) -> tuple[int, int | None]:

@@ -111,6 +111,9 @@ class SwitchParams:
     :meth:`BrainSwitchDetector.update` are subtracted with it (or with one learned online)."""
     subtract_stimulation: bool = True
     """False: pulses are ignored (the seed's switch)."""
+    refine_stimulation: bool = False
+    """Also learn the waveforms on the session's own stimulation and use them once learned
+    (a calibration's template was learned at a low level)."""
 
 
 @dataclass
@@ -141,7 +144,8 @@ class BrainSwitchDetector:
                      if params.reference_band_hz is not None else None)
         self._flat_n = max(2, round(params.flat_s * params.fs_hz))
         self._artifacts = ArtifactSubtractor(params.fs_hz, params.template,
-                                             mains_hz=params.mains_hz)
+                                             mains_hz=params.mains_hz,
+                                             refine=params.refine_stimulation)
         self.reset()
 
     def reset(self) -> None:

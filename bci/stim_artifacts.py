@@ -34,15 +34,15 @@ from scipy import signal
 
 from gateway.cycling.pattern import in_arc
 from gateway.recordings import Annotation, Recording
-from gateway.stim_template import Pulses, trains_to_annotations
+from gateway.stim_template import CHANNEL_LIST_INTER_PULSE_S, Pulses, trains_to_annotations
 
 __all__ = ["EXAMPLE_CHANNELS", "INTER_PULSE_S", "STIM_LABEL", "ArtifactPatient", "ChannelStim",
-           "StimPeriod", "artifact_signals", "period_annotations", "pulses_of",
-           "with_stimulation"]
+           "StimPeriod", "artifact_signals", "motion_sway", "period_annotations",
+           "pulse_artifacts", "pulses_of", "with_stimulation"]
 
 Array = NDArray[np.float64]
 
-INTER_PULSE_S = 0.0015
+INTER_PULSE_S = CHANNEL_LIST_INTER_PULSE_S
 """Time between the channels of one period in channel list mode [s]."""
 STIM_LABEL = "stimulation"
 """Annotation text of a stimulated period."""
@@ -193,6 +193,32 @@ class ArtifactPatient:
                    motion_uV=float(rng.uniform(5.0, 30.0)),
                    motion_fcz_ratio=float(rng.uniform(0.5, 1.0)))
 
+    def to_dict(self) -> dict[str, object]:
+        """Return the patient as JSON-ready fields (channel keys as strings)."""
+        d: dict[str, object] = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        for k in ("gain_uV_per_mA", "fcz_ratio"):
+            d[k] = {str(ch): float(v) for ch, v in getattr(self, k).items()}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, object]) -> ArtifactPatient:
+        """Rebuild a patient from :meth:`to_dict`'s fields.
+
+        Parameters
+        ----------
+        d : mapping
+            The fields.
+
+        Returns
+        -------
+        ArtifactPatient
+            The patient.
+        """
+        kw: dict[str, object] = dict(d)
+        for k in ("gain_uV_per_mA", "fcz_ratio"):
+            kw[k] = {int(ch): float(v) for ch, v in dict(d[k]).items()}  # type: ignore[call-overload]
+        return cls(**kw)  # type: ignore[arg-type]
+
     def kernel(self, fs_hz: float) -> Array:
         """Return the sampled spike for each sub-sample offset, shape (phases, taps), peak 1.
 
@@ -222,6 +248,75 @@ class ArtifactPatient:
         return np.asarray(out / np.abs(out).max())
 
 
+def pulse_artifacts(n: int, fs_hz: float, t0_s: float, pulses: Pulses,
+                    patient: ArtifactPatient, kernel: Array | None = None) -> Array:
+    """Return the pulse artefacts at Cz and FCz [uV] of the samples from ``t0_s``, shape (2, n).
+
+    A sample depends only on its time and the pulses before it (up to ``_KERNEL_S``), so
+    chunks computed apart add up to one pass.
+
+    Parameters
+    ----------
+    n : int
+        Samples.
+    fs_hz : float
+        Sampling rate [Hz].
+    t0_s : float
+        Time of the first sample [s], on the sample grid (a multiple of ``1 / fs_hz``).
+    pulses : Pulses
+        The pulses [s, same time base]; those outside the samples' reach are ignored.
+    patient : ArtifactPatient
+        The patient's transfer.
+    kernel : ndarray, optional
+        ``patient.kernel(fs_hz)``, if already computed.
+
+    Returns
+    -------
+    ndarray, shape (2, n)
+        The pulse artefacts at Cz and FCz [uV].
+    """
+    out = np.zeros((2, n))
+    kern = patient.kernel(fs_hz) if kernel is None else kernel
+    taps = kern.shape[1]
+    pulses = pulses.between(t0_s - (taps + 1) / fs_hz, t0_s + n / fs_hz)
+    if not pulses.t_s.size:
+        return out
+    pos = pulses.t_s * fs_hz  # on the absolute sample grid: the same whatever the chunks
+    first_abs = np.ceil(pos)
+    phase = np.minimum(((first_abs - pos) * _PHASES).astype(np.int64), _PHASES - 1)
+    first = first_abs.astype(np.int64) - round(t0_s * fs_hz)
+    gain = np.array([patient.gain_uV_per_mA[int(c)] for c in pulses.ch])
+    ratio = np.array([patient.fcz_ratio[int(c)] for c in pulses.ch])
+    size = gain * pulses.amplitude_mA * pulses.pulse_width_us / 300.0
+    cols = first[:, None] + np.arange(taps)[None, :]
+    keep = (cols >= 0) & (cols < n)
+    wave = kern[phase] * size[:, None]
+    np.add.at(out[0], cols[keep], wave[keep])
+    np.add.at(out[1], cols[keep], (wave * ratio[:, None])[keep])
+    return out
+
+
+def motion_sway(crank_rad: Array, phases_rad: Sequence[float]) -> Array:
+    """Return the pedalling sway at crank angles ``crank_rad`` (unit scale).
+
+    The first three harmonics of the crank (weights 1, 0.5, 0.25) at the patient's phases.
+
+    Parameters
+    ----------
+    crank_rad : ndarray
+        Crank rotation [rad], forward positive.
+    phases_rad : sequence of 3 float
+        The harmonics' phases [rad].
+
+    Returns
+    -------
+    ndarray
+        The sway, same shape as ``crank_rad``.
+    """
+    return np.asarray(sum(w * np.sin(k * crank_rad + ph) for (k, w), ph
+                          in zip(((1, 1.0), (2, 0.5), (3, 0.25)), phases_rad, strict=True)))
+
+
 def artifact_signals(n: int, fs_hz: float, periods: Sequence[StimPeriod],
                      patient: ArtifactPatient, rng: np.random.Generator) -> Array:
     """Return the artefacts at Cz and FCz [uV], shape (2, n), for a recording of ``n`` samples.
@@ -244,27 +339,11 @@ def artifact_signals(n: int, fs_hz: float, periods: Sequence[StimPeriod],
     ndarray, shape (2, n)
         The artefacts at Cz and FCz [uV].
     """
-    out = np.zeros((2, n))
-    pulses = pulses_of(periods)
-    kern = patient.kernel(fs_hz)
-    taps = kern.shape[1]
-    pos = pulses.t_s * fs_hz
-    first = np.ceil(pos).astype(np.int64)
-    phase = np.minimum(((first - pos) * _PHASES).astype(np.int64), _PHASES - 1)
-    gain = np.array([patient.gain_uV_per_mA[int(c)] for c in pulses.ch])
-    ratio = np.array([patient.fcz_ratio[int(c)] for c in pulses.ch])
-    size = gain * pulses.amplitude_mA * pulses.pulse_width_us / 300.0
-    cols = first[:, None] + np.arange(taps)[None, :]
-    keep = cols < n
-    wave = kern[phase] * size[:, None]
-    np.add.at(out[0], cols[keep], wave[keep])
-    np.add.at(out[1], cols[keep], (wave * ratio[:, None])[keep])
+    out = pulse_artifacts(n, fs_hz, 0.0, pulses_of(periods), patient)
     t = np.arange(n) / fs_hz
     for p in periods:
         inside = (t >= p.start_s) & (t < p.stop_s)
-        crank = -p.crank_angle(t[inside])
-        sway = sum(w * np.sin(k * crank + rng.uniform(0, 2 * np.pi))
-                   for k, w in ((1, 1.0), (2, 0.5), (3, 0.25)))
+        sway = motion_sway(-p.crank_angle(t[inside]), rng.uniform(0, 2 * np.pi, 3).tolist())
         edge = np.clip(np.minimum(t[inside] - p.start_s, p.stop_s - t[inside]) / 1.0, 0, 1)
         out[0, inside] += patient.motion_uV * sway * edge
         out[1, inside] += patient.motion_uV * patient.motion_fcz_ratio * sway * edge

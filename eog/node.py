@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,8 @@ from gateway import keys
 from gateway.messages import EogCommand, SeqTracker, SignalChunk
 from gateway.node import Node
 from gateway.recordings import normalise_label
+from gateway.stim_follow import PulsedFeed
+from gateway.stim_template import Pulses
 from gateway.streams import StreamClock, log_restart
 from safety.errors import FesError, MessageError, RecordingError
 
@@ -40,10 +43,16 @@ class EogNode:
         self._lock = threading.Lock()
         self.counters = {"chunks": 0, "rejected": 0, "commands": 0}
         self._out = keys.cmd_eog(node.session_id)
+        self.feed: PulsedFeed[tuple[SignalChunk, np.ndarray]] = PulsedFeed(
+            node.session, keys.stim(node.session_id), "eog", self._process, use_pulses=True)
+        if self.feed.use_pulses:
+            log.info("following %s: the stimulation's pulses go to the detector with the "
+                     "samples they reach", keys.stim(node.session_id))
         self._sub = node.session.declare_subscriber(keys.signal_eog(node.session_id),
                                                     self._on_sample)
 
     def _on_sample(self, sample: Any) -> None:
+        arrival_s = time.monotonic()
         try:
             chunk = SignalChunk.from_bytes(bytes(sample.payload.to_bytes()))
             if not self._seq.accept(str(sample.key_expr), chunk):
@@ -53,12 +62,19 @@ class EogNode:
             self.counters["rejected"] += 1
             log.warning("signal/eog rejected: %s", err)
             return
+        self.feed.push((chunk, hv), chunk.t0_s + hv.shape[1] / chunk.fs_hz, arrival_s)
+
+    def _process(self, item: tuple[SignalChunk, np.ndarray], pulses: Pulses | None) -> None:
+        """Feed one chunk and the pulses that reach it to the detector; publish."""
+        chunk, hv = item
         with self._lock:
             restart = self._clock.step(chunk.t0_s, chunk.fs_hz, len(chunk.data[0]))
             if restart is not None or self._detector is None:
                 self._detector = GazeDetector(self.cal, chunk.fs_hz)
                 log_restart(restart, "signal/eog", chunk)
-            cmds = self._detector.update(hv, chunk.t0_s)
+                if restart != "start":
+                    self.feed.restart()
+            cmds = self._detector.update(hv, chunk.t0_s, pulses=pulses)
             self.counters["chunks"] += 1
         for c in cmds:
             self.counters["commands"] += 1
@@ -76,5 +92,6 @@ class EogNode:
         return np.array(data, dtype=np.float64)
 
     def close(self) -> None:
-        """Undeclare the subscriber."""
+        """Undeclare the subscribers; process the chunks still held."""
         self._sub.undeclare()
+        self.feed.close()

@@ -57,6 +57,8 @@ MAX_INT = 2**63
 """``epoch`` and ``seq`` lie in [0, MAX_INT)."""
 MAX_STREAM_S = 1.0e7
 """Largest stream time [s] (about 115 days): later is a broken clock, not a session."""
+STREAMS = ("eeg", "eog")
+"""The signal streams (``signal/eeg``, ``signal/eog``)."""
 MAX_CADENCE_RAD_S = 150.0 * 2.0 * math.pi / 60.0
 """Fastest cadence an ergometer reports [rad/s] (150 rpm, far above any FES cycling)."""
 MAX_SAMPLE_UV = 1.0e7
@@ -319,7 +321,13 @@ class StimMsg(Message):
     at which the present pulse train began (output on from zero, or a new frequency or
     channel set): the device's pulses follow at ``train_t0_s + k / frequency_hz``, channel
     ``j`` of the listed ones ``inter_pulse_s`` after the first, so that a detector can place
-    the artefacts. ``None`` when nothing stimulates.
+    the artefacts. ``None`` when nothing stimulates. A train lasts while the output is on at
+    one frequency (the device's channel list keeps its period when channels come and go).
+
+    ``train_t0_stream_s`` and ``t_stream_s`` (issue 23, optional) give ``train_t0_s`` and
+    ``t_s`` in each live stream's own time, keyed by stream (``eeg``, ``eog``), as the gateway
+    estimates it from the chunks' arrival (:class:`gateway.streams.StreamOffset`); the train's
+    start is fixed when the train begins. A stream the gateway has not seen is left out.
     """
 
     t_s: float
@@ -327,6 +335,8 @@ class StimMsg(Message):
     channels: list[dict[str, Any]]
     train_t0_s: float | None = None
     inter_pulse_s: float | None = None
+    train_t0_stream_s: dict[str, float] | None = None
+    t_stream_s: dict[str, float] | None = None
     KIND: ClassVar[str] = "stim"
 
     def validate(self) -> None:
@@ -335,6 +345,16 @@ class StimMsg(Message):
             _in_range("stim", "train_t0_s", self.train_t0_s, 0.0, MAX_STREAM_S)
         if self.inter_pulse_s is not None:
             _in_range("stim", "inter_pulse_s", self.inter_pulse_s, 0.0, 0.05)
+        for name in ("train_t0_stream_s", "t_stream_s"):
+            times = getattr(self, name)
+            if times is None:
+                continue
+            if not isinstance(times, dict) or not set(times) <= set(STREAMS):
+                raise MessageError(f"stim: {name} must map streams {list(STREAMS)} to times")
+            for stream, t in times.items():
+                if isinstance(t, bool) or not isinstance(t, int | float) or t != t:
+                    raise MessageError(f"stim: {name}.{stream} must be a number")
+                _in_range("stim", f"{name}.{stream}", t, -MAX_STREAM_S, MAX_STREAM_S)
 
 
 @dataclass(frozen=True)

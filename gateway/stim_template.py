@@ -32,6 +32,7 @@ from gateway.recordings import Recording
 from safety.errors import CalibrationError
 
 __all__ = [
+    "CHANNEL_LIST_INTER_PULSE_S",
     "FINE_STEP_S",
     "SPAN_S",
     "TRAIN_PATTERN",
@@ -44,6 +45,9 @@ __all__ = [
 ]
 
 Array = NDArray[np.float64]
+CHANNEL_LIST_INTER_PULSE_S = 0.0015
+"""Time between the channels of one period in ScienceMode's channel list mode [s]: the
+channels that stimulate fire in channel order, this far apart."""
 SPAN_S = 0.08
 """How long after a pulse its waveform is modelled [s]."""
 FINE_STEP_S = 0.001
@@ -604,23 +608,23 @@ class TemplateEstimator:
 class ArtifactSubtractor:
     """Streaming subtraction (``reset()`` forgets): one pass and any chunking agree.
 
-    Uses the calibration's template (a calibration with stimulation); without one it learns
-    one from the session's own stimulation (:class:`TemplateEstimator` with forgetting),
-    solved every :data:`REFIT_S` of stream and used, from the next sample on, once it holds
-    :data:`TAKEOVER_PULSES`. Pulses are given as they become known
+    Uses the calibration's template (a calibration with stimulation); without one, or with
+    ``refine``, it learns one from the session's own stimulation (:class:`TemplateEstimator`
+    with forgetting), solved every :data:`REFIT_S` of stream and used, from the next sample
+    on, once it holds :data:`TAKEOVER_PULSES`. Pulses are given as they become known
     (:meth:`add_pulses`, in time order, before the samples they reach).
     """
 
     def __init__(self, fs_hz: float, template: ArtifactTemplate | None,
                  channels: tuple[int, ...] = tuple(range(1, 9)), *,
-                 mains_hz: Sequence[float] = (50.0, 60.0)) -> None:
+                 mains_hz: Sequence[float] = (50.0, 60.0), refine: bool = False) -> None:
         self.fs_hz = fs_hz
         self.initial = template
         # learning online costs 0.05-0.12 CPU s per s of signal at 250-1000 Hz against 0.01
-        # for the subtraction alone (bench/stim_template.py): only without a calibration
-        # template
+        # for the subtraction alone (bench/stim_template.py): without a calibration template,
+        # or when asked to refine it on the session's own stimulation
         self._est = (TemplateEstimator(fs_hz, channels, mains_hz=mains_hz, memory_s=MEMORY_S)
-                     if template is None else None)
+                     if template is None or refine else None)
         self._refit_n = round(REFIT_S * fs_hz)
         self.reset()
 

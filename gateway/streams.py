@@ -13,12 +13,17 @@ from dataclasses import dataclass
 
 from gateway.messages import SignalChunk
 
-__all__ = ["StreamClock", "log_restart"]
+__all__ = ["StreamClock", "StreamOffset", "log_restart"]
 
 log = logging.getLogger(__name__)
 
 GAP_S = 0.5
 """A forward jump of stream time longer than this is a discontinuity (chunks lost) [s]."""
+OFFSET_DRIFT = 2e-4
+"""How fast :class:`StreamOffset` lets its estimate fall [s per s]: 200 ppm, above any
+amplifier's clock drift, far below a chunk's delay."""
+OFFSET_RESTART_S = 1.0
+"""A sample this much earlier than the estimate says is a restarted stream [s]."""
 
 
 @dataclass
@@ -78,3 +83,52 @@ def log_restart(reason: str | None, key: str, chunk: SignalChunk) -> None:
                  len(chunk.labels), chunk.fs_hz)
     elif reason is not None:
         log.info("%s: %s; detector restarted", key, reason)
+
+
+@dataclass
+class StreamOffset:
+    """Stream time of a live stream against this process's monotonic clock.
+
+    A chunk arrives after its newest sample was taken, so ``t_end - arrival`` is a lower bound
+    of ``stream time - monotonic time``; the least delayed chunk is the tightest. The estimate
+    is the running maximum of those bounds, let down by :data:`OFFSET_DRIFT` per second (clock
+    drift) and restarted when a stream starts again (a bound far below it). Valid for streams
+    at their real rate (live acquisition, replay at ``--speed 1``). Not thread-safe: the caller
+    holds its lock.
+    """
+
+    offset_s: float | None = None
+    at_s: float = 0.0
+
+    def observe(self, t_end_s: float, arrival_s: float) -> None:
+        """Take one chunk.
+
+        Parameters
+        ----------
+        t_end_s : float
+            Stream time just after the chunk's last sample [s].
+        arrival_s : float
+            Monotonic time of its arrival [s].
+        """
+        bound = t_end_s - arrival_s
+        if self.offset_s is None:
+            self.offset_s = bound
+        else:
+            held = self.offset_s - OFFSET_DRIFT * max(arrival_s - self.at_s, 0.0)
+            self.offset_s = bound if bound < held - OFFSET_RESTART_S else max(bound, held)
+        self.at_s = arrival_s
+
+    def stream_s(self, mono_s: float) -> float | None:
+        """Return the stream time [s] at monotonic time ``mono_s`` [s] (None: no chunk yet).
+
+        Parameters
+        ----------
+        mono_s : float
+            Monotonic time [s].
+
+        Returns
+        -------
+        float or None
+            The stream time [s], or None before the first chunk.
+        """
+        return None if self.offset_s is None else mono_s + self.offset_s

@@ -36,7 +36,7 @@ from gateway.recordings import read_recording
 from gateway.service.config import load_config
 from gateway.service.runtime import Gateway, gateway_zenoh_config
 from gateway.tools.console import console, query_status
-from plant_sim.e2e import run_scenario
+from plant_sim.e2e import ARTIFACT_RATIO, run_scenario
 from plant_sim.emulators.devices import DEVICES
 from plant_sim.ergometer import ConstantCrank
 from plant_sim.report import write_outputs
@@ -66,6 +66,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--device", choices=DEVICES, default="rehastim2",
                    help="stimulator link: ScienceMode2 (rehastim2) or ScienceMode4 (p24) on a "
                    "pty, or CANopen over slcan")
+    p.add_argument("--seed", type=int, default=2, help="the synthetic patient (default: 2)")
+    p.add_argument("--artifact-ratio", type=float, default=ARTIFACT_RATIO,
+                   help="stimulation pulse spike at Cz over the patient's beta RMS; 0: clean "
+                   f"EEG/EOG (default: {ARTIFACT_RATIO:g})")
     p.add_argument("--tour", action="store_true",
                    help="instead: run each part on its own, in this process (quick)")
     p.set_defaults(func=run)
@@ -224,7 +228,8 @@ def run(args: argparse.Namespace) -> int:
             out.write(text + "\n")
             out.flush()
 
-        page = run_scenario(folder, args.device, say=say)
+        page = run_scenario(folder, args.device, say=say, seed=args.seed,
+                            artifact_ratio=args.artifact_ratio)
         out.write(f"{page}\n")
         return 0
     out.write("fesgate offline demo (tour): each part on its own\n\n")

@@ -2,17 +2,21 @@
 
 ``python -m plant_sim demo`` (the README's main command, ``./run demo``) runs it:
 
-1. A synthetic patient: calibration sessions (EEG with foot imagery, EOG gaze targets), then
-   the session's EEG (foot imagery at 8 s to start, at 50 s to stop) and EOG (a look up 1 s
-   after the patient sees the switch fire, to confirm the start; a short look right at 22 s
-   to raise the cadence target, a blink storm at 30-38 s, spontaneous blinks), written to
-   EDF+. The patient's reaction follows the calibrated switch on this EEG (run offline here,
-   as the patient watches the bar), so the script holds whatever band, dwell and latency
-   the calibration chose.
+1. A synthetic patient: calibration sessions (EEG with foot imagery ending in a minute of
+   low-level stimulation, so the brain switch learns the pulse artefact; EOG gaze targets),
+   then the session's EEG (foot imagery at 8 s to start, at 50 s to stop, while the legs are
+   stimulated) and EOG (a look up 1 s after the patient sees the switch fire, to confirm the
+   start; a short look right at 36 s to raise the cadence target, a blink storm at 40-48 s,
+   spontaneous blinks), written to EDF+, and the patient's artefact transfer (issue 23). The
+   patient's reaction follows the calibrated switch on this EEG (run offline here, as the
+   patient watches the bar), so the script holds whatever band, dwell and latency the
+   calibration chose.
 2. Processes: ``plant_sim serve`` (the plant and its RehaStim2 on a pty, or ``--device
-   canopen``), ``gateway run`` (router; ScienceMode2 link to that pty, or CANopen over slcan),
-   ``bci run``, ``eog run``, the clinician's ``gateway console arm``, and ``gateway replay`` of
-   the patient's recordings at real time.
+   canopen``; it plays the patient's EEG and EOG live and adds the pulse artefacts of what the
+   gateway stimulates and the pedalling sway of its plant, :mod:`plant_sim.live_signals`),
+   ``gateway run`` (router; ScienceMode2 link to that pty, or CANopen over slcan), ``bci run``
+   and ``eog run`` (both follow the gateway's ``stim`` to place the pulses), and the
+   clinician's ``gateway console arm``.
 3. The scripted fault: at 62 s the stimulator link is lost (serial unplug, or the CANopen node's
    heartbeat stops): zero output and estop.
 4. A summary, and the session report (``<out>/report/index.html``), whose path is the last line.
@@ -36,17 +40,20 @@ import zenoh
 
 from bci.calibrate import BrainSwitchCalibrator
 from bci.commands import run_detector
+from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
 from bci.synthetic import EEGUser, make_eeg_session
 from eog.classify import GazeCalibrator
 from eog.directions import Direction, Size
+from eog.online import GazeDetector
 from eog.synthetic import Trial, make_eog_session
 from gateway import keys
 from gateway.node import zenoh_config
 from gateway.profile import StimProfile
-from gateway.recordings import read_recording, write_recording
+from gateway.recordings import Recording, read_recording, write_recording
 from gateway.tools.console import query_status
 from gateway.tools.report import write_report
 from plant_sim.emulators.devices import link_url
+from plant_sim.live_signals import ArtifactSet, write_artifacts
 from safety.journal import read_journal
 from safety.limits import StimLimits
 
@@ -57,6 +64,12 @@ PY = sys.executable
 SESSION = "demo"
 DURATION_S = 75.0
 FAULT_AT_S = 62.0
+STOP_IMAGERY_S = 50.0
+"""The patient's stop: foot imagery while the legs are stimulated [s]."""
+CADENCE_UP_S = 36.0
+"""A short look right (cadence up): after the gaze canceller's first 20 s of stimulation [s]."""
+STORM_S = (40.0, 48.0)
+"""Nine deliberate blinks, one a second [s]."""
 LOGGED = {"state": keys.state, "stim": keys.stim, "plant/state": keys.plant_state,
           "cmd/bci": keys.cmd_bci, "cmd/eog": keys.cmd_eog, "cmd/clinician": keys.cmd_clinician,
           "feedback/bci": keys.feedback_bci, "controller": keys.controller}
@@ -70,10 +83,30 @@ def _port() -> int:
 
 REACTION_S = 1.0
 """The simulated patient confirms a switch this long after seeing it fire [s]."""
+ARTIFACT_RATIO = 50.0
+"""Pulse spike at Cz of the strongest channel over the patient's upper-beta RMS (issue 23's
+upper end); the EOG's spikes the same over 1.2 uV (``scripts/eog_stimulation.py``)."""
+CALIBRATION_STIM_S = 60.0
+"""The brain switch calibration ends with this much stimulated rest [s] (the template)."""
+CALIBRATION_LEVEL = 0.3
+"""... at this fraction of the session's amplitudes (a low level, as a protocol would)."""
+CALIBRATION_TRIALS = 20
+LOOK_AGAIN_S = 1.9
+"""A patient who sees no start after the look up looks up again this much later [s] (after
+the first look's hold and return)."""
+CONFIRM_WINDOW_S = 5.0
+"""The demo's ``confirm_window_s`` [s] (the example's 3 s leaves no time for a second look)."""
+GAZE_LOWPASS_HZ = 15.0
+"""The gaze calibration's low-pass under stimulation [Hz] (docs/results/eog_stimulation.md)."""
 
 
-def make_patient(folder: Path, seed: int = 2) -> dict[str, Path]:
+def make_patient(folder: Path, seed: int = 2,
+                 artifact_ratio: float = ARTIFACT_RATIO) -> dict[str, Path]:
     """Write the synthetic patient's calibration and session recordings; fit calibrations.
+
+    The session's recordings are clean: ``plant_sim serve`` adds the stimulation's and the
+    pedalling's artefacts live (``artifacts.json``), the same patients the brain switch's
+    calibration was stimulated with at a low level.
 
     Parameters
     ----------
@@ -81,37 +114,70 @@ def make_patient(folder: Path, seed: int = 2) -> dict[str, Path]:
         Where the files go.
     seed : int
         The patient's seed.
+    artifact_ratio : float
+        Pulse spike at Cz over the beta RMS (0: no artefacts).
 
     Returns
     -------
     dict of str to Path
-        The calibrations (``bci``, ``eog``), the session recordings (``eeg``, ``eog_rec``)
-        and the confirmation time (``confirm_s``).
+        The calibrations (``bci``, ``eog``), the session recordings (``eeg``, ``eog_rec``),
+        the artefact patients (``artifacts``) and the confirmation time (``confirm_s``).
     """
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
+    art_rng = np.random.default_rng([seed, 23])
     user = EEGUser()
-    bci_cal = BrainSwitchCalibrator().fit(make_eeg_session(rng, user, n_trials=20))
+    artifacts = ArtifactSet(
+        ArtifactPatient.draw(art_rng, peak_ratio=artifact_ratio, beta_uV=user.upper_beta_uV),
+        ArtifactPatient.draw(art_rng, peak_ratio=artifact_ratio, beta_uV=1.2),
+        (float(art_rng.uniform(0, 2 * np.pi)), float(art_rng.uniform(0, 2 * np.pi)),
+         float(art_rng.uniform(0, 2 * np.pi))))
+    write_artifacts(folder / "artifacts.json", artifacts)
+    gaps = 4.0 + rng.uniform(8.0, 12.0, CALIBRATION_TRIALS - 1)
+    onsets = (60.0 + np.concatenate([[0.0], np.cumsum(gaps)])).tolist()
+    end = onsets[-1] + 14.0 + CALIBRATION_STIM_S
+    cal = make_eeg_session(rng, user, imagery_at_s=onsets, duration_s=end)
+    cal = with_stimulation(cal, [StimPeriod(end - CALIBRATION_STIM_S, end,
+                                            level=CALIBRATION_LEVEL)], artifacts.eeg, art_rng)
+    bci_cal = BrainSwitchCalibrator().fit(cal)
     bci_cal.save(folder / "bci-calibration.json")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        eog_cal = GazeCalibrator().fit(make_eog_session(rng, n_per_class=3))
+        eog_cal = GazeCalibrator(lowpass_hz=GAZE_LOWPASS_HZ).fit(
+            make_eog_session(rng, n_per_class=3))
     eog_cal.save(folder / "eog-calibration.json")
-    eeg = make_eeg_session(rng, user, n_trials=0, imagery_at_s=[8.0, 50.0],
+    eeg = make_eeg_session(rng, user, n_trials=0, imagery_at_s=[8.0, STOP_IMAGERY_S],
                            duration_s=DURATION_S)
+    # the patient, ready from 5 s, confirms the first switch they see fire
     seen = [t for t in run_detector(bci_cal.detector(eeg.fs_hz), eeg.derivation("Cz-FCz"),
-                                    eeg.fs_hz) if 8.0 < t < 20.0]
+                                    eeg.fs_hz) if 5.0 < t < 20.0]
     confirm_s = round(seen[0] + REACTION_S, 3) if seen else 11.5
-    storm = [Trial(30.0 + k, "blink") for k in range(9)]
-    eog = make_eog_session(rng, trials=[Trial(confirm_s, "gaze", Direction.U, Size.SHORT),
-                                        Trial(22.0, "gaze", Direction.R, Size.SHORT), *storm],
-                           blinks_per_min=6.0, duration_s=DURATION_S)
+    storm = [Trial(STORM_S[0] + k, "blink") for k in range(9)]
+    eog_rng_state = rng.bit_generator.state
+    looks = [confirm_s]
+    for _attempt in range(2):  # no start seen after the look up: the patient looks again
+        rng.bit_generator.state = eog_rng_state
+        eog = make_eog_session(rng, trials=[*(Trial(t, "gaze", Direction.U, Size.SHORT)
+                                              for t in looks),
+                                            Trial(CADENCE_UP_S, "gaze", Direction.R, Size.SHORT),
+                                            *storm],
+                               blinks_per_min=6.0, duration_s=DURATION_S)
+        if not seen or _confirmed(eog_cal, eog, seen[0]):
+            break
+        looks.append(round(confirm_s + LOOK_AGAIN_S, 3))
     write_recording(folder / "session-eeg.edf", eeg)
     write_recording(folder / "session-eog.edf", eog)
     (folder / "confirm_s").write_text(f"{confirm_s}\n")
     return {"bci": folder / "bci-calibration.json", "eog": folder / "eog-calibration.json",
             "eeg": folder / "session-eeg.edf", "eog_rec": folder / "session-eog.edf",
-            "confirm_s": folder / "confirm_s"}
+            "artifacts": folder / "artifacts.json", "confirm_s": folder / "confirm_s"}
+
+
+def _confirmed(cal: GazeCalibrator, eog: Recording, switch_s: float) -> bool:
+    """Whether the gaze detector gives a look up inside the confirmation window."""
+    hv = np.vstack([eog.channel("EOG H"), eog.channel("EOG V")])
+    return any(c.direction is Direction.U and switch_s < c.t_s <= switch_s + CONFIRM_WINDOW_S
+               for c in GazeDetector(cal, eog.fs_hz).update(hv, 0.0))
 
 
 class _Procs:
@@ -148,10 +214,12 @@ class _Procs:
         return codes
 
 
-def _drain(stream: IO[str]) -> None:
-    """Read and drop the emulator's event lines (its stdout must not fill up)."""
-    for _ in stream:
-        pass
+def _drain(stream: IO[str], path: Path) -> None:
+    """Keep the emulator's event lines in ``path`` (its stdout must not fill up)."""
+    with open(path, "w", encoding="utf-8") as f:
+        for line in stream:
+            f.write(line)
+            f.flush()
 
 
 def _alive(z: zenoh.Session) -> set[str]:
@@ -167,7 +235,8 @@ def _wait(pred: Any, timeout_s: float, what: str) -> None:
         time.sleep(0.1)
 
 
-def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> Path:
+def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print, seed: int = 2,
+                 artifact_ratio: float = ARTIFACT_RATIO) -> Path:
     """Run the scenario (see the module docstring); return the report's path.
 
     Parameters
@@ -178,6 +247,10 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
         ``rehastim2``, ``p24`` or ``canopen``.
     say : callable
         Where the progress lines go.
+    seed : int
+        The patient's seed.
+    artifact_ratio : float
+        Pulse spike at Cz over the patient's beta RMS (0: no stimulation artefacts).
 
     Returns
     -------
@@ -188,7 +261,7 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     say(f"[patient] synthetic calibration and session recordings in {out / 'patient'}")
-    files = make_patient(out / "patient")
+    files = make_patient(out / "patient", seed, artifact_ratio)
     endpoint = f"tcp/127.0.0.1:{_port()}"
     log: dict[str, list[dict[str, Any]]] = {k: [] for k in LOGGED}
     lock = threading.Lock()
@@ -196,11 +269,14 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
     procs = _Procs(logs)
     try:
         serve = procs.start("plant_sim-serve", "-m", "plant_sim", "serve", "--session", SESSION,
-                            "--device", device, "--connect", endpoint, stdin=True, stdout=True)
+                            "--device", device, "--connect", endpoint, "--eeg",
+                            str(files["eeg"]), "--eog", str(files["eog_rec"]), "--artifacts",
+                            str(files["artifacts"]), "--play", "stdin", stdin=True, stdout=True)
         assert serve.stdout is not None and serve.stdin is not None
         first = json.loads(serve.stdout.readline())
         port = first["port"]
-        threading.Thread(target=_drain, args=(serve.stdout,), daemon=True).start()
+        threading.Thread(target=_drain, args=(serve.stdout, logs / "plant_sim-serve.events"),
+                         daemon=True).start()
         link = link_url(device, first)
         say(f"[plant] simulated patient on the ergometer, {device} emulator on {port}")
         procs.start("gateway", "-m", "gateway", "run", "--config",
@@ -208,7 +284,8 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
                     "--set", f'listen=["{endpoint}"]', "--set", f"link={link}",
                     "--set", f"journal_dir={out / 'journal'}",
                     "--set", f"record_dir={out / 'recordings'}",
-                    "--set", 'required_nodes=["bci", "eog"]')
+                    "--set", 'required_nodes=["bci", "eog"]',
+                    "--set", f"confirm_window_s={CONFIRM_WINDOW_S:g}")
         with zenoh.open(zenoh_config(mode="client", connect=[endpoint],
                                      connect_timeout_s=60)) as z:
             subs = [z.declare_subscriber(fn(SESSION), _logger(name, log, lock, t0))
@@ -222,27 +299,28 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print) -> P
             _wait(lambda: {"bci", "eog", "ergo"} <= _alive(z), 60, "the bci, eog and plant")
             time.sleep(1.5)  # heartbeats of the required nodes reach the gateway
             _console(endpoint, "arm", say)
-            with lock:  # one time base: 0 at the replay's start, earlier messages negative
+            with lock:  # one time base: 0 at the signals' start, earlier messages negative
                 now = time.monotonic()
                 for msgs in log.values():
                     for m in msgs:
                         m["t"] = round(m["t"] - (now - t0[0]), 4)
                 t0[0] = now
-            replay = procs.start("replay", "-m", "gateway", "-q", "replay", "--session",
-                                 SESSION, "--eeg", str(files["eeg"]), "--eog",
-                                 str(files["eog_rec"]), "--speed", "1", "--connect", endpoint)
-            say(f"[replay] the patient's EEG and EOG at real time ({DURATION_S:.0f} s): "
-                "imagery at 8 s (start) and 50 s (stop), gaze up at "
+            serve.stdin.write(json.dumps({"play": True}) + "\n")
+            serve.stdin.flush()
+            say(f"[patient] EEG and EOG live ({DURATION_S:.0f} s), with the stimulation's "
+                "pulse artefacts and the pedalling: imagery at 8 s (start) and "
+                f"{STOP_IMAGERY_S:.0f} s (stop, stimulated), gaze up at "
                 f"{files['confirm_s'].read_text().strip()} s (confirm), right "
-                "at 22 s (cadence up), blink storm 30-38 s")
+                f"at {CADENCE_UP_S:.0f} s (cadence up), blink storm "
+                f"{STORM_S[0]:.0f}-{STORM_S[1]:.0f} s")
             _wait(lambda: time.monotonic() - t0[0] >= FAULT_AT_S, DURATION_S, "the fault time")
             fault = "heartbeat_stop" if device == "canopen" else "unplug"
             serve.stdin.write(json.dumps({"inject": fault}) + "\n")
             serve.stdin.flush()
             say(f"[fault] {fault} injected into the stimulator at {FAULT_AT_S:.0f} s")
             _wait(lambda: any(s["phase"] == "estop" for s in log["state"]), 20, "estop")
-            replay.wait(timeout=DURATION_S + 60)
-            time.sleep(0.5)
+            _wait(lambda: time.monotonic() - t0[0] >= DURATION_S + 0.5, DURATION_S + 60,
+                  "the end of the recordings")
             for s in subs:
                 s.undeclare()
     finally:
@@ -292,7 +370,7 @@ def _logger(name: str, log: dict[str, list[dict[str, Any]]], lock: threading.Loc
             msg = json.loads(bytes(sample.payload.to_bytes()))
         except ValueError:
             return
-        with lock:  # the time base may move (replay start): read it under the lock
+        with lock:  # the time base may move (signals start): read it under the lock
             msg["t"] = round(time.monotonic() - t0[0], 4)
             log[name].append(msg)
     return on

@@ -68,11 +68,16 @@ def _serve(device: Any, done: threading.Event) -> None:
         pass
 
 
-def _read_injections(emu: Any, done: threading.Event) -> None:
+def _read_injections(emu: Any, done: threading.Event,
+                     play: threading.Event | None = None) -> None:
+    """Stdin lines are injections; with ``play``, ``{"play": true}`` sets it (``serve``)."""
     for line in sys.stdin:
         try:
             msg = json.loads(line)
+            if play is not None and msg.get("play"):
+                play.set()
+                continue
             kind = msg.pop("inject")
             emu.inject(str(kind), **msg)
-        except (ValueError, KeyError, TypeError) as err:
+        except (ValueError, KeyError, TypeError, AttributeError) as err:
             _print({"error": f"bad injection {line.strip()!r}: {err}"})

@@ -31,9 +31,11 @@ from gateway.cycling.rise import U_SATURATION
 from gateway.messages import PlantState
 from gateway.node import Node, add_client_arguments, client_config, open_session
 from gateway.profile import StimProfile
+from gateway.recordings import read_recording
 from plant_sim.closed_loop import ASSIST_GAIN, ASSIST_MAX_NM, RPM_PER_RAD_S, _rk4, group_index
 from plant_sim.emulate_cli import _read_injections
 from plant_sim.emulators.devices import DEVICES, emulated_device
+from plant_sim.live_signals import ArtifactSet, CrankHistory, LiveSignals
 from plant_sim.params import ErgometerParams, MuscleParams
 from plant_sim.plant import PlantTables
 from plant_sim.population import population
@@ -69,6 +71,8 @@ class PlantRunner:
         self.q, self.dq = 0.0, 0.0
         self.act = np.zeros(8)
         self.t_s = 0.0
+        self.history: CrankHistory | None = None
+        """If set, every step's crank goes there (the live signals' pedalling sway)."""
 
     def targets(self) -> np.ndarray:
         """Activation target per group from the device's present output."""
@@ -112,6 +116,8 @@ class PlantRunner:
             self.advance()
             node.put(key, PlantState, t_s=round(self.t_s, 6),
                      crank_angle_rad=self.q % (2 * math.pi), cadence_rad_s=self.dq)
+            if self.history is not None:
+                self.history.add(time.monotonic(), self.q, self.dq)
             due += self.period_s
             delay = due - time.monotonic()
             if delay < -0.5:  # far behind (a stall of the machine): do not race to catch up
@@ -129,6 +135,13 @@ def add_parser(sub: Any) -> None:
                    help="patient profile TOML (limits, channels)")
     p.add_argument("--subject", type=int, default=0, help="0 = reference, 1-20 the population")
     p.add_argument("--assist-rpm", type=float, default=15.0, help="motor assist (0 = none)")
+    p.add_argument("--eeg", help="the patient's EEG recording, played live on signal/eeg")
+    p.add_argument("--eog", help="the patient's EOG recording, played live on signal/eog")
+    p.add_argument("--artifacts", help="artefact patients (JSON, plant_sim.live_signals): add "
+                   "the stimulation's pulses and the pedalling to the played signals")
+    p.add_argument("--play", choices=("now", "stdin"), default="now",
+                   help="start playing at once, or at a stdin line {\"play\": true} "
+                   "(default: now)")
     add_client_arguments(p)
     p.set_defaults(func=_main, long_running=True)
 
@@ -146,10 +159,32 @@ def _main(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace, device: Any, profile: StimProfile,
            stop: threading.Event) -> int:
 
-    threading.Thread(target=_read_injections, args=(device, stop), daemon=True).start()
+    recs = {k: read_recording(getattr(args, k)) if getattr(args, k) else None
+            for k in ("eeg", "eog")}
+    artifacts = ArtifactSet.read(args.artifacts) if args.artifacts else None
+    play = threading.Event()
+    if args.play == "now":
+        play.set()
+    threading.Thread(target=_read_injections, args=(device, stop, play), daemon=True).start()
     runner = PlantRunner(device, profile, subject=args.subject, assist_rpm=args.assist_rpm)
     with open_session(client_config(args), what="plant_sim serve") as z, \
             Node(z, args.session, "ergo") as node, \
             contextlib.suppress(KeyboardInterrupt):
+        if any(recs.values()):
+            runner.history = CrankHistory()
+            patient = Node(z, args.session, "patient")
+            live = LiveSignals(patient, recs["eeg"], recs["eog"], artifacts, runner.history)
+            threading.Thread(target=_play, args=(live, play, stop), daemon=True).start()
         runner.run(node, stop)
     return 0
+
+
+def _play(live: LiveSignals, play: threading.Event, stop: threading.Event) -> None:
+    """Wait for the start, play the signals, say when they began and ended (stdout)."""
+    while not (play.wait(0.1) or stop.is_set()):
+        pass
+    if stop.is_set():
+        return
+    live.run(stop, on_start=lambda mono: _print({"playing": True, "start_mono_s": mono}))
+    _print({"played": live.counters})
+

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -32,11 +33,12 @@ from population_common import add_arguments, distribution, report, run, save_fig
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrator
 from bci.commands import run_detector
 from bci.metrics import score
+from bci.online import BrainSwitchDetector
 from bci.population import draw_user, make_session
 from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
 from gateway.stim_template import pulses_from_annotations
 
-METHODS = ("ours", "ours-no-subtraction", "plain")
+METHODS = ("ours", "ours-refined", "ours-no-subtraction", "plain")
 PEAK_RATIO = 50.0
 CALIBRATION_STIM_S = 60.0
 """The calibration ends with this much stimulated rest, at CALIBRATION_LEVEL [s]."""
@@ -68,12 +70,16 @@ def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
     for name, est in ests:
         t0 = time.perf_counter()
         fitted = est.fit(cal)
-        row[name] = {"usable": bool(fitted.usable_), "fit_s": time.perf_counter() - t0}
-        for cond, rec in (("off", test), ("on", stim)):
-            m = score(run_detector(fitted.detector(rec.fs_hz), rec.derivation("Cz-FCz"),
-                                   rec.fs_hz, pulses=pulses if cond == "on" else None),
-                      events, rec.duration_s)
-            row[name][cond] = {"tpr": m.tpr, "fp_per_min": m.fp_per_min}
+        variants = [(name, False), *([("ours-refined", True)] if name == "ours" else [])]
+        for shown, refine in variants:
+            row[shown] = {"usable": bool(fitted.usable_), "fit_s": time.perf_counter() - t0}
+            for cond, rec in (("off", test), ("on", stim)):
+                det = BrainSwitchDetector(replace(fitted.params(rec.fs_hz),
+                                                  refine_stimulation=refine))
+                m = score(run_detector(det, rec.derivation("Cz-FCz"), rec.fs_hz,
+                                       pulses=pulses if cond == "on" else None),
+                          events, rec.duration_s)
+                row[shown][cond] = {"tpr": m.tpr, "fp_per_min": m.fp_per_min}
     return row
 
 

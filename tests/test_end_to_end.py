@@ -1,9 +1,10 @@
 """The README's main command: the patient session end to end, as processes, and its report.
 
-Runs ``python -m plant_sim demo`` (about 90 s: the session is replayed at real time) with each
+Runs ``python -m plant_sim demo`` (about 90 s: the session plays at real time) with each
 stimulator link, both at once, and checks the scenario from the outside: the brain switch
-starts (with the gaze confirmation) and stops the session, the gaze raises the cadence
-target, the blink storm changes nothing, the injected link fault ends in zero output and
+starts (with the gaze confirmation) and, in EEG that carries the live pulse artefacts of the
+stimulation (issue 23), stops the session; the gaze raises the cadence target, the blink
+storm changes nothing, the injected link fault ends in zero output and
 estop, every phase change the gateway published is in the journal, and the report opens in
 headless Chromium with every plot.
 """
@@ -78,8 +79,11 @@ def test_demo_session_end_to_end(demos: dict[str, tuple[Any, Path]], device: str
     assert max(c["amplitude_mA"] for m in log["stim"] for c in m["channels"]) <= 60.0
     fault = "heartbeat lost" if device == "canopen" else "port lost"
     assert fault in log["state"][-1]["reason"]
-    storm = [m for m in log["cmd/eog"] if 29.0 <= m["t_s"] <= 40.0]
-    assert storm == []  # nine deliberate blinks: no gaze command
+    storm = [m for m in log["cmd/eog"] if 39.0 <= m["t_s"] <= 50.0]
+    assert storm == []  # nine deliberate blinks while stimulated: no gaze command
+    stop = next(s for s in log["state"] if s["phase"] == "armed" and s["t"] > 0)
+    assert "patient switch" in stop["reason"] and 50.0 < stop["t"] < 62.0  # stimulated stop
+    assert any(m["channels"] for m in log["stim"] if 45.0 < m["t"] < 50.0)
     journal = read_journal(tmp_path / "journal" / "demo.jsonl")
     recorded = [r["after"] for r in journal if r["kind"] == "phase"]
     assert recorded[-len(changes) + 1:] == changes[1:]  # nothing published before journaled

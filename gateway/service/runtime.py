@@ -31,13 +31,23 @@ import zenoh
 
 from gateway import keys
 from gateway.links.base import StimLink, open_link
-from gateway.messages import Ack, ControllerMsg, SeqTracker, SignalChunk, StateMsg, StimMsg
+from gateway.messages import (
+    STREAMS,
+    Ack,
+    ControllerMsg,
+    SeqTracker,
+    SignalChunk,
+    StateMsg,
+    StimMsg,
+)
 from gateway.node import Node, zenoh_config
 from gateway.service.config import GatewayConfig, SecurityConfig, SessionConfig, journal_path
 from gateway.service.delivery import PacedSubscriber
 from gateway.service.intake import Intake
 from gateway.service.recorder import SessionRecorder
-from gateway.service.session import Outbox, Session
+from gateway.service.session import Outbox, Session, StreamTimes
+from gateway.stim_template import CHANNEL_LIST_INTER_PULSE_S
+from gateway.streams import StreamOffset
 from safety.command import SafeStimCommand
 from safety.errors import DeviceFault, FesError, LinkError, MessageError
 from safety.journal import Journal
@@ -165,8 +175,8 @@ class ZenohOutbox(Outbox):
         """
         self._put(keys.ack(self.sid, node), Ack, **fields)
 
-    def stim(self, t_s: float, command: SafeStimCommand,
-             train_t0_s: float | None = None) -> None:
+    def stim(self, t_s: float, command: SafeStimCommand, train_t0_s: float | None = None,
+             streams: StreamTimes | None = None) -> None:
         """Put ``stim``.
 
         Parameters
@@ -177,11 +187,19 @@ class ZenohOutbox(Outbox):
             What the link took.
         train_t0_s : float or None
             When the present pulse train began [s, session time].
+        streams : StreamTimes or None
+            ``t_s`` and the train's start in each live stream's time [s].
         """
         chans = [{"ch": o.ch, "amplitude_mA": round(o.amplitude_mA, 3),
                   "pulse_width_us": round(o.pulse_width_us, 1)} for o in command.channels]
+        timing: dict[str, Any] = {}
+        if train_t0_s is not None:
+            timing["inter_pulse_s"] = CHANNEL_LIST_INTER_PULSE_S
+        if streams is not None and streams.t_s:
+            timing["t_stream_s"] = streams.t_s
+            timing["train_t0_stream_s"] = streams.train_t0_s
         self._put(keys.stim(self.sid), StimMsg, t_s=t_s, frequency_hz=command.frequency_hz,
-                  channels=chans, train_t0_s=train_t0_s)
+                  channels=chans, train_t0_s=train_t0_s, **timing)
 
 
 @dataclass
@@ -212,8 +230,11 @@ class SessionRuntime:
         self.outbox = ZenohOutbox(cfg.session)
         self.sup = Supervisor(cfg.limits, output=self._sink, journal=self.journal,
                               required_nodes=cfg.required_nodes)
+        self._offsets = {k: StreamOffset() for k in STREAMS}
+        self._offsets_lock = threading.Lock()
         self.session = Session(cfg, self.sup, self.outbox, self.journal,
-                               link_problem=self.link_problem, on_reset=self.reinit_link)
+                               link_problem=self.link_problem, on_reset=self.reinit_link,
+                               stream_offsets=self.stream_offsets)
         self.intake = Intake(self.session, cfg.allowed_nodes, journal=self.journal,
                              ack=self.outbox.ack)
         self.recorder = SessionRecorder(gw.record_dir, cfg.session) if cfg.record else None
@@ -320,9 +341,9 @@ class SessionRuntime:
                                               history=True),
             z.declare_queryable(keys.status(sid), self._on_query),
         ]
-        if self.recorder is not None:
-            self._decls += [z.declare_subscriber(keys.signal_eeg(sid), self._on_signal),
-                            z.declare_subscriber(keys.signal_eog(sid), self._on_signal)]
+        # always: the streams' time goes into ``stim`` (issue 23); recorded if configured
+        self._decls += [z.declare_subscriber(keys.signal_eeg(sid), self._on_signal),
+                        z.declare_subscriber(keys.signal_eog(sid), self._on_signal)]
         self.session.publish_initial()
         self.node = Node(z, sid, "gateway", heartbeat_period_s=self.cfg.limits.heartbeat_period_s)
         self.outbox.attach(self.node)
@@ -336,15 +357,25 @@ class SessionRuntime:
         except Exception:  # a callback must never die silently
             log.exception("intake failed on %s", sample.key_expr)
 
+    def stream_offsets(self) -> dict[str, float]:
+        """Return stream time - monotonic time [s] of each live stream seen so far."""
+        with self._offsets_lock:
+            return {k: o.offset_s for k, o in self._offsets.items() if o.offset_s is not None}
+
     def _on_signal(self, sample: zenoh.Sample) -> None:
-        """Record a signal chunk (never acted on: the bci / eog nodes decide)."""
+        """Follow a stream's time, record its chunk (never acted on: the nodes decide)."""
+        arrival_s = time.monotonic()
         key = str(sample.key_expr)
         try:
             chunk = SignalChunk.from_bytes(bytes(sample.payload.to_bytes()))
             if not self._signal_seq.accept(key, chunk):
                 raise MessageError(f"repeated or old seq {chunk.seq} from {chunk.node}")
-            assert self.recorder is not None
-            self.recorder.chunk(key.rsplit("/", 1)[-1], chunk)
+            kind = key.rsplit("/", 1)[-1]
+            with self._offsets_lock:
+                self._offsets[kind].observe(chunk.t0_s + len(chunk.data[0]) / chunk.fs_hz,
+                                            arrival_s)
+            if self.recorder is not None:
+                self.recorder.chunk(kind, chunk)
         except MessageError as err:
             self.intake.rejected["signal"] += 1
             reason = str(err)

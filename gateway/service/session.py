@@ -33,7 +33,7 @@ import math
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 from gateway.cycling.controllers import CyclingController, Mode
@@ -46,7 +46,7 @@ from safety.journal import Journal
 from safety.phases import TRANSITIONS, Event, Phase, Transition
 from safety.supervisor import Supervisor
 
-__all__ = ["CLINICIAN_EVENTS", "Outbox", "Session"]
+__all__ = ["CLINICIAN_EVENTS", "Outbox", "Session", "StreamTimes"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +54,16 @@ MAX_ALIVE_NODES = 256
 """Most node names kept as alive (liveliness tokens are cheap to declare; memory is not)."""
 CLINICIAN_EVENTS = {"arm": Event.ARM, "disarm": Event.DISARM, "estop": Event.ESTOP,
                     "reset": Event.RESET}
+
+
+@dataclass(frozen=True)
+class StreamTimes:
+    """A ``stim`` message's times in each live stream's own time [s] (``eeg``, ``eog``)."""
+
+    t_s: dict[str, float]
+    """The message's ``t_s`` per stream [s]."""
+    train_t0_s: dict[str, float] | None
+    """The train's start per stream [s] (None: output zero); fixed when the train began."""
 
 
 class Outbox(ABC):
@@ -88,8 +98,8 @@ class Outbox(ABC):
         """
 
     @abstractmethod
-    def stim(self, t_s: float, command: SafeStimCommand,
-             train_t0_s: float | None = None) -> None:
+    def stim(self, t_s: float, command: SafeStimCommand, train_t0_s: float | None = None,
+             streams: StreamTimes | None = None) -> None:
         """Publish ``stim`` (what went to the link; when its pulse train began [s]).
 
         Parameters
@@ -100,6 +110,8 @@ class Outbox(ABC):
             What the link took.
         train_t0_s : float or None
             When the present pulse train began [s, session time].
+        streams : StreamTimes or None
+            ``t_s`` and the train's start in each live stream's time [s].
         """
 
 
@@ -126,7 +138,8 @@ class Session:
     def __init__(self, cfg: SessionConfig, supervisor: Supervisor, outbox: Outbox,
                  journal: Journal | None = None, *,
                  link_problem: Callable[[], str | None] | None = None,
-                 on_reset: Callable[[], None] | None = None) -> None:
+                 on_reset: Callable[[], None] | None = None,
+                 stream_offsets: Callable[[], dict[str, float]] | None = None) -> None:
         self.cfg = cfg
         self.sup = supervisor
         self.outbox = outbox
@@ -147,9 +160,11 @@ class Session:
         self._last_step_ns: int | None = None
         self._published: tuple[Phase, Mode] | None = None
         self._controller_pub: tuple[bool, Mode] | None = None
-        self._train: tuple[float, tuple[int, ...]] | None = None
-        """The pulse train being published (frequency, channels); None: output zero."""
+        self._train: float | None = None
+        """The frequency of the pulse train being published [Hz]; None: output zero."""
         self._train_t0_s = 0.0
+        self._stream_offsets = stream_offsets or dict
+        self._train_t0_stream_s: dict[str, float] = {}
         self.last_refusal: dict[str, str] | None = None
         self.counters: dict[str, int] = {"switch": 0, "gaze": 0, "clinician": 0, "refused": 0}
 
@@ -423,12 +438,17 @@ class Session:
         """Publish what the link accepted: a command it did not take counts as zero."""
         on = delivered and not command.is_zero
         t_s = self.t_s(command.t_ns)
-        train = (command.frequency_hz, tuple(o.ch for o in command.channels)) if on else None
+        train = command.frequency_hz if on else None
+        offsets = self._stream_offsets()  # stream time - monotonic time [s], per live stream
+        mono_s = command.t_ns / 1e9
         if train is not None and train != self._train:
-            self._train_t0_s = t_s  # output on from zero, or a new frequency or channel set
+            self._train_t0_s = t_s  # output on from zero, or a new frequency
+            self._train_t0_stream_s = {k: round(mono_s + o, 6) for k, o in offsets.items()}
         if on or self._train is not None:  # stimulating, or the zero that ends it
             shown = command if delivered else zero(command.t_ns)
-            self.outbox.stim(t_s, shown, self._train_t0_s if on else None)
+            streams = StreamTimes({k: round(mono_s + o, 6) for k, o in offsets.items()},
+                                  dict(self._train_t0_stream_s) if on else None)
+            self.outbox.stim(t_s, shown, self._train_t0_s if on else None, streams)
         self._train = train
 
     def _request(self, now: int) -> StimRequest | None:

@@ -21,6 +21,7 @@ from bci.stim_artifacts import (
     ArtifactPatient,
     StimPeriod,
     artifact_signals,
+    pulse_artifacts,
     pulses_of,
     with_stimulation,
 )
@@ -79,6 +80,30 @@ def test_a_single_pulse_of_the_strongest_channel_peaks_at_the_asked_ratio() -> N
     peak = np.abs(art[0]).max()  # the sampled peak: at most the spike's, less off its top
     assert 0.7 * 50.0 * 1.2 <= peak <= 50.0 * 1.2 * 1.0001
     assert np.abs(art[1]).max() == pytest.approx(peak * pat.fcz_ratio[strongest], rel=1e-9)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.lists(st.integers(1, 400), min_size=1, max_size=12))
+def test_live_pulse_artifacts_over_any_chunks_equal_one_pass(chunks: list[int]) -> None:
+    """What ``plant_sim serve`` adds chunk by chunk is the offline model's artefact."""
+    pat = _patient(3)
+    pulses = pulses_of([StimPeriod(0.5, 6.0)])
+    n = int(7 * FS)
+    whole = pulse_artifacts(n, FS, 0.0, pulses, pat)
+    kern = pat.kernel(FS)
+    parts, i, k = [], 0, 0
+    while i < n:
+        m = min(chunks[k % len(chunks)], n - i)
+        parts.append(pulse_artifacts(m, FS, i / FS, pulses, pat, kern))
+        i, k = i + m, k + 1
+    assert np.allclose(np.hstack(parts), whole, atol=1e-9)
+    assert np.abs(whole).max() > 10.0
+
+
+def test_an_artifact_patient_survives_json() -> None:
+    pat = _patient(4)
+    back = ArtifactPatient.from_dict(json.loads(json.dumps(pat.to_dict())))
+    assert back == pat
 
 
 def test_trains_survive_an_edf_round_trip(tmp_path: Path) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from gateway.service.config import SessionConfig, build_config
-from gateway.service.session import Outbox
+from gateway.service.session import Outbox, StreamTimes
 from plant_sim.ergometer import ConstantCrank
 from safety.command import SafeStimCommand
 
@@ -43,6 +43,7 @@ class RecordingOutbox(Outbox):
         self.controllers: list[dict[str, Any]] = []
         self.stims: list[SafeStimCommand] = []
         self.trains: list[float | None] = []
+        self.streams: list[StreamTimes | None] = []
         self.on_state: Any = None
 
     def state(self, t_s: float, phase: str, mode: dict[str, Any], reason: str) -> None:
@@ -55,11 +56,12 @@ class RecordingOutbox(Outbox):
         """Record a controller message."""
         self.controllers.append({"on": on, "mode": mode})
 
-    def stim(self, t_s: float, command: SafeStimCommand,
-             train_t0_s: float | None = None) -> None:
+    def stim(self, t_s: float, command: SafeStimCommand, train_t0_s: float | None = None,
+             streams: StreamTimes | None = None) -> None:
         """Record a stim message."""
         self.stims.append(command)
         self.trains.append(train_t0_s)
+        self.streams.append(streams)
 
     @property
     def phases(self) -> list[str]:

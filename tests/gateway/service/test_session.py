@@ -250,17 +250,29 @@ def test_a_start_sends_no_second_zero_but_a_stop_does() -> None:
 
 
 def test_stim_tells_when_its_pulse_train_began() -> None:
-    """``train_t0_s`` (issue 23): constant while frequency and channels hold, None at zero."""
-    r = Rig(start_policy="switch").armed()
+    """``train_t0_s`` (issue 23): constant while the output is on at one frequency (channels
+    come and go in their arcs, the channel list keeps its period), None at zero; the same in
+    each stream's time, offset as the gateway estimates it, fixed for the train."""
+    r = Rig(start_policy="switch", controller="open_loop").armed()
+    offsets = {"eeg": 100.0}
+    r.s._stream_offsets = lambda: dict(offsets)
     r.tick(2)
     r.s.switch(1.0)
-    r.tick(200)
-    on = [(c, t) for c, t in zip(r.out.stims, r.out.trains, strict=True) if not c.is_zero]
+    r.tick(100)
+    offsets["eeg"] = 100.002  # the estimate moves: t_stream_s follows, the train's start not
+    r.tick(100)
+    on = [(c, t, st) for c, t, st in zip(r.out.stims, r.out.trains, r.out.streams,
+                                         strict=True) if not c.is_zero]
     assert on, "the session never stimulated"
-    sets = [tuple(o.ch for o in c.channels) for c, _ in on]
-    for k in range(1, len(on)):
-        same = sets[k] == sets[k - 1] and on[k][0].frequency_hz == on[k - 1][0].frequency_hz
-        assert (on[k][1] == on[k - 1][1]) == same
-    assert all(t is not None and t >= 0 for _, t in on)
+    assert len({tuple(o.ch for o in c.channels) for c, _, _ in on}) > 1, "arcs never moved"
+    assert len({t for _, t, _ in on}) == 1 and on[0][1] is not None and on[0][1] >= 0
+    first = on[0][2]
+    assert first is not None and first.train_t0_s is not None
+    assert first.train_t0_s["eeg"] == pytest.approx(first.t_s["eeg"])
+    assert all(st is not None and st.train_t0_s == first.train_t0_s for _, _, st in on)
+    last = on[-1][2]
+    elapsed_s = (on[-1][0].t_ns - on[0][0].t_ns) / 1e9
+    assert last is not None
+    assert last.t_s["eeg"] - first.t_s["eeg"] == pytest.approx(elapsed_s + 0.002, abs=1e-5)
     r.s.switch(2.0)
     assert r.out.stims[-1].is_zero and r.out.trains[-1] is None

@@ -1,0 +1,361 @@
+"""The stimulation pulses a live detector must know, from the gateway's ``stim`` (issue 23).
+
+The gateway publishes, with every stimulation step, what the link took and when in each live
+stream's own time (``t_stream_s``, ``train_t0_stream_s``, :class:`gateway.messages.StimMsg`).
+The device keeps the settings of one step until the next: the pulses of step ``i`` are those
+of its train's grid (``train_t0 + k / frequency_hz``, the channels that stimulate
+``inter_pulse_s`` apart in channel order) from its ``t`` to the next step's. So the pulses up to
+a stream time are known once the next ``stim`` is in: :class:`StimFollower` turns the messages
+into :class:`~gateway.stim_template.Pulses` of one stream, and :class:`ChunkHold` holds a
+stream's chunks until the pulses that reach them are known (a detector must get the pulses
+before the samples they reach), at most :data:`MAX_HOLD_S`.
+
+The same two classes serve the detectors (``bci run``, ``eog run``) and the simulated patient
+that puts the artefacts into the signals (``plant_sim serve --eeg``): both place the pulses
+where the gateway says they are, so the stream-time estimate's error (a chunk's delay, about
+a millisecond here) is not in the simulation (``docs/hazards.md`` H23).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+
+from gateway.messages import StimMsg
+from gateway.stim_template import CHANNEL_LIST_INTER_PULSE_S, Pulses
+from safety.errors import MessageError
+
+__all__ = ["IDLE_GUARD_S", "MAX_HOLD_S", "ChunkHold", "PulsedFeed", "StimFollower",
+           "step_pulses"]
+
+IDLE_GUARD_S = 0.03
+"""While nothing stimulates, a chunk waits this long for a ``stim`` that starts a train inside
+it (the gateway's step and the message's trip take a few ms) [s]."""
+MAX_HOLD_S = 0.15
+"""No chunk waits longer for its pulses [s]; pulses that come later are counted as late."""
+_RESTART_S = 1.0
+_EPS = 1e-9
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class _Step:
+    """One stimulation step in a stream's time: its grid and what it stimulates."""
+
+    t_s: float
+    train_t0_s: float
+    frequency_hz: float
+    inter_pulse_s: float
+    channels: tuple[tuple[int, float, float], ...]
+    """(channel, amplitude [mA], pulse width [us]) of the channels that stimulate."""
+
+
+def step_pulses(train_t0_s: float, frequency_hz: float, inter_pulse_s: float,
+                channels: Sequence[tuple[int, float, float]], lo_s: float,
+                hi_s: float) -> Pulses:
+    """Return the pulses of one train's grid whose period starts in ``[lo_s, hi_s)``.
+
+    Parameters
+    ----------
+    train_t0_s : float
+        The train's first period [s].
+    frequency_hz : float
+        Stimulation frequency [Hz].
+    inter_pulse_s : float
+        Time between the channels of one period [s].
+    channels : sequence of (int, float, float)
+        Channel, amplitude [mA] and pulse width [us] of the channels that stimulate, fired in
+        channel order.
+    lo_s, hi_s : float
+        The span [s] of period starts (``lo_s`` included).
+
+    Returns
+    -------
+    Pulses
+        The pulses, sorted by time.
+    """
+    chans = sorted(c for c in channels if c[1] > 0 and c[2] > 0)
+    k0 = math.ceil((lo_s - train_t0_s) * frequency_hz - _EPS)
+    k1 = math.ceil((hi_s - train_t0_s) * frequency_hz - _EPS)
+    if not chans or k1 <= k0:
+        return Pulses.empty()
+    base = train_t0_s + np.arange(max(k0, 0), max(k1, 0)) / frequency_hz
+    j = np.arange(len(chans))
+    t = (base[:, None] + j[None, :] * inter_pulse_s).ravel()
+    reps = base.size
+    return Pulses(t, np.tile(np.array([c[0] for c in chans], dtype=np.int64), reps),
+                  np.tile(np.array([c[1] for c in chans]), reps),
+                  np.tile(np.array([c[2] for c in chans]), reps))
+
+
+class StimFollower:
+    """The pulses of one stream, from ``stim`` messages (see the module docstring).
+
+    Thread-safe: ``stim`` arrives on one callback thread, the chunks on another.
+
+    Parameters
+    ----------
+    stream : str
+        ``eeg`` or ``eog``: whose stream time to follow.
+    """
+
+    def __init__(self, stream: str) -> None:
+        self.stream = stream
+        self._lock = threading.Lock()
+        self.counters = {"stim": 0, "unplaced": 0, "late_pulses": 0}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything (a new stream)."""
+        with self._lock:
+            self._step: _Step | None = None
+            self._known_s: float | None = None
+            self._pending: list[Pulses] = []
+            self._fed_s = -math.inf
+
+    @property
+    def active(self) -> bool:
+        """Whether the last step stimulates (its pulses go on until the next ``stim``)."""
+        return self._step is not None
+
+    @property
+    def known_until_s(self) -> float | None:
+        """Stream time [s] up to which every pulse is known (None: no ``stim`` yet)."""
+        return self._known_s
+
+    def on_stim(self, msg: StimMsg) -> None:
+        """Take one ``stim`` message.
+
+        Parameters
+        ----------
+        msg : StimMsg
+            The message (validated).
+        """
+        t = (msg.t_stream_s or {}).get(self.stream)
+        with self._lock:
+            self.counters["stim"] += 1
+            if t is None:  # the gateway has not seen this stream: nothing to place
+                self.counters["unplaced"] += 1
+                return
+            if self._known_s is not None and t < self._known_s - _RESTART_S:
+                self._step, self._known_s = None, None  # a new stream
+                self._pending, self._fed_s = [], -math.inf
+            prev = self._step
+            if prev is not None and t > prev.t_s:
+                self._add(step_pulses(prev.train_t0_s, prev.frequency_hz, prev.inter_pulse_s,
+                                      prev.channels, prev.t_s, t))
+            self._step = self._step_of(msg, t)
+            self._known_s = t if self._known_s is None else max(self._known_s, t)
+
+    def _step_of(self, msg: StimMsg, t: float) -> _Step | None:
+        t0 = (msg.train_t0_stream_s or {}).get(self.stream)
+        chans = tuple((int(c["ch"]), float(c["amplitude_mA"]), float(c["pulse_width_us"]))
+                      for c in msg.channels)
+        if t0 is None or not chans or not msg.frequency_hz > 0:
+            return None
+        ip = msg.inter_pulse_s if msg.inter_pulse_s is not None else CHANNEL_LIST_INTER_PULSE_S
+        return _Step(t, t0, msg.frequency_hz, ip, chans)
+
+    def _add(self, pulses: Pulses) -> None:
+        late = pulses.t_s < self._fed_s
+        if late.any():
+            self.counters["late_pulses"] += int(late.sum())
+            pulses = pulses.between(self._fed_s, math.inf)
+        if pulses.t_s.size:
+            self._pending.append(pulses)
+
+    def take(self, until_s: float) -> Pulses:
+        """Return the known pulses before ``until_s`` [s] not returned yet.
+
+        Parameters
+        ----------
+        until_s : float
+            Stream time [s] of the end of the samples about to be processed.
+
+        Returns
+        -------
+        Pulses
+            Those pulses, sorted by time; later ones stay pending.
+        """
+        with self._lock:
+            allp = Pulses.concat(self._pending)
+            self._pending = [allp.between(until_s, math.inf)]
+            self._fed_s = max(self._fed_s, until_s)
+            return allp.between(-math.inf, until_s)
+
+
+@dataclass(frozen=True)
+class _Held(Generic[T]):
+    arrival_s: float
+    end_s: float
+    item: T
+
+
+class ChunkHold(Generic[T]):
+    """Chunks of one stream, held until the pulses that reach them are known.
+
+    A chunk is released, in order, when the follower knows every pulse up to its end; while
+    nothing stimulates, after :data:`IDLE_GUARD_S`; in any case after :data:`MAX_HOLD_S`.
+    """
+
+    def __init__(self) -> None:
+        self._queue: deque[_Held[T]] = deque()
+
+    def __len__(self) -> int:
+        return len(self._queue)
+
+    def push(self, item: T, end_s: float, arrival_s: float) -> None:
+        """Hold one chunk.
+
+        Parameters
+        ----------
+        item : object
+            The chunk (whatever the caller feeds later).
+        end_s : float
+            Stream time just after its last sample [s].
+        arrival_s : float
+            Monotonic time of its arrival [s].
+        """
+        self._queue.append(_Held(arrival_s, end_s, item))
+
+    def ready(self, now_s: float, follower: StimFollower) -> list[tuple[T, float]]:
+        """Pop the chunks that may be processed now, with their end times.
+
+        Parameters
+        ----------
+        now_s : float
+            Monotonic time [s].
+        follower : StimFollower
+            What is known of the pulses.
+
+        Returns
+        -------
+        list of (object, float)
+            The released chunks and their end [s, stream time], in order.
+        """
+        out: list[tuple[T, float]] = []
+        while self._queue:
+            h = self._queue[0]
+            known = follower.known_until_s
+            waited = now_s - h.arrival_s
+            if not ((known is not None and known >= h.end_s - _EPS)
+                    or (not follower.active and waited >= IDLE_GUARD_S)
+                    or waited >= MAX_HOLD_S):
+                break
+            self._queue.popleft()
+            out.append((h.item, h.end_s))
+        return out
+
+    def clear(self) -> list[Any]:
+        """Drop every held chunk; return them (a stream restarted)."""
+        items = [h.item for h in self._queue]
+        self._queue.clear()
+        return items
+
+
+class PulsedFeed(Generic[T]):
+    """A live detector's input: chunks, each with the pulses that reach it (or None).
+
+    Subscribes to the session's ``stim`` (when ``use_pulses``), holds each chunk in a
+    :class:`ChunkHold` and calls ``process(item, pulses)`` in stream order, from the callback
+    that made it ready or from a 5 ms pump thread. Without ``use_pulses`` every chunk goes
+    straight through with ``None``.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        The node's open session.
+    key : str
+        The session's ``stim`` key.
+    stream : str
+        ``eeg`` or ``eog``.
+    process : callable
+        Called with (item, pulses or None) for each chunk, in order, one call at a time.
+    use_pulses : bool
+        Whether the detector uses the stimulation's pulses.
+    """
+
+    PUMP_S = 0.005
+    """How often held chunks are looked at [s]."""
+
+    def __init__(self, session: Any, key: str, stream: str,
+                 process: Any, *, use_pulses: bool) -> None:
+        self.follower = StimFollower(stream)
+        self.use_pulses = use_pulses
+        self._process = process
+        self._hold: ChunkHold[T] = ChunkHold()
+        self._lock = threading.Lock()
+        self._closed = threading.Event()
+        self._sub = session.declare_subscriber(key, self._on_stim) if use_pulses else None
+        self._thread = threading.Thread(target=self._pump_loop, name=f"pulses:{stream}",
+                                        daemon=True)
+        if use_pulses:
+            self._thread.start()
+
+    def _on_stim(self, sample: Any) -> None:
+        try:
+            msg = StimMsg.from_bytes(bytes(sample.payload.to_bytes()))
+        except MessageError:  # counted, never fatal
+            self.follower.counters["unplaced"] += 1
+            return
+        self.follower.on_stim(msg)
+        self.pump()
+
+    def push(self, item: T, end_s: float, arrival_s: float) -> None:
+        """Give one chunk (validated).
+
+        Parameters
+        ----------
+        item : object
+            What ``process`` gets.
+        end_s : float
+            Stream time just after the chunk's last sample [s].
+        arrival_s : float
+            Monotonic time of its arrival [s].
+        """
+        if not self.use_pulses:
+            with self._lock:
+                self._process(item, None)
+            return
+        with self._lock:
+            self._hold.push(item, end_s, arrival_s)
+        self.pump()
+
+    def pump(self, now_s: float | None = None) -> None:
+        """Process the chunks that are ready.
+
+        Parameters
+        ----------
+        now_s : float, optional
+            Monotonic time [s] (None: now).
+        """
+        with self._lock:
+            for item, end in self._hold.ready(time.monotonic() if now_s is None else now_s,
+                                              self.follower):
+                self._process(item, self.follower.take(end))
+
+    def restart(self) -> None:
+        """Forget the pulses of the old stream (it started again)."""
+        self.follower.reset()
+
+    def _pump_loop(self) -> None:
+        while not self._closed.wait(self.PUMP_S):
+            if len(self._hold):
+                self.pump()
+
+    def close(self) -> None:
+        """Stop following; process what is still held (nothing received is dropped)."""
+        self._closed.set()
+        if self._sub is not None:
+            self._sub.undeclare()
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+        self.pump(math.inf)
