@@ -198,6 +198,11 @@ class BrainSwitchCalibrator(BaseEstimator):
         Subtract stimulation artefacts locked to the known pulses (:mod:`gateway.stim_template`):
         learned on the calibration's stimulated part (``stim`` train annotations) when it has
         one, else online from the session's first stimulation; False: none (the seed's switch).
+    refine_stimulation : bool
+        With a calibration template, also learn the waveforms on the session's own stimulation
+        and use them once learned (about 20 s of stimulation): the calibration's were learned
+        at a low level and are scaled up with their errors (issue 23). Costs 0.05-0.12 CPU s
+        per s of EEG at 250-1000 Hz (``bench/stim_template.py``).
     """
 
     def __init__(self, *, derivation: str = "Cz-FCz", target_label: str = "feet",
@@ -211,7 +216,8 @@ class BrainSwitchCalibrator(BaseEstimator):
                  usable_fp_per_min: float = 1.0, usable_alpha: float = 0.01,
                  random_state: int = 0,
                  pipelines: tuple[str, ...] = ("band-search+gate", "band-search", "plain"),
-                 extrapolate_fp: bool = False, subtract_stimulation: bool = True) -> None:
+                 extrapolate_fp: bool = False, subtract_stimulation: bool = True,
+                 refine_stimulation: bool = True) -> None:
         self.derivation = derivation
         self.target_label = target_label
         self.band_range_hz = band_range_hz
@@ -231,6 +237,7 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.pipelines = pipelines
         self.extrapolate_fp = extrapolate_fp
         self.subtract_stimulation = subtract_stimulation
+        self.refine_stimulation = refine_stimulation
 
     def _data(self, X: Recording | CalibrationData) -> CalibrationData:
         if isinstance(X, Recording):
@@ -400,7 +407,8 @@ class BrainSwitchCalibrator(BaseEstimator):
                             self.refractory_s_, self.reference_band_hz_, self.gate_threshold_,
                             self.average_s, tuple(self.mains_hz),
                             template=self._template_for(fs),
-                            subtract_stimulation=self.subtract_stimulation)
+                            subtract_stimulation=self.subtract_stimulation,
+                            refine_stimulation=self.refine_stimulation)
 
     def _template_for(self, fs_hz: float) -> ArtifactTemplate | None:
         """Return the calibration's template at ``fs_hz`` (another rate: learned online)."""
@@ -561,5 +569,6 @@ def plain_calibrator(**kw: Any) -> BrainSwitchCalibrator:
         An unfitted calibrator of the plain method.
     """
     seed_rule: dict[str, Any] = {"pipelines": ("plain",), "target_fp_per_min": 0.3,
-                                 "extrapolate_fp": False, "subtract_stimulation": False}
+                                 "extrapolate_fp": False, "subtract_stimulation": False,
+                                 "refine_stimulation": False}
     return BrainSwitchCalibrator(**(seed_rule | kw))

@@ -40,6 +40,9 @@ IDLE_GUARD_S = 0.03
 it (the gateway's step and the message's trip take a few ms) [s]."""
 MAX_HOLD_S = 0.15
 """No chunk waits longer for its pulses [s]; pulses that come later are counted as late."""
+MAX_STEP_S = 0.5
+"""A step's settings are taken to hold at most this long [s]: ``stim`` comes every control
+period (25 ms); after a longer silence (messages lost) no pulses are made up."""
 _RESTART_S = 1.0
 _EPS = 1e-9
 
@@ -110,7 +113,7 @@ class StimFollower:
     def __init__(self, stream: str) -> None:
         self.stream = stream
         self._lock = threading.Lock()
-        self.counters = {"stim": 0, "unplaced": 0, "late_pulses": 0}
+        self.counters = {"stim": 0, "unplaced": 0, "late_pulses": 0, "gaps": 0}
         self.reset()
 
     def reset(self) -> None:
@@ -120,6 +123,7 @@ class StimFollower:
             self._known_s: float | None = None
             self._pending: list[Pulses] = []
             self._fed_s = -math.inf
+            self._arrival_s = -math.inf
 
     @property
     def active(self) -> bool:
@@ -131,16 +135,35 @@ class StimFollower:
         """Stream time [s] up to which every pulse is known (None: no ``stim`` yet)."""
         return self._known_s
 
-    def on_stim(self, msg: StimMsg) -> None:
+    def stimulating(self, now_s: float) -> bool:
+        """Whether pulses may still come: the last step stimulates and came recently.
+
+        Parameters
+        ----------
+        now_s : float
+            Monotonic time [s].
+
+        Returns
+        -------
+        bool
+            False once the last ``stim`` is a zero, or older than :data:`MAX_STEP_S` (the
+            gateway went silent: its stimulator's own watchdog stops the output).
+        """
+        return self._step is not None and now_s - self._arrival_s <= MAX_STEP_S
+
+    def on_stim(self, msg: StimMsg, arrival_s: float | None = None) -> None:
         """Take one ``stim`` message.
 
         Parameters
         ----------
         msg : StimMsg
             The message (validated).
+        arrival_s : float, optional
+            Its arrival [s, monotonic] (None: now).
         """
         t = (msg.t_stream_s or {}).get(self.stream)
         with self._lock:
+            self._arrival_s = time.monotonic() if arrival_s is None else arrival_s
             self.counters["stim"] += 1
             if t is None:  # the gateway has not seen this stream: nothing to place
                 self.counters["unplaced"] += 1
@@ -150,8 +173,10 @@ class StimFollower:
                 self._pending, self._fed_s = [], -math.inf
             prev = self._step
             if prev is not None and t > prev.t_s:
+                if t - prev.t_s > MAX_STEP_S:
+                    self.counters["gaps"] += 1
                 self._add(step_pulses(prev.train_t0_s, prev.frequency_hz, prev.inter_pulse_s,
-                                      prev.channels, prev.t_s, t))
+                                      prev.channels, prev.t_s, min(t, prev.t_s + MAX_STEP_S)))
             self._step = self._step_of(msg, t)
             self._known_s = t if self._known_s is None else max(self._known_s, t)
 
@@ -203,7 +228,8 @@ class ChunkHold(Generic[T]):
     """Chunks of one stream, held until the pulses that reach them are known.
 
     A chunk is released, in order, when the follower knows every pulse up to its end; while
-    nothing stimulates, after :data:`IDLE_GUARD_S`; in any case after :data:`MAX_HOLD_S`.
+    nothing stimulates (or ``stim`` has been silent for :data:`MAX_STEP_S`), after
+    :data:`IDLE_GUARD_S`; in any case after :data:`MAX_HOLD_S`.
     """
 
     def __init__(self) -> None:
@@ -247,7 +273,7 @@ class ChunkHold(Generic[T]):
             known = follower.known_until_s
             waited = now_s - h.arrival_s
             if not ((known is not None and known >= h.end_s - _EPS)
-                    or (not follower.active and waited >= IDLE_GUARD_S)
+                    or (not follower.stimulating(now_s) and waited >= IDLE_GUARD_S)
                     or waited >= MAX_HOLD_S):
                 break
             self._queue.popleft()

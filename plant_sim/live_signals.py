@@ -232,7 +232,8 @@ class LiveSignals:
         while not stop.is_set():
             waited = time.monotonic() - due
             known = f.known_until_s
-            if ((known is not None and known >= end_s) or (not f.active and waited >= IDLE_GUARD_S)
+            if ((known is not None and known >= end_s)
+                    or (not f.stimulating(time.monotonic()) and waited >= IDLE_GUARD_S)
                     or waited >= MAX_HOLD_S):
                 self.counters["held_ms_max"] = max(self.counters["held_ms_max"], waited * 1e3)
                 return

@@ -14,8 +14,10 @@ arcs at 40 Hz and 35 rpm for the whole session, pulse artefacts whose spike at C
 ``--peak-ratio`` x the user's beta RMS, pedalling motion; ``bci.stim_artifacts``, the
 patient's transfer drawn from the user's seed). Same brain, same trials: the difference is the
 stimulation alone. Methods: ours (``BrainSwitchCalibrator``: artefacts subtracted with the
-template learned on the calibration's stimulated minute, ``gateway.stim_template``), ours without
-the subtraction, and the seed's plain switch. Writes ``<out>.json``, ``<out>.md``, ``<out>.png``.
+template learned on the calibration's stimulated minute, ``gateway.stim_template``, then with
+the waveforms learned on the session's own stimulation once they hold enough pulses), ours with
+the calibration's template only, ours without the subtraction, and the seed's plain switch.
+Writes ``<out>.json``, ``<out>.md``, ``<out>.png``.
 """
 
 from __future__ import annotations
@@ -38,7 +40,9 @@ from bci.population import draw_user, make_session
 from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
 from gateway.stim_template import pulses_from_annotations
 
-METHODS = ("ours", "ours-refined", "ours-no-subtraction", "plain")
+METHODS = ("ours", "ours-template-only", "ours-no-subtraction", "plain")
+"""``ours``: the calibration's template, refined on the session's own stimulation (the default);
+``ours-template-only``: the calibration's template alone (before issue 23's refinement)."""
 PEAK_RATIO = 50.0
 CALIBRATION_STIM_S = 60.0
 """The calibration ends with this much stimulated rest, at CALIBRATION_LEVEL [s]."""
@@ -70,7 +74,8 @@ def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
     for name, est in ests:
         t0 = time.perf_counter()
         fitted = est.fit(cal)
-        variants = [(name, False), *([("ours-refined", True)] if name == "ours" else [])]
+        variants = [(name, est.refine_stimulation),
+                    *([("ours-template-only", False)] if name == "ours" else [])]
         for shown, refine in variants:
             row[shown] = {"usable": bool(fitted.usable_), "fit_s": time.perf_counter() - t0}
             for cond, rec in (("off", test), ("on", stim)):

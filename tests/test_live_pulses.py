@@ -11,6 +11,7 @@ artefacts must matter (blind to them, the detections differ).
 from __future__ import annotations
 
 import heapq
+import itertools
 import json
 import math
 from typing import Any
@@ -57,7 +58,7 @@ def _steps() -> list[dict[str, Any]]:
 
 def _pulses(steps: list[dict[str, Any]]) -> Pulses:
     parts = []
-    for a, b in zip(steps, steps[1:], strict=False):
+    for a, b in itertools.pairwise(steps):
         chans = [(c["ch"], c["amplitude_mA"], c["pulse_width_us"]) for c in a["channels"]]
         parts.append(step_pulses(ON_S[0], F_HZ, CHANNEL_LIST_INTER_PULSE_S, chans, a["t_s"],
                                  b["t_s"]))

@@ -154,6 +154,26 @@ def test_the_template_removes_what_the_pulses_add_to_the_band() -> None:
     assert _band_power(refined[late], (41.0, 49.0)) < 2 * _band_power(clean[late], (41.0, 49.0))
 
 
+def test_a_calibration_template_refined_on_the_session_leaves_less() -> None:
+    """``refine``: the low-level calibration's template first, the session's own once learned."""
+    x, pulses, _ = _stimulated_eeg(3, level=0.3)
+    template = ArtifactTemplate.fit(x, FS, pulses)
+    y, p4, clean = _stimulated_eeg(4)
+    t = np.arange(y.size) / FS
+    left = {}
+    for refine in (False, True, None):  # None: no calibration template, learned online only
+        sub = ArtifactSubtractor(FS, template if refine is not None else None,
+                                 refine=bool(refine))
+        sub.add_pulses(p4)
+        out = np.concatenate([sub.update(y[i:i + 8], t[i]) for i in range(0, y.size, 8)])
+        early, late = slice(int(21 * FS), int(35 * FS)), slice(int(70 * FS), int(99 * FS))
+        left[refine] = [_band_power(out[s] - clean[s], (20.0, 30.0)) for s in (early, late)]
+        assert (sub.template is template) is (refine is False)
+    assert left[True][0] == pytest.approx(left[False][0], rel=1e-9)  # before it takes over
+    assert left[True][1] == pytest.approx(left[None][1], rel=1e-6)  # then the session's own
+    assert left[True][1] < 0.8 * left[False][1]
+
+
 def _chunked(sub: ArtifactSubtractor, x: np.ndarray, pulses: Pulses,
              sizes: list[int]) -> np.ndarray:
     got, i, left = [], 0, list(sizes)
@@ -224,8 +244,9 @@ def test_calibration_files_keep_the_template_and_the_plain_switch_ignores_pulses
     back = BrainSwitchCalibrator.load(fitted.save(tmp_path / "c.json"))
     assert back.template_ is not None and fitted.template_ is not None
     np.testing.assert_allclose(back.template_.kernels, fitted.template_.kernels, atol=1e-5)
+    assert back.params(FS).refine_stimulation  # refined on the session's own stimulation
     plain = plain_calibrator().fit(cal)
-    assert plain.template_ is None
+    assert plain.template_ is None and not plain.params(FS).refine_stimulation
     x, pulses, _ = _stimulated_eeg(10)
     with_p = BrainSwitchDetector(plain.params(FS)).update(x, 0.0, pulses)
     without = BrainSwitchDetector(plain.params(FS)).update(x, 0.0)

@@ -96,14 +96,23 @@ def test_the_hold_releases_a_chunk_when_its_pulses_are_known() -> None:
     f = StimFollower("eeg")
     hold: ChunkHold[str] = ChunkHold()
     msgs = schedule(4)
-    f.on_stim(msgs[0])  # train on from 101.0 (stream)
+    f.on_stim(msgs[0], arrival_s=0.0)  # train on from 101.0 (stream)
     hold.push("a", 101.02, arrival_s=0.0)
     assert hold.ready(0.01, f) == []  # its pulses are not all known: wait
-    f.on_stim(msgs[1])  # known up to 101.025
+    f.on_stim(msgs[1], arrival_s=0.01)  # known up to 101.025
     assert hold.ready(0.011, f) == [("a", 101.02)]
     hold.push("b", 101.06, arrival_s=0.02)
     assert hold.ready(0.02 + MAX_HOLD_S - 0.001, f) == []
     assert hold.ready(0.02 + MAX_HOLD_S, f) == [("b", 101.06)]  # never longer than this
+
+
+def test_a_gateway_gone_silent_mid_train_holds_chunks_only_the_guard() -> None:
+    f = StimFollower("eeg")
+    hold: ChunkHold[str] = ChunkHold()
+    f.on_stim(schedule(4)[0], arrival_s=0.0)  # on, then nothing more
+    hold.push("a", 102.0, arrival_s=1.0)
+    assert f.stimulating(0.4) and not f.stimulating(1.0)
+    assert hold.ready(1.0 + IDLE_GUARD_S, f) == [("a", 102.0)]
 
 
 def test_while_nothing_stimulates_a_chunk_waits_only_the_guard() -> None:
@@ -126,7 +135,7 @@ def test_the_stream_offset_is_the_least_delayed_chunks_bound() -> None:
     assert o.stream_s(1010.0) == pytest.approx(0.032)
 
 
-@pytest.mark.parametrize("field, value", [
+@pytest.mark.parametrize(("field", "value"), [
     ("t_stream_s", {"ekg": 1.0}), ("t_stream_s", {"eeg": "1"}), ("t_stream_s", [1.0]),
     ("train_t0_stream_s", {"eeg": True}), ("train_t0_stream_s", {"eog": 1e300}),
 ])
@@ -134,3 +143,12 @@ def test_stim_refuses_stream_times_it_cannot_place(field: str, value: object) ->
     with pytest.raises(MessageError, match="stim"):
         StimMsg(t_s=1.0, frequency_hz=F_HZ, channels=[], node="gateway", seq=1, epoch=1,
                 **{field: value}).validate()  # type: ignore[arg-type]
+
+
+def test_a_long_silence_between_steps_makes_up_no_pulses() -> None:
+    """A lost run of ``stim`` (or a forged far-future one) cannot make a flood of pulses."""
+    f = StimFollower("eeg")
+    f.on_stim(stim(1.0, 1.0, [(1, 20.0)]))
+    f.on_stim(stim(5.0e6, 1.0, [(1, 20.0)]))  # 58 days later
+    p = f.take(math.inf)
+    assert 0 < p.t_s.size <= 0.5 * F_HZ + 1 and f.counters["gaps"] == 1

@@ -94,7 +94,7 @@ def test_the_live_eeg_carries_the_announced_pulses() -> None:
     for m in sent:
         follower.on_stim(m)
     pulses = follower.take(math.inf)
-    assert pulses.t_s.size > 300 and 1.0 <= pulses.t_s.min() and pulses.t_s.max() < 4.1
+    assert pulses.t_s.size > 300 and pulses.t_s.min() >= 1.0 and pulses.t_s.max() < 4.1
     want = pulse_artifacts(rec.n_samples, rec.fs_hz, 0.0, pulses, pat)
     added = out - rec.data
     np.testing.assert_allclose(added, want, atol=1e-6)
