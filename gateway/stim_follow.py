@@ -22,7 +22,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -313,7 +313,7 @@ class PulsedFeed(Generic[T]):
     """How often held chunks are looked at [s]."""
 
     def __init__(self, session: Any, key: str, stream: str,
-                 process: Any, *, use_pulses: bool) -> None:
+                 process: Callable[[T, Pulses | None], None], *, use_pulses: bool) -> None:
         self.follower = StimFollower(stream)
         self.use_pulses = use_pulses
         self._process = process

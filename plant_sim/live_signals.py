@@ -104,14 +104,35 @@ class CrankHistory:
         self._lock = threading.Lock()
 
     def add(self, mono_s: float, angle_rad: float, cadence_rad_s: float) -> None:
-        """Add one plant step (angle not wrapped, cadence negative forward)."""
+        """Add one plant step.
+
+        Parameters
+        ----------
+        mono_s : float
+            Monotonic time [s].
+        angle_rad : float
+            Right crank angle, not wrapped [rad].
+        cadence_rad_s : float
+            Its derivative [rad/s] (negative forward).
+        """
         with self._lock:
             self._rows.append((mono_s, angle_rad, cadence_rad_s))
             while self._rows and self._rows[0][0] < mono_s - self._keep_s:
                 self._rows.popleft()
 
     def at(self, mono_s: Array) -> tuple[Array, Array]:
-        """Return the angle [rad] and cadence [rad/s] at monotonic times (held at the ends)."""
+        """Return the crank at monotonic times, interpolated (held at the ends).
+
+        Parameters
+        ----------
+        mono_s : ndarray
+            Monotonic times [s].
+
+        Returns
+        -------
+        tuple of ndarray
+            Angle [rad] and cadence [rad/s] at each time.
+        """
         with self._lock:
             rows = np.array(self._rows) if self._rows else np.zeros((1, 3))
         return (np.interp(mono_s, rows[:, 0], rows[:, 1]),
