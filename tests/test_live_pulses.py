@@ -14,6 +14,7 @@ import heapq
 import itertools
 import json
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -38,6 +39,8 @@ FS = 250.0
 STEP_S = 0.025
 F_HZ = 40.0
 ON_S = (5.0, 65.0)
+SPEED = 4.0
+"""The publisher's pace [x real time]."""
 
 
 def _steps() -> list[dict[str, Any]]:
@@ -100,17 +103,23 @@ def test_the_bci_node_detects_as_offline_with_the_pulses_of_stim() -> None:
             assert node.feed.use_pulses
             assert gw.wait_matching(keys.signal_eeg("t"), timeout_s=30.0)
             assert gw.wait_matching(keys.stim("t"), timeout_s=30.0)
-            for _, kind, i in heapq.merge(stims, chunks):
-                if kind == 0:
-                    gw.put(keys.stim("t"), StimMsg, **steps[i])
-                else:
-                    gw.put(keys.signal_eeg("t"), SignalChunk, t0_s=i / FS, fs_hz=FS,
-                           labels=list(rec.labels), data=data[:, i:i + n].tolist())
-            assert wait_until(lambda: node.counters["chunks"] == len(chunks), timeout=60)
-            assert wait_until(lambda: len(got) >= len(offline), timeout=10)
-            follower = node.feed.follower.counters
-            node.close()
+            start = time.monotonic()
+            try:
+                for t, kind, i in heapq.merge(stims, chunks):
+                    # at SPEED x real time: a chunk must not wait MAX_HOLD_S for its step
+                    # behind a burst of thousands of messages on a loaded machine
+                    time.sleep(max(0.0, start + t / SPEED - time.monotonic()))
+                    if kind == 0:
+                        gw.put(keys.stim("t"), StimMsg, **steps[i])
+                    else:
+                        gw.put(keys.signal_eeg("t"), SignalChunk, t0_s=i / FS, fs_hz=FS,
+                               labels=list(rec.labels), data=data[:, i:i + n].tolist())
+                assert wait_until(lambda: node.counters["chunks"] == len(chunks), timeout=60)
+                wait_until(lambda: len(got) >= len(offline), timeout=10)
+                follower = dict(node.feed.follower.counters)
+            finally:
+                node.close()
         sub.undeclare()
+    assert follower["stim"] == len(steps) and follower["late_pulses"] == 0, follower
     assert [round(m["t_s"], 3) for m in got] == [round(t, 3) for t in offline]
-    assert follower["stim"] == len(steps) and follower["late_pulses"] == 0
     assert any(20.0 < t < 30.0 for t in offline)
