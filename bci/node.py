@@ -55,9 +55,6 @@ class BciNode:
         uses = calibration.detector().params.subtract_stimulation
         self.feed: PulsedFeed[tuple[SignalChunk, np.ndarray]] = PulsedFeed(
             node.session, keys.stim(node.session_id), "eeg", self._process, use_pulses=uses)
-        if self.feed.use_pulses:
-            log.info("following %s: the stimulation's pulses go to the detector with the "
-                     "samples they reach", keys.stim(node.session_id))
         self._sub = node.session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, sample: Any) -> None:

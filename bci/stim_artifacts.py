@@ -36,9 +36,10 @@ from gateway.cycling.pattern import in_arc
 from gateway.recordings import Annotation, Recording
 from gateway.stim_template import CHANNEL_LIST_INTER_PULSE_S, Pulses, trains_to_annotations
 
-__all__ = ["EXAMPLE_CHANNELS", "INTER_PULSE_S", "STIM_LABEL", "ArtifactPatient", "ChannelStim",
-           "StimPeriod", "artifact_signals", "motion_sway", "period_annotations",
-           "pulse_artifacts", "pulses_of", "with_stimulation"]
+__all__ = ["CALIBRATION_LEVEL", "CALIBRATION_STIM_S", "EXAMPLE_CHANNELS", "INTER_PULSE_S",
+           "STIM_LABEL", "ArtifactPatient", "ChannelStim", "StimPeriod", "artifact_signals",
+           "motion_sway", "period_annotations", "pulse_artifacts", "pulses_of",
+           "with_stimulated_rest", "with_stimulation"]
 
 Array = NDArray[np.float64]
 
@@ -46,6 +47,10 @@ INTER_PULSE_S = CHANNEL_LIST_INTER_PULSE_S
 """Time between the channels of one period in channel list mode [s]."""
 STIM_LABEL = "stimulation"
 """Annotation text of a stimulated period."""
+CALIBRATION_STIM_S = 60.0
+"""A stimulated calibration ends with this much stimulated rest [s] (the template's data)."""
+CALIBRATION_LEVEL = 0.3
+"""... at this fraction of the session's amplitudes (a tolerable level, as a protocol would)."""
 _PHASES = 64  # sub-sample positions of the sampled kernel
 _KERNEL_S = 0.08
 _FINE_PER_SAMPLE = 64
@@ -398,3 +403,30 @@ def with_stimulation(rec: Recording, periods: Sequence[StimPeriod], patient: Art
     ann = tuple(sorted((*rec.annotations, *period_annotations(periods)),
                        key=lambda a: a.onset_s))
     return Recording(data, rec.fs_hz, rec.labels, rec.units, ann, rec.source)
+
+
+def with_stimulated_rest(rec: Recording, patient: ArtifactPatient, rng: np.random.Generator,
+                         *, stim_s: float = CALIBRATION_STIM_S,
+                         level: float = CALIBRATION_LEVEL) -> Recording:
+    """Return a calibration recording whose last ``stim_s`` are stimulated at ``level``.
+
+    Parameters
+    ----------
+    rec : Recording
+        The calibration (channels ``Cz`` and ``FCz``), ending in rest at least ``stim_s`` long.
+    patient : ArtifactPatient
+        How stimulation and pedalling reach the scalp.
+    rng : numpy.random.Generator
+        Source of the motion artefact's phases.
+    stim_s : float
+        Stimulated rest at the end [s].
+    level : float
+        Fraction of the example profile's amplitudes.
+
+    Returns
+    -------
+    Recording
+        The recording with the artefacts added and the trains annotated.
+    """
+    end = rec.duration_s
+    return with_stimulation(rec, [StimPeriod(end - stim_s, end, level=level)], patient, rng)

@@ -45,9 +45,6 @@ class EogNode:
         self._out = keys.cmd_eog(node.session_id)
         self.feed: PulsedFeed[tuple[SignalChunk, np.ndarray]] = PulsedFeed(
             node.session, keys.stim(node.session_id), "eog", self._process, use_pulses=True)
-        if self.feed.use_pulses:
-            log.info("following %s: the stimulation's pulses go to the detector with the "
-                     "samples they reach", keys.stim(node.session_id))
         self._sub = node.session.declare_subscriber(keys.signal_eog(node.session_id),
                                                     self._on_sample)
 

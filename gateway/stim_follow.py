@@ -18,6 +18,7 @@ a millisecond here) is not in the simulation (``docs/hazards.md`` H23).
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -33,7 +34,7 @@ from gateway.stim_template import CHANNEL_LIST_INTER_PULSE_S, Pulses
 from safety.errors import MessageError
 
 __all__ = ["IDLE_GUARD_S", "MAX_HOLD_S", "ChunkHold", "PulsedFeed", "StimFollower",
-           "step_pulses"]
+           "may_process", "step_pulses"]
 
 IDLE_GUARD_S = 0.03
 """While nothing stimulates, a chunk waits this long for a ``stim`` that starts a train inside
@@ -45,6 +46,8 @@ MAX_STEP_S = 0.5
 period (25 ms); after a longer silence (messages lost) no pulses are made up."""
 _RESTART_S = 1.0
 _EPS = 1e-9
+
+log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
@@ -119,11 +122,15 @@ class StimFollower:
     def reset(self) -> None:
         """Forget everything (a new stream)."""
         with self._lock:
-            self._step: _Step | None = None
-            self._known_s: float | None = None
-            self._pending: list[Pulses] = []
-            self._fed_s = -math.inf
+            self._clear()
             self._arrival_s = -math.inf
+
+    def _clear(self) -> None:
+        """Forget the trains and the pulses (the caller holds the lock)."""
+        self._step: _Step | None = None
+        self._known_s: float | None = None
+        self._pending: list[Pulses] = []
+        self._fed_s = -math.inf
 
     @property
     def active(self) -> bool:
@@ -169,8 +176,7 @@ class StimFollower:
                 self.counters["unplaced"] += 1
                 return
             if self._known_s is not None and t < self._known_s - _RESTART_S:
-                self._step, self._known_s = None, None  # a new stream
-                self._pending, self._fed_s = [], -math.inf
+                self._clear()  # a new stream
             prev = self._step
             if prev is not None and t > prev.t_s:
                 if t - prev.t_s > MAX_STEP_S:
@@ -217,6 +223,35 @@ class StimFollower:
             return allp.between(-math.inf, until_s)
 
 
+def may_process(follower: StimFollower, end_s: float, waited_s: float, now_s: float) -> bool:
+    """Whether samples up to ``end_s`` may be processed (or published) now.
+
+    Yes when every pulse before ``end_s`` is known; while nothing stimulates (or ``stim`` has
+    been silent for :data:`MAX_STEP_S`) once they have waited :data:`IDLE_GUARD_S`; in any
+    case once they have waited :data:`MAX_HOLD_S`.
+
+    Parameters
+    ----------
+    follower : StimFollower
+        What is known of the pulses.
+    end_s : float
+        Stream time just after the samples [s].
+    waited_s : float
+        How long they have waited [s].
+    now_s : float
+        Monotonic time [s].
+
+    Returns
+    -------
+    bool
+        Whether they may go.
+    """
+    known = follower.known_until_s
+    return ((known is not None and known >= end_s - _EPS)
+            or (not follower.stimulating(now_s) and waited_s >= IDLE_GUARD_S)
+            or waited_s >= MAX_HOLD_S)
+
+
 @dataclass(frozen=True)
 class _Held(Generic[T]):
     arrival_s: float
@@ -227,9 +262,7 @@ class _Held(Generic[T]):
 class ChunkHold(Generic[T]):
     """Chunks of one stream, held until the pulses that reach them are known.
 
-    A chunk is released, in order, when the follower knows every pulse up to its end; while
-    nothing stimulates (or ``stim`` has been silent for :data:`MAX_STEP_S`), after
-    :data:`IDLE_GUARD_S`; in any case after :data:`MAX_HOLD_S`.
+    Chunks are released in order, each once :func:`may_process` says so.
     """
 
     def __init__(self) -> None:
@@ -270,11 +303,7 @@ class ChunkHold(Generic[T]):
         out: list[tuple[T, float]] = []
         while self._queue:
             h = self._queue[0]
-            known = follower.known_until_s
-            waited = now_s - h.arrival_s
-            if not ((known is not None and known >= h.end_s - _EPS)
-                    or (not follower.stimulating(now_s) and waited >= IDLE_GUARD_S)
-                    or waited >= MAX_HOLD_S):
+            if not may_process(follower, h.end_s, now_s - h.arrival_s, now_s):
                 break
             self._queue.popleft()
             out.append((h.item, h.end_s))
@@ -321,6 +350,9 @@ class PulsedFeed(Generic[T]):
         self._lock = threading.Lock()
         self._closed = threading.Event()
         self._sub = session.declare_subscriber(key, self._on_stim) if use_pulses else None
+        if use_pulses:
+            log.info("following %s: the stimulation's pulses go to the detector with the "
+                     "samples they reach", key)
         self._thread = threading.Thread(target=self._pump_loop, name=f"pulses:{stream}",
                                         daemon=True)
         if use_pulses:

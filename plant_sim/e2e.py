@@ -40,7 +40,7 @@ import zenoh
 
 from bci.calibrate import BrainSwitchCalibrator
 from bci.commands import run_detector
-from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
+from bci.stim_artifacts import CALIBRATION_STIM_S, ArtifactPatient, with_stimulated_rest
 from bci.synthetic import EEGUser, make_eeg_session
 from eog.classify import GazeCalibrator
 from eog.directions import Direction, Size
@@ -86,10 +86,6 @@ REACTION_S = 1.0
 ARTIFACT_RATIO = 50.0
 """Pulse spike at Cz of the strongest channel over the patient's upper-beta RMS (issue 23's
 upper end); the EOG's spikes the same over 1.2 uV (``scripts/eog_stimulation.py``)."""
-CALIBRATION_STIM_S = 60.0
-"""The brain switch calibration ends with this much stimulated rest [s] (the template)."""
-CALIBRATION_LEVEL = 0.3
-"""... at this fraction of the session's amplitudes (a low level, as a protocol would)."""
 CALIBRATION_TRIALS = 20
 LOOK_AGAIN_S = 1.9
 """A patient who sees no start after the look up looks up again this much later [s] (after
@@ -137,9 +133,7 @@ def make_patient(folder: Path, seed: int = 2,
     onsets = (60.0 + np.concatenate([[0.0], np.cumsum(gaps)])).tolist()
     end = onsets[-1] + 14.0 + CALIBRATION_STIM_S
     cal = make_eeg_session(rng, user, imagery_at_s=onsets, duration_s=end)
-    cal = with_stimulation(cal, [StimPeriod(end - CALIBRATION_STIM_S, end,
-                                            level=CALIBRATION_LEVEL)], artifacts.eeg, art_rng)
-    bci_cal = BrainSwitchCalibrator().fit(cal)
+    bci_cal = BrainSwitchCalibrator().fit(with_stimulated_rest(cal, artifacts.eeg, art_rng))
     bci_cal.save(folder / "bci-calibration.json")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)

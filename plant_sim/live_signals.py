@@ -7,7 +7,8 @@ there (:mod:`bci.stim_artifacts`): a pulse artefact for every pulse the gateway'
 messages say the stimulator gives (their times in each stream's time, their channels, mA and
 us; :class:`gateway.stim_follow.StimFollower`) and the pedalling sway at the plant's own crank
 angle. A chunk is put once the pulses that reach it are known (the next ``stim``, at most
-:data:`gateway.stim_follow.MAX_HOLD_S` late): an amplifier latency of up to one control step.
+:data:`gateway.stim_follow.MAX_HOLD_S` late, :func:`gateway.stim_follow.may_process`): an
+amplifier latency of up to one control step.
 
 The artefact patients (one for the EEG, one for the EOG) and the sway's phases come from a JSON
 file (:func:`write_artifacts`), the same ones the patient's calibration was made with.
@@ -34,7 +35,7 @@ from gateway import keys
 from gateway.messages import SignalChunk, StimMsg
 from gateway.node import Node
 from gateway.recordings import Recording
-from gateway.stim_follow import IDLE_GUARD_S, MAX_HOLD_S, StimFollower
+from gateway.stim_follow import StimFollower, may_process
 from gateway.stim_template import SPAN_S, Pulses
 from gateway.tools.replay import CHUNK_S
 from safety.errors import ConfigError, MessageError
@@ -249,14 +250,11 @@ class LiveSignals:
         art = self._art.get(kind)
         if art is None:
             return
-        f = art.follower
         while not stop.is_set():
-            waited = time.monotonic() - due
-            known = f.known_until_s
-            if ((known is not None and known >= end_s)
-                    or (not f.stimulating(time.monotonic()) and waited >= IDLE_GUARD_S)
-                    or waited >= MAX_HOLD_S):
-                self.counters["held_ms_max"] = max(self.counters["held_ms_max"], waited * 1e3)
+            now = time.monotonic()
+            if may_process(art.follower, end_s, now - due, now):
+                self.counters["held_ms_max"] = max(self.counters["held_ms_max"],
+                                                   (now - due) * 1e3)
                 return
             stop.wait(0.002)
 

@@ -37,16 +37,19 @@ from bci.commands import run_detector
 from bci.metrics import score
 from bci.online import BrainSwitchDetector
 from bci.population import draw_user, make_session
-from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
+from bci.stim_artifacts import (
+    CALIBRATION_STIM_S,
+    ArtifactPatient,
+    StimPeriod,
+    with_stimulated_rest,
+    with_stimulation,
+)
 from gateway.stim_template import pulses_from_annotations
 
 METHODS = ("ours", "ours-template-only", "ours-no-subtraction", "plain")
 """``ours``: the calibration's template, refined on the session's own stimulation (the default);
 ``ours-template-only``: the calibration's template alone (before issue 23's refinement)."""
 PEAK_RATIO = 50.0
-CALIBRATION_STIM_S = 60.0
-"""The calibration ends with this much stimulated rest, at CALIBRATION_LEVEL [s]."""
-CALIBRATION_LEVEL = 0.3
 
 
 def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
@@ -57,9 +60,7 @@ def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
     test = make_session(rng, user, kind="test", idle_s=120.0)
     art_rng = np.random.default_rng([seed, 23])
     patient = ArtifactPatient.draw(art_rng, peak_ratio=peak_ratio, beta_uV=user.beta_uV)
-    end = cal.duration_s
-    cal = with_stimulation(cal, [StimPeriod(end - CALIBRATION_STIM_S, end,
-                                            level=CALIBRATION_LEVEL)], patient, art_rng)
+    cal = with_stimulated_rest(cal, patient, art_rng)
     stim = with_stimulation(test, [StimPeriod(0.0, test.duration_s,
                                               angle0_rad=float(art_rng.uniform(0, 6.28)))],
                             patient, art_rng)

@@ -21,6 +21,7 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -76,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--parallel", type=int, default=2)
     p.add_argument("--artifact-ratio", type=float, default=50.0)
     p.add_argument("--out", default=str(ROOT / "docs" / "results" / "demo_artifacts"))
-    p.add_argument("--work", default="/tmp/fesgate-demo-runs")
+    p.add_argument("--work", default=str(Path(tempfile.gettempdir()) / "fesgate-demo-runs"),
+                   help="where each run's output folder goes")
     args = p.parse_args(argv)
     seeds = list(range(args.seeds_from, args.seeds_from + args.runs))
     work = Path(args.work)

@@ -439,15 +439,14 @@ class Session:
         on = delivered and not command.is_zero
         t_s = self.t_s(command.t_ns)
         train = command.frequency_hz if on else None
-        offsets = self._stream_offsets()  # stream time - monotonic time [s], per live stream
-        mono_s = command.t_ns / 1e9
-        if train is not None and train != self._train:
-            self._train_t0_s = t_s  # output on from zero, or a new frequency
-            self._train_t0_stream_s = {k: round(mono_s + o, 6) for k, o in offsets.items()}
         if on or self._train is not None:  # stimulating, or the zero that ends it
+            mono_s = command.t_ns / 1e9  # + stream time - monotonic time, per live stream
+            in_streams = {k: round(mono_s + o, 6) for k, o in self._stream_offsets().items()}
+            if train is not None and train != self._train:
+                self._train_t0_s = t_s  # output on from zero, or a new frequency
+                self._train_t0_stream_s = in_streams
             shown = command if delivered else zero(command.t_ns)
-            streams = StreamTimes({k: round(mono_s + o, 6) for k, o in offsets.items()},
-                                  dict(self._train_t0_stream_s) if on else None)
+            streams = StreamTimes(in_streams, dict(self._train_t0_stream_s) if on else None)
             self.outbox.stim(t_s, shown, self._train_t0_s if on else None, streams)
         self._train = train
 
