@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from bci import commands
+from gateway import stim_frequency
 from gateway.node import add_client_arguments
 from gateway.recordings import add_recording_arguments
 from gateway.tools.calibrate import add_live_arguments
@@ -30,6 +31,16 @@ def _common(p: argparse.ArgumentParser, *, calibration: bool = True) -> None:
                         f"{commands.OFFLINE_CHUNK_S:g}; any chunking gives the same detections)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     add_recording_arguments(p)
+
+
+def _fitted_calibration(p: argparse.ArgumentParser) -> None:
+    """``--calibration`` (a JSON, or a recording fitted at start) and what fitting needs."""
+    p.add_argument("--calibration", required=True, help="calibration JSON or recording")
+    p.add_argument("--calibration-crop", metavar="START:STOP",
+                   help="use only this part of the calibration recording [s]")
+    p.add_argument("--derivation", default="Cz-FCz", help="bipolar 'A-B' or one channel label")
+    p.add_argument("--target-label", default="feet",
+                   help="annotation text of the foot-imagery events")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,15 +82,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=commands.erds)
     p = sub.add_parser("run", help="the brain switch as a zenoh node (signal/eeg -> cmd/bci)")
     p.add_argument("--session", required=True, help="session id")
-    p.add_argument("--calibration", required=True, help="calibration JSON or recording")
-    p.add_argument("--calibration-crop", metavar="START:STOP",
-                   help="use only this part of the calibration recording [s]")
-    p.add_argument("--derivation", default="Cz-FCz", help="bipolar 'A-B' or one channel label")
-    p.add_argument("--target-label", default="feet",
-                   help="annotation text of the foot-imagery events")
+    _fitted_calibration(p)
     add_client_arguments(p)
     p.add_argument("--name", default="bci", help="node name")
     p.set_defaults(func=commands.run, long_running=True)
+    p = sub.add_parser("stim-frequency", help="a stimulation frequency whose harmonics avoid "
+                       "the switch's band (where the clinician allows a range)")
+    _fitted_calibration(p)
+    p.add_argument("--allowed-hz", required=True, metavar="LOW:HIGH",
+                   help="the frequencies the clinician allows [Hz], within the limits' "
+                        "10-50 Hz")
+    p.add_argument("--profile", help="the patient's stimulation profile (its frequency_hz is "
+                                     "the one to keep if it is clear)")
+    p.add_argument("--current-hz", type=float,
+                   help="the present frequency [Hz] (default: the profile's, else 40)")
+    p.add_argument("--fs-hz", type=float,
+                   help="the EEG's sampling rate [Hz] (default: the calibration's)")
+    p.add_argument("--margin-hz", type=float, default=stim_frequency.MARGIN_HZ,
+                   help="distance every harmonic keeps from the band [Hz]")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    add_recording_arguments(p)
+    p.set_defaults(func=commands.stim_frequency)
     p = sub.add_parser("synth", help="write synthetic EEG with foot-imagery trials (EDF+)")
     p.add_argument("--out", required=True, help="EDF+ file to write")
     p.add_argument("--seed", type=int, default=0, help="random seed")

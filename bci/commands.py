@@ -17,7 +17,9 @@ from bci.online import BrainSwitchDetector
 from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.node import announce_calibration, client_config, serve
+from gateway.profile import StimProfile
 from gateway.recordings import Recording, read_input, write_recording
+from gateway.stim_frequency import choose_frequency
 from gateway.stim_template import Pulses, chunk_pulses, recording_pulses
 from gateway.tools.calibrate import CalibrationKind, bci_schedule, run_live
 from safety.cli import (
@@ -28,8 +30,10 @@ from safety.cli import (
     table,
 )
 from safety.errors import ConfigError, RecordingError
+from safety.limits import StimLimits
 
-__all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "synth"]
+__all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "stim_frequency",
+           "synth"]
 
 
 
@@ -289,6 +293,49 @@ def synth(args: argparse.Namespace) -> int:
                  "stimulated_s": round(sum(p.stop_s - p.start_s for p in periods), 3),
                  "pulse_trains": sum(1 for a in rec.annotations if a.text.startswith("stim "))})
     return 0
+
+
+def stim_frequency(args: argparse.Namespace) -> int:
+    """``stim-frequency``: a stimulation frequency whose harmonics avoid the switch's band.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The subcommand's options.
+
+    Returns
+    -------
+    int
+        The exit status: 0 when the frequency is clear of the band, 3 when no allowed one is.
+    """
+    limits = StimLimits()
+    allowed = _span_hz(args.allowed_hz)
+    if not limits.frequency_min_hz <= allowed[0] <= allowed[1] <= limits.frequency_max_hz:
+        raise ConfigError(f"--allowed-hz {args.allowed_hz}: must lie within the limits' "
+                          f"{limits.frequency_min_hz:g}-{limits.frequency_max_hz:g} Hz")
+    current = args.current_hz
+    if current is None:
+        current = (StimProfile.from_toml(args.profile, limits).frequency_hz if args.profile
+                   else 40.0)
+    cal = load_calibration(args)
+    fs = float(args.fs_hz or cal.fs_hz_)
+    band = (float(cal.band_hz_[0]), float(cal.band_hz_[1]))
+    choice = choose_frequency(band, fs, allowed, float(current), margin_hz=args.margin_hz)
+    obj = {"band_hz": list(band), "fs_hz": fs, "allowed_hz": list(allowed),
+           "current_hz": float(current), **choice.as_dict()}
+    emit(args, obj, lambda o: (f"stimulate at {choice.frequency_hz:g} Hz: {choice.reason} "
+                               f"(switch band {band[0]:g}-{band[1]:g} Hz, EEG at {fs:g} Hz)"))
+    return EXIT_OK if choice.clear else EXIT_NOT_USABLE
+
+
+def _span_hz(spec: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in spec.split(":"))
+    except ValueError:
+        raise ConfigError(f"expected LOW:HIGH in hertz, e.g. 20:50; got {spec!r}") from None
+    if not 0 < lo <= hi:
+        raise ConfigError(f"expected 0 < LOW <= HIGH, got {spec!r}")
+    return lo, hi
 
 
 def _stim_period(spec: str, args: argparse.Namespace) -> StimPeriod:

@@ -407,7 +407,8 @@ def with_stimulation(rec: Recording, periods: Sequence[StimPeriod], patient: Art
 
 def with_stimulated_rest(rec: Recording, patient: ArtifactPatient, rng: np.random.Generator,
                          *, stim_s: float = CALIBRATION_STIM_S,
-                         level: float = CALIBRATION_LEVEL) -> Recording:
+                         level: float = CALIBRATION_LEVEL,
+                         frequency_hz: float = 40.0) -> Recording:
     """Return a calibration recording whose last ``stim_s`` are stimulated at ``level``.
 
     Parameters
@@ -422,6 +423,8 @@ def with_stimulated_rest(rec: Recording, patient: ArtifactPatient, rng: np.rando
         Stimulated rest at the end [s].
     level : float
         Fraction of the example profile's amplitudes.
+    frequency_hz : float
+        Stimulation frequency [Hz].
 
     Returns
     -------
@@ -429,4 +432,5 @@ def with_stimulated_rest(rec: Recording, patient: ArtifactPatient, rng: np.rando
         The recording with the artefacts added and the trains annotated.
     """
     end = rec.duration_s
-    return with_stimulation(rec, [StimPeriod(end - stim_s, end, level=level)], patient, rng)
+    return with_stimulation(rec, [StimPeriod(end - stim_s, end, frequency_hz=frequency_hz,
+                                             level=level)], patient, rng)

@@ -15,6 +15,17 @@ slow envelope, on and off at the cadence, which looks like a saccade. One gain p
 removes about half of it (the 80 ms pulse with its recovery tail is not a delta at 15 Hz);
 six lags 0-80 ms remove about nine tenths (issue 23, item 4; ``docs/results/eog_stimulation.md``).
 Nothing is done, and nothing costs, until a pulse is known.
+
+**Pedalling sway.** Cable and head motion at the cadence (the crank's first harmonics,
+0.5-3 Hz, tens of microvolts) lies in the eye movements' own band, below the pulse fit's
+high-pass; it bends a short saccade's excursion enough to turn a look right into a look down,
+whose return is then a second command (``docs/results/eog_stimulation.md``). It is locked to
+the crank, and so are the trains: each channel is on in its arc. A second regression, fitted
+on the pulse-cancelled trace, takes each channel's pulse *rate* (pulses per second, smoothed
+below :data:`SWAY_LOWPASS_HZ`: a square wave at the cadence whose phase is its arc) as
+regressors; eight arcs span the crank's first harmonics. Both sides are high-passed at
+:data:`SWAY_HIGHPASS_HZ` (no offset, no drift), weighted by Huber as the pulse fit is, and
+solved at the same moments.
 """
 
 from __future__ import annotations
@@ -49,6 +60,16 @@ MIN_FIT_S = 20.0
 seconds hold too few of the trains' on/off edges against the eye movements."""
 
 
+SWAY_LOWPASS_HZ = 4.0
+"""The sway regressors (each channel's pulse rate) are smoothed below this [Hz]."""
+SWAY_HIGHPASS_HZ = 0.2
+"""The sway fit and its regressors are high-passed at this [Hz] (no offset, no drift)."""
+SWAY_LAGS_S = (0.0, 0.2, 0.4)
+"""Delays of each channel's pulse rate in the sway regression [s]: arcs shifted in phase."""
+MIN_SWAY_FIT_S = 10.0
+"""Pulse-cancelled stream in the sway fit before its weights are used [s]."""
+
+
 class PulseCanceller:
     """Streaming cancellation (``reset()`` forgets): one pass and any chunking agree.
 
@@ -81,6 +102,11 @@ class PulseCanceller:
         self._decay = math.exp(-REFIT_S / MEMORY_S)
         self._fit_sos = signal.butter(2, FIT_HIGHPASS_HZ, btype="highpass", fs=self.fs_hz,
                                       output="sos")
+        self._sway_sos = np.vstack([
+            signal.butter(2, SWAY_LOWPASS_HZ, btype="lowpass", fs=self.fs_hz, output="sos"),
+            signal.butter(1, SWAY_HIGHPASS_HZ, btype="highpass", fs=self.fs_hz, output="sos")])
+        self._sway_fit_sos = signal.butter(1, SWAY_HIGHPASS_HZ, btype="highpass",
+                                           fs=self.fs_hz, output="sos")
         self.reset()
 
     def reset(self) -> None:
@@ -92,22 +118,21 @@ class PulseCanceller:
         self._queue_pos = np.zeros(0)  # sample position of each pulse not yet reached
         self._queue_row = np.zeros(0, dtype=np.int64)
         self._queue_charge = np.zeros(0)
-        self._carry = np.zeros(len(self.channels))
+        self._carry = np.zeros((2, len(self.channels)))
         self._active = False
         self._zi = np.zeros((self.sos.shape[0], n_ch, 2))
         self._lagged = _Lagged(n_ch, self._lags)
         self._lagged_fit = _Lagged(n_ch, self._lags)
         self._zi_fit = np.zeros((self._fit_sos.shape[0], n_ch, 2))
         self._zi_y: Array | None = None
-        self._xtx = np.zeros((2, n_ch * n_lag, n_ch * n_lag))
-        self._xty = np.zeros((2, n_ch * n_lag))
-        self._block_x: list[Array] = []
-        self._block_y: list[Array] = []
-        self._fit_s = 0.0
-        self.weights_: Array | None = None
+        self._pulse = _Fit(n_ch * n_lag, MIN_FIT_S)
         self._first_pulse: int | None = None
         self._ready_from: int | None = None
-        self._previous = np.zeros((n_ch * n_lag, 2))
+        sway_lags = np.array([round(v * self.fs_hz) for v in SWAY_LAGS_S], dtype=np.int64)
+        self._sway = _Fit(n_ch * sway_lags.size, MIN_SWAY_FIT_S)
+        self._sway_lagged = _Lagged(n_ch, sway_lags)
+        self._zi_rate = np.zeros((self._sway_sos.shape[0], n_ch, 2))
+        self._zi_sway_y: Array | None = None
 
     def add_pulses(self, pulses: Pulses) -> None:
         """Tell the canceller of pulses given (stream times [s]).
@@ -169,15 +194,18 @@ class PulseCanceller:
             return False
         return self._ready_from is None or sample < self._ready_from
 
-    def _impulses(self, n: int) -> Array:
-        """Charge of each channel's pulses at samples ``[count, count + n)``, shape (ch, n)."""
+    def _impulses(self, n: int) -> tuple[Array, Array]:
+        """Charge and count of each channel's pulses at samples ``[count, count + n)``.
+
+        Returns two arrays of shape (ch, n): the charge [uC] and the number of pulses.
+        """
         if self._pending:
             self._merge_pending()
         # a pulse between samples k and k+1 is split between them (linear fractional delay:
         # at 128 Hz, rounding to a sample would shift a 15 Hz component by up to 0.7 rad);
         # its share of sample k is kept for the next chunk when k+1 is not in this one
-        u = np.zeros((len(self.channels), n + 1))
-        u[:, 0] = self._carry
+        u = np.zeros((2, len(self.channels), n + 1))
+        u[:, :, 0] = self._carry
         at_all = np.floor(self._queue_pos).astype(np.int64)
         a, b = np.searchsorted(at_all, [self._count, self._count + n])
         if b > a:
@@ -186,13 +214,14 @@ class PulseCanceller:
                 self._first_pulse = self._count + int(at.min())
             frac = self._queue_pos[a:b] - at_all[a:b]
             rows, charge = self._queue_row[a:b], self._queue_charge[a:b]
-            np.add.at(u, (rows, at + 1), charge * frac)
-            np.add.at(u, (rows, at), charge * (1.0 - frac))
+            for k, weight in enumerate((charge, np.ones_like(charge))):
+                np.add.at(u[k], (rows, at + 1), weight * frac)
+                np.add.at(u[k], (rows, at), weight * (1.0 - frac))
         if b:  # pulses before these samples are done (late ones are not modelled)
             self._queue_pos = self._queue_pos[b:]
             self._queue_row, self._queue_charge = self._queue_row[b:], self._queue_charge[b:]
-        self._carry = u[:, n].copy()
-        return u[:, :n]
+        self._carry = u[:, :, n].copy()
+        return u[0, :, :n], u[1, :, :n]
 
     def _merge_pending(self) -> None:
         """Put the pulses given since the last chunk into the queue, in sample order."""
@@ -207,56 +236,110 @@ class PulseCanceller:
 
     def _segment(self, y: Array) -> Array:
         n = y.shape[1]
-        r, self._zi = signal.sosfilt(self.sos, self._impulses(n), axis=1, zi=self._zi)
+        charge, count = self._impulses(n)
+        r, self._zi = signal.sosfilt(self.sos, charge, axis=1, zi=self._zi)
+        rate, self._zi_rate = signal.sosfilt(self._sway_sos, count * self.fs_hz, axis=1,
+                                             zi=self._zi_rate)
+        rates = self._sway_lagged(rate)
         x = self._lagged(r)
         r_fit, self._zi_fit = signal.sosfilt(self._fit_sos, r, axis=1, zi=self._zi_fit)
         if self._zi_y is None:  # the fit's high-pass starts in the trace's steady state
             self._zi_y = signal.sosfilt_zi(self._fit_sos)[:, None, :] * y[None, :, :1]
         y_fit, self._zi_y = signal.sosfilt(self._fit_sos, y, axis=1, zi=self._zi_y)
-        self._block_x.append(self._lagged_fit(r_fit))
-        self._block_y.append(y_fit.T)
+        self._pulse.add(self._lagged_fit(r_fit), y_fit.T)
         at = self._count % self._refit_n
         self._count += n
-        if self.weights_ is None:
+        if self._pulse.weights is None:
             return y.copy()
         # the new weights fade in over the block, so a refit never puts a step in the trace
         fade = np.minimum(1.0, (at + 1.0 + np.arange(n)) / self._refit_n)[:, None]
-        prediction = x @ self._previous + fade * (x @ (self.weights_ - self._previous))
-        return np.asarray(y - prediction.T)
+        y = y - self._pulse.predict(x, fade).T
+        if self._zi_sway_y is None:  # its high-pass starts in the trace's steady state
+            self._zi_sway_y = signal.sosfilt_zi(self._sway_fit_sos)[:, None, :] * y[None, :, :1]
+        sway_y, self._zi_sway_y = signal.sosfilt(self._sway_fit_sos, y, axis=1,
+                                                 zi=self._zi_sway_y)
+        self._sway.add(rates, sway_y.T)  # on the pulse-cancelled trace only
+        return np.asarray(y - self._sway.predict(rates, fade).T)
+
+    @property
+    def weights_(self) -> Array | None:
+        """The pulse regression's weights (channels x lags, 2), None before the first."""
+        return self._pulse.weights
+
+    @property
+    def sway_weights_(self) -> Array | None:
+        """The sway regression's weights (channels, 2), None before the first."""
+        return self._sway.weights
 
     def _solve(self) -> None:
-        """Fold the block that ended into the fit; solve new weights (used from the next sample).
+        """Fold the block that ended into the fits; solve new weights (used from the next sample).
 
         Each EOG channel has its own normal equations, weighted per sample (Huber, on the
         residual of the present weights over the block's robust scale): the eyes' own fast
         movements, blinks and saccades, count as outliers instead of pulling the weights.
         """
-        if self.weights_ is not None:  # the fade of the block that ended is complete
-            self._previous = self.weights_
-        x, y = np.concatenate(self._block_x), np.concatenate(self._block_y)
-        self._block_x, self._block_y = [], []
-        residual = y - x @ self._previous  # zeros before the first weights
+        for fit in (self._pulse, self._sway):
+            fit.fold(self._decay)
+            fit.solve()
+        if self._pulse.weights is not None and self._ready_from is None:
+            self._ready_from = self._count
+
+
+class _Fit:
+    """Huber-weighted ridge normal equations per EOG channel, folded block by block."""
+
+    def __init__(self, d: int, min_fit_s: float) -> None:
+        self.min_fit_s = min_fit_s
+        self.fit_s = 0.0
+        self.xtx = np.zeros((2, d, d))
+        self.xty = np.zeros((2, d))
+        self.block_x: list[Array] = []
+        self.block_y: list[Array] = []
+        self.previous = np.zeros((d, 2))
+        self.weights: Array | None = None
+
+    def add(self, x: Array, y: Array) -> None:
+        """Keep one segment's design (n, d) and targets (n, 2) for the block's fold."""
+        self.block_x.append(x)
+        self.block_y.append(y)
+
+    def predict(self, x: Array, fade: Array) -> Array:
+        """Return the prediction (n, 2), the new weights faded in by ``fade`` (n, 1)."""
+        if self.weights is None:
+            return np.zeros((x.shape[0], 2))
+        return np.asarray(x @ self.previous + fade * (x @ (self.weights - self.previous)))
+
+    def fold(self, decay: float) -> None:
+        """Fold the block that ended into the normal equations (older ones decayed)."""
+        if self.weights is not None:
+            self.previous = self.weights
+        if not self.block_x:
+            return
+        self.fit_s = self.fit_s * decay + REFIT_S
+        x, y = np.concatenate(self.block_x), np.concatenate(self.block_y)
+        self.block_x, self.block_y = [], []
+        residual = y - x @ self.previous
         scale = 1.4826 * np.median(np.abs(residual), axis=0) + 1e-12
         w = np.minimum(1.0, HUBER * scale / np.maximum(np.abs(residual), 1e-300))
-        self._xtx *= self._decay
-        self._xty *= self._decay
+        self.xtx *= decay
+        self.xty *= decay
         for i in range(2):
             xw = x * w[:, i:i + 1]
-            self._xtx[i] += xw.T @ x
-            self._xty[i] += xw.T @ y[:, i]
-        self._fit_s = self._fit_s * self._decay + REFIT_S
-        if self._fit_s < MIN_FIT_S:
+            self.xtx[i] += xw.T @ x
+            self.xty[i] += xw.T @ y[:, i]
+
+    def solve(self) -> None:
+        """Solve new weights once ``min_fit_s`` of stream are in the fit (decayed)."""
+        if self.fit_s < self.min_fit_s:
             return
-        d = self._xtx.shape[1]
+        d = self.xtx.shape[1]
         solved = np.zeros((d, 2))
         for i in range(2):
-            ridge = RIDGE * float(np.trace(self._xtx[i])) / d
+            ridge = RIDGE * float(np.trace(self.xtx[i])) / d
             if ridge <= 0.0:
                 return
-            solved[:, i] = np.linalg.solve(self._xtx[i] + ridge * np.eye(d), self._xty[i])
-        self.weights_ = solved
-        if self._ready_from is None:
-            self._ready_from = self._count
+            solved[:, i] = np.linalg.solve(self.xtx[i] + ridge * np.eye(d), self.xty[i])
+        self.weights = solved
 
 
 class _Lagged:

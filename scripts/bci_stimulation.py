@@ -36,7 +36,7 @@ from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrat
 from bci.commands import run_detector
 from bci.metrics import score
 from bci.online import BrainSwitchDetector
-from bci.population import draw_user, make_session
+from bci.population import BrainUser, draw_user, make_session
 from bci.stim_artifacts import (
     CALIBRATION_STIM_S,
     ArtifactPatient,
@@ -44,6 +44,7 @@ from bci.stim_artifacts import (
     with_stimulated_rest,
     with_stimulation,
 )
+from gateway.recordings import Recording
 from gateway.stim_template import pulses_from_annotations
 
 METHODS = ("ours", "ours-template-only", "ours-no-subtraction", "plain")
@@ -52,15 +53,27 @@ METHODS = ("ours", "ours-template-only", "ours-no-subtraction", "plain")
 PEAK_RATIO = 50.0
 
 
-def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
-    """Calibrate on the clean calibration; score the test session with stimulation off and on."""
+UserRecordings = tuple[BrainUser, Recording, Recording, ArtifactPatient, np.random.Generator]
+
+
+def user_recordings(seed: int, peak_ratio: float, frequency_hz: float = 40.0) -> UserRecordings:
+    """A user's calibration (its last minute stimulated at 30 %) and clean test recording.
+
+    Also the user, the artefact patient and the generator the artefacts go on drawing from.
+    """
     rng = np.random.default_rng(seed)
     user = draw_user(rng)
     cal = make_session(rng, user, kind="calibration", idle_s=CALIBRATION_STIM_S)
     test = make_session(rng, user, kind="test", idle_s=120.0)
     art_rng = np.random.default_rng([seed, 23])
     patient = ArtifactPatient.draw(art_rng, peak_ratio=peak_ratio, beta_uV=user.beta_uV)
-    cal = with_stimulated_rest(cal, patient, art_rng)
+    cal = with_stimulated_rest(cal, patient, art_rng, frequency_hz=frequency_hz)
+    return user, cal, test, patient, art_rng
+
+
+def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
+    """Calibrate on the clean calibration; score the test session with stimulation off and on."""
+    user, cal, test, patient, art_rng = user_recordings(seed, peak_ratio)
     stim = with_stimulation(test, [StimPeriod(0.0, test.duration_s,
                                               angle0_rad=float(art_rng.uniform(0, 6.28)))],
                             patient, art_rng)

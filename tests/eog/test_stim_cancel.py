@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import signal
 
 from bci.stim_artifacts import (
     ArtifactPatient,
@@ -29,13 +30,17 @@ FS_HZ = 128.0
 SECONDS = 240.0
 
 
-def _scene(seed: int, *, gaze_uV: float) -> tuple[np.ndarray, np.ndarray, Pulses]:
-    """Filtered (H, V) of pulse artefacts only and of artefacts plus a gaze-like step trace."""
+def _scene(seed: int, *, gaze_uV: float, sway_uV: float = 0.0
+           ) -> tuple[np.ndarray, np.ndarray, Pulses]:
+    """Filtered (H, V) of the artefacts only and of artefacts plus a gaze-like step trace.
+
+    ``sway_uV``: the pedalling sway's amplitude (0: pulse artefacts only).
+    """
     rng = np.random.default_rng(seed)
     n = round(SECONDS * FS_HZ)
     period = StimPeriod(0.0, SECONDS, angle0_rad=float(rng.uniform(0, 2 * np.pi)))
     patient = ArtifactPatient.draw(rng, peak_ratio=50.0, beta_uV=1.2)
-    patient = type(patient)(**{**patient.__dict__, "motion_uV": 0.0})
+    patient = type(patient)(**{**patient.__dict__, "motion_uV": sway_uV})
     art = artifact_signals(n, FS_HZ, [period], patient, rng)
     # fixations of 0.5-3 s at +-gaze_uV joined by 40 ms saccades, plus 2 uV noise
     steps = np.repeat(rng.uniform(-1, 1, size=(2, 200)) * gaze_uV,
@@ -85,6 +90,22 @@ def test_with_eye_movements_in_the_signal_it_still_removes_most_of_it() -> None:
     left = _run(dirty, pulses, [32])[:, late] - gaze[:, late]
     speed = lambda x: np.percentile(np.abs(np.diff(x, axis=1)) * FS_HZ, 99)  # noqa: E731
     assert speed(left) < 0.5 * speed(art[:, late])
+
+
+def _slow(x: np.ndarray) -> np.ndarray:
+    """The 0.3-4 Hz part (the cadence's first harmonics), where the sway is."""
+    sos = signal.butter(2, (0.3, 4.0), btype="bandpass", fs=FS_HZ, output="sos")
+    return np.asarray(signal.sosfiltfilt(sos, x, axis=1))
+
+
+@pytest.mark.parametrize("seed", [6, 7])
+def test_the_pedalling_sway_is_taken_out_with_the_pulses(seed: int) -> None:
+    art, dirty, pulses = _scene(seed, gaze_uV=60.0, sway_uV=25.0)
+    pulse_only, _, _ = _scene(seed, gaze_uV=60.0)
+    sway = art - pulse_only
+    late = slice(round(120 * FS_HZ), None)
+    left = _slow(_run(dirty, pulses, [32]) - (dirty - art))[:, late]
+    assert np.all(left.std(axis=1) < 0.5 * _slow(sway)[:, late].std(axis=1))  # without: 1.0
 
 
 def test_without_pulses_the_signal_passes_unchanged() -> None:
