@@ -34,7 +34,7 @@ from population_common import add_arguments, distribution, report, run, save_fig
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrator
 from bci.commands import run_detector
-from bci.metrics import score
+from bci.metrics import Event, score
 from bci.online import BrainSwitchDetector
 from bci.population import BrainUser, draw_user, make_session
 from bci.stim_artifacts import (
@@ -45,7 +45,7 @@ from bci.stim_artifacts import (
     with_stimulation,
 )
 from gateway.recordings import Recording
-from gateway.stim_template import pulses_from_annotations
+from gateway.stim_template import Pulses, pulses_from_annotations
 
 METHODS = ("ours", "ours-template-only", "ours-no-subtraction", "plain")
 """``ours``: the calibration's template, refined on the session's own stimulation (the default);
@@ -71,15 +71,21 @@ def user_recordings(seed: int, peak_ratio: float, frequency_hz: float = 40.0) ->
     return user, cal, test, patient, art_rng
 
 
-def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
-    """Calibrate on the clean calibration; score the test session with stimulation off and on."""
-    user, cal, test, patient, art_rng = user_recordings(seed, peak_ratio)
+def stimulated(test: Recording, patient: ArtifactPatient, art_rng: np.random.Generator
+               ) -> tuple[Recording, Pulses, list[Event]]:
+    """The test session stimulated throughout (40 Hz, 35 rpm), its pulses and its events."""
     stim = with_stimulation(test, [StimPeriod(0.0, test.duration_s,
                                               angle0_rad=float(art_rng.uniform(0, 6.28)))],
                             patient, art_rng)
     pulses = pulses_from_annotations([(a.onset_s, a.duration_s or 0.0, a.text)
                                       for a in stim.annotations])
-    events = list(CalibrationData.from_recording(test, "Cz-FCz", "feet").events)
+    return stim, pulses, list(CalibrationData.from_recording(test, "Cz-FCz", "feet").events)
+
+
+def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
+    """Calibrate on the clean calibration; score the test session with stimulation off and on."""
+    user, cal, test, patient, art_rng = user_recordings(seed, peak_ratio)
+    stim, pulses, events = stimulated(test, patient, art_rng)
     row: dict[str, Any] = {"seed": seed, "responder": user.responder, "fs_hz": user.fs_hz,
                            "peak_gain": user.peak_gain}
     ests = (("ours", BrainSwitchCalibrator()),
