@@ -32,8 +32,8 @@ from safety.cli import (
 from safety.errors import ConfigError, RecordingError
 from safety.limits import StimLimits
 
-__all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "stim_frequency",
-           "synth"]
+__all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "span_hz",
+           "stim_frequency", "synth"]
 
 
 
@@ -309,7 +309,7 @@ def stim_frequency(args: argparse.Namespace) -> int:
         The exit status: 0 when the frequency is clear of the band, 3 when no allowed one is.
     """
     limits = StimLimits()
-    allowed = _span_hz(args.allowed_hz)
+    allowed = span_hz(args.allowed_hz)
     if not limits.frequency_min_hz <= allowed[0] <= allowed[1] <= limits.frequency_max_hz:
         raise ConfigError(f"--allowed-hz {args.allowed_hz}: must lie within the limits' "
                           f"{limits.frequency_min_hz:g}-{limits.frequency_max_hz:g} Hz")
@@ -328,7 +328,19 @@ def stim_frequency(args: argparse.Namespace) -> int:
     return EXIT_OK if choice.clear else EXIT_NOT_USABLE
 
 
-def _span_hz(spec: str) -> tuple[float, float]:
+def span_hz(spec: str) -> tuple[float, float]:
+    """Parse ``LOW:HIGH`` [Hz] (``--allowed-hz``); a malformed one is a ConfigError.
+
+    Parameters
+    ----------
+    spec : str
+        ``LOW:HIGH`` in hertz, e.g. ``20:50``.
+
+    Returns
+    -------
+    tuple of float
+        (low, high) [Hz], 0 < low <= high.
+    """
     try:
         lo, hi = (float(v) for v in spec.split(":"))
     except ValueError:

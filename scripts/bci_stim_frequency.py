@@ -29,7 +29,7 @@ from bci_stimulation import user_recordings
 from population_common import add_arguments, distribution, report, run, save_figure, seeds
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrator
-from bci.commands import run_detector
+from bci.commands import run_detector, span_hz
 from bci.metrics import score
 from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
 from gateway.stim_frequency import choose_frequency
@@ -134,9 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--peak-ratio", type=float, default=PEAK_RATIO,
                     help="pulse spike at Cz over the user's beta RMS")
     args = ap.parse_args(argv)
-    lo, hi = (float(v) for v in args.allowed_hz.split(":"))
     rows, wall_s = run(partial(evaluate_user, frequency_hz=args.frequency_hz,
-                               allowed_hz=(lo, hi), peak_ratio=args.peak_ratio),
+                               allowed_hz=span_hz(args.allowed_hz),
+                               peak_ratio=args.peak_ratio),
                        seeds(args), args.jobs, _describe)
     out = Path(args.out)
     lines = [f"# Brain switch stimulated at {args.frequency_hz:g} Hz and at a frequency that "

@@ -63,7 +63,7 @@ def _run(job: tuple[str, int, int, float | bool]) -> dict[str, Any]:
     if kind == "pid":
         gains = PID_GRID[k]
         registry.CONTROLLERS["scan"] = lambda c: PidCadence(*gains)
-        object.__setattr__(limits, "slew_up_mA_per_s", float(extra))  # this scan only
+        limits = replace(limits, slew_up_mA_per_s=float(extra))  # this scan only, checked
         label: Any = {"kp": gains[0], "ki": gains[1], "kd": gains[2], "slew_mA_per_s": extra}
     else:
         g = FUZZY_GRID[k]
@@ -93,17 +93,19 @@ def _jobs() -> list[tuple[str, int, int, float | bool]]:
     return jobs
 
 
+_MEASURED = ("scan", "subject", "force", "rms_10_rpm", "rms_20_rpm", "mean_last_10s_rpm")
+"""The fields of a row that are not its setting."""
+
+
 def _table(rows: list[dict[str, Any]]) -> list[str]:
     lines = ["| scan | setting | subjects | median RMS t >= 10 s [rpm] | worst | median RMS "
              "t >= 20 s | median mean cadence last 10 s |", "|---|---|---|---|---|---|---|"]
-    keys: dict[str, list[dict[str, Any]]] = {}
+    groups: dict[str, tuple[dict[str, Any], list[dict[str, Any]]]] = {}
     for r in rows:
-        setting = {k: v for k, v in r.items() if k not in (
-            "scan", "subject", "force", "rms_10_rpm", "rms_20_rpm", "mean_last_10s_rpm")}
-        keys.setdefault(r["scan"] + json.dumps(setting, sort_keys=True), []).append(r)
-    for group in keys.values():
-        setting = {k: v for k, v in group[0].items() if k not in (
-            "scan", "subject", "force", "rms_10_rpm", "rms_20_rpm", "mean_last_10s_rpm")}
+        setting = {k: v for k, v in r.items() if k not in _MEASURED}
+        key = r["scan"] + json.dumps(setting, sort_keys=True)
+        groups.setdefault(key, (setting, []))[1].append(r)
+    for setting, group in groups.values():
         rms = [g["rms_10_rpm"] for g in group]
         lines.append(f"| {group[0]['scan']} | {', '.join(f'{k} {v:g}' for k, v in setting.items())}"
                      f" | {len(group)} | {np.median(rms):.2f} | {max(rms):.2f} | "
