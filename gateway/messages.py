@@ -24,6 +24,7 @@ from gateway.gaze import DIRECTIONS, SIZES
 from safety.errors import MessageError
 
 __all__ = [
+    "CHANNEL_LIST_INTER_PULSE_S",
     "VERSION",
     "Ack",
     "BciCommand",
@@ -45,6 +46,10 @@ __all__ = [
 VERSION = 1
 M = TypeVar("M", bound="Message")
 
+CHANNEL_LIST_INTER_PULSE_S = 0.0015
+"""Time between the channels of one period in ScienceMode's channel list mode [s]: the
+channels that stimulate fire in channel order, this far apart (a :class:`StimMsg` without
+``inter_pulse_s`` from a ScienceMode link)."""
 MAX_TEXT = 256
 """Longest string field [characters] (a node name: :data:`MAX_NODE_NAME`)."""
 MAX_NODE_NAME = 64

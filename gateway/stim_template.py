@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from scipy import signal, sparse
 
 from gateway.filters import design_notches
+from gateway.messages import CHANNEL_LIST_INTER_PULSE_S
 from gateway.recordings import Recording
 from safety.errors import CalibrationError
 
@@ -45,9 +46,6 @@ __all__ = [
 ]
 
 Array = NDArray[np.float64]
-CHANNEL_LIST_INTER_PULSE_S = 0.0015
-"""Time between the channels of one period in ScienceMode's channel list mode [s]: the
-channels that stimulate fire in channel order, this far apart."""
 SPAN_S = 0.08
 """How long after a pulse its waveform is modelled [s]."""
 FINE_STEP_S = 0.001

@@ -5,24 +5,20 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
-from gateway.profile import StimProfile
-from plant_sim import benchmark, demo, emulate_cli, serve
+from plant_sim import benchmark, emulate_cli, identify_cli, subcommands
 from plant_sim.closed_loop import LoopConfig, run_loop
 from plant_sim.mechanics import reduced_terms
 from plant_sim.params import BodyParams
-from plant_sim.population import population
 from plant_sim.report import write_loop_outputs, write_outputs
 from plant_sim.simulate import SimConfig, simulate
 from safety.cli import emit, make_parser, run_main
 from safety.errors import ConfigError
-from safety.limits import StimLimits
 
 PROG = "python -m plant_sim"
-CONTROLLERS = ("rise", "pid", "fuzzy", "c2c", "c2c_fixed", "c2c_pid", "open_loop")
+CONTROLLERS = ("rise", "pid", "fuzzy", "c2c", "c2c_fixed", "c2c_pid", "open_loop", "identify")
 
 
 def _model(args: argparse.Namespace) -> int:
@@ -41,7 +37,8 @@ def _model(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.controller != "rise" or args.subject not in (None, 0) or args.physiological:
+    if (args.controller != "rise" or args.subject not in (None, 0) or args.physiological
+            or args.gains):
         return _run_loop(args)
     cfg = SimConfig(duration_s=args.duration_s, target_rpm=args.target_rpm)
     res = simulate(cfg)
@@ -55,15 +52,14 @@ def _run(args: argparse.Namespace) -> int:
 
 def _run_loop(args: argparse.Namespace) -> int:
     """Any controller through the gateway's chain on the physiological plant."""
-    subjects = population(20)
-    if not 0 <= (args.subject or 0) < len(subjects):
-        raise ConfigError(f"--subject must be 0-{len(subjects) - 1}")
-    prof = StimProfile.from_toml(Path(__file__).resolve().parents[1] / "examples" /
-                                 "profile.toml", StimLimits())
-    res = run_loop(LoopConfig(args.controller, prof, subjects[args.subject or 0],
-                              duration_s=args.duration_s, target_rpm=args.target_rpm))
-    summary = {"plant": "physiological", "controller": args.controller,
-               **subjects[args.subject or 0].as_dict(), **res.summary()}
+    subj = identify_cli.subject(args.subject)
+    res = run_loop(LoopConfig(args.controller, identify_cli.example_profile(), subj,
+                              duration_s=args.duration_s, target_rpm=args.target_rpm,
+                              gains=identify_cli.read_gains(args.gains)))
+    summary = {"plant": "physiological", "controller": args.controller, **subj.as_dict(),
+               **res.summary()}
+    if args.gains:
+        summary["gains"] = args.gains
     if args.out:
         summary["files"] = [str(p) for p in write_loop_outputs(res, args.out)]
     emit(args, summary)
@@ -86,13 +82,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--subject", type=int, help="0 = reference, 1-20 the population")
     p.add_argument("--physiological", action="store_true",
                    help="rise too through profile, guard and muscle model (others always are)")
+    p.add_argument("--gains", help="the patient's gains (JSON from `identify --out`): pid and "
+                   "rise use them")
     p.add_argument("--out", help="folder for timeseries.csv and PNG plots")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=_run)
+    identify_cli.add_parser(sub)
     emulate_cli.add_parser(sub)
     benchmark.add_parser(sub)
-    serve.add_parser(sub)
-    demo.add_parser(sub)
+    subcommands.add_serve_parser(sub)
+    subcommands.add_demo_parser(sub)
     return parser
 
 

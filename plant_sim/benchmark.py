@@ -22,6 +22,7 @@ import argparse
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import sys
 import time
@@ -104,7 +105,10 @@ def run_benchmark(n_subjects: int = 20, controllers: tuple[str, ...] = CONTROLLE
             for k in conditions]
     out: list[dict[str, Any]] = []
     t0 = time.monotonic()
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
+    # spawn, not fork: a caller with a zenoh session (or any other runtime thread) open
+    # would fork a child that can hang on a lock that thread held, and the pool with it
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count(), mp_context=spawn) as pool:
         futures = [pool.submit(_run, j) for j in jobs]
         for k, f in enumerate(as_completed(futures), 1):
             out.append(f.result())

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.cycling.controllers import Mode
+from gateway.cycling.controllers import CyclingController, Mode
+from gateway.cycling.identify import SubjectGains
 from gateway.cycling.registry import ControllerContext, make_controller
 from gateway.cycling.rise import U_SATURATION
 from gateway.cycling.torque_map import TorqueMap
@@ -132,6 +133,8 @@ class LoopConfig:
     guard's 10 mA/s ramp and 3 s burst limit). 0 turns it off."""
     model: PlantTables | None = None
     """The controller's model of the patient (its torque map); default: the reference subject."""
+    gains: SubjectGains | None = None
+    """The patient's identified gains (``plant_sim identify``); default: the controllers' own."""
 
 
 @dataclass
@@ -148,6 +151,8 @@ class LoopResult:
     target_rpm: float
     max_mA: Array
     wall_s: float
+    controller: CyclingController | None = None
+    """The controller as it ended (an identification's result is on it)."""
 
     def summary(self, tolerance_rpm: float = 2.0, onset_rev: int | None = None) -> dict[str, Any]:
         """Cadence RMSE (t >= 10 s), settling/recovery indices, effort, saturation...
@@ -229,7 +234,7 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
     rows = np.array([group_index(prof.channels[c].muscle) for c in chans])
     force = cfg.subject.force_scale * (1.0 - cfg.fatigue.atrophy) * U_SATURATION
     ctrl = make_controller(cfg.controller, ControllerContext(prof.pattern,
-                                                             torque_map(model, prof)))
+                                                             torque_map(model, prof), cfg.gains))
     mode = Mode(cfg.controller, cfg.target_rpm, cfg.intensity)
     period = 1.0 / prof.frequency_hz
     sub = max(1, round(period / cfg.dt_s))
@@ -280,7 +285,7 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
             phi_start, t_start = phi, t + period
     return LoopResult(out_t, out_q, out_dq, out_i, out_a, revs_end, revs_rpm, cfg.target_rpm,
                       np.array([prof.channels[c].max_mA for c in chans]),
-                      time.perf_counter() - t_wall)
+                      time.perf_counter() - t_wall, ctrl)
 
 
 def _reference_body() -> Any:

@@ -15,7 +15,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TextIO
 
 import numpy as np
 import zenoh
@@ -36,8 +36,7 @@ from gateway.recordings import read_recording
 from gateway.service.config import load_config
 from gateway.service.runtime import Gateway, gateway_zenoh_config
 from gateway.tools.console import console, query_status
-from plant_sim.e2e import ARTIFACT_RATIO, run_scenario
-from plant_sim.emulators.devices import DEVICES
+from plant_sim.e2e import run_scenario
 from plant_sim.ergometer import ConstantCrank
 from plant_sim.report import write_outputs
 from plant_sim.simulate import SimConfig, simulate
@@ -48,7 +47,7 @@ from safety.limits import StimLimits
 from safety.phases import Event as PhaseEvent
 from safety.supervisor import Supervisor
 
-__all__ = ["add_parser", "data_dir", "run"]
+__all__ = ["data_dir", "run"]
 
 
 def data_dir() -> Path:
@@ -57,22 +56,6 @@ def data_dir() -> Path:
     if env:
         return Path(env)
     return Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
-
-def add_parser(sub: Any) -> None:
-    """Register the ``demo`` subcommand."""
-    p = sub.add_parser("demo", help="the offline patient session end to end (processes)")
-    p.add_argument("--out", default="out", help="output folder (default: out)")
-    p.add_argument("--device", choices=DEVICES, default="rehastim2",
-                   help="stimulator link: ScienceMode2 (rehastim2) or ScienceMode4 (p24) on a "
-                   "pty, or CANopen over slcan")
-    p.add_argument("--seed", type=int, default=2, help="the synthetic patient (default: 2)")
-    p.add_argument("--artifact-ratio", type=float, default=ARTIFACT_RATIO,
-                   help="stimulation pulse spike at Cz over the patient's beta RMS; 0: clean "
-                   f"EEG/EOG (default: {ARTIFACT_RATIO:g})")
-    p.add_argument("--tour", action="store_true",
-                   help="instead: run each part on its own, in this process (quick)")
-    p.set_defaults(func=run)
 
 
 def _recordings(out: TextIO) -> None:

@@ -54,6 +54,7 @@ from gateway.tools.console import query_status
 from gateway.tools.report import write_report
 from plant_sim.emulators.devices import link_url
 from plant_sim.live_signals import ArtifactSet, write_artifacts
+from plant_sim.params import ARTIFACT_RATIO
 from safety.journal import read_journal
 from safety.limits import StimLimits
 
@@ -83,9 +84,6 @@ def _port() -> int:
 
 REACTION_S = 1.0
 """The simulated patient confirms a switch this long after seeing it fire [s]."""
-ARTIFACT_RATIO = 50.0
-"""Pulse spike at Cz of the strongest channel over the patient's upper-beta RMS (issue 23's
-upper end); the EOG's spikes the same over 1.2 uV (``scripts/eog_stimulation.py``)."""
 CALIBRATION_TRIALS = 20
 LOOK_AGAIN_S = 1.9
 """A patient who sees no start after the look up looks up again this much later [s] (after

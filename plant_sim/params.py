@@ -127,3 +127,9 @@ class MuscleParams:
     fatigue_min: float = 0.2
     fatigue_tau_s: float = 30.0
     recovery_tau_s: float = 50.0
+
+
+ARTIFACT_RATIO = 50.0
+"""The demo patient's stimulation artefact: pulse spike at Cz of the strongest channel over the
+patient's upper-beta RMS (issue 23's upper end); the EOG's spikes the same over 1.2 uV
+(``scripts/eog_stimulation.py``)."""

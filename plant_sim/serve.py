@@ -29,19 +29,19 @@ import numpy as np
 from gateway import keys
 from gateway.cycling.rise import U_SATURATION
 from gateway.messages import PlantState
-from gateway.node import Node, add_client_arguments, client_config, open_session
+from gateway.node import Node, client_config, open_session
 from gateway.profile import StimProfile
 from gateway.recordings import read_recording
 from plant_sim.closed_loop import ASSIST_GAIN, ASSIST_MAX_NM, RPM_PER_RAD_S, _rk4, group_index
 from plant_sim.emulate_cli import _read_injections
-from plant_sim.emulators.devices import DEVICES, emulated_device
+from plant_sim.emulators.devices import emulated_device
 from plant_sim.live_signals import ArtifactSet, CrankHistory, LiveSignals
 from plant_sim.params import ErgometerParams, MuscleParams
 from plant_sim.plant import PlantTables
 from plant_sim.population import population
 from safety.limits import StimLimits
 
-__all__ = ["PlantRunner", "add_parser"]
+__all__ = ["PlantRunner", "main_serve"]
 
 ROOT = Path(__file__).resolve().parents[1]
 _print_lock = threading.Lock()
@@ -125,29 +125,19 @@ class PlantRunner:
             stop.wait(max(delay, 0.0))
 
 
-def add_parser(sub: Any) -> None:
-    """Register ``serve``."""
-    p = sub.add_parser("serve", help="the simulated plant with its emulated stimulator, live")
-    p.add_argument("--session", required=True, help="session id")
-    p.add_argument("--device", choices=DEVICES, default="rehastim2",
-                   help="emulated stimulator")
-    p.add_argument("--profile", default=str(ROOT / "examples" / "profile.toml"),
-                   help="patient profile TOML (limits, channels)")
-    p.add_argument("--subject", type=int, default=0, help="0 = reference, 1-20 the population")
-    p.add_argument("--assist-rpm", type=float, default=15.0, help="motor assist (0 = none)")
-    p.add_argument("--eeg", help="the patient's EEG recording, played live on signal/eeg")
-    p.add_argument("--eog", help="the patient's EOG recording, played live on signal/eog")
-    p.add_argument("--artifacts", help="artefact patients (JSON, plant_sim.live_signals): add "
-                   "the stimulation's pulses and the pedalling to the played signals")
-    p.add_argument("--play", choices=("now", "stdin"), default="now",
-                   help="start playing at once, or at a stdin line {\"play\": true} "
-                   "(default: now)")
-    add_client_arguments(p)
-    p.set_defaults(func=_main, long_running=True)
+def main_serve(args: argparse.Namespace) -> int:
+    """Run ``plant_sim serve`` until SIGTERM or the end of its recordings.
 
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``serve`` options.
 
-def _main(args: argparse.Namespace) -> int:
-
+    Returns
+    -------
+    int
+        The exit status.
+    """
     profile = StimProfile.from_toml(args.profile, StimLimits())
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

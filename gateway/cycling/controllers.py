@@ -202,6 +202,17 @@ class CyclingController(ABC):
             asked[ch] for ch in on)
         self.track(level * min(share, 1.0), level, dt_s)
 
+    def identification(self) -> dict[str, Any] | None:
+        """Return what an identification run measured, once it has (default: ``None``).
+
+        Returns
+        -------
+        dict or None
+            JSON-ready, with the patient's gains under ``gains``
+            (:meth:`gateway.cycling.identify.Identification.as_dict`).
+        """
+        return None
+
     def track(self, applied_level: float, asked_level: float, dt_s: float) -> None:
         """Follow the applied level in [0, 1] against the asked one (default: nothing).
 
@@ -351,6 +362,16 @@ class PidCadence(CyclingController):
             self._last_increment = e * dt_s
             self._integral += self._last_increment
         return min(max(self.kp * e + self.ki * self._integral + self.kd * d, 0.0), ceiling)
+
+    def preload(self, level: float) -> None:
+        """Set the integrator so that the output at zero error is ``level`` [of 1].
+
+        Parameters
+        ----------
+        level : float
+            The level to go on from (another controller's last output), in [0, 1].
+        """
+        self._integral = min(max(level, 0.0), 1.0) / self.ki if self.ki > 0 else 0.0
 
     def track(self, applied_level: float, asked_level: float, dt_s: float) -> None:
         """Conditional integration: no integral growth while the guard holds the level back.

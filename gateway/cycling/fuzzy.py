@@ -35,7 +35,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 from gateway.cycling.controllers import RPM_PER_RAD_S, CyclingController, Mode
@@ -180,6 +179,8 @@ class AdaptiveFuzzy:
     def __init__(self, g: FuzzyGains = FuzzyGains()) -> None:
         self.g = g
         lam = np.array([[0.0, -g.k1], [1.0, -g.k2]]).T  # the companion form: see the module
+        import scipy.linalg  # here: 0.2 s that the gateway's start need not pay
+
         p = scipy.linalg.solve_continuous_lyapunov(lam.T, -g.kq * np.eye(2))
         self.pb = p @ np.array([0.0, 1.0])
         self.w = np.zeros(len(g.e_centres_rad) * len(g.de_centres_rad_s))

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from gateway.cycling.c2c import C2CFuzzy, C2CPid
 from gateway.cycling.controllers import CyclingController, OpenLoop, PidCadence, RiseCycling
 from gateway.cycling.fuzzy import FuzzyCycling
+from gateway.cycling.identify import RelayIdentification, SubjectGains
 from gateway.cycling.pattern import StimPattern
 from gateway.cycling.torque_map import TorqueMap
 from safety.errors import ConfigError
@@ -17,10 +18,15 @@ __all__ = ["CONTROLLERS", "ControllerContext", "make_controller"]
 
 @dataclass(frozen=True)
 class ControllerContext:
-    """What a controller may be built from: the pattern and, if known, a torque map."""
+    """What a controller may be built from: the pattern, a torque map, the patient's gains.
+
+    The torque map and the gains are optional; ``pid`` and ``rise`` use identified gains
+    (:mod:`gateway.cycling.identify`), the others keep their own.
+    """
 
     pattern: StimPattern
     torque_map: TorqueMap | None = None
+    gains: SubjectGains | None = None
 
     def torques(self) -> TorqueMap:
         """Return the model's torque map, or one from the pattern (``TorqueMap.from_pattern``)."""
@@ -28,13 +34,14 @@ class ControllerContext:
 
 
 CONTROLLERS: dict[str, Callable[[ControllerContext], CyclingController]] = {
-    "rise": lambda c: RiseCycling(),
+    "rise": lambda c: RiseCycling(c.gains.rise()) if c.gains else RiseCycling(),
     "open_loop": lambda c: OpenLoop(),
-    "pid": lambda c: PidCadence(),
+    "pid": lambda c: PidCadence(c.gains.pid_kp, c.gains.pid_ki) if c.gains else PidCadence(),
     "fuzzy": lambda c: FuzzyCycling(c.torques()),
     "c2c": lambda c: C2CFuzzy(c.pattern, adjust=True),
     "c2c_fixed": lambda c: C2CFuzzy(c.pattern, adjust=False),
     "c2c_pid": lambda c: C2CPid(c.pattern),
+    "identify": lambda c: RelayIdentification(),
 }
 """Controller name -> factory (``[menu]`` ``controller_next`` walks the configured ones)."""
 

@@ -20,10 +20,11 @@ from typing import Any
 
 from gateway import keys
 from gateway.cycling.controllers import Mode
+from gateway.cycling.identify import SubjectGains
 from gateway.cycling.registry import CONTROLLERS
 from gateway.gaze import DIRECTIONS, SIZES
 from gateway.profile import StimProfile, finite_number
-from safety.cli import read_toml_file
+from safety.cli import read_json_file, read_toml_file
 from safety.errors import ConfigError
 from safety.limits import StimLimits
 
@@ -64,11 +65,11 @@ NODE_KEYS = {"mode", "listen", "connect", "journal_dir", "record_dir", "security
 SESSION_KEYS = {"session", "link", "limits", "profile", "required_nodes", "allowed_nodes",
                 "start_policy", "confirm_window_s", "menu", "cadence_step_rpm", "intensity_step",
                 "controllers", "controller", "cadence_target_rpm", "intensity",
-                "cadence_min_rpm", "cadence_max_rpm", "record"}
+                "cadence_min_rpm", "cadence_max_rpm", "record", "gains"}
 SECURITY_KEYS = {"tls_root_ca", "tls_cert", "tls_key", "mtls", "usrpwd_dictionary", "user",
                  "password", "access_control"}
 PATH_KEYS = {"limits", "profile", "journal_dir", "record_dir", "tls_root_ca", "tls_cert", "tls_key",
-             "usrpwd_dictionary", "access_control"}
+             "usrpwd_dictionary", "access_control", "gains"}
 STATE_DIR = Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state")) / "fesgate"
 DEFAULT_JOURNAL_DIR = STATE_DIR / "journal"
 DEFAULT_RECORD_DIR = STATE_DIR / "recordings"
@@ -112,6 +113,9 @@ class SessionConfig:
     cadence_min_rpm: float = 10.0
     cadence_max_rpm: float = 60.0
     record: bool = True
+    gains: SubjectGains | None = None
+    """The patient's identified gains (``gains = "FILE.json"``: what ``plant_sim identify
+    --out`` wrote, or an ``identified`` record of the journal); None: the defaults."""
 
     def action(self, direction: str, size: str | None) -> MenuAction | None:
         """Return the menu action of a gaze command (``DIR:SIZE`` first, then ``DIR``).
@@ -347,7 +351,8 @@ def _session_unchecked(d: Mapping[str, Any]) -> SessionConfig:
         menu=menu, cadence_step_rpm=_positive(d.get("cadence_step_rpm", 5.0), "cadence_step_rpm"),
         intensity_step=min(step, 1.0), controllers=controllers,
         mode=Mode(controller, target, intensity), cadence_min_rpm=lo, cadence_max_rpm=hi,
-        record=_flag(d.get("record", True), "record"))
+        record=_flag(d.get("record", True), "record"),
+        gains=SubjectGains.from_dict(read_json_file(d["gains"], "gains")) if "gains" in d else None)
 
 
 CONFIRM_WINDOW_MAX_S = 10.0

@@ -32,6 +32,7 @@ import zenoh
 from gateway import keys
 from gateway.links.base import StimLink, open_link
 from gateway.messages import (
+    CHANNEL_LIST_INTER_PULSE_S,
     STREAMS,
     Ack,
     ControllerMsg,
@@ -46,7 +47,6 @@ from gateway.service.delivery import PacedSubscriber
 from gateway.service.intake import Intake
 from gateway.service.recorder import SessionRecorder
 from gateway.service.session import Outbox, Session, StreamTimes
-from gateway.stim_template import CHANNEL_LIST_INTER_PULSE_S
 from gateway.streams import StreamOffset
 from safety.command import SafeStimCommand
 from safety.errors import DeviceFault, FesError, LinkError, MessageError

@@ -37,6 +37,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from gateway.cycling.controllers import CyclingController, Mode
+from gateway.cycling.identify import SubjectGains
 from gateway.cycling.registry import ControllerContext, make_controller
 from gateway.service.config import MenuAction, SessionConfig, StartPolicy
 from safety.command import SafeStimCommand, StimRequest
@@ -149,8 +150,9 @@ class Session:
         self.mode: Mode = cfg.mode
         self._durable_mode: Mode = cfg.mode
         self._pattern = cfg.profile.pattern
-        self._context = ControllerContext(self._pattern)
+        self._context = ControllerContext(self._pattern, gains=cfg.gains)
         self._ctrl: CyclingController = make_controller(self.mode.controller, self._context)
+        self._identified: dict[str, Any] | None = None
         self._lock = threading.RLock()
         self._t0_ns = supervisor.now_ns()
         self._pending_s: float | None = None
@@ -429,10 +431,28 @@ class Session:
         with self._lock:
             if request is not None:  # the controller tracks what the guard let through
                 self._ctrl.observe(self.cfg.profile.intensities_of(command))
+                self._take_identification()
             self._sync()
             if command is self.sup.last_command:  # else a transition has zeroed it since
                 self._publish_stim(command, self.sup.last_delivered)
         return command
+
+    @property
+    def gains(self) -> SubjectGains | None:
+        """The patient's gains the session builds ``pid`` and ``rise`` with (None: defaults)."""
+        return self._context.gains
+
+    def _take_identification(self) -> None:
+        """Journal an ``identify`` run that has measured, and use its gains from now on."""
+        found = self._ctrl.identification()
+        if found is None or found == self._identified:
+            return
+        self._identified = found
+        self._context = replace(self._context, gains=SubjectGains.from_dict(found))
+        self._note("identified", **found)
+        log.info("identified: Ku %.4f level/rpm, Tu %.2f s; gains %s",
+                 found["ultimate_gain_level_per_rpm"], found["ultimate_period_s"],
+                 found["gains"])
 
     def _publish_stim(self, command: SafeStimCommand, delivered: bool = True) -> None:
         """Publish what the link accepted: a command it did not take counts as zero."""
