@@ -44,7 +44,7 @@ __all__ = ["CONDITIONS", "CONTROLLERS", "add_parser", "run_benchmark"]
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILE = ROOT / "examples" / "profile.toml"
-CONTROLLERS = ("open_loop", "pid", "rise", "fuzzy", "c2c", "c2c_fixed", "c2c_pid")
+CONTROLLERS = ("open_loop", "pid", "pid_ilc", "rise", "fuzzy", "c2c", "c2c_fixed", "c2c_pid")
 CONDITIONS: dict[str, tuple[float, Fatigue, int | None]] = {
     "fresh": (60.0, Fatigue(), None),
     "fatigue_cycles": (90.0, Fatigue("cycles", onset_rev=20, alpha_rev=50.0), 20),

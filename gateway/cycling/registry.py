@@ -9,6 +9,7 @@ from gateway.cycling.c2c import C2CFuzzy, C2CPid
 from gateway.cycling.controllers import CyclingController, OpenLoop, PidCadence, RiseCycling
 from gateway.cycling.fuzzy import FuzzyCycling
 from gateway.cycling.identify import RelayIdentification, SubjectGains
+from gateway.cycling.ilc import PidChannelLearning
 from gateway.cycling.pattern import StimPattern
 from gateway.cycling.torque_map import TorqueMap
 from safety.errors import ConfigError
@@ -42,6 +43,8 @@ CONTROLLERS: dict[str, Callable[[ControllerContext], CyclingController]] = {
     "c2c_fixed": lambda c: C2CFuzzy(c.pattern, adjust=False),
     "c2c_pid": lambda c: C2CPid(c.pattern),
     "identify": lambda c: RelayIdentification(),
+    "pid_ilc": lambda c: (PidChannelLearning(kp=c.gains.pid_kp, ki=c.gains.pid_ki) if c.gains
+                          else PidChannelLearning()),
 }
 """Controller name -> factory (``[menu]`` ``controller_next`` walks the configured ones)."""
 
