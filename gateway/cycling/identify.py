@@ -207,6 +207,7 @@ class RelayIdentification(CyclingController):
         self.result: Identification | None = None
         self.failed = False
         self._pid = PidCadence()
+        self._target_rpm: float | None = None
         self._reset_state(0.0)
 
     def identification(self) -> dict[str, Any] | None:
@@ -292,6 +293,10 @@ class RelayIdentification(CyclingController):
         float
             The stimulation level in [0, 1].
         """
+        if self._phase != "hold" and mode.cadence_target_rpm != self._target_rpm:
+            if self._target_rpm is not None:  # a new target mid-run: measure afresh at it
+                self._reset_state(t_s)
+            self._target_rpm = mode.cadence_target_rpm
         rpm = self._mean.update(t_s, angle_rad, cadence_rad_s)
         cfg, ceiling = self.settings, min(max(mode.intensity, 0.0), 1.0)
         elapsed = t_s - self._t0_s

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -85,3 +86,18 @@ def test_identify_then_run_with_the_gains_from_the_cli(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 1 and len(bad.stderr.strip().splitlines()) == 1
     assert "pid_ki" in bad.stderr
+
+
+def test_a_new_target_mid_run_measures_afresh_at_it() -> None:
+    from gateway.cycling.controllers import Mode
+
+    ctrl = RelayIdentification()
+    at30, at35 = Mode("identify", 30.0, 1.0), Mode("identify", 35.0, 1.0)
+    ctrl.reset(0.0, 0.0, -math.pi, at30)
+    t = 0.0
+    for _ in range(round(25.0 / 0.025)):  # past the 20 s settle at a steady 30 rpm
+        ctrl.step(t, (-math.pi * t) % (2 * math.pi), -math.pi, 0.025, at30)
+        t += 0.025
+    assert ctrl._phase == "relay"
+    ctrl.step(t, (-math.pi * t) % (2 * math.pi), -math.pi, 0.025, at35)
+    assert ctrl._phase == "settle" and ctrl._t0_s == pytest.approx(t)
