@@ -21,7 +21,6 @@ import signal
 import sys
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,7 +42,6 @@ from safety.limits import StimLimits
 
 __all__ = ["PlantRunner", "main_serve"]
 
-ROOT = Path(__file__).resolve().parents[1]
 _print_lock = threading.Lock()
 
 

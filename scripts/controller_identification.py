@@ -39,14 +39,14 @@ from safety.limits import StimLimits
 RULES = ("fixed", "scaled", "zn", "tl")
 
 
-def _gains(rule: str, ku: float, tu: float) -> SubjectGains | None:
-    scale = ku / REFERENCE_ULTIMATE_GAIN
+def _gains(rule: str, found: dict[str, Any]) -> SubjectGains | None:
     if rule == "fixed":
         return None
-    if rule == "scaled":
-        return SubjectGains(0.02 * scale, 0.02 * scale, scale)
+    if rule == "scaled":  # what identify gives the gateway
+        return SubjectGains.from_dict(found)
+    ku, tu = found["ultimate_gain_level_per_rpm"], found["ultimate_period_s"]
     kp, ti = (0.45 * ku, tu / 1.2) if rule == "zn" else (ku / 3.2, 2.2 * tu)
-    return SubjectGains(kp, kp / ti, scale)
+    return SubjectGains(kp, kp / ti, ku / REFERENCE_ULTIMATE_GAIN)
 
 
 def _subject(index: int) -> dict[str, Any]:
@@ -64,7 +64,7 @@ def _subject(index: int) -> dict[str, Any]:
             if ctrl == "rise" and rule in ("zn", "tl"):
                 continue
             res = run_loop(LoopConfig(ctrl, prof, subj, duration_s=60.0, target_rpm=TARGET_RPM,
-                                      gains=_gains(rule, ku, tu)))
+                                      gains=_gains(rule, found)))
             row[f"{ctrl}_{rule}"] = res.summary()["cadence_rmse_rpm"]
     return row
 

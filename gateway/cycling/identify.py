@@ -205,6 +205,7 @@ class RelayIdentification(CyclingController):
     def __init__(self, settings: RelaySettings = RelaySettings()) -> None:
         self.settings = settings
         self.result: Identification | None = None
+        self._found: dict[str, Any] | None = None  # result.as_dict(), made once
         self.failed = False
         self._pid = PidCadence()
         self._target_rpm: float | None = None
@@ -218,7 +219,7 @@ class RelayIdentification(CyclingController):
         dict or None
             :meth:`Identification.as_dict`, or ``None`` before the result (or after a failure).
         """
-        return self.result.as_dict() if self.result is not None else None
+        return self._found
 
     def _reset_state(self, t_s: float) -> None:
         self._t0_s = t_s
@@ -249,7 +250,7 @@ class RelayIdentification(CyclingController):
         mode : Mode
             The patient's mode (its cadence target [rpm] and intensity ceiling).
         """
-        self.result, self.failed = None, False
+        self.result, self._found, self.failed = None, None, False
         self._pid = PidCadence()
         self._pid.reset(t_s, angle_rad, cadence_rad_s, mode)
         self._reset_state(t_s)
@@ -367,7 +368,7 @@ class RelayIdentification(CyclingController):
         except ConfigError:
             self._phase, self.failed = "hold", True
             return
-        self.result = result
+        self.result, self._found = result, result.as_dict()
         self._pid = PidCadence(kp=g.pid_kp, ki=g.pid_ki)
         self._pid.preload(self._bias)  # the identified PI goes on from the bias: no bump
         self._phase = "hold"

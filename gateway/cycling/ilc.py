@@ -79,7 +79,6 @@ class PidChannelLearning(PidCadence):
         self._last_bin: int | None = None
         self._travelled = 0
         self._t_start: float | None = None
-        self._t_now = 0.0
 
     def reset(self, t_s: float, angle_rad: float, cadence_rad_s: float, mode: Mode) -> None:
         """Forget the integrator, the derivative filter and what was learned.
@@ -126,18 +125,17 @@ class PidChannelLearning(PidCadence):
         level = self.step(t_s, angle_rad, cadence_rad_s, dt_s, mode)
         weights = pattern.weights(angle_rad, cadence_rad_s)
         b = int(angle_rad % (2.0 * math.pi) / (2.0 * math.pi) * BINS) % BINS
-        if self._t_start is None:
-            self._t_start = t_s
-        self._t_now = t_s
-        self._learn(b, mode.cadence_target_rpm + cadence_rad_s * RPM_PER_RAD_S, weights)
+        self._learn(t_s, b, mode.cadence_target_rpm + cadence_rad_s * RPM_PER_RAD_S, weights)
         ceiling = min(max(mode.intensity, 0.0), 1.0)
         asked = {ch: min(max(level + self.offsets.get(ch, 0.0), 0.0), ceiling) * w
                  for ch, w in weights.items()}
         self._asked = (level, asked, dt_s)
         return asked
 
-    def _learn(self, b: int, error_rpm: float, weights: dict[int, float]) -> None:
+    def _learn(self, t_s: float, b: int, error_rpm: float, weights: dict[int, float]) -> None:
         """Collect the error and the channels per bin; after each revolution, learn."""
+        if self._t_start is None:
+            self._t_start = t_s
         if self._last_bin is not None and b != self._last_bin:
             step = (self._last_bin - b) % BINS  # forward pedalling: the angle decreases
             self._travelled += step if step < BINS // 2 else step - BINS
@@ -148,7 +146,7 @@ class PidChannelLearning(PidCadence):
             self._w.setdefault(ch, np.zeros(BINS))[b] += w
         if self._travelled < BINS:
             return
-        turn_s = self._t_now - (self._t_start if self._t_start is not None else self._t_now)
+        turn_s = t_s - self._t_start
         if np.all(self._n > 0) and turn_s > 0:
             self._update(round(self.lead_s / turn_s * BINS))
         self._forget()

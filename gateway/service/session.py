@@ -445,7 +445,7 @@ class Session:
     def _take_identification(self) -> None:
         """Journal an ``identify`` run that has measured, and use its gains from now on."""
         found = self._ctrl.identification()
-        if found is None or found == self._identified:
+        if found is None or found is self._identified:  # the same dict until a new run
             return
         self._identified = found
         self._context = replace(self._context, gains=SubjectGains.from_dict(found))
