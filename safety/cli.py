@@ -328,6 +328,8 @@ def read_json_file(path: str | os.PathLike[str], what: str) -> Any:
         raise ConfigError(f"{what} not found: {p}") from err
     except json.JSONDecodeError as err:
         raise ConfigError(f"{p}: not JSON: {err}") from err
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{p}: not JSON: not UTF-8 text ({what} expected)") from err
 
 
 def parse_or_exit(parser: argparse.ArgumentParser,

@@ -162,6 +162,8 @@ class SubjectGains:
         """
         if isinstance(d, dict) and isinstance(d.get("gains"), dict):
             d = d["gains"]
+        if not isinstance(d, dict):
+            raise ConfigError(f"gains must be a JSON object, got {type(d).__name__}")
         try:
             return cls(float(d["pid_kp"]), float(d["pid_ki"]), float(d["rise_scale"]))
         except (KeyError, TypeError, ValueError) as exc:

@@ -109,3 +109,9 @@ def test_a_missing_or_broken_gains_file_is_one_line(tmp_path: Path) -> None:
     (tmp_path / "g.json").write_text('{"pid_kp": 0.02, "pid_ki": 0.02, "rise_scale": 1e9}')
     with pytest.raises(ConfigError, match="gains"):
         session_config(gains=str(tmp_path / "g.json"))
+    (tmp_path / "g.json").write_text("[0.02, 0.02, 1.0]")
+    with pytest.raises(ConfigError, match="gains must be a JSON object"):
+        session_config(gains=str(tmp_path / "g.json"))
+    (tmp_path / "g.json").write_bytes(b"0\x00\x82\xff EDF+ header, not JSON")
+    with pytest.raises(ConfigError, match="not UTF-8 text"):
+        session_config(gains=str(tmp_path / "g.json"))
