@@ -38,6 +38,7 @@ from scipy import stats
 from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
+from bci import discriminant as disc
 from bci.metrics import DEFAULT_EVENT_S, Event, Metrics
 from bci.online import BrainSwitchDetector, SwitchParams
 from bci.selection import (
@@ -45,10 +46,13 @@ from bci.selection import (
     candidate_bands,
     choose,
     cross_validate,
+    decimation_step,
     detections,
     score_spans,
+    valid_runs,
 )
 from bci.selection import traces as band_traces
+from bci.streaming import Discriminant
 from gateway.recordings import Recording
 from gateway.stim_template import (
     MIN_PULSES,
@@ -62,7 +66,7 @@ from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 __all__ = ["BrainSwitchCalibrator", "CalibrationData", "plain_calibrator"]
 
 FORMAT = "fesgate.bci.calibration/1"
-PIPELINES = ("plain", "band-search", "band-search+gate")
+PIPELINES = ("plain", "band-search", "band-search+gate", "discriminant")
 """The candidate pipelines (see :class:`BrainSwitchCalibrator`)."""
 PLAIN_BAND_HZ = (20.0, 30.0)
 """The seed's band [Hz]."""
@@ -188,7 +192,9 @@ class BrainSwitchCalibrator(BaseEstimator):
         bursts a calibration may not have shown):
         ``"plain"`` (the seed's switch: 20-30 Hz, no gate), ``"band-search"`` (the band of
         ``band_range_hz`` that separates imagery from rest best, no gate) and
-        ``"band-search+gate"`` (the same, held while reference-band power says EMG).
+        ``"band-search+gate"`` (the same, held while reference-band power says EMG) and
+        ``"discriminant"`` (a shrinkage LDA over the log power of 8 bands at 4 lags, the
+        threshold set on out-of-fold scores, :mod:`bci.discriminant`).
     extrapolate_fp : bool
         Certify a threshold's false-positive rate through the log-linear fit of the counts
         over the threshold grid when the rest is too short to count it
@@ -215,7 +221,8 @@ class BrainSwitchCalibrator(BaseEstimator):
                  cv_folds: int = 5, min_events: int = 3, usable_tpr: float = 0.5,
                  usable_fp_per_min: float = 1.0, usable_alpha: float = 0.01,
                  random_state: int = 0,
-                 pipelines: tuple[str, ...] = ("band-search+gate", "band-search", "plain"),
+                 pipelines: tuple[str, ...] = ("band-search+gate", "band-search", "plain",
+                                               "discriminant"),
                  extrapolate_fp: bool = False, subtract_stimulation: bool = True,
                  refine_stimulation: bool = True) -> None:
         self.derivation = derivation
@@ -288,25 +295,37 @@ class BrainSwitchCalibrator(BaseEstimator):
         if self.template_ is not None and data.pulses is not None:
             t = data.start_s + np.arange(data.signal.size) / data.fs_hz
             data = replace(data, signal=self.template_.subtract(data.signal, t, data.pulses))
-        candidates = self._candidates(data)
+        candidates, base = self._candidates(data)
         kw: dict[str, Any] = {"dwell_grid_s": self.dwell_grid_s, "refractory_s": refractory,
                               "target_fp_per_min": self.target_fp_per_min,
                               "extrapolate_fp": self.extrapolate_fp}
         folds = min(self.cv_folds, len(events))
         cvs = {name: cross_validate(trs, events, spans, folds=folds, **kw)
                for name, trs in candidates.items()}
-        pipeline = max(self.pipelines, key=lambda n: (_cv_score(cvs[n][0]),
-                                                     -self.pipelines.index(n)))
-        traces = candidates[pipeline]
+        if base is not None:
+            cvs["discriminant"] = disc.cross_validate(base, events, spans, folds=folds, **kw)
+        pipeline = max(cvs, key=lambda n: (_cv_score(cvs[n][0]), -self.pipelines.index(n)))
         cv, cv_found = cvs[pipeline]
-        choice = choose(traces, events, spans, **kw)
-        tr = next(t for t in traces if t.band_hz == choice.band_hz)
+        self.discriminant_: Discriminant | None = None
+        sel = (disc.select(base, events, spans, folds=folds, **kw)
+               if pipeline == "discriminant" and base is not None else None)
+        if sel is not None and base is not None:
+            self.discriminant_, choice = sel.model, sel.choice
+            tr = base.trace(sel.model)
+        else:
+            if pipeline == "discriminant":  # no fit on all the data (cannot happen after cv)
+                pipeline = max(candidates, key=lambda n: _cv_score(cvs[n][0]))
+                cv, cv_found = cvs[pipeline]
+            traces = candidates[pipeline]
+            choice = choose(traces, events, spans, **kw)
+            tr = next(t for t in traces if t.band_hz == choice.band_hz)
         chance = self._chance_tpr(
             detections(tr, choice.threshold, choice.dwell_s, refractory, spans), events, spans)
         cv_chance = self._chance_tpr(cv_found, events, spans)
         self.fs_hz_ = data.fs_hz
         self.pipeline_ = pipeline
-        self.band_hz_ = choice.band_hz
+        self.band_hz_ = (self.discriminant_.band_range_hz if self.discriminant_ is not None
+                         else choice.band_hz)
         self.threshold_ = choice.threshold
         self.dwell_s_ = choice.dwell_s
         self.refractory_s_ = refractory
@@ -314,7 +333,9 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.gate_threshold_ = tr.gate_for(choice.threshold)
         p_chance = float(stats.binom.sf(cv.hits - 1, cv.n_events, cv_chance))
         ok = self._passes(cv.tpr, cv.fp_per_min, p_chance)
-        self.usable_ = ok
+        ers = (self._ers_check(base, events, spans, folds, kw)
+               if ok and base is not None and self.discriminant_ is not None else None)
+        self.usable_ = ok and (ers is None or bool(ers["passes"]))
         self.quality_ = {
             "pipeline": pipeline, "auc": round(choice.auc, 4), "cv_tpr": round(cv.tpr, 4),
             "cv_fp_per_min": round(cv.fp_per_min, 4), "cv_median_latency_s": cv.median_latency_s,
@@ -332,7 +353,32 @@ class BrainSwitchCalibrator(BaseEstimator):
                      "(binomial probability of the held-out hits at cv_chance_tpr)"),
             "verdict": self._verdict(cv.tpr, cv.fp_per_min, cv_chance, p_chance, ok),
         }
+        if ers is not None:
+            self.quality_["ers_check"] = ers
+            if not ers["passes"]:
+                self.quality_["verdict"] = (
+                    "not usable: the discriminant detects the trials, but not as a beta-ERS "
+                    f"switch (with its weights' signs fixed: held-out TPR {ers['cv_tpr']:.2f}"
+                    f" at {ers['cv_fp_per_min']:.2f} FP/min, chance p {ers['cv_chance_p']:.2f})"
+                    ": what it sees is mostly a fall of power (ERD), not the beta rise this "
+                    "switch is built on.")
         return self
+
+    def _ers_check(self, base: disc.DiscriminantBase, events: list[Event],
+                   spans: list[tuple[float, float]], folds: int, kw: dict[str, Any]
+                   ) -> dict[str, Any]:
+        """Cross-validate the discriminant with its signs fixed (a beta-ERS switch of its own).
+
+        The usable rule of the chosen pipeline, applied to :func:`bci.discriminant.
+        cross_validate` with ``ers_only`` (see :mod:`bci.discriminant`).
+        """
+        m, found = disc.cross_validate(base, events, spans, folds=folds, ers_only=True, **kw)
+        chance = self._chance_tpr(found, events, spans)
+        p = float(stats.binom.sf(m.hits - 1, m.n_events, chance))
+        return {"cv_tpr": round(m.tpr, 4), "cv_fp_per_min": round(m.fp_per_min, 4),
+                "cv_chance_p": round(p, 4), "passes": self._passes(m.tpr, m.fp_per_min, p),
+                "rule": "the same rule, on the discriminant with its weights' signs fixed "
+                        "(8-36 Hz >= 0, 38-45 Hz <= 0)"}
 
     def _template(self, data: CalibrationData) -> ArtifactTemplate | None:
         """Return the stimulation artefacts' waveforms, if the calibration was stimulated."""
@@ -342,13 +388,21 @@ class BrainSwitchCalibrator(BaseEstimator):
         return ArtifactTemplate.fit(data.signal, data.fs_hz, data.pulses, t0_s=data.start_s,
                                     mains_hz=tuple(self.mains_hz))
 
-    def _candidates(self, data: CalibrationData) -> dict[str, list[BandTrace]]:
-        """Band traces (decimated for selection) of each candidate pipeline."""
+    def _candidates(self, data: CalibrationData
+                    ) -> tuple[dict[str, list[BandTrace]], disc.DiscriminantBase | None]:
+        """Return the band pipelines' traces (decimated) and the discriminant's features.
+
+        The features are None when the discriminant is not a candidate or its bands do not
+        fit below 0.45 times the rate.
+        """
         searched = candidate_bands(*self.band_range_hz, self.band_widths_hz, self.band_step_hz,
                                    data.fs_hz)
-        if not any(p != "plain" for p in self.pipelines):
+        if not any(p in ("band-search", "band-search+gate") for p in self.pipelines):
             searched = []
-        bands = list(dict.fromkeys([*searched, PLAIN_BAND_HZ]))
+        feature_bands = disc.BANDS_HZ if (
+            "discriminant" in self.pipelines
+            and all(hi < 0.45 * data.fs_hz for _, hi in disc.BANDS_HZ)) else ()
+        bands = list(dict.fromkeys([*searched, PLAIN_BAND_HZ, *feature_bands]))
         full = band_traces(data.signal, data.fs_hz, bands, average_s=self.average_s,
                            mains_hz=tuple(self.mains_hz), t0_s=data.start_s)
         by_band = {t.band_hz: t.decimated(SELECTION_RATE_HZ) for t in full}
@@ -356,7 +410,19 @@ class BrainSwitchCalibrator(BaseEstimator):
         out = {"plain": [by_band[PLAIN_BAND_HZ].without_gate()],
                "band-search": [t.without_gate() for t in search],
                "band-search+gate": search}
-        return {n: out[n] for n in self.pipelines}
+        base = None
+        if feature_bands:
+            first = full[0]
+            index = np.arange(0, first.t_s.size, decimation_step(first.t_s, SELECTION_RATE_HZ))
+            powers = {t.band_hz: t.power for t in full}
+            run_params = SwitchParams(data.fs_hz, PLAIN_BAND_HZ, 1.0, 1.0, 1.0,
+                                      mains_hz=tuple(self.mains_hz))
+            base = disc.DiscriminantBase.from_powers(
+                [powers[b] for b in feature_bands], first.t_s,
+                valid_runs(data.signal, run_params), first.usable, index,
+                by_band[PLAIN_BAND_HZ], data.fs_hz, feature_bands, disc.LAGS_S,
+                run_params.settle_s)
+        return {n: out[n] for n in self.pipelines if n in out}, base
 
     def _chance_tpr(self, found: list[float], events: list[Event],
                     spans: list[tuple[float, float]]) -> float:
@@ -408,7 +474,10 @@ class BrainSwitchCalibrator(BaseEstimator):
                             self.average_s, tuple(self.mains_hz),
                             template=self._template_for(fs),
                             subtract_stimulation=self.subtract_stimulation,
-                            refine_stimulation=self.refine_stimulation)
+                            refine_stimulation=self.refine_stimulation,
+                            gate_hold_s=(max(self.discriminant_.lags_s)
+                                         if self.discriminant_ is not None else 0.0),
+                            discriminant=self.discriminant_)
 
     def _template_for(self, fs_hz: float) -> ArtifactTemplate | None:
         """Return the calibration's template at ``fs_hz`` (another rate: learned online)."""
@@ -450,6 +519,8 @@ class BrainSwitchCalibrator(BaseEstimator):
                                    else None),
                 "artifact_template": (self.template_.to_dict() if self.template_ is not None
                                       else None),
+                "discriminant": (self.discriminant_.to_dict()
+                                 if self.discriminant_ is not None else None),
                 "settings": {k: (list(v) if isinstance(v, tuple) else v)
                              for k, v in self.get_params().items()}}
 
@@ -506,6 +577,8 @@ class BrainSwitchCalibrator(BaseEstimator):
             self.quality_ = dict(d.get("quality", {}))
             tm = d.get("artifact_template")  # files before issue 23: none
             self.template_ = ArtifactTemplate.from_dict(tm) if tm else None
+            dm = d.get("discriminant")  # files before the discriminant pipeline: none
+            self.discriminant_ = Discriminant.from_dict(dm) if dm else None
         except (KeyError, TypeError, ValueError, IndexError) as err:
             raise ConfigError(f"calibration file is incomplete or invalid: {err}") from err
         _check_loaded(self)
@@ -541,6 +614,11 @@ def _check_loaded(cal: BrainSwitchCalibrator) -> None:
     for name, value, ok in checks:
         if not ok:
             raise ConfigError(f"calibration file: {name} = {value!r} is out of range")
+    if (cal.pipeline_ == "discriminant") != (cal.discriminant_ is not None):
+        raise ConfigError("calibration file: the discriminant pipeline needs its "
+                          "'discriminant' (and only it has one)")
+    if cal.discriminant_ is not None:
+        cal.discriminant_.check(cal.fs_hz_)
 
 
 def _cv_score(m: Metrics) -> float:

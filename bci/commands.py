@@ -204,8 +204,10 @@ def calibrate(args: argparse.Namespace) -> int:
         print_json(cal.to_dict())
     else:
         q = cal.quality_
-        sys.stdout.write(f"band {cal.band_hz_[0]:g}-{cal.band_hz_[1]:g} Hz, threshold "
-                         f"{cal.threshold_:.3g} uV^2, dwell {cal.dwell_s_:g} s, refractory "
+        unit = " (exp of the score z)" if cal.discriminant_ is not None else " uV^2"
+        sys.stdout.write(f"{cal.pipeline_}: band {cal.band_hz_[0]:g}-{cal.band_hz_[1]:g} Hz, "
+                         f"threshold {cal.threshold_:.3g}{unit}, dwell {cal.dwell_s_:g} s, "
+                         f"refractory "
                          f"{cal.refractory_s_:g} s\nheld-out TPR {q['cv_tpr']:.2f} at "
                          f"{q['cv_fp_per_min']:.2f} FP/min (AUC {q['auc']:.2f})\n"
                          f"{q['verdict']}\n")

@@ -15,14 +15,14 @@ for ``settle_s``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from bci.dsp import chain_sos, design_notches
-from bci.switch import SwitchState, switch_events
+from bci.dsp import design_notches
+from bci.streaming import Discriminant, StreamingBandPower, StreamingDiscriminant, settle_s
+from bci.switch import SwitchState, hold_after, switch_events
 from gateway.sosfilter import SosFilter
 from gateway.stim_template import ArtifactSubtractor, ArtifactTemplate, Pulses
 from safety.errors import SignalError
@@ -30,65 +30,6 @@ from safety.errors import SignalError
 __all__ = ["BrainSwitchDetector", "DetectorOutput", "StreamingBandPower", "SwitchParams"]
 
 Array = NDArray[np.float64]
-
-
-class StreamingBandPower:
-    """Notch, band-pass, square, causal moving average, one chunk at a time.
-
-    Parameters
-    ----------
-    fs_hz : float
-        Sampling rate [Hz].
-    band_hz : (float, float)
-        Pass band [Hz].
-    average_s : float
-        Moving-average window [s].
-    mains_hz : sequence of float
-        Mains frequencies to notch.
-    """
-
-    def __init__(self, fs_hz: float, band_hz: tuple[float, float], *, average_s: float = 1.0,
-                 mains_hz: Sequence[float] = (50.0, 60.0)) -> None:
-        self.fs_hz = float(fs_hz)
-        self.band_hz = (float(band_hz[0]), float(band_hz[1]))
-        self._filter = SosFilter(chain_sos(fs_hz, band_hz, mains_hz))
-        self._n = max(1, round(average_s * fs_hz))
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget all history (as at the start of a recording)."""
-        self._filter.reset()
-        self._tail = np.zeros(0)
-
-    def update(self, x: Array) -> Array:
-        """Return the band power [uV^2] of the samples of ``x`` (1-D, finite).
-
-        Parameters
-        ----------
-        x : ndarray
-            The next chunk of the derivation [uV], 1-D.
-
-        Returns
-        -------
-        ndarray
-            Band power [uV^2] of each sample (the 1 s causal average of the squared band-passed
-            signal).
-        """
-        if x.size == 0:
-            return np.zeros(0)
-        y = self._filter(x)
-        n, m, n_tail = self._n, y.size, self._tail.size
-        buf = np.concatenate((self._tail, y * y))
-        c = np.zeros(buf.size + 1)
-        np.cumsum(buf, out=c[1:])
-        if n_tail == n - 1:  # steady state: a full window behind every new sample
-            out = (c[n:] - c[:m]) / n
-        else:  # the first second of a stream: fewer samples in the window
-            k = np.arange(n_tail + 1, buf.size + 1)
-            lo = np.maximum(k - n, 0)
-            out = (c[k] - c[lo]) / (k - lo)
-        self._tail = buf[buf.size - min(buf.size, n - 1):] if n > 1 else buf[:0]
-        return out
 
 
 @dataclass(frozen=True)
@@ -114,6 +55,13 @@ class SwitchParams:
     refine_stimulation: bool = False
     """Also learn the waveforms on the session's own stimulation and use them once learned
     (a calibration's template was learned at a low level)."""
+    gate_hold_s: float = 0.0
+    """The EMG gate holds this long after the reference power was last above it [s] (the
+    ``discriminant`` reads its bands up to this far back)."""
+    discriminant: Discriminant | None = None
+    """The ``discriminant`` pipeline (:mod:`bci.discriminant`): the switch thresholds its
+    score ``exp(z)`` [1] instead of ``band_hz``'s power, and holds for
+    :func:`bci.streaming.settle_s` after every restart."""
 
 
 @dataclass
@@ -137,8 +85,13 @@ class BrainSwitchDetector:
         self.params = params
         # the notches run once and feed both bands (same arithmetic as the one-pass cascade)
         self._notch = SosFilter(design_notches(params.fs_hz, params.mains_hz))
-        self._main = StreamingBandPower(params.fs_hz, params.band_hz,
-                                        average_s=params.average_s, mains_hz=())
+        self._main: StreamingBandPower | StreamingDiscriminant = (
+            StreamingBandPower(params.fs_hz, params.band_hz, average_s=params.average_s,
+                               mains_hz=()) if params.discriminant is None else
+            StreamingDiscriminant(params.fs_hz, params.discriminant,
+                                  average_s=params.average_s))
+        self._settle_s = (params.settle_s if params.discriminant is None else
+                          settle_s(params.discriminant.lags_s, params.settle_s))
         self._ref = (StreamingBandPower(params.fs_hz, params.reference_band_hz,
                                         average_s=params.average_s, mains_hz=())
                      if params.reference_band_hz is not None else None)
@@ -162,6 +115,7 @@ class BrainSwitchDetector:
         self._last_x: float | None = None
         self._hold_until = -np.inf
         self._in_gap = True
+        self._last_gated_s = -np.inf
 
     @property
     def switch_state(self) -> SwitchState:
@@ -210,7 +164,7 @@ class BrainSwitchDetector:
         ref = np.full(x.size, np.nan)
         held = np.ones(x.size, dtype=bool)
         for a, b in _runs(valid):
-            if self._in_gap:
+            if self._in_gap or a > 0:  # invalid samples before this run: a gap
                 self._restart(float(t[a]))
             held[a:b] = t[a:b] < self._hold_until
             y = self._notch(x[a:b])
@@ -220,7 +174,10 @@ class BrainSwitchDetector:
             self._in_gap = b < x.size
         if x.size and not valid[-1]:
             self._in_gap = True
-        gated = valid & (ref > self.params.gate_threshold)
+        trip = valid & (ref > self.params.gate_threshold)
+        gated = hold_after(t, trip, self.params.gate_hold_s, self._last_gated_s) & valid
+        if trip.any():
+            self._last_gated_s = float(t[np.flatnonzero(trip)[-1]])
         usable = valid & ~gated & ~held
         above = usable & (power > self.params.threshold)
         events, self._state = switch_events(t, above, self.params.dwell_s,
@@ -257,7 +214,7 @@ class BrainSwitchDetector:
         self._main.reset()
         if self._ref is not None:
             self._ref.reset()
-        self._hold_until = t_s + self.params.settle_s
+        self._hold_until = t_s + self._settle_s
 
 
 def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:

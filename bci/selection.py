@@ -18,10 +18,11 @@ from numpy.typing import NDArray
 from bci.dsp import reference_band
 from bci.metrics import Event, Metrics, score
 from bci.online import BrainSwitchDetector, StreamingBandPower, SwitchParams, _runs
-from bci.switch import switch_events, true_runs
+from bci.switch import hold_after, switch_events, true_runs
 
 __all__ = ["BandTrace", "Choice", "Span", "SpanScorer", "candidate_bands", "choose",
-           "cross_validate", "score_spans", "trace", "traces"]
+           "cross_validate", "decimation_step", "score_spans", "trace", "traces",
+           "valid_runs"]
 
 Array = NDArray[np.float64]
 Span = tuple[float, float]
@@ -40,6 +41,15 @@ class BandTrace:
     band_median: float
     reference_median: float
     reference_q995: float
+    fixed_gate: float | None = None
+    """A gate that does not move with the threshold [uV^2] (the ``discriminant``'s)."""
+    gate_hold_s: float = 0.0
+    """The gate holds this long after the reference power was last above it [s]."""
+
+    def gated(self, threshold: float) -> NDArray[np.bool_]:
+        """Return the samples the EMG gate holds at ``threshold`` (the whole trace, as online)."""
+        mask = self.reference_power > self.gate_for(threshold)
+        return hold_after(self.t_s, mask, self.gate_hold_s)
 
     def gate_for(self, threshold: float) -> float:
         """EMG gate for a given threshold [uV^2]; ``inf`` without a reference band.
@@ -59,7 +69,11 @@ class BandTrace:
         float
             The reference-band power above which the switch is held [uV^2].
         """
-        if self.reference_band_hz is None or not np.isfinite(self.reference_median):
+        if self.reference_band_hz is None:
+            return float("inf")
+        if self.fixed_gate is not None:
+            return self.fixed_gate
+        if not np.isfinite(self.reference_median):
             return float("inf")
         ratio = ((self.reference_band_hz[1] - self.reference_band_hz[0])
                  / (self.band_hz[1] - self.band_hz[0]))
@@ -86,13 +100,18 @@ class BandTrace:
         BandTrace
             The decimated trace.
         """
-        if self.t_s.size < 2:
-            return self
-        step = max(1, round(1.0 / (float(self.t_s[1] - self.t_s[0]) * rate_hz)))
+        step = decimation_step(self.t_s, rate_hz)
         if step == 1:
             return self
         return replace(self, t_s=self.t_s[::step], power=self.power[::step],
                        usable=self.usable[::step], reference_power=self.reference_power[::step])
+
+
+def decimation_step(t_s: Array, rate_hz: float) -> int:
+    """Every how many samples of ``t_s`` [s] a trace at about ``rate_hz`` [Hz] takes one."""
+    if t_s.size < 2:
+        return 1
+    return max(1, round(1.0 / (float(t_s[1] - t_s[0]) * rate_hz)))
 
 
 @dataclass(frozen=True)
@@ -229,7 +248,7 @@ def traces(x: Array, fs_hz: float, bands: Sequence[tuple[float, float]], *, aver
     tap = _NotchTap(det._notch)
     det._notch = tap  # type: ignore[assignment]
     out = det.update(x, t0_s)
-    runs = [(a, b) for a, b in _valid_runs(x, det.params) if b > a]
+    runs = [(a, b) for a, b in valid_runs(x, det.params) if b > a]
     cache: dict[tuple[float, float], Array] = {bands[0]: out.power}
     if ref0 is not None:
         cache[ref0] = out.reference_power
@@ -253,8 +272,8 @@ def traces(x: Array, fs_hz: float, bands: Sequence[tuple[float, float]], *, aver
     return result
 
 
-def _valid_runs(x: Array, params: SwitchParams) -> list[tuple[int, int]]:
-    """Return the runs a fresh detector filters (finite, not flat), in order."""
+def valid_runs(x: Array, params: SwitchParams) -> list[tuple[int, int]]:
+    """Return the [start, stop) sample runs a fresh detector filters (finite, not flat)."""
     fresh = BrainSwitchDetector(params)
     return _runs(fresh._valid_samples(np.asarray(x, dtype=np.float64)))
 
@@ -355,11 +374,11 @@ Segment = tuple[Array, NDArray[np.bool_], tuple[NDArray[np.int64], NDArray[np.in
 
 def _above(tr: BandTrace, threshold: float, spans: Sequence[Span]) -> list[Segment]:
     """Per span: sample times, whether the input is above threshold (and valid), its runs."""
-    gate = tr.gate_for(threshold)
+    gated = tr.gated(threshold)
     out = []
     for a, b in spans:
         i, j = np.searchsorted(tr.t_s, [a, b])
-        above = tr.usable[i:j] & (tr.power[i:j] > threshold) & ~(tr.reference_power[i:j] > gate)
+        above = tr.usable[i:j] & (tr.power[i:j] > threshold) & ~gated[i:j]
         out.append((tr.t_s[i:j], above, true_runs(above)))
     return out
 

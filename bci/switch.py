@@ -22,7 +22,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SwitchFSM", "SwitchMode", "SwitchState", "switch_events"]
+__all__ = ["SwitchFSM", "SwitchMode", "SwitchState", "hold_after", "switch_events"]
 
 
 class SwitchMode(Enum):
@@ -199,3 +199,30 @@ def true_runs(above: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.i
     a = np.asarray(above, dtype=bool)
     edges = np.diff(a.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
     return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
+def hold_after(t_s: NDArray[np.float64], mask: NDArray[np.bool_], hold_s: float,
+               last_s: float = -np.inf) -> NDArray[np.bool_]:
+    """Return ``mask`` extended ``hold_s`` [s] past each True sample (``last_s``: earlier).
+
+    Parameters
+    ----------
+    t_s : ndarray
+        Sample times [s], increasing.
+    mask : ndarray of bool
+        The samples that trip the hold.
+    hold_s : float
+        How long the hold lasts after a tripping sample [s] (0: ``mask`` itself).
+    last_s : float
+        Time of the last tripping sample before ``t_s`` [s] (a stream's earlier chunks).
+
+    Returns
+    -------
+    ndarray of bool
+        Held samples.
+    """
+    if hold_s <= 0 or t_s.size == 0:
+        return mask
+    last = np.maximum.accumulate(np.where(mask, t_s, -np.inf))
+    last = np.maximum(last, last_s)
+    return mask | (t_s - last <= hold_s)

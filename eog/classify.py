@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sklearn.base import BaseEstimator
+from sklearn.base import BaseEstimator, clone
 from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
 from sklearn.model_selection import StratifiedKFold, cross_val_score
 from sklearn.neighbors import KNeighborsClassifier
@@ -136,6 +136,13 @@ REST_FRACTION = 0.4
 AFTER_BLINK_FRACTION = 0.7
 """In a removed blink's aftermath the fit's residue must not pass for a gaze: a stricter
 size floor (a real 5 degree saccade hidden under a blink is about 1.0 of the smallest class)."""
+SACCADE_LAMBDAS = (LAMBDA, 5.0)
+"""Saccade thresholds tried per user, in units of the robust speed noise (Engbert & Kliegl
+2003: 5-6): the first, unless a lower one gets more than one more cued trial right in
+cross-validation (weak signals: small gains or saccades, noisy electrodes). Cue-based
+classification only: a cue confines the search to its trial, while the cue-free detector must
+also stay quiet at rest and keeps :data:`eog.features.LAMBDA` (a lower threshold there made
+the dev population's continuous recordings give 0.61 false commands/min instead of 0.37) [1]."""
 USABLE_ACCURACY = 0.8
 """Held-out accuracy over the calibration's cued trials (gaze, blink, rest) a usable gaze
 calibration needs."""
@@ -180,7 +187,8 @@ def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
 
 
 def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
-            mains_hz: tuple[float, ...] = (), lowpass_hz: float = SEED_LOWPASS_HZ) -> Prepared:
+            mains_hz: tuple[float, ...] = (), lowpass_hz: float = SEED_LOWPASS_HZ,
+            saccade_lambda: float = LAMBDA) -> Prepared:
     """Filter H and V as online (causal), compute the speed and the adaptive threshold.
 
     Parameters
@@ -197,6 +205,8 @@ def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
         Mains frequencies to notch [Hz] (empty: none).
     lowpass_hz : float
         The extra low-pass of :func:`eog.dsp.design_eog_filter` [Hz].
+    saccade_lambda : float
+        Saccade threshold in units of the robust speed noise [1].
 
     Returns
     -------
@@ -207,7 +217,7 @@ def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
     hv = EOGFilter(rec.fs_hz, dc_coupled=dc_coupled, mains_hz=mains_hz,
                    lowpass_hz=lowpass_hz).update(raw)
     spd = speed(hv, rec.fs_hz)
-    return Prepared(hv, rec.fs_hz, spd, LAMBDA * noise_level(spd))
+    return Prepared(hv, rec.fs_hz, spd, saccade_lambda * noise_level(spd))
 
 
 @dataclass(frozen=True)
@@ -278,7 +288,8 @@ class GazeCalibrator(BaseEstimator):
             Filtered H and V [uV], the speed [uV/s] and the excursions.
         """
         return prepare(rec, self.horizontal, self.vertical, self.dc_coupled,
-                       getattr(self, "mains_hz_", ()), self.lowpass_hz)
+                       getattr(self, "mains_hz_", ()), self.lowpass_hz,
+                       getattr(self, "saccade_lambda_", LAMBDA))
 
     def fit(self, X: Recording, y: None = None) -> GazeCalibrator:
         """Calibrate on a recording with ``gaze:``/``blink``/``rest`` annotations.
@@ -299,6 +310,30 @@ class GazeCalibrator(BaseEstimator):
         if self.model not in ("auto", "seed", "strong"):
             raise ConfigError(f"Invalid value for 'model': allowed 'auto', 'seed', 'strong', "
                               f"got {self.model!r}")
+        best: GazeCalibrator | None = None
+        best_acc, tried = float("nan"), {}
+        for lam in SACCADE_LAMBDAS:
+            cand = clone(self)
+            cand._fit_at(X, lam)
+            acc = float(cand.quality_["cv_accuracy_" + cand.pipeline_.replace("-", "_")])
+            tried[f"{lam:g}"] = acc
+            margin = 1.0 / max(1, int(cand.quality_["cv_trials"]))
+            if best is None or (np.isfinite(acc) and not acc <= best_acc + margin):
+                best, best_acc = cand, acc
+        assert best is not None
+        self.__dict__.update(best.__dict__)
+        quality: dict[str, Any] = dict(best.quality_)
+        self.quality_: dict[str, Any] = quality | {
+            "saccade_lambda": self.saccade_lambda_, "cv_accuracy_by_saccade_lambda": tried,
+            "saccade_lambda_rule": (f"the saccade threshold {SACCADE_LAMBDAS[0]:g} x the speed "
+                                    "noise, lower ones only when the held-out accuracy over "
+                                    "all cued trials is better by more than one trial; "
+                                    f"cue-free detection keeps {LAMBDA:g}")}
+        return self
+
+    def _fit_at(self, X: Recording, saccade_lambda: float) -> None:
+        """Fit everything with the saccade threshold at ``saccade_lambda`` x the noise."""
+        self.saccade_lambda_ = float(saccade_lambda)
         self.mains_hz_ = detect_mains(
             np.vstack([X.channel(self.horizontal), X.channel(self.vertical)]), X.fs_hz)
         prep = self.prepare(X)
@@ -324,11 +359,10 @@ class GazeCalibrator(BaseEstimator):
                     labels.append(k.label)
         self._fit_models(feats, labels)
         self.fs_hz_ = prep.fs_hz
-        self.noise_ = prep.threshold / LAMBDA
+        self.noise_ = prep.threshold / self.saccade_lambda_
         with warnings.catch_warnings():  # small folds of many classes: as in _fit_models
             warnings.simplefilter("ignore", UserWarning)
             self._choose_pipeline(X, prep, trials)
-        return self
 
     def _choose_pipeline(self, rec: Recording, prep: Prepared,
                          trials: list[tuple[float, GazeClass | str, list[Excursion]]]) -> None:
@@ -526,7 +560,8 @@ class GazeCalibrator(BaseEstimator):
         return {"format": FORMAT, "settings": self.get_params(), "classes": self.classes_,
                 "X_seed": self.X_seed_.tolist(), "X_strong": self.X_strong_.tolist(),
                 "y": self.y_.tolist(), "min_norm": self.min_norm_, "fs_hz": self.fs_hz_,
-                "noise": self.noise_, "model": self.model_, "blink": self.blink_.to_dict(),
+                "noise": self.noise_, "saccade_lambda": self.saccade_lambda_,
+                "model": self.model_, "blink": self.blink_.to_dict(),
                 "template": list(self.template_.values), "tau_s": (
                     self.tau_s_ if np.isfinite(self.tau_s_) else None),
                 "mains_hz": list(self.mains_hz_), "quality": self.quality_,
@@ -575,8 +610,9 @@ class GazeCalibrator(BaseEstimator):
             raise ConfigError(f"gaze calibration file {path} is incomplete or invalid: "
                               f"{type(err).__name__} {err}") from err
         for name, value in (("min_norm", self.min_norm_), ("fs_hz", self.fs_hz_),
-                            ("noise", self.noise_)):
-            if not (np.isfinite(value) and value > 0):
+                            ("noise", self.noise_), ("saccade_lambda", self.saccade_lambda_)):
+            if not (np.isfinite(value) and value > 0) or (
+                    name == "saccade_lambda" and not 2.0 <= value <= 20.0):
                 raise ConfigError(f"gaze calibration file {path}: {name} = {value!r} is out "
                                   "of range")
         return self
@@ -593,6 +629,7 @@ class GazeCalibrator(BaseEstimator):
         self.min_norm_ = float(d["min_norm"])
         self.class_norm_ = self.min_norm_ / REST_FRACTION
         self.fs_hz_, self.noise_, self.model_ = float(d["fs_hz"]), float(d["noise"]), d["model"]
+        self.saccade_lambda_ = float(d.get("saccade_lambda", LAMBDA))  # older files: 6
         self.quality_ = dict(d.get("quality", self.quality_))
         self.usable_ = bool(self.quality_.get("usable", False))
         self.pipeline_ = str(d.get("pipeline", "excursion"))

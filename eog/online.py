@@ -1,8 +1,9 @@
 """Cue-free gaze commands: a streaming state machine over (H, V), time from a sample counter.
 
 States: ``IDLE`` (fixation; the speed noise is tracked and the adaptive threshold is
-``LAMBDA`` x the noise) and ``MEASURE`` (a saccade began; its excursion is decided
-``WINDOW_S`` later, the decision floor of ``domain.md``). At the decision:
+``LAMBDA`` x the noise, whatever threshold the calibration chose for cued trials) and
+``MEASURE`` (a saccade began; its excursion is decided ``WINDOW_S`` later, the decision floor
+of ``domain.md``). At the decision:
 
 - a blink is removed (:mod:`eog.deblink`) and a saccade hidden under it is looked for; the
   blink itself never becomes a command;
@@ -78,6 +79,7 @@ class GazeDetector:
         self.cal = calibration
         self.fs_hz = float(fs_hz if fs_hz is not None else calibration.fs_hz_)
         self._w = round(WINDOW_S * self.fs_hz)
+        self._lambda = LAMBDA  # not the calibration's cue-based one (eog.classify)
         self.reset()
 
     def reset(self) -> None:
@@ -142,7 +144,7 @@ class GazeDetector:
         alpha = 1.0 / (NOISE_TAU_S * self.fs_hz)
         for j in range(x.shape[1]):
             g = self._count + j
-            thr = LAMBDA * math.sqrt(self._noise2)
+            thr = self._lambda * math.sqrt(self._noise2)
             if self._mode is Mode.IDLE:
                 if spd[j] > thr and g >= self._hold_until:
                     self._mode, self._pending = Mode.MEASURE, g

@@ -76,7 +76,8 @@ def _bci(out: TextIO) -> None:
                             duration_s=90.0, lead_s=10.0)
     found = run_detector(cal.detector(), test.derivation("Cz-FCz"), test.fs_hz)
     m = score(found, [Event(a.onset_s, 4.0) for a in test.annotations], test.duration_s)
-    out.write(f"[bci] calibrated band {cal.band_hz_[0]:g}-{cal.band_hz_[1]:g} Hz, usable="
+    out.write(f"[bci] calibrated ({cal.pipeline_}) band {cal.band_hz_[0]:g}-"
+              f"{cal.band_hz_[1]:g} Hz, usable="
               f"{cal.usable_}; imagery at 20/45/70 s -> switch events at "
               f"{', '.join(f'{d:.1f}' for d in found)} s ({m.hits}/3 hits)\n")
 

@@ -4,6 +4,7 @@ Usage::
 
     .venv/bin/python scripts/bci_population.py [--population dev|test] [--n 60] [--jobs 2]
         [--out docs/results/bci_population] [--seeds-from 0] [--ours-average-s 2]
+        [--ours-pipelines discriminant ...]
 
 Each user (``bci.population.draw_user``, seeded) gives a calibration recording and a test
 recording (20 feet trials, the user's hand distractors, 2 min of idle EEG at the end). Both
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 from population_common import add_arguments, distribution, report, run, save_figure, seeds
 
-from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrator
+from bci.calibrate import PIPELINES, BrainSwitchCalibrator, CalibrationData, plain_calibrator
 from bci.commands import run_detector
 from bci.metrics import score
 from bci.population import draw_user, make_session
@@ -88,7 +89,7 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
                   f"{len(worse)}/{len(resp)} (seeds {worse[:20]})", "",
               "Pipelines chosen by cross-validation (ours): " + ", ".join(
                   f"{p} {sum(r['ours']['pipeline'] == p for r in rows)}"
-                  for p in ("band-search+gate", "band-search", "plain"))]
+                  for p in PIPELINES)]
     return lines
 
 
@@ -123,9 +124,13 @@ def main(argv: list[str] | None = None) -> int:
     add_arguments(ap, "docs/results/bci_population")
     ap.add_argument("--ours-average-s", type=float,
                     help="an experiment: ours with this moving-average window [s] (default 1)")
+    ap.add_argument("--ours-pipelines", nargs="+", choices=PIPELINES,
+                    help="an experiment: ours chooses only among these pipelines")
     args = ap.parse_args(argv)
     if args.ours_average_s is not None:
         OURS["average_s"] = args.ours_average_s
+    if args.ours_pipelines:
+        OURS["pipelines"] = tuple(args.ours_pipelines)
     rows, wall_s = run(evaluate_user, seeds(args), args.jobs, _describe)
     out = Path(args.out)
     lines = [f"# Brain switch on the {args.population} population", "",

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from population_common import add_arguments, distribution, run, seeds, write
 
-from eog.classify import GazeCalibrator
+from eog.classify import SACCADE_LAMBDAS, GazeCalibrator
 from eog.commands import run_detector
 from eog.directions import GazeClass, parse_trial_label
 from eog.dsp import SEED_LOWPASS_HZ
@@ -54,6 +54,7 @@ def evaluate_user(seed: int, lowpass_hz: float = SEED_LOWPASS_HZ) -> dict[str, A
         row["ours"] = _cue_scores(got, kinds)
         row["ours"] |= _cue_free(ours, test, kinds)
         row["ours"]["pipeline"] = ours.pipeline_
+        row["ours"]["saccade_lambda"] = ours.saccade_lambda_
     plain = PlainGazeClassifier().fit(cal_rec)
     row["plain"] = _cue_scores(list(plain.classify(test)), kinds)
     return row
@@ -110,6 +111,9 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
                   f"{p} {sum(r['ours'].get('pipeline') == p for r in rows)}"
                   for p in ("excursion", "trial-centroid")),
               "(cue-free detection runs the excursion pipeline for every user)", "",
+              "Saccade thresholds chosen by cross-validation (ours, x the speed noise): " +
+              ", ".join(f"{lam:g}: {sum(r['ours'].get('saccade_lambda') == lam for r in rows)}"
+                        for lam in SACCADE_LAMBDAS), "",
               *cue_free_by_recording(rows)]
     return lines
 

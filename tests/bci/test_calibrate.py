@@ -16,7 +16,12 @@ from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
 def test_responder_is_usable(fitted: BrainSwitchCalibrator) -> None:
     assert fitted.usable_
-    lo, hi = fitted.band_hz_
+    model = fitted.discriminant_
+    if model is None:
+        lo, hi = fitted.band_hz_
+    else:  # the band the discriminant weighs most (over its lags)
+        assert fitted.pipeline_ == "discriminant" and fitted.band_hz_ == model.band_range_hz
+        lo, hi = model.bands_hz[int(np.argmax(model.matrix().sum(axis=0)))]
     assert 20.0 <= lo < hi <= 36.0  # the ERS is at 25-30 Hz
     q = fitted.quality_
     assert q["auc"] > 0.75 and q["cv_tpr"] >= 0.5 and q["cv_fp_per_min"] <= 1.0

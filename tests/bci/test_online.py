@@ -46,6 +46,19 @@ def test_any_chunking_gives_the_same_detections(seed: int, chunks: list[int]) ->
     assert whole.detections_s  # the signal does fire the switch
 
 
+def test_a_chunk_that_starts_in_a_gap_restarts_the_filters() -> None:
+    """A chunk boundary right where a flat line or NaNs begin (found by the test above)."""
+    x = _signal(523)
+    whole = BrainSwitchDetector(_params()).update(x, 0.0)
+    for cut in [*range(int(12 * FS) - 2, int(12 * FS) + 3),
+                *range(int(25.25 * FS) - 3, int(25.25 * FS) + 3)]:
+        det = BrainSwitchDetector(_params())
+        a, b = det.update(x[:cut], 0.0), det.update(x[cut:], cut / FS)
+        assert a.detections_s + b.detections_s == whole.detections_s, cut
+        np.testing.assert_allclose(np.concatenate([a.power, b.power]), whole.power,
+                                   rtol=1e-9, atol=1e-9, equal_nan=True)
+
+
 def test_gaps_never_detect() -> None:
     t = np.arange(int(30 * FS)) / FS
     x = 20.0 * np.sin(2 * np.pi * 27 * t)  # far above threshold everywhere

@@ -85,11 +85,11 @@ def test_calibration_chooses_the_pipeline_by_cross_validation(tmp_path: Path) ->
     rec = make_session(np.random.default_rng(3), user)
     ours = BrainSwitchCalibrator().fit(rec)
     cands = ours.quality_["candidates"]
-    assert set(cands) == {"plain", "band-search", "band-search+gate"}
+    assert set(cands) == {"plain", "band-search", "band-search+gate", "discriminant"}
     best = max(c["cv_score"] for c in cands.values())
     assert cands[ours.pipeline_]["cv_score"] == best
     assert ours.quality_["cv_tpr"] == cands[ours.pipeline_]["cv_tpr"]
-    gated = ours.pipeline_ == "band-search+gate"
+    gated = ours.pipeline_ in ("band-search+gate", "discriminant")  # the latter at 38-45 Hz
     assert (ours.reference_band_hz_ is not None) == gated
     if ours.pipeline_ == "plain":
         assert ours.band_hz_ == (20.0, 30.0)

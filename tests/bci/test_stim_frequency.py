@@ -60,7 +60,8 @@ def test_cli_advises_from_a_calibration(fitted: BrainSwitchCalibrator, tmp_path:
 def test_cli_keeps_the_profiles_frequency_when_clear(responder_cal: Recording, tmp_path: Path,
                                                       capsys: pytest.CaptureFixture[str]) -> None:
     root = Path(__file__).resolve().parents[2]
-    cal = BrainSwitchCalibrator(band_range_hz=(14.0, 30.0)).fit(responder_cal)
+    cal = BrainSwitchCalibrator(band_range_hz=(14.0, 30.0),  # a band that leaves 40 Hz clear
+                                pipelines=("band-search+gate", "band-search")).fit(responder_cal)
     path = cal.save(tmp_path / "cal.json")
     code = main(["stim-frequency", "--calibration", str(path), "--allowed-hz", "20:50",
                  "--profile", str(root / "examples" / "profile.toml"), "--json"])

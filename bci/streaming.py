@@ -1,0 +1,207 @@
+"""Streaming feature stages of the brain switch: band power and the discriminant's score.
+
+:class:`StreamingBandPower` is the streaming twin of :func:`bci.dsp.band_power` (filter state
+and the moving-average tail carried explicitly); :class:`StreamingDiscriminant` combines
+several of them into the score of a fitted :class:`Discriminant` (see
+:mod:`bci.discriminant`). Both are fed notched samples or raw ones, chunk by chunk, and give
+the one-pass output in any chunking.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bci.dsp import chain_sos
+from gateway.sosfilter import SosFilter
+from safety.errors import ConfigError, SignalError
+
+__all__ = ["BANDS_HZ", "LAGS_S", "Discriminant", "StreamingBandPower", "StreamingDiscriminant",
+           "settle_s"]
+
+Array = NDArray[np.float64]
+Band = tuple[float, float]
+
+BANDS_HZ: tuple[Band, ...] = ((8.0, 12.0), (12.0, 16.0), (16.0, 20.0), (20.0, 24.0),
+                              (24.0, 28.0), (28.0, 32.0), (32.0, 36.0), (38.0, 45.0))
+"""Feature bands [Hz]: mu, beta in 4 Hz steps, and 38-45 Hz (EMG is broadband)."""
+LAGS_S: tuple[float, ...] = (0.0, 1.0, 2.0, 3.0)
+"""Lags at which each band's log power is read [s]."""
+POWER_FLOOR_UV2 = 1e-6
+"""Band power below this is taken as this before the log [uV^2] (a flat band)."""
+Z_CLIP = 50.0
+"""The score is clipped to +/- this before ``exp`` (no overflow) [1]."""
+
+
+def settle_s(lags_s: Sequence[float], base_settle_s: float) -> float:
+    """Hold after a restart [s]: the detector's own settle time plus the longest lag."""
+    return float(base_settle_s + max(lags_s, default=0.0))
+
+
+class StreamingBandPower:
+    """Notch, band-pass, square, causal moving average, one chunk at a time.
+
+    Parameters
+    ----------
+    fs_hz : float
+        Sampling rate [Hz].
+    band_hz : (float, float)
+        Pass band [Hz].
+    average_s : float
+        Moving-average window [s].
+    mains_hz : sequence of float
+        Mains frequencies to notch.
+    """
+
+    def __init__(self, fs_hz: float, band_hz: tuple[float, float], *, average_s: float = 1.0,
+                 mains_hz: Sequence[float] = (50.0, 60.0)) -> None:
+        self.fs_hz = float(fs_hz)
+        self.band_hz = (float(band_hz[0]), float(band_hz[1]))
+        self._filter = SosFilter(chain_sos(fs_hz, band_hz, mains_hz))
+        self._n = max(1, round(average_s * fs_hz))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all history (as at the start of a recording)."""
+        self._filter.reset()
+        self._tail = np.zeros(0)
+
+    def update(self, x: Array) -> Array:
+        """Return the band power [uV^2] of the samples of ``x`` (1-D, finite).
+
+        Parameters
+        ----------
+        x : ndarray
+            The next chunk of the derivation [uV], 1-D.
+
+        Returns
+        -------
+        ndarray
+            Band power [uV^2] of each sample (the 1 s causal average of the squared band-passed
+            signal).
+        """
+        if x.size == 0:
+            return np.zeros(0)
+        y = self._filter(x)
+        n, m, n_tail = self._n, y.size, self._tail.size
+        buf = np.concatenate((self._tail, y * y))
+        c = np.zeros(buf.size + 1)
+        np.cumsum(buf, out=c[1:])
+        if n_tail == n - 1:  # steady state: a full window behind every new sample
+            out = (c[n:] - c[:m]) / n
+        else:  # the first second of a stream: fewer samples in the window
+            k = np.arange(n_tail + 1, buf.size + 1)
+            lo = np.maximum(k - n, 0)
+            out = (c[k] - c[lo]) / (k - lo)
+        self._tail = buf[buf.size - min(buf.size, n - 1):] if n > 1 else buf[:0]
+        return out
+
+
+@dataclass(frozen=True)
+class Discriminant:
+    """A fitted discriminant: ``z = bias + sum(weights * log power at the lags)``.
+
+    ``weights`` are lag-major: all bands at ``lags_s[0]``, then all at ``lags_s[1]``...
+    """
+
+    bands_hz: tuple[Band, ...]
+    lags_s: tuple[float, ...]
+    weights: tuple[float, ...]
+    bias: float
+
+    @property
+    def band_range_hz(self) -> Band:
+        """Lowest and highest edge of the bands it weighs [Hz] (the contract's ``band_hz``).
+
+        The bands with a non-zero weight at some lag (all of them if none has one): where
+        stimulation harmonics or other narrow-band interference would move the score.
+        """
+        used = np.abs(self.matrix()).sum(axis=0) > 0
+        bands = [b for b, u in zip(self.bands_hz, used, strict=True) if u] or self.bands_hz
+        return (min(b[0] for b in bands), max(b[1] for b in bands))
+
+    def matrix(self) -> Array:
+        """Weights as (lags, bands)."""
+        return np.asarray(self.weights, dtype=np.float64).reshape(len(self.lags_s),
+                                                                  len(self.bands_hz))
+
+    def check(self, fs_hz: float) -> None:
+        """Raise :class:`ConfigError` unless it can run at ``fs_hz`` [Hz] (a loaded file)."""
+        ok = (len(self.bands_hz) > 0 and len(self.lags_s) > 0
+              and len(self.weights) == len(self.bands_hz) * len(self.lags_s)
+              and all(np.isfinite(self.weights)) and np.isfinite(self.bias)
+              and all(0.0 <= lag <= 30.0 for lag in self.lags_s)
+              and all(0.0 < lo < hi < fs_hz / 2 for lo, hi in self.bands_hz))
+        if not ok:
+            raise ConfigError(f"calibration file: discriminant {self.to_dict()!r} is out of "
+                              f"range at {fs_hz} Hz")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return {"bands_hz": [list(b) for b in self.bands_hz], "lags_s": list(self.lags_s),
+                "weights": list(self.weights), "bias": self.bias}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Discriminant:
+        """Inverse of :meth:`to_dict` (``KeyError``/``TypeError``/``ValueError`` if broken)."""
+        return cls(tuple((float(b[0]), float(b[1])) for b in d["bands_hz"]),
+                   tuple(float(v) for v in d["lags_s"]),
+                   tuple(float(v) for v in d["weights"]), float(d["bias"]))
+
+
+class StreamingDiscriminant:
+    """The score's power ``exp(z)`` of notched samples, one chunk at a time (``update``).
+
+    Takes the place of the band power in :class:`bci.online.BrainSwitchDetector`: the
+    detector notches, restarts it at every gap (:meth:`reset`) and thresholds its output.
+
+    Parameters
+    ----------
+    fs_hz : float
+        Sampling rate [Hz].
+    model : Discriminant
+        The fitted discriminant.
+    average_s : float
+        Moving-average window of the band powers [s].
+    """
+
+    def __init__(self, fs_hz: float, model: Discriminant, *, average_s: float = 1.0) -> None:
+        top = max(hi for _, hi in model.bands_hz)
+        if top >= fs_hz / 2:
+            raise SignalError(f"the discriminant's bands reach {top} Hz, above Nyquist at "
+                              f"{fs_hz} Hz")
+        self._bands = [StreamingBandPower(fs_hz, b, average_s=average_s, mains_hz=())
+                       for b in model.bands_hz]
+        self._lags = [round(lag * fs_hz) for lag in model.lags_s]
+        self._depth = max(self._lags)
+        self._w = model.matrix()
+        self._bias = model.bias
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all history (after a gap)."""
+        for b in self._bands:
+            b.reset()
+        self._history: Array | None = None
+
+    def update(self, y: Array) -> Array:
+        """Return ``exp(z)`` [1] of each sample of ``y`` (notched samples [uV], 1-D)."""
+        m = y.size
+        if m == 0:
+            return np.zeros(0)
+        logp = np.log(np.maximum(np.column_stack([b.update(y) for b in self._bands]),
+                                 POWER_FLOOR_UV2))
+        if self._history is None:
+            self._history = np.repeat(logp[:1], self._depth, axis=0)
+        full = np.vstack((self._history, logp))
+        z = np.full(m, self._bias)
+        for k, w in zip(self._lags, self._w, strict=True):
+            z += full[self._depth - k: self._depth - k + m] @ w
+        self._history = full[full.shape[0] - self._depth:]
+        return np.exp(np.clip(z, -Z_CLIP, Z_CLIP))
+
+

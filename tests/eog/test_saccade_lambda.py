@@ -1,0 +1,65 @@
+"""The saccade threshold chosen per user by cross-validation (issue 17)."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eog.classify import SACCADE_LAMBDAS, GazeCalibrator
+from eog.features import LAMBDA
+from eog.online import GazeDetector
+from eog.population import GazeUser, make_session
+from safety.errors import ConfigError
+
+
+def _fit(rec: object) -> GazeCalibrator:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return GazeCalibrator().fit(rec)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def weak() -> GazeCalibrator:
+    """Small gains, short saccades, noisy electrodes: the default threshold misses saccades."""
+    user = GazeUser(fs_hz=250.0, gain_h_uV_per_deg=9.0, gain_v_uV_per_deg=8.0,
+                             noise_uV=9.0, short_deg=4.0, long_deg=9.0, trial_s=1.8)
+    return _fit(make_session(np.random.default_rng(5), user))
+
+
+def test_a_lower_threshold_only_when_it_gets_more_trials_right(weak: GazeCalibrator) -> None:
+    q = weak.quality_
+    by = q["cv_accuracy_by_saccade_lambda"]
+    assert set(by) == {f"{lam:g}" for lam in SACCADE_LAMBDAS}
+    assert q["saccade_lambda"] == weak.saccade_lambda_ in SACCADE_LAMBDAS
+    margin = 1.0 / q["cv_trials"]
+    first = by[f"{SACCADE_LAMBDAS[0]:g}"]
+    if weak.saccade_lambda_ != SACCADE_LAMBDAS[0]:
+        assert by[f"{weak.saccade_lambda_:g}"] > first + margin
+    else:
+        assert all(v <= first + margin for v in by.values())
+    assert weak.saccade_lambda_ == 5.0  # this user: the default misses saccades
+    assert GazeDetector(weak)._lambda == LAMBDA  # cue-free keeps the default
+    assert weak.noise_ * weak.saccade_lambda_ > 0
+
+
+def test_a_clear_user_keeps_the_default() -> None:
+    user = GazeUser(fs_hz=250.0, gain_h_uV_per_deg=20.0, gain_v_uV_per_deg=18.0,
+                             noise_uV=2.0)
+    cal = _fit(make_session(np.random.default_rng(6), user))
+    assert cal.saccade_lambda_ == LAMBDA
+
+
+def test_the_file_keeps_the_threshold(weak: GazeCalibrator, tmp_path: Path) -> None:
+    path = weak.save(tmp_path / "eog.json")
+    assert GazeCalibrator.load(path).saccade_lambda_ == weak.saccade_lambda_
+    d = json.loads(path.read_text())
+    del d["saccade_lambda"]  # a file written before the choice: the old constant
+    (tmp_path / "old.json").write_text(json.dumps(d))
+    assert GazeCalibrator.load(tmp_path / "old.json").saccade_lambda_ == LAMBDA
+    (tmp_path / "bad.json").write_text(json.dumps(d | {"saccade_lambda": 0.5}))
+    with pytest.raises(ConfigError, match="saccade_lambda"):
+        GazeCalibrator.load(tmp_path / "bad.json")
