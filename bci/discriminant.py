@@ -45,12 +45,12 @@ from bci.selection import (
     BandTrace,
     Choice,
     Span,
+    blocked_cv,
     blocks,
     choose,
     decimation_step,
     detections,
     in_spans,
-    score_spans,
 )
 from bci.streaming import (
     BANDS_HZ,
@@ -168,7 +168,18 @@ class DiscriminantBase:
                    emg[0][index] if emg else None)
 
     def trace(self, model: Discriminant) -> BandTrace:
-        """Return the trace the switch thresholds: ``exp(z)`` of ``model`` at each sample."""
+        """Return the trace the switch thresholds: ``exp(z)`` of ``model`` at each sample.
+
+        Parameters
+        ----------
+        model : Discriminant
+            A fitted discriminant over these features.
+
+        Returns
+        -------
+        BandTrace
+            ``exp(z)`` [1] as its power, the EMG band's power as its reference, the gate.
+        """
         return self._trace(self.features @ np.asarray(model.weights) + model.bias)
 
     def _trace(self, z: Array) -> BandTrace:
@@ -188,8 +199,21 @@ class DiscriminantBase:
             ) -> Discriminant | None:
         """Fit the discriminant on ``spans`` (None: too few target or rest samples).
 
-        ``ers_only``: each weight's sign fixed (:meth:`ers_signs`), the score rises only with
-        power in 8-36 Hz and falls only with 38-45 Hz; else the signs are free.
+        Parameters
+        ----------
+        events : sequence of Event
+            The foot-imagery trials.
+        spans : sequence of tuple
+            The (start, stop) [s] parts to fit on.
+        ers_only : bool
+            Each weight's sign fixed (:meth:`ers_signs`): the score rises only with power in
+            8-36 Hz and falls only with 38-45 Hz; else the signs are free (38-45 Hz still
+            only against, :func:`free_lda`).
+
+        Returns
+        -------
+        Discriminant or None
+            Weights and bias scaled so that rest has median 0 and SD 1.
         """
         inside = in_spans(self.t_s, spans) & self.usable
         target = inside & in_spans(self.t_s, [(e.onset_s + TARGET_S[0],
@@ -302,6 +326,16 @@ def emg_gate(power: Array) -> float:
 
     Median and MAD are robust: the bursts a calibration holds do not raise the gate (as a
     quantile would), so smaller bursts still trip it.
+
+    Parameters
+    ----------
+    power : ndarray
+        38-45 Hz power of the calibration's usable samples [uV^2], positive.
+
+    Returns
+    -------
+    float
+        The gate [uV^2].
     """
     logp = np.log(power)
     med = float(np.median(logp))
@@ -381,13 +415,12 @@ def cross_validate(base: DiscriminantBase, events: Sequence[Event], spans: Seque
     tuple
         The pooled held-out Metrics and the held-out detection times [s].
     """
-    parts = blocks(events, spans, folds)
-    found: list[float] = []
-    for i, test in enumerate(parts):
-        train = [s for j, part in enumerate(parts) if j != i for s in part]
+    def fit_and_detect(train: list[Span], test: list[Span]) -> list[float]:
         sel = select(base, events, train, folds=folds, refractory_s=refractory_s,
                      ers_only=ers_only, **choose_kw)
-        if sel is not None:
-            found.extend(detections(base.trace(sel.model), sel.choice.threshold,
-                                    sel.choice.dwell_s, refractory_s, test))
-    return score_spans(found, events, [s for part in parts for s in part]), found
+        if sel is None:
+            return []
+        return detections(base.trace(sel.model), sel.choice.threshold, sel.choice.dwell_s,
+                          refractory_s, test)
+
+    return blocked_cv(events, spans, folds, fit_and_detect)

@@ -20,7 +20,7 @@ from bci.metrics import Event, Metrics, score
 from bci.online import BrainSwitchDetector, StreamingBandPower, SwitchParams, _runs
 from bci.switch import hold_after, switch_events, true_runs
 
-__all__ = ["BandTrace", "Choice", "Span", "SpanScorer", "candidate_bands", "choose",
+__all__ = ["BandTrace", "Choice", "Span", "SpanScorer", "blocked_cv", "candidate_bands", "choose",
            "cross_validate", "decimation_step", "score_spans", "trace", "traces",
            "valid_runs"]
 
@@ -47,7 +47,18 @@ class BandTrace:
     """The gate holds this long after the reference power was last above it [s]."""
 
     def gated(self, threshold: float) -> NDArray[np.bool_]:
-        """Return the samples the EMG gate holds at ``threshold`` (the whole trace, as online)."""
+        """Return the samples the EMG gate holds at ``threshold`` (the whole trace, as online).
+
+        Parameters
+        ----------
+        threshold : float
+            The switch threshold (the band pipelines' gate moves with it).
+
+        Returns
+        -------
+        ndarray of bool
+            Held samples, ``gate_hold_s`` after each one above the gate included.
+        """
         mask = self.reference_power > self.gate_for(threshold)
         return hold_after(self.t_s, mask, self.gate_hold_s)
 
@@ -108,7 +119,20 @@ class BandTrace:
 
 
 def decimation_step(t_s: Array, rate_hz: float) -> int:
-    """Every how many samples of ``t_s`` [s] a trace at about ``rate_hz`` [Hz] takes one."""
+    """Return every how many samples of ``t_s`` a trace at about ``rate_hz`` takes one.
+
+    Parameters
+    ----------
+    t_s : ndarray
+        Sample times [s], evenly spaced.
+    rate_hz : float
+        Wanted rate [Hz].
+
+    Returns
+    -------
+    int
+        The step (1: keep every sample).
+    """
     if t_s.size < 2:
         return 1
     return max(1, round(1.0 / (float(t_s[1] - t_s[0]) * rate_hz)))
@@ -273,7 +297,20 @@ def traces(x: Array, fs_hz: float, bands: Sequence[tuple[float, float]], *, aver
 
 
 def valid_runs(x: Array, params: SwitchParams) -> list[tuple[int, int]]:
-    """Return the [start, stop) sample runs a fresh detector filters (finite, not flat)."""
+    """Return the [start, stop) sample runs a fresh detector filters (finite, not flat).
+
+    Parameters
+    ----------
+    x : ndarray
+        The derivation [uV].
+    params : SwitchParams
+        The detector's settings (its flat-line rule).
+
+    Returns
+    -------
+    list of (int, int)
+        The runs, in order; the filters restart at each start.
+    """
     fresh = BrainSwitchDetector(params)
     return _runs(fresh._valid_samples(np.asarray(x, dtype=np.float64)))
 
@@ -709,12 +746,40 @@ def cross_validate(traces: Sequence[BandTrace], events: Sequence[Event], spans: 
     tuple
         The pooled held-out Metrics and the held-out detection times [s].
     """
+    def fit_and_detect(train: list[Span], test: list[Span]) -> list[float]:
+        c = choose(traces, events, train, dwell_grid_s=dwell_grid_s, refractory_s=refractory_s,
+                   target_fp_per_min=target_fp_per_min, extrapolate_fp=extrapolate_fp)
+        tr = next(t for t in traces if t.band_hz == c.band_hz)
+        return detections(tr, c.threshold, c.dwell_s, refractory_s, test)
+
+    return blocked_cv(events, spans, folds, fit_and_detect)
+
+
+def blocked_cv(events: Sequence[Event], spans: Sequence[Span], folds: int,
+               fit_and_detect: Callable[[list[Span], list[Span]], list[float]]
+               ) -> tuple[Metrics, list[float]]:
+    """Hold out each of ``folds`` contiguous blocks in turn (:func:`blocks`); pool the scores.
+
+    Parameters
+    ----------
+    events : sequence of Event
+        The foot-imagery trials (onset and duration [s]).
+    spans : sequence of tuple
+        The (start, stop) [s] parts of the recording to use.
+    folds : int
+        Number of blocks.
+    fit_and_detect : callable
+        ``fit_and_detect(train_spans, test_spans)``: calibrates on the train spans and returns
+        the detections [s] in the test spans.
+
+    Returns
+    -------
+    tuple
+        The pooled held-out Metrics and the held-out detection times [s].
+    """
     parts = blocks(events, spans, folds)
     found: list[float] = []
     for i, test in enumerate(parts):
         train = [s for j, part in enumerate(parts) if j != i for s in part]
-        c = choose(traces, events, train, dwell_grid_s=dwell_grid_s, refractory_s=refractory_s,
-                   target_fp_per_min=target_fp_per_min, extrapolate_fp=extrapolate_fp)
-        tr = next(t for t in traces if t.band_hz == c.band_hz)
-        found.extend(detections(tr, c.threshold, c.dwell_s, refractory_s, test))
+        found.extend(fit_and_detect(train, test))
     return score_spans(found, events, [s for part in parts for s in part]), found

@@ -38,7 +38,20 @@ Z_CLIP = 50.0
 
 
 def settle_s(lags_s: Sequence[float], base_settle_s: float) -> float:
-    """Hold after a restart [s]: the detector's own settle time plus the longest lag."""
+    """Return the hold after a restart [s]: the detector's settle time plus the longest lag.
+
+    Parameters
+    ----------
+    lags_s : sequence of float
+        The discriminant's lags [s].
+    base_settle_s : float
+        The detector's own settle time [s].
+
+    Returns
+    -------
+    float
+        The hold [s].
+    """
     return float(base_settle_s + max(lags_s, default=0.0))
 
 
@@ -130,7 +143,13 @@ class Discriminant:
                                                                   len(self.bands_hz))
 
     def check(self, fs_hz: float) -> None:
-        """Raise :class:`ConfigError` unless it can run at ``fs_hz`` [Hz] (a loaded file)."""
+        """Raise :class:`ConfigError` unless it can run at ``fs_hz`` (a loaded file).
+
+        Parameters
+        ----------
+        fs_hz : float
+            The calibration's rate [Hz].
+        """
         ok = (len(self.bands_hz) > 0 and len(self.lags_s) > 0
               and len(self.weights) == len(self.bands_hz) * len(self.lags_s)
               and all(np.isfinite(self.weights)) and np.isfinite(self.bias)
@@ -147,7 +166,18 @@ class Discriminant:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Discriminant:
-        """Inverse of :meth:`to_dict` (``KeyError``/``TypeError``/``ValueError`` if broken)."""
+        """Return the discriminant :meth:`to_dict` wrote.
+
+        Parameters
+        ----------
+        d : dict
+            ``bands_hz``, ``lags_s``, ``weights``, ``bias``.
+
+        Returns
+        -------
+        Discriminant
+            The model (``KeyError``/``TypeError``/``ValueError`` if broken).
+        """
         return cls(tuple((float(b[0]), float(b[1])) for b in d["bands_hz"]),
                    tuple(float(v) for v in d["lags_s"]),
                    tuple(float(v) for v in d["weights"]), float(d["bias"]))
@@ -174,11 +204,14 @@ class StreamingDiscriminant:
         if top >= fs_hz / 2:
             raise SignalError(f"the discriminant's bands reach {top} Hz, above Nyquist at "
                               f"{fs_hz} Hz")
-        self._bands = [StreamingBandPower(fs_hz, b, average_s=average_s, mains_hz=())
-                       for b in model.bands_hz]
+        w = model.matrix()
+        used = np.flatnonzero(np.abs(w).sum(axis=0) > 0)  # bands weighed at some lag
+        used = used if used.size else np.arange(1)
+        self._bands = [StreamingBandPower(fs_hz, model.bands_hz[k], average_s=average_s,
+                                          mains_hz=()) for k in used.tolist()]
         self._lags = [round(lag * fs_hz) for lag in model.lags_s]
         self._depth = max(self._lags)
-        self._w = model.matrix()
+        self._w = w[:, used]
         self._bias = model.bias
         self.reset()
 
@@ -189,7 +222,18 @@ class StreamingDiscriminant:
         self._history: Array | None = None
 
     def update(self, y: Array) -> Array:
-        """Return ``exp(z)`` [1] of each sample of ``y`` (notched samples [uV], 1-D)."""
+        """Return ``exp(z)`` of each sample of ``y``.
+
+        Parameters
+        ----------
+        y : ndarray
+            Notched samples of the derivation [uV], 1-D, finite.
+
+        Returns
+        -------
+        ndarray
+            ``exp(z)`` [1] per sample.
+        """
         m = y.size
         if m == 0:
             return np.zeros(0)
