@@ -29,7 +29,14 @@ from sklearn.utils.validation import check_is_fitted
 from eog.blink import BlinkModel
 from eog.deblink import BlinkTemplate, remove_blink
 from eog.directions import GazeClass, parse_trial_label
-from eog.dsp import SEED_LOWPASS_HZ, EOGFilter, detect_mains, speed
+from eog.dsp import (
+    SEED_LOWPASS_HZ,
+    SPEED_CUTOFF_HZ,
+    SPEED_CUTOFFS_HZ,
+    EOGFilter,
+    detect_mains,
+    speed,
+)
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, noise_level, saccade_onsets
 from eog.pipelines import (
     PIPELINES,
@@ -40,6 +47,7 @@ from eog.pipelines import (
     to_gaze,
 )
 from eog.plain import trial_features
+from eog.scoring import score_commands
 from gateway.recordings import Recording
 from safety.cli import read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
@@ -59,6 +67,7 @@ class Prepared:
     speed: Array
     threshold: float
     blink_peaks_s: tuple[float, ...] = ()
+    speed_cutoff_hz: float = SPEED_CUTOFF_HZ
 
     def after_blink(self, t_s: float) -> bool:
         """Whether ``t_s`` lies in a removed blink's aftermath (-0.2 s to +0.7 s).
@@ -124,7 +133,8 @@ class Prepared:
             if blink.is_blink(e):
                 hv, _ = remove_blink(hv, self.fs_hz, e.peak_index, template, tau_s)
                 peaks.append(e.peak_index / self.fs_hz)
-        return Prepared(hv, self.fs_hz, speed(hv, self.fs_hz), self.threshold, tuple(peaks))
+        return Prepared(hv, self.fs_hz, speed(hv, self.fs_hz, self.speed_cutoff_hz),
+                        self.threshold, tuple(peaks), self.speed_cutoff_hz)
 
 
 BLINK_RETURN_S = 0.45
@@ -188,7 +198,8 @@ def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
 
 def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
             mains_hz: tuple[float, ...] = (), lowpass_hz: float = SEED_LOWPASS_HZ,
-            saccade_lambda: float = LAMBDA) -> Prepared:
+            saccade_lambda: float = LAMBDA,
+            speed_cutoff_hz: float = SPEED_CUTOFF_HZ) -> Prepared:
     """Filter H and V as online (causal), compute the speed and the adaptive threshold.
 
     Parameters
@@ -207,6 +218,8 @@ def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
         The extra low-pass of :func:`eog.dsp.design_eog_filter` [Hz].
     saccade_lambda : float
         Saccade threshold in units of the robust speed noise [1].
+    speed_cutoff_hz : float
+        The eye speed's low-pass [Hz] (:class:`eog.dsp.SpeedFilter`).
 
     Returns
     -------
@@ -216,8 +229,8 @@ def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
     raw = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
     hv = EOGFilter(rec.fs_hz, dc_coupled=dc_coupled, mains_hz=mains_hz,
                    lowpass_hz=lowpass_hz).update(raw)
-    spd = speed(hv, rec.fs_hz)
-    return Prepared(hv, rec.fs_hz, spd, saccade_lambda * noise_level(spd))
+    spd = speed(hv, rec.fs_hz, speed_cutoff_hz)
+    return Prepared(hv, rec.fs_hz, spd, saccade_lambda * noise_level(spd), (), speed_cutoff_hz)
 
 
 @dataclass(frozen=True)
@@ -241,6 +254,30 @@ def _trials(rec: Recording) -> list[tuple[float, float, GazeClass | str]]:
         if kind is not None:
             out.append((a.onset_s, a.duration_s if a.duration_s else 1.5, kind))
     return out
+
+
+def _cue_free_holds(cand: GazeCalibrator, best: GazeCalibrator, rec: Recording) -> bool:
+    """Whether ``cand``'s speed low-pass serves the cue-free detector as well as ``best``'s.
+
+    The same low-pass needs no check. Otherwise both run the cue-free detector over the
+    calibration recording (:func:`eog.scoring.score_commands`); ``cand`` holds when its looks
+    right less its false commands are at least ``best``'s: a low-pass that finds more cued
+    looks but lets slow events through more often is not taken.
+    """
+    if cand.speed_cutoff_hz_ == best.speed_cutoff_hz_:
+        return True
+    return _cue_free_net(cand, rec) >= _cue_free_net(best, rec)
+
+
+def _cue_free_net(cal: GazeCalibrator, rec: Recording) -> int:
+    """Return the looks right less the false commands of ``cal``'s cue-free detector on ``rec``."""
+    from eog.online import GazeDetector, run_detector  # the detector is built on a calibrator
+
+    if not hasattr(cal, "cue_free_net_"):
+        cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, cal.horizontal, cal.vertical)
+        score = score_commands(cmds, rec.annotations, rec.duration_s)
+        cal.cue_free_net_ = score.correct - score.false
+    return int(cal.cue_free_net_)
 
 
 class GazeCalibrator(BaseEstimator):
@@ -289,7 +326,8 @@ class GazeCalibrator(BaseEstimator):
         """
         return prepare(rec, self.horizontal, self.vertical, self.dc_coupled,
                        getattr(self, "mains_hz_", ()), self.lowpass_hz,
-                       getattr(self, "saccade_lambda_", LAMBDA))
+                       getattr(self, "saccade_lambda_", LAMBDA),
+                       getattr(self, "speed_cutoff_hz_", SPEED_CUTOFF_HZ))
 
     def fit(self, X: Recording, y: None = None) -> GazeCalibrator:
         """Calibrate on a recording with ``gaze:``/``blink``/``rest`` annotations.
@@ -312,28 +350,37 @@ class GazeCalibrator(BaseEstimator):
                               f"got {self.model!r}")
         best: GazeCalibrator | None = None
         best_acc, tried = float("nan"), {}
-        for lam in SACCADE_LAMBDAS:
-            cand = clone(self)
-            cand._fit_at(X, lam)
-            acc = float(cand.quality_["cv_accuracy_" + cand.pipeline_.replace("-", "_")])
-            tried[f"{lam:g}"] = acc
-            margin = 1.0 / max(1, int(cand.quality_["cv_trials"]))
-            if best is None or (np.isfinite(acc) and not acc <= best_acc + margin):
-                best, best_acc = cand, acc
+        for cutoff_hz in SPEED_CUTOFFS_HZ:
+            for lam in SACCADE_LAMBDAS:
+                cand = clone(self)
+                cand._fit_at(X, lam, cutoff_hz)
+                acc = float(cand.quality_["cv_accuracy_" + cand.pipeline_.replace("-", "_")])
+                tried[f"{lam:g} x noise, {cutoff_hz:g} Hz"] = acc
+                margin = 1.0 / max(1, int(cand.quality_["cv_trials"]))
+                if best is None or (np.isfinite(acc) and not acc <= best_acc + margin
+                                    and _cue_free_holds(cand, best, X)):
+                    best, best_acc = cand, acc
         assert best is not None
         self.__dict__.update(best.__dict__)
         quality: dict[str, Any] = dict(best.quality_)
         self.quality_: dict[str, Any] = quality | {
-            "saccade_lambda": self.saccade_lambda_, "cv_accuracy_by_saccade_lambda": tried,
+            "saccade_lambda": self.saccade_lambda_, "speed_cutoff_hz": self.speed_cutoff_hz_,
+            "cv_accuracy_by_saccade_threshold": tried,
             "saccade_lambda_rule": (f"the saccade threshold {SACCADE_LAMBDAS[0]:g} x the speed "
-                                    "noise, lower ones only when the held-out accuracy over "
-                                    "all cued trials is better by more than one trial; "
-                                    f"cue-free detection keeps {LAMBDA:g}")}
+                                    f"noise on a {SPEED_CUTOFFS_HZ[0]:g} Hz speed, other "
+                                    "thresholds and speed low-passes only when the held-out "
+                                    "accuracy over all cued trials is better by more than one "
+                                    "trial and, for another low-pass, the cue-free detector "
+                                    "on this recording gets no fewer looks right less false "
+                                    f"commands; cue-free detection keeps {LAMBDA:g} x the "
+                                    "noise on the chosen speed")}
         return self
 
-    def _fit_at(self, X: Recording, saccade_lambda: float) -> None:
+    def _fit_at(self, X: Recording, saccade_lambda: float,
+                speed_cutoff_hz: float = SPEED_CUTOFF_HZ) -> None:
         """Fit everything with the saccade threshold at ``saccade_lambda`` x the noise."""
         self.saccade_lambda_ = float(saccade_lambda)
+        self.speed_cutoff_hz_ = float(speed_cutoff_hz)
         self.mains_hz_ = detect_mains(
             np.vstack([X.channel(self.horizontal), X.channel(self.vertical)]), X.fs_hz)
         prep = self.prepare(X)
@@ -561,6 +608,7 @@ class GazeCalibrator(BaseEstimator):
                 "X_seed": self.X_seed_.tolist(), "X_strong": self.X_strong_.tolist(),
                 "y": self.y_.tolist(), "min_norm": self.min_norm_, "fs_hz": self.fs_hz_,
                 "noise": self.noise_, "saccade_lambda": self.saccade_lambda_,
+                "speed_cutoff_hz": self.speed_cutoff_hz_,
                 "model": self.model_, "blink": self.blink_.to_dict(),
                 "template": list(self.template_.values), "tau_s": (
                     self.tau_s_ if np.isfinite(self.tau_s_) else None),
@@ -610,9 +658,11 @@ class GazeCalibrator(BaseEstimator):
             raise ConfigError(f"gaze calibration file {path} is incomplete or invalid: "
                               f"{type(err).__name__} {err}") from err
         for name, value in (("min_norm", self.min_norm_), ("fs_hz", self.fs_hz_),
-                            ("noise", self.noise_), ("saccade_lambda", self.saccade_lambda_)):
+                            ("noise", self.noise_), ("saccade_lambda", self.saccade_lambda_),
+                            ("speed_cutoff_hz", self.speed_cutoff_hz_)):
             if not (np.isfinite(value) and value > 0) or (
-                    name == "saccade_lambda" and not 2.0 <= value <= 20.0):
+                    name == "saccade_lambda" and not 2.0 <= value <= 20.0) or (
+                    name == "speed_cutoff_hz" and not 5.0 <= value <= 50.0):
                 raise ConfigError(f"gaze calibration file {path}: {name} = {value!r} is out "
                                   "of range")
         return self
@@ -630,6 +680,7 @@ class GazeCalibrator(BaseEstimator):
         self.class_norm_ = self.min_norm_ / REST_FRACTION
         self.fs_hz_, self.noise_, self.model_ = float(d["fs_hz"]), float(d["noise"]), d["model"]
         self.saccade_lambda_ = float(d.get("saccade_lambda", LAMBDA))  # older files: 6
+        self.speed_cutoff_hz_ = float(d.get("speed_cutoff_hz", SPEED_CUTOFF_HZ))  # older: 25
         self.quality_ = dict(d.get("quality", self.quality_))
         self.usable_ = bool(self.quality_.get("usable", False))
         self.pipeline_ = str(d.get("pipeline", "excursion"))

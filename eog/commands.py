@@ -13,12 +13,11 @@ from eog.classify import GazeCalibrator
 from eog.directions import Direction, Size
 from eog.dsp import SEED_LOWPASS_HZ
 from eog.node import EogNode
-from eog.online import GazeCommand, GazeDetector
+from eog.online import GazeDetector, run_detector
 from eog.plot import plot_trial
 from eog.synthetic import EOGUser, Trial, make_eog_session
 from gateway.node import announce_calibration, client_config, serve
-from gateway.recordings import Recording, read_input, write_recording
-from gateway.stim_template import chunk_pulses, recording_pulses
+from gateway.recordings import read_input, write_recording
 from gateway.tools.calibrate import CalibrationKind, eog_schedule, run_live
 from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit, table
 from safety.errors import ConfigError
@@ -60,41 +59,6 @@ def _calibrator(args: argparse.Namespace) -> GazeCalibrator:
     return GazeCalibrator(horizontal=args.horizontal, vertical=args.vertical,
                           dc_coupled=getattr(args, "dc_coupled", False),
                           lowpass_hz=SEED_LOWPASS_HZ if lowpass_hz is None else lowpass_hz)
-
-
-def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: str,
-                 chunk_s: float = 0.032) -> list[GazeCommand]:
-    """Feed a recording to the cue-free detector in live-sized chunks, with its pulses.
-
-    The recording's ``stim`` train annotations (if any) are given to the detector with the
-    chunk where each pulse happens, as the gateway's ``stim`` messages are live.
-
-    Parameters
-    ----------
-    det : GazeDetector
-        A fresh cue-free detector.
-    rec : Recording
-        The EOG recording.
-    horizontal : str
-        Label of the horizontal channel.
-    vertical : str
-        Label of the vertical channel.
-    chunk_s : float
-        Chunk length [s] (as live).
-
-    Returns
-    -------
-    list of GazeCommand
-        The commands, in order.
-    """
-    hv = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
-    n = max(1, round(chunk_s * rec.fs_hz))
-    pulses = recording_pulses(rec)
-    out: list[GazeCommand] = []
-    for i in range(0, hv.shape[1], n):
-        out.extend(det.update(hv[:, i:i + n], i / rec.fs_hz,
-                              chunk_pulses(pulses, i, n, hv.shape[1], rec.fs_hz)))
-    return out
 
 
 def classify(args: argparse.Namespace) -> int:

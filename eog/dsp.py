@@ -27,6 +27,14 @@ DRIFT_HZ = 0.05
 """High-pass of DC-coupled input against electrode drift [Hz]."""
 SEED_LOWPASS_HZ = 100.0
 """The seed's upper band edge [Hz] (its amplifier's)."""
+SPEED_CUTOFF_HZ = 25.0
+"""Default low-pass of the eye speed [Hz] (older calibration files: this one)."""
+SPEED_CUTOFFS_HZ = (SPEED_CUTOFF_HZ, 15.0)
+"""The speed low-passes a calibration tries, in order of preference [Hz]: 15 Hz halves the
+noise speed (white noise differentiated grows with the band) and keeps most of a saccade's
+peak, which finds the small looks of a noisy recording, but lets slow events (drift, blink
+tails) cross the threshold more often: a later one is kept only when it is better in
+cross-validation (:class:`eog.classify.GazeCalibrator`)."""
 MAINS_Q = 30.0
 MAINS_RATIO = 10.0
 """Power at a mains frequency over its neighbourhood that counts as mains present."""
@@ -169,13 +177,21 @@ class EOGFilter:
 class SpeedFilter:
     """Speed of the (H, V) trace [units/s], streaming with explicit state.
 
-    A causal 25 Hz low-pass (0.2 fs at low rates), then the first difference.
+    A causal low-pass (25 Hz by default; 0.2 fs at low rates), then the first difference.
 
     Saccades carry their energy below about 30 Hz; differentiating white noise does not, so
-    the low-pass keeps the saccade peaks and removes most of the noise speed.
+    the low-pass keeps the saccade peaks and removes most of the noise speed. A noisier user's
+    calibration may choose a lower cut-off (:data:`SPEED_CUTOFFS_HZ`).
+
+    Parameters
+    ----------
+    fs_hz : float
+        Sampling rate [Hz].
+    cutoff_hz : float
+        The low-pass's cut-off [Hz].
     """
 
-    def __init__(self, fs_hz: float, cutoff_hz: float = 25.0) -> None:
+    def __init__(self, fs_hz: float, cutoff_hz: float = SPEED_CUTOFF_HZ) -> None:
         self.fs_hz = fs_hz
         self._lowpass = SosFilter(signal.butter(2, min(cutoff_hz, 0.2 * fs_hz), btype="lowpass",
                                                 fs=fs_hz, output="sos"))
@@ -209,7 +225,7 @@ class SpeedFilter:
         return np.hypot(d[0], d[1])
 
 
-def speed(hv: Array, fs_hz: float) -> Array:
+def speed(hv: Array, fs_hz: float, cutoff_hz: float = SPEED_CUTOFF_HZ) -> Array:
     """One-pass :class:`SpeedFilter` over a whole (2, n) trace [units/s].
 
     Parameters
@@ -218,10 +234,12 @@ def speed(hv: Array, fs_hz: float) -> Array:
         A whole H, V trace [uV or ADC units].
     fs_hz : float
         Sampling rate [Hz].
+    cutoff_hz : float
+        The speed's low-pass cut-off [Hz].
 
     Returns
     -------
     ndarray, shape (n,)
         Speed of the trace [units/s].
     """
-    return SpeedFilter(fs_hz).update(np.asarray(hv, dtype=np.float64))
+    return SpeedFilter(fs_hz, cutoff_hz).update(np.asarray(hv, dtype=np.float64))

@@ -25,28 +25,27 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from eog.classify import GazeCalibrator
+from eog.blink import DEFAULT_FWHM_S
+from eog.classify import BLINK_RETURN_S, GazeCalibrator
 from eog.deblink import remove_blink
 from eog.directions import Direction, GazeClass, Size
-from eog.dsp import SEED_LOWPASS_HZ, EOGFilter, SpeedFilter, speed
+from eog.dsp import SEED_LOWPASS_HZ, SPEED_CUTOFF_HZ, EOGFilter, SpeedFilter, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, saccade_onsets
+from eog.steps import STEP_F, StepTest
 from eog.stim_cancel import PulseCanceller
-from gateway.stim_template import Pulses
+from gateway.recording import Recording
+from gateway.stim_template import Pulses, chunk_pulses, recording_pulses
 from safety.errors import SignalError
 
-__all__ = ["GazeCommand", "GazeDetector", "Mode"]
+__all__ = ["GazeCommand", "GazeDetector", "Mode", "run_detector"]
 
 Array = NDArray[np.float64]
 RETURN_WINDOW_S = 4.0
 """An opposite excursion this soon after a command is its return to centre [s]."""
-STEP_RISE_S = 0.008
-"""An excursion that covers its amplitude faster than this at its steepest sample is a step of
-the recording (an epoch seam of a baseline-corrected set, an electrode pop), not an eye
-movement: amplitude over peak speed is 10 ms and more for a saccade (main sequence: 2.2 ms/deg
-+ 21 ms, peak speed about twice the mean) and 25 ms and more for a blink. The filter's own step
-time counts in it (12 ms at 128 Hz, 6 ms at 250 Hz, 4 ms at 500 Hz), so below about 200 Hz
-nothing is a step [s]."""
 BUFFER_S = 3.0
+START_S = 1.0
+"""Nothing begins in the first second of a stream: the filter (mains notch included) and the
+speed noise are still settling, and an excursion needs its baseline before it [s]."""
 NOISE_TAU_S = 5.0
 
 
@@ -80,6 +79,7 @@ class GazeDetector:
         self.fs_hz = float(fs_hz if fs_hz is not None else calibration.fs_hz_)
         self._w = round(WINDOW_S * self.fs_hz)
         self._lambda = LAMBDA  # not the calibration's cue-based one (eog.classify)
+        self._cutoff_hz = float(getattr(calibration, "speed_cutoff_hz_", SPEED_CUTOFF_HZ))
         self.reset()
 
     def reset(self) -> None:
@@ -88,7 +88,8 @@ class GazeDetector:
                                  mains_hz=getattr(self.cal, "mains_hz_", ()),
                                  lowpass_hz=getattr(self.cal, "lowpass_hz", SEED_LOWPASS_HZ))
         self._cancel = PulseCanceller(self.fs_hz, self._filter.sos)
-        self._speed = SpeedFilter(self.fs_hz)
+        self._steps = StepTest(self.fs_hz, self._filter.sos)
+        self._speed = SpeedFilter(self.fs_hz, self._cutoff_hz)
         self._buf = np.zeros((2, 0))
         self._buf_start = 0
         self._count = 0
@@ -97,13 +98,14 @@ class GazeDetector:
         self._mode = Mode.IDLE
         self._pending = 0
         self._decide_at = 0
-        self._hold_until = 0
+        self._hold_until = round(START_S * self.fs_hz)
         self._after_blink_until = -1
+        self._blink_return_until = -1
         self._await: tuple[float, float, float] | None = None  # (h, v, until_s)
         self.muted_ = 0
         """Commands not issued: decided while stimulated before the canceller had weights."""
         self.steps_ = 0
-        """Excursions not issued: steps of the recording (:data:`STEP_RISE_S`)."""
+        """Excursions not issued: steps of the recording (:mod:`eog.steps`)."""
 
     def _t(self, g: int) -> float:
         assert self._t_origin is not None
@@ -181,7 +183,7 @@ class GazeDetector:
         end = g - self._buf_start + 1
         onset = self._pending - self._buf_start
         lo = max(0, onset - round(0.3 * self.fs_hz))
-        edges = saccade_onsets(speed(self._buf[:, lo:end], self.fs_hz), thr,
+        edges = saccade_onsets(speed(self._buf[:, lo:end], self.fs_hz, self._cutoff_hz), thr,
                                round(0.08 * self.fs_hz)) + lo
         late = [c for c in edges.tolist() if c > onset and c + self._w >= end]
         if late and g < self._pending + round(1.0 * self.fs_hz):
@@ -194,9 +196,9 @@ class GazeDetector:
                 if self.cal.blink_.is_blink(ec):
                     self._remove(ec, end)
         e = excursion(self._buf[:, :end], self.fs_hz, onset)
-        if self.cal.blink_.is_blink(e):
+        if not self._is_step(e) and self.cal.blink_.is_blink(e):  # a step is never a blink
             return self._blink(e, g, thr)
-        return self._issue(e, g)
+        return self._issue(e, g, thr)
 
     def _remove(self, e: Excursion, end: int) -> None:
         cleaned, _ = remove_blink(self._buf[:, :end], self.fs_hz, e.peak_index,
@@ -205,6 +207,7 @@ class GazeDetector:
         peak_g = e.peak_index + self._buf_start
         self._hold_until = max(self._hold_until, peak_g + round(0.3 * self.fs_hz))
         self._after_blink_until = peak_g + round(0.7 * self.fs_hz)
+        self._blink_return_until = peak_g + round(BLINK_RETURN_S * self.fs_hz)
 
     def _blink(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
         """Remove the blink in the buffer, then look for a saccade hidden under it."""
@@ -213,21 +216,26 @@ class GazeDetector:
         cleaned = self._buf[:, :end]
         lo = max(0, e.onset_index - round(0.3 * self.fs_hz))
         seg = cleaned[:, lo:end]
-        hidden = saccade_onsets(speed(seg, self.fs_hz), thr, round(0.08 * self.fs_hz)) + lo
+        hidden = saccade_onsets(speed(seg, self.fs_hz, self._cutoff_hz), thr,
+                                round(0.08 * self.fs_hz)) + lo
         for o in hidden.tolist():
             if o + self._w < end:
-                return self._issue(excursion(cleaned, self.fs_hz, o), g)
+                return self._issue(excursion(cleaned, self.fs_hz, o), g, thr)
             self._mode, self._pending = Mode.MEASURE, o + self._buf_start
             self._decide_at = self._pending + self._w
             return None
         return None
 
-    def _issue(self, e: Excursion, g: int) -> GazeCommand | None:
+    def _issue(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
         t = self._t(g)
         if self._is_step(e):
             self.steps_ += 1
-            return None
-        after_blink = e.onset_index + self._buf_start <= self._after_blink_until
+            return self._after_step(e, g, thr)
+        onset_g = e.onset_index + self._buf_start
+        if (onset_g <= self._blink_return_until and self.cal.blink_.is_return(e)
+                and e.fwhm_s < DEFAULT_FWHM_S):
+            return None  # the removed blink's own fall: as brief as a blink, of its polarity
+        after_blink = onset_g <= self._after_blink_until
         if self._await is not None and t > self._await[2]:
             self._await = None
         if self._await is not None and _opposite(e.centroid, self._await[:2]):
@@ -240,14 +248,60 @@ class GazeDetector:
         self._await = (e.centroid_h, e.centroid_v, t + RETURN_WINDOW_S)
         return _command(gaze, t, self._t(e.onset_index + self._buf_start))
 
+    def _after_step(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
+        """Issue no command for a step, but one for an eye movement after it in the window."""
+        end = g - self._buf_start + 1
+        lo = e.onset_index + round(0.08 * self.fs_hz)
+        if lo >= end:
+            return None
+        later = saccade_onsets(speed(self._buf[:, lo:end], self.fs_hz, self._cutoff_hz), thr,
+                               round(0.08 * self.fs_hz)) + lo
+        for o in later.tolist():
+            if o + self._w < end:
+                return self._issue(excursion(self._buf[:, :end], self.fs_hz, o), g, thr)
+            self._mode, self._pending = Mode.MEASURE, o + self._buf_start
+            self._decide_at = self._pending + self._w
+            return None
+        return None
+
     def _is_step(self, e: Excursion) -> bool:
-        """Whether ``e`` covers its amplitude faster than an eye can (:data:`STEP_RISE_S`)."""
-        lo = max(0, e.onset_index - 3)
-        hi = min(self._buf.shape[1], e.onset_index + round(0.15 * self.fs_hz))
-        if hi - lo < 2 or e.peak_norm <= 0:
-            return False
-        steepest = float(np.hypot(*np.diff(self._buf[:, lo:hi], axis=1)).max())
-        return steepest * self.fs_hz * STEP_RISE_S > e.peak_norm
+        """Whether ``e``'s edge is a step of the recording, not an eye (:mod:`eog.steps`)."""
+        return self._steps.f(self._buf, e.onset_index) > STEP_F
+
+
+def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: str,
+                 chunk_s: float = 0.032) -> list[GazeCommand]:
+    """Feed a recording to the cue-free detector in live-sized chunks, with its pulses.
+
+    The recording's ``stim`` train annotations (if any) are given to the detector with the
+    chunk where each pulse happens, as the gateway's ``stim`` messages are live.
+
+    Parameters
+    ----------
+    det : GazeDetector
+        A fresh cue-free detector.
+    rec : Recording
+        The EOG recording.
+    horizontal : str
+        Label of the horizontal channel.
+    vertical : str
+        Label of the vertical channel.
+    chunk_s : float
+        Chunk length [s] (as live).
+
+    Returns
+    -------
+    list of GazeCommand
+        The commands, in order.
+    """
+    hv = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
+    n = max(1, round(chunk_s * rec.fs_hz))
+    pulses = recording_pulses(rec)
+    out: list[GazeCommand] = []
+    for i in range(0, hv.shape[1], n):
+        out.extend(det.update(hv[:, i:i + n], i / rec.fs_hz,
+                              chunk_pulses(pulses, i, n, hv.shape[1], rec.fs_hz)))
+    return out
 
 
 def _opposite(a: tuple[float, float], b: tuple[float, float]) -> bool:

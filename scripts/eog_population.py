@@ -30,10 +30,11 @@ from population_common import add_arguments, distribution, run, seeds, write
 from eog.classify import SACCADE_LAMBDAS, GazeCalibrator
 from eog.commands import run_detector
 from eog.directions import GazeClass, parse_trial_label
-from eog.dsp import SEED_LOWPASS_HZ
+from eog.dsp import SEED_LOWPASS_HZ, SPEED_CUTOFFS_HZ
 from eog.online import GazeDetector
 from eog.plain import PlainGazeClassifier
 from eog.population import draw_user, make_session
+from eog.scoring import score_commands
 
 
 def evaluate_user(seed: int, lowpass_hz: float = SEED_LOWPASS_HZ) -> dict[str, Any]:
@@ -50,11 +51,12 @@ def evaluate_user(seed: int, lowpass_hz: float = SEED_LOWPASS_HZ) -> dict[str, A
     except Exception as err:  # a calibration that fails is a result, not a crash
         row["ours"] = {"error": str(err)[:200], "acc16": 0.0, "null_quiet": 0.0}
         ours, got = None, None
-    if got is not None:
+    if got is not None and ours is not None:
         row["ours"] = _cue_scores(got, kinds)
-        row["ours"] |= _cue_free(ours, test, kinds)
+        row["ours"] |= _cue_free(ours, test)
         row["ours"]["pipeline"] = ours.pipeline_
         row["ours"]["saccade_lambda"] = ours.saccade_lambda_
+        row["ours"]["speed_cutoff_hz"] = ours.speed_cutoff_hz_
     plain = PlainGazeClassifier().fit(cal_rec)
     row["plain"] = _cue_scores(list(plain.classify(test)), kinds)
     return row
@@ -67,28 +69,12 @@ def _cue_scores(got: list[GazeClass | None], kinds: list[Any]) -> dict[str, floa
             "null_quiet": float(np.mean([g is None for g in null])) if null else 1.0}
 
 
-def _cue_free(cal: Any, test: Any, kinds: list[Any], fed: Any = None) -> dict[str, float]:
+def _cue_free(cal: Any, test: Any, fed: Any = None) -> dict[str, float]:
     """Score the cue-free detector over ``fed`` (default ``test``) against ``test``'s trials."""
     cmds = run_detector(GazeDetector(cal, test.fs_hz), fed or test, "EOG H", "EOG V")
-    windows = [(a.onset_s, a.onset_s + a.duration_s + 0.5, k)
-               for a, k in zip(test.annotations, kinds, strict=True)]
-    ok = false = 0
-    lat = []
-    hit: set[int] = set()
-    for c in cmds:
-        w = next((i for i, (a, b, _) in enumerate(windows) if a <= c.onset_s <= b), None)
-        if w is None or not isinstance(windows[w][2], GazeClass) or w in hit:
-            false += 1
-            continue
-        hit.add(w)
-        k = windows[w][2]
-        ok += c.direction == k.direction and c.size == k.size
-        lat.append(c.t_s - c.onset_s)
-    n_gaze = sum(isinstance(k, GazeClass) for k in kinds)
-    gaze_s = sum(b - a for a, b, k in windows if isinstance(k, GazeClass))
-    return {"cf_correct": ok / max(n_gaze, 1),
-            "cf_false_per_min": false / max((test.duration_s - gaze_s) / 60.0, 1e-9),
-            "cf_latency_s": float(np.median(lat)) if lat else float("nan")}
+    s = score_commands(cmds, test.annotations, test.duration_s)
+    return {"cf_correct": s.correct_fraction, "cf_false_per_min": s.false_per_min,
+            "cf_latency_s": float(np.median(s.latencies_s)) if s.latencies_s else float("nan")}
 
 
 def summary(rows: list[dict[str, Any]]) -> list[str]:
@@ -114,6 +100,9 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
               "Saccade thresholds chosen by cross-validation (ours, x the speed noise): " +
               ", ".join(f"{lam:g}: {sum(r['ours'].get('saccade_lambda') == lam for r in rows)}"
                         for lam in SACCADE_LAMBDAS), "",
+              "Speed low-passes chosen by cross-validation (ours): " +
+              ", ".join(f"{hz:g} Hz: {sum(r['ours'].get('speed_cutoff_hz') == hz for r in rows)}"
+                        for hz in SPEED_CUTOFFS_HZ), "",
               *cue_free_by_recording(rows)]
     return lines
 

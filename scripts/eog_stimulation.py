@@ -31,7 +31,6 @@ from population_common import add_arguments, distribution, report, run, save_fig
 
 from bci.stim_artifacts import ArtifactPatient, StimPeriod, artifact_signals, period_annotations
 from eog.classify import GazeCalibrator
-from eog.directions import parse_trial_label
 from eog.dsp import SEED_LOWPASS_HZ
 from eog.population import draw_user, make_session
 from gateway.recordings import Recording
@@ -70,7 +69,6 @@ def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO,
     cal, test = make_session(rng, user), make_session(rng, user)
     stim = {c: with_artifacts(test, np.random.default_rng([seed, 23]), peak_ratio, c == "on")
             for c in ("on", "on-blind")}
-    kinds = [parse_trial_label(a.text) for a in test.annotations]
     row: dict[str, Any] = {"seed": seed, "fs_hz": user.fs_hz}
     try:
         fitted = GazeCalibrator(lowpass_hz=lowpass_hz).fit(cal)
@@ -78,9 +76,9 @@ def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO,
         row["error"] = str(err)[:200]
         return row
     row["usable"] = bool(fitted.usable_)
-    row["off"] = _cue_free(fitted, test, kinds)
+    row["off"] = _cue_free(fitted, test)
     for c, rec in stim.items():
-        row[c] = _cue_free(fitted, test, kinds, rec)
+        row[c] = _cue_free(fitted, test, rec)
     return row
 
 

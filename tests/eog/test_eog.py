@@ -1,6 +1,8 @@
 from __future__ import annotations
 
 import json
+import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +15,8 @@ from eog.blinks import find_blinks
 from eog.classify import GazeCalibrator
 from eog.directions import Direction, GazeClass, Size, parse_trial_label
 from eog.dsp import EOGFilter, SpeedFilter, design_eog_filter, speed
-from eog.online import GazeDetector
+from eog.online import GazeDetector, run_detector
+from eog.population import GazeUser, make_session
 from eog.synthetic import EOGUser, Trial, make_eog_session, saccade_profile
 from gateway.recordings import Recording, write_recording
 from safety.errors import CalibrationError, RecordingError, SignalError
@@ -203,3 +206,20 @@ def test_user_gain_changes_amplitude() -> None:
     b = make_eog_session(np.random.default_rng(3), EOGUser(gain_h_uV_per_deg=24.0),
                          n_per_class=1, n_blink=0, n_rest=0)
     assert np.ptp(b.channel("EOG H")) > 1.6 * np.ptp(a.channel("EOG H"))
+
+
+def test_the_fall_of_a_removed_blink_is_no_command() -> None:
+    """A brief blink whose template leaves its fall behind: the residue is not a "down" look."""
+    user = GazeUser(fs_hz=250.0, gain_h_uV_per_deg=8.1, gain_v_uV_per_deg=17.4,
+                    crosstalk_h_to_v=0.19, crosstalk_v_to_h=-0.04, ac_tau_s=None,
+                    drift_uV_per_sqrt_s=3.7, noise_uV=7.7, blinks_per_min=18.0,
+                    blink_uV=(186.0, 314.0), blink_rise_s=0.028, blink_fall_s=0.044,
+                    blink_h_leak=0.1, speed_factor=1.04, short_deg=4.2, long_deg=11.0,
+                    trial_s=3.6, mains_hz=60.0, mains_uV=41.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = GazeCalibrator().fit(make_session(np.random.default_rng(52), user))
+    blinking = replace(user, blinks_per_min=30.0)  # rest and blink trials only, 5.7 min
+    rec = make_session(np.random.default_rng(1052), blinking, n_per_class=0, n_null=30)
+    cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, "EOG H", "EOG V")
+    assert len(cmds) <= 3, cmds  # without the rule: 14 (each a "D" just after a blink)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from eog.classify import SACCADE_LAMBDAS, GazeCalibrator
+from eog.dsp import SPEED_CUTOFF_HZ, SPEED_CUTOFFS_HZ
 from eog.features import LAMBDA
 from eog.online import GazeDetector
 from eog.population import GazeUser, make_session
@@ -32,16 +33,19 @@ def weak() -> GazeCalibrator:
 
 def test_a_lower_threshold_only_when_it_gets_more_trials_right(weak: GazeCalibrator) -> None:
     q = weak.quality_
-    by = q["cv_accuracy_by_saccade_lambda"]
-    assert set(by) == {f"{lam:g}" for lam in SACCADE_LAMBDAS}
+    by = q["cv_accuracy_by_saccade_threshold"]
+    keys = [f"{lam:g} x noise, {hz:g} Hz" for hz in SPEED_CUTOFFS_HZ for lam in SACCADE_LAMBDAS]
+    assert list(by) == keys
     assert q["saccade_lambda"] == weak.saccade_lambda_ in SACCADE_LAMBDAS
+    assert q["speed_cutoff_hz"] == weak.speed_cutoff_hz_ in SPEED_CUTOFFS_HZ
     margin = 1.0 / q["cv_trials"]
-    first = by[f"{SACCADE_LAMBDAS[0]:g}"]
-    if weak.saccade_lambda_ != SACCADE_LAMBDAS[0]:
-        assert by[f"{weak.saccade_lambda_:g}"] > first + margin
-    else:
-        assert all(v <= first + margin for v in by.values())
-    assert weak.saccade_lambda_ == 5.0  # this user: the default misses saccades
+    chosen = f"{weak.saccade_lambda_:g} x noise, {weak.speed_cutoff_hz_:g} Hz"
+    best = by[keys[0]]  # each later candidate replaces the kept one only if better by a trial
+    for k in keys[1:]:
+        if by[k] > best + margin:
+            best = by[k]
+    assert by[chosen] == best
+    assert chosen != keys[0]  # this user: the default misses saccades
     assert GazeDetector(weak)._lambda == LAMBDA  # cue-free keeps the default
     assert weak.noise_ * weak.saccade_lambda_ > 0
 
@@ -51,6 +55,7 @@ def test_a_clear_user_keeps_the_default() -> None:
                              noise_uV=2.0)
     cal = _fit(make_session(np.random.default_rng(6), user))
     assert cal.saccade_lambda_ == LAMBDA
+    assert cal.speed_cutoff_hz_ == SPEED_CUTOFF_HZ
 
 
 def test_the_file_keeps_the_threshold(weak: GazeCalibrator, tmp_path: Path) -> None:
@@ -62,4 +67,18 @@ def test_the_file_keeps_the_threshold(weak: GazeCalibrator, tmp_path: Path) -> N
     assert GazeCalibrator.load(tmp_path / "old.json").saccade_lambda_ == LAMBDA
     (tmp_path / "bad.json").write_text(json.dumps(d | {"saccade_lambda": 0.5}))
     with pytest.raises(ConfigError, match="saccade_lambda"):
+        GazeCalibrator.load(tmp_path / "bad.json")
+
+
+def test_the_file_keeps_the_speed_low_pass(weak: GazeCalibrator, tmp_path: Path) -> None:
+    path = weak.save(tmp_path / "eog.json")
+    loaded = GazeCalibrator.load(path)
+    assert loaded.speed_cutoff_hz_ == weak.speed_cutoff_hz_
+    assert GazeDetector(loaded)._cutoff_hz == weak.speed_cutoff_hz_
+    d = json.loads(path.read_text())
+    del d["speed_cutoff_hz"]  # a file written before the choice: the old 25 Hz
+    (tmp_path / "old.json").write_text(json.dumps(d))
+    assert GazeCalibrator.load(tmp_path / "old.json").speed_cutoff_hz_ == SPEED_CUTOFF_HZ
+    (tmp_path / "bad.json").write_text(json.dumps(d | {"speed_cutoff_hz": 500.0}))
+    with pytest.raises(ConfigError, match="speed_cutoff_hz"):
         GazeCalibrator.load(tmp_path / "bad.json")
