@@ -52,7 +52,7 @@ from bci.selection import (
     valid_runs,
 )
 from bci.selection import traces as band_traces
-from bci.streaming import Discriminant
+from bci.streaming import Discriminant, longest_lag_s
 from gateway.recordings import Recording
 from gateway.stim_template import (
     MIN_PULSES,
@@ -475,7 +475,7 @@ class BrainSwitchCalibrator(BaseEstimator):
                             template=self._template_for(fs),
                             subtract_stimulation=self.subtract_stimulation,
                             refine_stimulation=self.refine_stimulation,
-                            gate_hold_s=(max(self.discriminant_.lags_s)
+                            gate_hold_s=(longest_lag_s(self.discriminant_.lags_s)
                                          if self.discriminant_ is not None else 0.0),
                             discriminant=self.discriminant_)
 

@@ -58,6 +58,7 @@ from bci.streaming import (
     POWER_FLOOR_UV2,
     Z_CLIP,
     Discriminant,
+    longest_lag_s,
     settle_s,
 )
 
@@ -193,7 +194,7 @@ class DiscriminantBase:
                        reference_power=self.emg_power,
                        reference_q995=self.emg_gate if self.emg_gate is not None
                        else float("nan"),
-                       fixed_gate=self.emg_gate, gate_hold_s=max(self.lags_s))
+                       fixed_gate=self.emg_gate, gate_hold_s=longest_lag_s(self.lags_s))
 
     def fit(self, events: Sequence[Event], spans: Sequence[Span], *, ers_only: bool = False
             ) -> Discriminant | None:

@@ -92,9 +92,12 @@ class BrainSwitchDetector:
                                   average_s=params.average_s))
         self._settle_s = (params.settle_s if params.discriminant is None else
                           settle_s(params.discriminant.lags_s, params.settle_s))
-        self._ref = (StreamingBandPower(params.fs_hz, params.reference_band_hz,
-                                        average_s=params.average_s, mains_hz=())
-                     if params.reference_band_hz is not None else None)
+        ref_band = params.reference_band_hz
+        self._ref_in_main = (ref_band is not None and isinstance(self._main, StreamingDiscriminant)
+                             and self._main.computes(ref_band))  # a weighed EMG band: reuse it
+        self._ref = (StreamingBandPower(params.fs_hz, ref_band, average_s=params.average_s,
+                                        mains_hz=())
+                     if ref_band is not None and not self._ref_in_main else None)
         self._flat_n = max(2, round(params.flat_s * params.fs_hz))
         self._artifacts = ArtifactSubtractor(params.fs_hz, params.template,
                                              mains_hz=params.mains_hz,
@@ -171,6 +174,10 @@ class BrainSwitchDetector:
             power[a:b] = self._main.update(y)
             if self._ref is not None:
                 ref[a:b] = self._ref.update(y)
+            elif self._ref_in_main:
+                assert isinstance(self._main, StreamingDiscriminant)
+                assert self.params.reference_band_hz is not None
+                ref[a:b] = self._main.last_power(self.params.reference_band_hz)
             self._in_gap = b < x.size
         if x.size and not valid[-1]:
             self._in_gap = True

@@ -52,7 +52,26 @@ def settle_s(lags_s: Sequence[float], base_settle_s: float) -> float:
     float
         The hold [s].
     """
-    return float(base_settle_s + max(lags_s, default=0.0))
+    return float(base_settle_s + longest_lag_s(lags_s))
+
+
+def longest_lag_s(lags_s: Sequence[float]) -> float:
+    """Return how far back a discriminant reads the band powers [s] (0 without lags).
+
+    A restart must wait this long past the filters' settling (:func:`settle_s`), and the EMG
+    gate holds this long after EMG was last above it: the burst stays in the lagged features.
+
+    Parameters
+    ----------
+    lags_s : sequence of float
+        The discriminant's lags [s].
+
+    Returns
+    -------
+    float
+        The hold [s].
+    """
+    return float(max(lags_s, default=0.0))
 
 
 class StreamingBandPower:
@@ -209,6 +228,8 @@ class StreamingDiscriminant:
         used = used if used.size else np.arange(1)
         self._bands = [StreamingBandPower(fs_hz, model.bands_hz[k], average_s=average_s,
                                           mains_hz=()) for k in used.tolist()]
+        self._band_hz = [tuple(model.bands_hz[k]) for k in used.tolist()]
+        self._last = np.zeros((0, len(self._bands)))
         self._lags = [round(lag * fs_hz) for lag in model.lags_s]
         self._depth = max(self._lags)
         self._w = w[:, used]
@@ -237,8 +258,8 @@ class StreamingDiscriminant:
         m = y.size
         if m == 0:
             return np.zeros(0)
-        logp = np.log(np.maximum(np.column_stack([b.update(y) for b in self._bands]),
-                                 POWER_FLOOR_UV2))
+        self._last = np.column_stack([b.update(y) for b in self._bands])
+        logp = np.log(np.maximum(self._last, POWER_FLOOR_UV2))
         if self._history is None:
             self._history = np.repeat(logp[:1], self._depth, axis=0)
         full = np.vstack((self._history, logp))
@@ -247,5 +268,38 @@ class StreamingDiscriminant:
             z += full[self._depth - k: self._depth - k + m] @ w
         self._history = full[full.shape[0] - self._depth:]
         return np.exp(np.clip(z, -Z_CLIP, Z_CLIP))
+
+    def computes(self, band_hz: tuple[float, float]) -> bool:
+        """Whether the band power of ``band_hz`` is one of the weighed features.
+
+        Parameters
+        ----------
+        band_hz : tuple of float
+            A band (low, high) [Hz].
+
+        Returns
+        -------
+        bool
+            True when :meth:`last_power` can give it.
+        """
+        return tuple(band_hz) in self._band_hz
+
+    def last_power(self, band_hz: tuple[float, float]) -> Array:
+        """Return the band power of ``band_hz`` for the samples of the last :meth:`update`.
+
+        The same filters and average as a :class:`StreamingBandPower` of that band fed the
+        same samples, so the EMG gate can read it instead of filtering the band again.
+
+        Parameters
+        ----------
+        band_hz : tuple of float
+            A band (low, high) [Hz] for which :meth:`computes` is true.
+
+        Returns
+        -------
+        ndarray
+            Band power [uV^2] per sample of the last chunk.
+        """
+        return np.asarray(self._last[:, self._band_hz.index(tuple(band_hz))])
 
 

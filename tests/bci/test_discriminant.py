@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData
 from bci.commands import run_detector
 from bci.metrics import score
+from bci.online import BrainSwitchDetector
 from bci.population import BrainUser, make_session
 from bci.streaming import Discriminant
 from gateway.recordings import Recording
@@ -162,3 +164,28 @@ def test_a_rate_without_room_for_the_bands_leaves_the_discriminant_out() -> None
     assert "discriminant" not in cal.quality_["candidates"]
     assert isinstance(Discriminant.from_dict({"bands_hz": [[8, 12]], "lags_s": [0],
                                               "weights": [1], "bias": 0}), Discriminant)
+
+
+def test_the_emg_gate_reads_the_same_power_when_the_model_weighs_that_band(
+        fitted: BrainSwitchCalibrator, ers_user: BrainUser) -> None:
+    """A weighed 38-45 Hz band is filtered once: the gate reads the model's own power."""
+    model = fitted.discriminant_
+    params = fitted.params(ers_user.fs_hz)
+    assert model is not None and params.reference_band_hz is not None
+    k = [tuple(b) for b in model.bands_hz].index(tuple(params.reference_band_hz))
+    n_bands = len(model.bands_hz)
+    weights = [0.0 if j % n_bands == k else w for j, w in enumerate(model.weights)]
+    without = replace(model, weights=tuple(weights))
+    weighed = replace(model, weights=tuple(-0.05 if j == k else w
+                                           for j, w in enumerate(weights)))
+    x = _with_gaps(make_session(np.random.default_rng(24), ers_user, n_trials=4))
+    traces = []
+    for m in (without, weighed):
+        det = BrainSwitchDetector(replace(params, discriminant=m))
+        assert det._ref_in_main == (m is weighed)
+        outs = [det.update(x[a:a + 301]) for a in range(0, x.size, 301)]
+        traces.append((np.concatenate([o.reference_power for o in outs]),
+                       np.concatenate([o.gated for o in outs])))
+    np.testing.assert_array_equal(traces[0][0], traces[1][0])
+    np.testing.assert_array_equal(traces[0][1], traces[1][1])
+    assert traces[0][1].any()
