@@ -64,6 +64,12 @@ class StepTest:
             steepest.append(int(np.argmax(np.diff(r))) + 1)
         self._templates = np.asarray(rows)
         self._steepest = np.asarray(steepest)
+        step = self._templates[0] / self._templates[0, -1]
+        self.rise_s = float(np.argmax(step >= 0.9) - np.argmax(step >= 0.1)) / fs_hz
+        """The filter's own 10-90 % rise time [s]: the edge of any step through it."""
+        self.enabled = self.rise_s < MIN_SACCADE_S
+        """Whether a step can be told from an eye at all: not when the filter's rise is as
+        long as the shortest saccade (a 15 Hz low-pass for stimulated sessions: about 25 ms)."""
 
     def f(self, hv: Array, onset: int) -> float:
         """Return the step statistic of the edge that begins near sample ``onset`` of ``hv``.
@@ -85,11 +91,12 @@ class StepTest:
         -------
         float
             Drop of the residual sum of squares from the best eye transition to the step, over
-            the step fit's residual variance; 0 when the window is not complete.
+            the step fit's residual variance; 0 when the window is not complete or the filter
+            cannot tell (``enabled`` false).
         """
         reach = len(self._shifts) // 2
         lo, hi = onset - reach, onset + reach + 1
-        if lo - self._pre - reach < 1 or hi + self._n + reach > hv.shape[1]:
+        if not self.enabled or lo - self._pre - reach < 1 or hi + self._n + reach > hv.shape[1]:
             return 0.0
         direction = hv[:, hi] - hv[:, lo]
         norm = float(np.hypot(*direction))

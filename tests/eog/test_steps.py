@@ -89,3 +89,15 @@ def test_nothing_begins_in_the_first_second_of_a_stream(calibrated: GazeCalibrat
     hv[:, round(0.3 * fs):] += np.array([[150.0], [0.0]])
     det = GazeDetector(calibrated, fs)
     assert det.update(hv) == []
+
+
+@pytest.mark.parametrize("fs_hz", [128.0, 250.0, 500.0])
+def test_behind_a_slow_low_pass_nothing_is_a_step(fs_hz: float) -> None:
+    """Through the stimulated sessions' 15 Hz low-pass a step rises as slowly as a saccade."""
+    test = StepTest(fs_hz, EOGFilter(fs_hz, lowpass_hz=15.0).sos)
+    assert not test.enabled and test.rise_s > 0.02
+    at = round(1.0 * fs_hz)
+    trace = EOGFilter(fs_hz, lowpass_hz=15.0).update(
+        np.vstack([np.r_[np.zeros(at), np.full(at, 60.0)], np.zeros(2 * at)]))
+    assert test.f(trace, at) == 0.0
+    assert StepTest(fs_hz, EOGFilter(fs_hz).sos).enabled
