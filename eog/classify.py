@@ -349,9 +349,14 @@ class GazeCalibrator(BaseEstimator):
             raise ConfigError(f"Invalid value for 'model': allowed 'auto', 'seed', 'strong', "
                               f"got {self.model!r}")
         best: GazeCalibrator | None = None
-        best_acc, tried = float("nan"), {}
+        best_acc = float("nan")
+        tried: dict[str, float | None] = {}
         for cutoff_hz in SPEED_CUTOFFS_HZ:
             for lam in SACCADE_LAMBDAS:
+                if best is not None and best_acc + 1.0 / max(
+                        1, int(best.quality_["cv_trials"])) >= 1.0:
+                    tried[f"{lam:g} x noise, {cutoff_hz:g} Hz"] = None  # cannot be beaten
+                    continue
                 cand = clone(self)
                 cand._fit_at(X, lam, cutoff_hz)
                 acc = float(cand.quality_["cv_accuracy_" + cand.pipeline_.replace("-", "_")])
@@ -373,7 +378,8 @@ class GazeCalibrator(BaseEstimator):
                                     "trial and, for another low-pass, the cue-free detector "
                                     "on this recording gets no fewer looks right less false "
                                     f"commands; cue-free detection keeps {LAMBDA:g} x the "
-                                    "noise on the chosen speed")}
+                                    "noise on the chosen speed; a candidate is not fitted "
+                                    "(null) when the kept one cannot be beaten by a trial")}
         return self
 
     def _fit_at(self, X: Recording, saccade_lambda: float,
