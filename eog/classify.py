@@ -256,7 +256,8 @@ def _trials(rec: Recording) -> list[tuple[float, float, GazeClass | str]]:
     return out
 
 
-def _cue_free_holds(cand: GazeCalibrator, best: GazeCalibrator, rec: Recording) -> bool:
+def _cue_free_holds(cand: GazeCalibrator, best: GazeCalibrator, rec: Recording,
+                    nets: dict[int, tuple[GazeCalibrator, int]]) -> bool:
     """Whether ``cand``'s speed low-pass serves the cue-free detector as well as ``best``'s.
 
     The same low-pass needs no check. Otherwise both run the cue-free detector over the
@@ -266,18 +267,19 @@ def _cue_free_holds(cand: GazeCalibrator, best: GazeCalibrator, rec: Recording) 
     """
     if cand.speed_cutoff_hz_ == best.speed_cutoff_hz_:
         return True
-    return _cue_free_net(cand, rec) >= _cue_free_net(best, rec)
+    for cal in (cand, best):  # each candidate's detector runs at most once per fit
+        if id(cal) not in nets:  # (the entry keeps ``cal`` alive, so its id stays its own)
+            nets[id(cal)] = (cal, _cue_free_net(cal, rec))
+    return nets[id(cand)][1] >= nets[id(best)][1]
 
 
 def _cue_free_net(cal: GazeCalibrator, rec: Recording) -> int:
     """Return the looks right less the false commands of ``cal``'s cue-free detector on ``rec``."""
     from eog.online import GazeDetector, run_detector  # the detector is built on a calibrator
 
-    if not hasattr(cal, "cue_free_net_"):
-        cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, cal.horizontal, cal.vertical)
-        score = score_commands(cmds, rec.annotations, rec.duration_s)
-        cal.cue_free_net_ = score.correct - score.false
-    return int(cal.cue_free_net_)
+    cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, cal.horizontal, cal.vertical)
+    score = score_commands(cmds, rec.annotations, rec.duration_s)
+    return score.correct - score.false
 
 
 class GazeCalibrator(BaseEstimator):
@@ -351,6 +353,7 @@ class GazeCalibrator(BaseEstimator):
         best: GazeCalibrator | None = None
         best_acc = float("nan")
         tried: dict[str, float | None] = {}
+        nets: dict[int, tuple[GazeCalibrator, int]] = {}  # cue-free score per candidate
         for cutoff_hz in SPEED_CUTOFFS_HZ:
             for lam in SACCADE_LAMBDAS:
                 if best is not None and best_acc + 1.0 / max(
@@ -363,7 +366,7 @@ class GazeCalibrator(BaseEstimator):
                 tried[f"{lam:g} x noise, {cutoff_hz:g} Hz"] = acc
                 margin = 1.0 / max(1, int(cand.quality_["cv_trials"]))
                 if best is None or (np.isfinite(acc) and not acc <= best_acc + margin
-                                    and _cue_free_holds(cand, best, X)):
+                                    and _cue_free_holds(cand, best, X, nets)):
                     best, best_acc = cand, acc
         assert best is not None
         self.__dict__.update(best.__dict__)

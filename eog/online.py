@@ -43,6 +43,9 @@ Array = NDArray[np.float64]
 RETURN_WINDOW_S = 4.0
 """An opposite excursion this soon after a command is its return to centre [s]."""
 BUFFER_S = 3.0
+AFTER_BLINK_S = 0.7
+"""An excursion beginning this soon after a removed blink's peak must reach 70 % of the
+smallest class (:meth:`eog.classify.GazeCalibrator.predict_excursion`) [s]."""
 START_S = 1.0
 """Nothing begins in the first second of a stream: the filter (mains notch included) and the
 speed noise are still settling, and an excursion needs its baseline before it [s]."""
@@ -99,8 +102,7 @@ class GazeDetector:
         self._pending = 0
         self._decide_at = 0
         self._hold_until = round(START_S * self.fs_hz)
-        self._after_blink_until = -1
-        self._blink_return_until = -1
+        self._blink_peak_g = -(10**12)  # the last removed blink's peak sample (none yet)
         self._await: tuple[float, float, float] | None = None  # (h, v, until_s)
         self.muted_ = 0
         """Commands not issued: decided while stimulated before the canceller had weights."""
@@ -196,7 +198,9 @@ class GazeDetector:
                 if self.cal.blink_.is_blink(ec):
                     self._remove(ec, end)
         e = excursion(self._buf[:, :end], self.fs_hz, onset)
-        if not self._is_step(e) and self.cal.blink_.is_blink(e):  # a step is never a blink
+        if self._is_step(e):  # a step is never a blink
+            return self._after_step(e, g, thr)
+        if self.cal.blink_.is_blink(e):
             return self._blink(e, g, thr)
         return self._issue(e, g, thr)
 
@@ -206,8 +210,7 @@ class GazeDetector:
         self._buf[:, :end] = cleaned
         peak_g = e.peak_index + self._buf_start
         self._hold_until = max(self._hold_until, peak_g + round(0.3 * self.fs_hz))
-        self._after_blink_until = peak_g + round(0.7 * self.fs_hz)
-        self._blink_return_until = peak_g + round(BLINK_RETURN_S * self.fs_hz)
+        self._blink_peak_g = peak_g
 
     def _blink(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
         """Remove the blink in the buffer, then look for a saccade hidden under it."""
@@ -220,22 +223,25 @@ class GazeDetector:
                                 round(0.08 * self.fs_hz)) + lo
         for o in hidden.tolist():
             if o + self._w < end:
-                return self._issue(excursion(cleaned, self.fs_hz, o), g, thr)
+                return self._look(excursion(cleaned, self.fs_hz, o), g, thr)
             self._mode, self._pending = Mode.MEASURE, o + self._buf_start
             self._decide_at = self._pending + self._w
             return None
         return None
 
+    def _look(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
+        """Decide an excursion found inside another's window (under a blink, after a step)."""
+        if self._is_step(e):
+            return self._after_step(e, g, thr)
+        return self._issue(e, g, thr)
+
     def _issue(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
         t = self._t(g)
-        if self._is_step(e):
-            self.steps_ += 1
-            return self._after_step(e, g, thr)
-        onset_g = e.onset_index + self._buf_start
-        if (onset_g <= self._blink_return_until and self.cal.blink_.is_return(e)
+        since_blink = e.onset_index + self._buf_start - self._blink_peak_g
+        if (since_blink <= round(BLINK_RETURN_S * self.fs_hz) and self.cal.blink_.is_return(e)
                 and e.fwhm_s < DEFAULT_FWHM_S):
             return None  # the removed blink's own fall: as brief as a blink, of its polarity
-        after_blink = onset_g <= self._after_blink_until
+        after_blink = since_blink <= round(AFTER_BLINK_S * self.fs_hz)
         if self._await is not None and t > self._await[2]:
             self._await = None
         if self._await is not None and _opposite(e.centroid, self._await[:2]):
@@ -250,6 +256,7 @@ class GazeDetector:
 
     def _after_step(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
         """Issue no command for a step, but one for an eye movement after it in the window."""
+        self.steps_ += 1
         end = g - self._buf_start + 1
         lo = e.onset_index + round(0.08 * self.fs_hz)
         if lo >= end:
@@ -258,7 +265,7 @@ class GazeDetector:
                                round(0.08 * self.fs_hz)) + lo
         for o in later.tolist():
             if o + self._w < end:
-                return self._issue(excursion(self._buf[:, :end], self.fs_hz, o), g, thr)
+                return self._look(excursion(self._buf[:, :end], self.fs_hz, o), g, thr)
             self._mode, self._pending = Mode.MEASURE, o + self._buf_start
             self._decide_at = self._pending + self._w
             return None

@@ -102,9 +102,10 @@ class StepTest:
         norm = float(np.hypot(*direction))
         if norm == 0:
             return 0.0
-        y_all = (direction / norm) @ hv
-        edge = lo + int(np.argmax(np.diff(y_all[lo - 1:hi])))
-        y = y_all[edge - self._pre:edge - self._pre + self._n]
+        base = lo - self._pre - 1  # only the samples any edge's window can reach
+        y_win = (direction / norm) @ hv[:, base:hi + self._n]
+        edge = lo + int(np.argmax(np.diff(y_win[lo - 1 - base:hi - base])))
+        y = y_win[edge - self._pre - base:edge - self._pre - base + self._n]
         ssr = self._best_ssr(y)
         step, eye = float(ssr[0]), float(ssr[1:].min())
         dof = max(self._n - 3, 1)
