@@ -31,11 +31,6 @@ DEFAULT_RETURN = 0.27
 exp(-0.35 / 0.32) = 0.33; a blink is back within 300-400 ms)."""
 DC_MAX_FWHM_S = 0.4
 """With DC coupling a blink is any vertical bump that returns, up to this width [s]."""
-MAX_RISE_S = 0.25
-"""Longest half-height-to-peak rise of a blink [s] (published closing phases 50-150 ms, room for
-two blinks in a row). The
-learned model is not asked beyond it: a step or a slow drift whose peak is the end of the
-window is no blink, whatever the model extrapolates."""
 MIN_DOMINANCE = 0.5
 """At a blink's vertical peak the vertical deflection is at least the horizontal one."""
 
@@ -128,7 +123,7 @@ class BlinkModel:
         bool
             True for a blink.
         """
-        if not self._vertical(e) or e.rise_s > MAX_RISE_S:
+        if not self._vertical(e):
             return False
         if self.coef is None:
             if self.dc_coupled:  # a DC-coupled gaze holds; only a blink returns by itself
