@@ -123,8 +123,22 @@ class BlinkModel:
         bool
             True for a blink.
         """
-        if not self._vertical(e):
-            return False
+        return self._vertical(e) and self.has_blink_shape(e)
+
+    def has_blink_shape(self, e: Excursion) -> bool:
+        """Whether ``e``'s vertical shape (width, return, rise) is a blink's, whatever its sign.
+
+        Parameters
+        ----------
+        e : Excursion
+            One excursion.
+
+        Returns
+        -------
+        bool
+            True when the learned model (or the physiological rule) takes the shape for a
+            blink's: also what a removed blink's fall looks like.
+        """
         if self.coef is None:
             if self.dc_coupled:  # a DC-coupled gaze holds; only a blink returns by itself
                 return e.fwhm_s < DC_MAX_FWHM_S and e.return_fraction < DEFAULT_RETURN

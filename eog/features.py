@@ -9,6 +9,7 @@ left 0.35 s after it, the vertical dominance and the rise time.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +44,9 @@ class Excursion:
     end_v: float = 0.0
     peak_index: int = 0
     v_peak: float = 0.0
+    norm_fwhm_s: float = math.inf
+    """Half-height width of the (H, V) norm around its peak [s]: how long the eye stays
+    near where it went (a look holds; a transient of the recording does not)."""
 
     @property
     def centroid(self) -> tuple[float, float]:
@@ -139,7 +143,7 @@ def excursion(hv: Array, fs_hz: float, onset: int, window_s: float = WINDOW_S) -
     tail = seg[:, -max(1, round(0.1 * fs_hz)):].mean(axis=1)
     return Excursion(onset, ch, cv, float(norm[peak]), fwhm, ret, float(dom), rise,
                      float(seg[0, peak]), float(seg[1, peak]), float(tail[0]), float(tail[1]),
-                     onset + peak, float(v[vp]))
+                     onset + peak, float(v[vp]), _shape(norm, peak, fs_hz)[0])
 
 
 def _shape(a: Array, peak: int, fs_hz: float) -> tuple[float, float, float]:

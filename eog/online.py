@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from eog.blink import DEFAULT_FWHM_S
-from eog.classify import BLINK_RETURN_S, GazeCalibrator
+from eog.classify import GazeCalibrator
 from eog.deblink import remove_blink
 from eog.directions import Direction, GazeClass, Size
 from eog.dsp import SEED_LOWPASS_HZ, SPEED_CUTOFF_HZ, EOGFilter, SpeedFilter, speed
@@ -45,7 +45,15 @@ RETURN_WINDOW_S = 4.0
 BUFFER_S = 3.0
 AFTER_BLINK_S = 0.7
 """An excursion beginning this soon after a removed blink's peak must reach 70 % of the
-smallest class (:meth:`eog.classify.GazeCalibrator.predict_excursion`) [s]."""
+smallest class (:meth:`eog.classify.GazeCalibrator.predict_excursion`), and is no command
+when it is of the opposite polarity and shaped as a blink (what the template left of the
+blink's fall; it begins where the blink's own window ends, about 0.45-0.5 s after the
+peak) [s]."""
+MIN_LOOK_S = 0.06
+"""A look stays near its target: its norm's half-height width is at least its fixation
+(0.1 s or more) plus its saccades, and about 0.16 s even when the AC coupling (tau 0.32 s)
+takes a long fixation back. A narrower excursion (24 ms: the residue of a pulse artefact
+during a blink storm) is a transient of the recording, not the eye [s]."""
 START_S = 1.0
 """Nothing begins in the first second of a stream: the filter (mains notch included) and the
 speed noise are still settling, and an excursion needs its baseline before it [s]."""
@@ -210,7 +218,7 @@ class GazeDetector:
         self._buf[:, :end] = cleaned
         peak_g = e.peak_index + self._buf_start
         self._hold_until = max(self._hold_until, peak_g + round(0.3 * self.fs_hz))
-        self._blink_peak_g = peak_g
+        self._blink_peak_g = max(self._blink_peak_g, peak_g)  # nested: the inner goes first
 
     def _blink(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
         """Remove the blink in the buffer, then look for a saccade hidden under it."""
@@ -238,9 +246,11 @@ class GazeDetector:
     def _issue(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
         t = self._t(g)
         since_blink = e.onset_index + self._buf_start - self._blink_peak_g
-        if (since_blink <= round(BLINK_RETURN_S * self.fs_hz) and self.cal.blink_.is_return(e)
-                and e.fwhm_s < DEFAULT_FWHM_S):
-            return None  # the removed blink's own fall: as brief as a blink, of its polarity
+        if (since_blink <= round(AFTER_BLINK_S * self.fs_hz) and self.cal.blink_.is_return(e)
+                and (e.fwhm_s < DEFAULT_FWHM_S or self.cal.blink_.has_blink_shape(e))):
+            return None  # the removed blink's own fall: shaped as a blink, of its polarity
+        if e.norm_fwhm_s < MIN_LOOK_S:
+            return None
         after_blink = since_blink <= round(AFTER_BLINK_S * self.fs_hz)
         if self._await is not None and t > self._await[2]:
             self._await = None

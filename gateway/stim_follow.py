@@ -199,6 +199,9 @@ class StimFollower:
         late = pulses.t_s < self._fed_s
         if late.any():
             self.counters["late_pulses"] += int(late.sum())
+            log.warning("%s: %d pulses at %.3f-%.3f s came after their samples went on",
+                        self.stream, int(late.sum()), float(pulses.t_s[late][0]),
+                        float(pulses.t_s[late][-1]))
             pulses = pulses.between(self._fed_s, math.inf)
         if pulses.t_s.size:
             self._pending.append(pulses)
@@ -223,12 +226,13 @@ class StimFollower:
             return allp.between(-math.inf, until_s)
 
 
-def may_process(follower: StimFollower, end_s: float, waited_s: float, now_s: float) -> bool:
+def may_process(follower: StimFollower, end_s: float, waited_s: float, now_s: float,
+                max_hold_s: float = MAX_HOLD_S) -> bool:
     """Whether samples up to ``end_s`` may be processed (or published) now.
 
     Yes when every pulse before ``end_s`` is known; while nothing stimulates (or ``stim`` has
     been silent for :data:`MAX_STEP_S`) once they have waited :data:`IDLE_GUARD_S`; in any
-    case once they have waited :data:`MAX_HOLD_S`.
+    case once they have waited ``max_hold_s``.
 
     Parameters
     ----------
@@ -240,6 +244,11 @@ def may_process(follower: StimFollower, end_s: float, waited_s: float, now_s: fl
         How long they have waited [s].
     now_s : float
         Monotonic time [s].
+    max_hold_s : float
+        The longest wait [s]: :data:`MAX_HOLD_S` for a detector (a command must not wait on
+        a message that was lost); the simulated body waits longer
+        (:data:`plant_sim.live_signals.BODY_MAX_HOLD_S`), since its pulses are real whenever
+        their message comes.
 
     Returns
     -------
@@ -249,7 +258,7 @@ def may_process(follower: StimFollower, end_s: float, waited_s: float, now_s: fl
     known = follower.known_until_s
     return ((known is not None and known >= end_s - _EPS)
             or (not follower.stimulating(now_s) and waited_s >= IDLE_GUARD_S)
-            or waited_s >= MAX_HOLD_S)
+            or waited_s >= max_hold_s)
 
 
 @dataclass(frozen=True)

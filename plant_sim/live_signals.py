@@ -6,9 +6,12 @@ when its last sample is due) and adds to Cz/FCz and to the EOG channels what FES
 there (:mod:`bci.stim_artifacts`): a pulse artefact for every pulse the gateway's ``stim``
 messages say the stimulator gives (their times in each stream's time, their channels, mA and
 us; :class:`gateway.stim_follow.StimFollower`) and the pedalling sway at the plant's own crank
-angle. A chunk is put once the pulses that reach it are known (the next ``stim``, at most
-:data:`gateway.stim_follow.MAX_HOLD_S` late, :func:`gateway.stim_follow.may_process`): an
-amplifier latency of up to one control step.
+angle. A chunk is put once the pulses that reach it are known (the next ``stim``,
+:func:`gateway.stim_follow.may_process`): an amplifier latency of one control step, longer
+(up to :data:`BODY_MAX_HOLD_S`) on a loaded machine, where a ``stim`` may come later than a
+detector waits (:data:`gateway.stim_follow.MAX_HOLD_S`): the body's pulses are real whenever
+their message comes, and a body that dropped them would leave the detector cancelling
+pulses that were never in the signal.
 
 The artefact patients (one for the EEG, one for the EOG) and the sway's phases come from a JSON
 file (:func:`write_artifacts`), the same ones the patient's calibration was made with.
@@ -40,11 +43,15 @@ from gateway.stim_template import SPAN_S, Pulses
 from gateway.tools.replay import CHUNK_S
 from safety.errors import ConfigError, MessageError
 
-__all__ = ["ArtifactSet", "CrankHistory", "LiveSignals", "write_artifacts"]
+__all__ = ["BODY_MAX_HOLD_S", "ArtifactSet", "CrankHistory", "LiveSignals", "write_artifacts"]
 
 Array = NDArray[np.float64]
 PEDAL_RAD_S = 35.0 * 2.0 * math.pi / 60.0
 """Cadence at which the sway reaches its full amplitude [rad/s] (35 rpm)."""
+BODY_MAX_HOLD_S = 1.0
+"""The longest a chunk of the simulated body waits for the ``stim`` of its pulses [s]: while
+the gateway keeps stimulating (``stim`` at most :data:`gateway.stim_follow.MAX_STEP_S` apart)
+the body has them; after that the stream goes on without them (counted as late)."""
 _ROWS = {"eeg": ("Cz", "FCz"), "eog": ("EOG H", "EOG V")}
 
 
@@ -192,7 +199,7 @@ class LiveSignals:
                                       f"artefacts; labels {list(rec.labels)}")
                 self._art[k] = _StreamArtifacts(k, rec, getattr(artifacts, k))
         self.start_mono_s: float | None = None
-        self.counters = {"chunks": 0, "held_ms_max": 0.0}
+        self.counters: dict[str, float] = {"chunks": 0, "held_ms_max": 0.0, "late_pulses": 0}
         self._sub = (node.session.declare_subscriber(keys.stim(node.session_id), self._on_stim)
                      if self._art else None)
 
@@ -235,6 +242,8 @@ class LiveSignals:
                           t0_s=t0, fs_hz=rec.fs_hz, labels=list(rec.labels),
                           data=data.tolist())
             self.counters["chunks"] += 1
+            self.counters["late_pulses"] = sum(a.follower.counters["late_pulses"]
+                                               for a in self._art.values())
 
     def _chunks(self) -> Iterator[tuple[float, str, int, int]]:
         def one(kind: str, rec: Recording) -> Iterator[tuple[float, str, int, int]]:
@@ -252,7 +261,7 @@ class LiveSignals:
             return
         while not stop.is_set():
             now = time.monotonic()
-            if may_process(art.follower, end_s, now - due, now):
+            if may_process(art.follower, end_s, now - due, now, BODY_MAX_HOLD_S):
                 self.counters["held_ms_max"] = max(self.counters["held_ms_max"],
                                                    (now - due) * 1e3)
                 return

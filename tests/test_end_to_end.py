@@ -14,6 +14,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import re
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -22,6 +23,7 @@ from typing import Any
 
 import pytest
 
+from plant_sim.demo_replay import replay_gaze
 from safety.journal import read_journal
 from tests.browser import Browser, chromium_path
 
@@ -85,7 +87,11 @@ def test_demo_session_end_to_end(demos: dict[str, tuple[Any, Path]], device: str
     during = [s for s in log["state"] if 39.0 < s["t"] <= 50.0]
     assert before["phase"] == "running" and before["mode"]["cadence_target_rpm"] == 40.0
     assert all(s["phase"] == "running" and s["mode"] == before["mode"] for s in during), during
-    assert len([m for m in log["cmd/eog"] if 39.0 <= m["t_s"] <= 50.0]) <= 1
+    stray = [(m["t_s"], m["direction"]) for m in log["cmd/eog"] if 39.0 <= m["t_s"] <= 50.0]
+    assert len(stray) <= 1, stray
+    again = replay_gaze(tmp_path)  # offline, the recorded EOG with the pulses of `stim`
+    late = re.findall(r"'late_pulses': (\d+)", (tmp_path / "logs" / "eog-run.log").read_text())
+    assert late and (again["replayed"] == again["live"] or int(late[-1]) > 0), again
     stop = next(s for s in log["state"] if s["phase"] == "armed" and s["t"] > 0)
     assert "patient switch" in stop["reason"] and 50.0 < stop["t"] < 62.0  # stimulated stop
     assert any(m["channels"] for m in log["stim"] if 45.0 < m["t"] < 50.0)

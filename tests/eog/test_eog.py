@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from eog import online
 from eog.__main__ import main
 from eog.blinks import find_blinks
 from eog.classify import GazeCalibrator
@@ -223,3 +224,37 @@ def test_the_fall_of_a_removed_blink_is_no_command() -> None:
     rec = make_session(np.random.default_rng(1052), blinking, n_per_class=0, n_null=30)
     cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, "EOG H", "EOG V")
     assert len(cmds) <= 3, cmds  # without the rule: 14 (each a "D" just after a blink)
+
+
+def _bumps(rec: Recording, times_s: list[float], width_s: float, hv_uV: tuple[float, float]
+           ) -> Recording:
+    """``rec`` with a raised-cosine transient of ``width_s`` at each time (not an eye)."""
+    t = np.arange(rec.n_samples) / rec.fs_hz
+    data = rec.data.copy()
+    for t0 in times_s:
+        inside = (t >= t0) & (t < t0 + width_s)
+        w = 0.5 - 0.5 * np.cos(2 * np.pi * (t[inside] - t0) / width_s)
+        data[0, inside] += hv_uV[0] * w
+        data[1, inside] += hv_uV[1] * w
+    return replace(rec, data=data)
+
+
+def test_a_transient_narrower_than_any_look_is_no_command(calibrated: GazeCalibrator,
+                                                         monkeypatch: pytest.MonkeyPatch
+                                                         ) -> None:
+    """A 24-40 ms bump of a look's size (the residue of a pulse artefact) issues nothing;
+    looks held 0.2-0.6 s give the same commands as without the rule."""
+    rest = make_eog_session(np.random.default_rng(7), trials=[], duration_s=40.0)
+    times = [3.0 + 2.5 * k for k in range(14)]
+    for width_s in (0.024, 0.04):
+        for hv in ((180.0, 0.0), (0.0, -120.0), (-150.0, 90.0), (110.0, 110.0)):
+            rec = _bumps(rest, times, width_s, hv)
+            assert GazeDetector(calibrated).update(_hv(rec), 0.0) == [], (width_s, hv)
+    plan = [(d, s) for d in Direction for s in Size]
+    brief = make_eog_session(np.random.default_rng(8), EOGUser(hold_s=0.3),
+                             trials=[Trial(3.0 + 4.0 * k, "gaze", d, s)
+                                     for k, (d, s) in enumerate(plan)])
+    with_rule = GazeDetector(calibrated).update(_hv(brief), 0.0)
+    monkeypatch.setattr(online, "MIN_LOOK_S", 0.0)
+    assert with_rule == GazeDetector(calibrated).update(_hv(brief), 0.0)
+    assert len(with_rule) >= len(plan) // 2
