@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["BlinkTemplate", "remove_blink"]
+__all__ = ["BlinkTemplate", "blink_span_s", "blink_wave", "fit_blink", "remove_blink"]
 
 Array = NDArray[np.float64]
 BEFORE_S = 0.15
@@ -100,6 +100,57 @@ class BlinkTemplate:
         return np.interp(x, np.arange(vals.size), vals, left=0.0, right=float(vals[-1]))
 
 
+def blink_wave(template: BlinkTemplate, t_s: Array, tau_s: float) -> Array:
+    """Return the template at ``t_s`` [s from the peak], its AC tail continued past its span.
+
+    An AC-coupled blink ends below the baseline and comes back with the coupling's time
+    constant: past the template's last sample (+0.45 s) its value decays as
+    ``exp(-t / tau_s)`` for five time constants, then is 0. A template cut at +0.45 s would
+    leave that undershoot (about 20 uV for a 250 uV blink at 0.32 s) as a step in the cleaned
+    trace: a "look" in the opposite direction. DC coupled (``tau_s`` inf): cut at its span.
+
+    Parameters
+    ----------
+    template : BlinkTemplate
+        The blink's shape (peak 1).
+    t_s : ndarray
+        Times relative to the peak [s].
+    tau_s : float
+        Time constant of the AC coupling [s] (inf: DC).
+
+    Returns
+    -------
+    ndarray
+        The blink's values (peak 1).
+    """
+    w = template.at(t_s)
+    end = AFTER_S + 0.5 / template.fs_hz
+    past = t_s > end
+    if math.isinf(tau_s):
+        w[past] = 0.0
+    else:
+        d = t_s[past] - AFTER_S
+        w[past] = template.values[-1] * np.exp(-d / tau_s) * (d <= 5.0 * tau_s)
+    w[t_s < -BEFORE_S] = 0.0
+    return w
+
+
+def blink_span_s(tau_s: float) -> float:
+    """How long after its peak a removed blink is still subtracted [s] (:func:`blink_wave`).
+
+    Parameters
+    ----------
+    tau_s : float
+        Time constant of the AC coupling [s] (inf: DC).
+
+    Returns
+    -------
+    float
+        The span after the peak [s].
+    """
+    return AFTER_S if math.isinf(tau_s) else AFTER_S + 5.0 * tau_s
+
+
 def _step(t_s: Array, s: float, tau_s: float) -> Array:
     d = t_s - s
     out = np.zeros_like(t_s)
@@ -109,7 +160,7 @@ def _step(t_s: Array, s: float, tau_s: float) -> Array:
 
 
 def remove_blink(hv: Array, fs_hz: float, peak: int, template: BlinkTemplate,
-                 tau_s: float) -> tuple[Array, float | None]:
+                 tau_s: float, fit_end: int | None = None) -> tuple[Array, float | None]:
     """Return ``hv`` (2, n) with the blink around sample ``peak`` removed.
 
     Also returns the fitted saccade's position in the window (``None`` when no saccade fits
@@ -127,12 +178,47 @@ def remove_blink(hv: Array, fs_hz: float, peak: int, template: BlinkTemplate,
         The blink's shape.
     tau_s : float
         Time constant of the AC coupling [s] (inf: DC).
+    fit_end : int, optional
+        Fit only samples before this one (a live detector's present); the blink, its tail
+        continued (:func:`blink_wave`), is subtracted from all of ``hv``.
 
     Returns
     -------
     tuple of (ndarray, float or None)
         ``hv`` without the blink, and the fitted saccade's position in the window [s] (None:
         no saccade fits better than the blink alone).
+    """
+    a_v, a_h, s_best = fit_blink(hv[:, :fit_end], fs_hz, peak, template, tau_s)
+    out = hv.copy()
+    lo = max(0, peak - round(BEFORE_S * fs_hz))
+    w = blink_wave(template, (np.arange(lo, hv.shape[1]) - peak) / fs_hz, tau_s)
+    out[1, lo:] -= a_v * w
+    out[0, lo:] -= a_h * w
+    return out, s_best
+
+
+def fit_blink(hv: Array, fs_hz: float, peak: int, template: BlinkTemplate,
+              tau_s: float) -> tuple[float, float, float | None]:
+    """Fit the blink at ``peak`` (with a saccade under it if that fits better).
+
+    Parameters
+    ----------
+    hv : ndarray, shape (2, n)
+        Horizontal and vertical EOG [uV].
+    fs_hz : float
+        Sampling rate [Hz].
+    peak : int
+        Sample of the blink's peak.
+    template : BlinkTemplate
+        The blink's shape.
+    tau_s : float
+        Time constant of the AC coupling [s] (inf: DC).
+
+    Returns
+    -------
+    tuple of (float, float, float or None)
+        The blink's amplitude on V and on H [uV per template unit], and the fitted saccade's
+        position in the window (None: no saccade fits better than the blink alone).
     """
     lo = max(0, peak - round(0.3 * fs_hz))
     hi = min(hv.shape[1], peak + round(AFTER_S * fs_hz))
@@ -147,10 +233,7 @@ def remove_blink(hv: Array, fs_hz: float, peak: int, template: BlinkTemplate,
         if cand[0] < best[0]:
             best = cand
     _, a_v, a_h, s_best = best
-    out = hv.copy()
-    out[1, lo:hi] -= a_v * blink
-    out[0, lo:hi] -= a_h * blink
-    return out, s_best
+    return a_v, a_h, s_best
 
 
 def _fit(x: Array, v: Array, h: Array, step: Array | None

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from eog.blink import DEFAULT_FWHM_S
 from eog.classify import GazeCalibrator
-from eog.deblink import remove_blink
+from eog.deblink import blink_span_s, blink_wave, fit_blink
 from eog.directions import Direction, GazeClass, Size
 from eog.dsp import SEED_LOWPASS_HZ, SPEED_CUTOFF_HZ, EOGFilter, SpeedFilter, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, saccade_onsets
@@ -102,6 +102,7 @@ class GazeDetector:
         self._steps = StepTest(self.fs_hz, self._filter.sos)
         self._speed = SpeedFilter(self.fs_hz, self._cutoff_hz)
         self._buf = np.zeros((2, 0))
+        self._blinks: list[tuple[int, float, float]] = []  # removed: (peak sample, a_v, a_h)
         self._buf_start = 0
         self._count = 0
         self._t_origin: float | None = None
@@ -152,6 +153,7 @@ class GazeDetector:
         y = self._cancel.update(self._filter.update(x), self._t(self._count))
         spd = self._speed.update(y)
         self._buf = np.concatenate([self._buf, y], axis=1)
+        self._continue_blinks()
         out: list[GazeCommand] = []
         alpha = 1.0 / (NOISE_TAU_S * self.fs_hz)
         for j in range(x.shape[1]):
@@ -213,12 +215,29 @@ class GazeDetector:
         return self._issue(e, g, thr)
 
     def _remove(self, e: Excursion, end: int) -> None:
-        cleaned, _ = remove_blink(self._buf[:, :end], self.fs_hz, e.peak_index,
-                                  self.cal.template_, self.cal.tau_s_)
-        self._buf[:, :end] = cleaned
+        """Subtract the blink ``e`` (fitted on the samples before ``end``) and its tail."""
+        a_v, a_h, _ = fit_blink(self._buf[:, :end], self.fs_hz, e.peak_index,
+                                self.cal.template_, self.cal.tau_s_)
         peak_g = e.peak_index + self._buf_start
+        self._subtract_blink(peak_g, a_v, a_h, self._buf_start)
+        self._blinks.append((peak_g, a_v, a_h))
         self._hold_until = max(self._hold_until, peak_g + round(0.3 * self.fs_hz))
         self._blink_peak_g = max(self._blink_peak_g, peak_g)  # nested: the inner goes first
+
+    def _subtract_blink(self, peak_g: int, a_v: float, a_h: float, from_g: int) -> None:
+        """Subtract one removed blink from the buffered samples from ``from_g`` on."""
+        i = from_g - self._buf_start
+        t = (np.arange(from_g, self._buf_start + self._buf.shape[1]) - peak_g) / self.fs_hz
+        w = blink_wave(self.cal.template_, t, self.cal.tau_s_)
+        self._buf[1, i:] -= a_v * w
+        self._buf[0, i:] -= a_h * w
+
+    def _continue_blinks(self) -> None:
+        """Subtract the removed blinks' tails from the samples just appended."""
+        span = round(blink_span_s(self.cal.tau_s_) * self.fs_hz) + 1
+        self._blinks = [b for b in self._blinks if b[0] + span >= self._count]
+        for peak_g, a_v, a_h in self._blinks:
+            self._subtract_blink(peak_g, a_v, a_h, self._count)
 
     def _blink(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
         """Remove the blink in the buffer, then look for a saccade hidden under it."""

@@ -26,6 +26,7 @@ from gateway.messages import StimMsg
 from gateway.recordings import read_recording
 from gateway.stim_follow import StimFollower
 from gateway.tools.replay import CHUNK_S
+from safety.errors import RecordingError
 
 __all__ = ["replay_gaze"]
 
@@ -45,7 +46,10 @@ def replay_gaze(folder: Path) -> dict[str, Any]:
         replayed commands' decision times [s]; ``pulses``: the follower's counters.
     """
     cal = GazeCalibrator.load(folder / "patient" / "eog-calibration.json")
-    rec = read_recording(next((folder / "recordings").glob("*-eog.bdf")))
+    files = sorted((folder / "recordings").glob("*-eog.bdf"))  # a reused folder: the last run's
+    if not files:
+        raise RecordingError(f"no recorded EOG in {folder / 'recordings'}")
+    rec = read_recording(files[-1])
     log = json.loads((folder / "session-log.json").read_text())
     stims = [StimMsg.from_bytes(json.dumps({k: v for k, v in m.items() if k != "t"}).encode())
              for m in log["stim"]]

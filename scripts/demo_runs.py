@@ -42,11 +42,15 @@ def run_one(seed: int, ratio: float, folder: Path) -> dict[str, Any]:
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
     row: dict[str, Any] = {"seed": seed, "rc": proc.returncode,
                            "wall_s": round(time.monotonic() - t0, 1)}
-    log_path = out / "session-log.json"
-    if proc.returncode != 0 or not log_path.is_file():
+    if proc.returncode != 0 or not (out / "session-log.json").is_file():
         row["error"] = (proc.stderr or proc.stdout)[-300:]
         return row
-    log = json.loads(log_path.read_text())
+    return read_run(row, out)
+
+
+def read_run(row: dict[str, Any], out: Path) -> dict[str, Any]:
+    """Add to ``row`` what the session log of the run in ``out`` says."""
+    log = json.loads((out / "session-log.json").read_text())
     states = log["state"]
     start = next((s for s in states if s["phase"] == "running"), None)
     end = next((s for s in states if start is not None and s["t"] > start["t"]
@@ -61,7 +65,7 @@ def run_one(seed: int, ratio: float, folder: Path) -> dict[str, Any]:
     on = (start["t"], end["t"] if end else FAULT_AT_S) if start else (0.0, 0.0)
     switches = [m["t"] for m in log["cmd/bci"] if on[0] + 0.5 < m["t"] <= on[1] + 0.05
                 and not STOP_IMAGERY_S < m["t"] < STOP_IMAGERY_S + 8.0]
-    gaze = [m for m in log["cmd/eog"] if on[0] < m["t"] < on[1]
+    gaze = [m for m in log["cmd/eog"] if on[0] + 0.5 < m["t"] < on[1]  # not the confirm
             and not abs(m["t_s"] - CADENCE_UP_S) < 2.0]
     row["stimulated_s"] = round(on[1] - on[0], 1)
     row["false_switches_stimulated"] = len(switches)
@@ -79,12 +83,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=str(ROOT / "docs" / "results" / "demo_artifacts"))
     p.add_argument("--work", default=str(Path(tempfile.gettempdir()) / "fesgate-demo-runs"),
                    help="where each run's output folder goes")
+    p.add_argument("--reread", action="store_true",
+                   help="read the last runs' folders in --work again instead of running")
     args = p.parse_args(argv)
     seeds = list(range(args.seeds_from, args.seeds_from + args.runs))
     work = Path(args.work)
     t0 = time.monotonic()
-    with ThreadPoolExecutor(args.parallel) as pool:
-        rows = list(pool.map(lambda s: run_one(s, args.artifact_ratio, work), seeds))
+    if args.reread:
+        rows = [read_run({"seed": s, "rc": 0}, work / f"seed-{s}") for s in seeds]
+    else:
+        with ThreadPoolExecutor(args.parallel) as pool:
+            rows = list(pool.map(lambda s: run_one(s, args.artifact_ratio, work), seeds))
     ok = sum(bool(r.get("stop_ok")) for r in rows)
     stim_min = sum(r.get("stimulated_s", 0.0) for r in rows) / 60.0
     fs = sum(r.get("false_switches_stimulated", 0) for r in rows)

@@ -9,16 +9,18 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import signal
 
 from eog import online
 from eog.__main__ import main
 from eog.blinks import find_blinks
 from eog.classify import GazeCalibrator
+from eog.deblink import BlinkTemplate, remove_blink
 from eog.directions import Direction, GazeClass, Size, parse_trial_label
 from eog.dsp import EOGFilter, SpeedFilter, design_eog_filter, speed
 from eog.online import GazeDetector, run_detector
 from eog.population import GazeUser, make_session
-from eog.synthetic import EOGUser, Trial, make_eog_session, saccade_profile
+from eog.synthetic import EOGUser, Trial, _blink, make_eog_session, saccade_profile
 from gateway.recordings import Recording, write_recording
 from safety.errors import CalibrationError, RecordingError, SignalError
 
@@ -258,3 +260,23 @@ def test_a_transient_narrower_than_any_look_is_no_command(calibrated: GazeCalibr
     monkeypatch.setattr(online, "MIN_LOOK_S", 0.0)
     assert with_rule == GazeDetector(calibrated).update(_hv(brief), 0.0)
     assert len(with_rule) >= len(plan) // 2
+
+
+def test_a_removed_blink_takes_its_ac_undershoot_along() -> None:
+    """An AC-coupled blink ends below the baseline and comes back with the coupling's tau:
+    removed with the template cut at +0.45 s, that undershoot stayed behind as a step (issued
+    in the demo's blink storm as "down"); now it goes with the blink, also in the samples
+    that come after the fit (a live detector's future)."""
+    fs, tau = 250.0, 0.32
+    t = np.arange(round(12.0 * fs)) / fs
+    peaks_s = [2.0, 4.5, 7.0, 9.5]
+    dc = sum(_blink(t, p - 0.1, 300.0) for p in peaks_s)
+    b, a = signal.butter(1, 1.0 / (2 * np.pi * tau), "highpass", fs=fs)
+    v = signal.lfilter(b, a, dc)
+    template = BlinkTemplate.from_blinks(v, [round(p * fs) for p in peaks_s], fs)
+    assert template.values[-1] < -0.05  # a cut there would leave > 5 % of the blink
+    hv = np.vstack([np.zeros_like(v), v])
+    peak = round(peaks_s[0] * fs)
+    cleaned, _ = remove_blink(hv, fs, peak, template, tau, fit_end=peak + round(0.46 * fs))
+    after = cleaned[1, peak - round(0.15 * fs):round(peaks_s[1] * fs) - round(0.3 * fs)]
+    assert np.abs(after).max() < 0.05 * 300.0, np.abs(after).max()
