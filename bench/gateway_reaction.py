@@ -46,16 +46,24 @@ def _port() -> int:
         return int(s.getsockname()[1])
 
 
-def _fsync_us(folder: str, n: int = 200) -> float:
+def _fsync_us(folder: str, n: int = 200, spacing_s: float = 0.0) -> float:
+    """Median [us] of a 200-byte append plus fdatasync, ``spacing_s`` apart.
+
+    Back to back the disk path is warm; spaced as switches are (tens of ms), each one pays
+    the cold path: here 170 against 460 us, most of a reaction's time inside the gateway.
+    """
     path = Path(folder) / "fsync-probe"
     out = []
-    with open(path, "a") as fh:
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
         for _ in range(n):
             t = time.perf_counter_ns()
-            fh.write("x" * 200 + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+            os.write(fd, b"x" * 200 + b"\n")
+            getattr(os, "fdatasync", os.fsync)(fd)
             out.append((time.perf_counter_ns() - t) / 1e3)
+            time.sleep(spacing_s)
+    finally:
+        os.close(fd)
     return float(np.median(out))
 
 
@@ -166,6 +174,7 @@ def main() -> None:
                 emu.terminate()
                 emu.wait(timeout=30)
         result["fsync_p50_us"] = round(_fsync_us(tmp), 1)
+        result["fsync_spaced_10ms_p50_us"] = round(_fsync_us(tmp, 100, 0.01), 1)
         if args.reference:
             result |= {f"echo_{k}": v for k, v in _reference(tmp, args.n).items()}
     for prefix in ("", "echo_"):

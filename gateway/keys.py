@@ -25,6 +25,7 @@ __all__ = [
     "instance",
     "instances",
     "is_command",
+    "is_urgent",
     "plant_state",
     "session_of",
     "session_prefix",
@@ -216,6 +217,32 @@ def is_command(key: str) -> bool:
     """
     parts = key.split("/")
     return len(parts) >= 4 and parts[0] == PREFIX and parts[2] == "cmd"
+
+
+def is_urgent(key: str) -> bool:
+    """Tell whether a key carries a command or the gateway's answer to one.
+
+    The commands (``cmd/...``) and the answers that end a reaction (``state``, ``controller``,
+    ``ack/<node>``: once per change, a handful a minute) are put at a higher priority and
+    unbatched, ahead of the signal chunks and the 100 Hz crank state; so a stop's ``state``
+    does not wait in a batch.
+
+    Parameters
+    ----------
+    key : str
+        A key expression.
+
+    Returns
+    -------
+    bool
+        True for a command key or a ``state``, ``controller`` or ``ack`` key of a session.
+    """
+    parts = key.split("/")
+    if is_command(key):
+        return True
+    return len(parts) >= 3 and parts[0] == PREFIX and (
+        (len(parts) == 3 and parts[2] in ("state", "controller"))
+        or (len(parts) == 4 and parts[2] == "ack"))
 
 
 def feedback_bci(session: str) -> str:

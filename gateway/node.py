@@ -207,14 +207,15 @@ class Node:
             pub = self._pubs.get(key)
             if pub is None:
                 # reliable and blocking: nothing is dropped under load (contracts.md, replay),
-                # and a command (a stop) is never dropped either; commands go ahead of data
-                # and unbatched (a stop must not wait behind a signal chunk)
-                command = keys.is_command(key)
+                # and a command (a stop) is never dropped either; commands and the gateway's
+                # answers go ahead of data and unbatched (a stop and its `state` must not wait
+                # behind a signal chunk)
+                urgent = keys.is_urgent(key)
                 pub = self._pubs[key] = self.session.declare_publisher(
                     key, congestion_control=zenoh.CongestionControl.BLOCK,
                     reliability=zenoh.Reliability.RELIABLE,
-                    priority=zenoh.Priority.INTERACTIVE_HIGH if command else zenoh.Priority.DATA,
-                    express=command)
+                    priority=zenoh.Priority.INTERACTIVE_HIGH if urgent else zenoh.Priority.DATA,
+                    express=urgent)
             return pub
 
     def wait_matching(self, key: str, timeout_s: float = 10.0) -> bool:

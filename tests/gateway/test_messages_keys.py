@@ -118,6 +118,11 @@ def test_command_keys_are_told_apart() -> None:
     assert not keys.is_command(keys.plant_state("p"))
     assert not keys.is_command(keys.hb("cmd", "cmd"))  # a session or node named cmd
     assert not keys.is_command("other/p/cmd/bci")
+    assert all(keys.is_urgent(k) for k in (keys.cmd_bci("p"), keys.state("p"),
+                                              keys.controller("p"), keys.ack("p", "bci")))
+    assert not any(keys.is_urgent(k) for k in (keys.plant_state("p"), keys.stim("p"),
+                                                  keys.signal_eeg("p"), keys.hb("p", "state"),
+                                                  "other/p/state"))
 
 
 def test_a_node_puts_commands_ahead_of_data() -> None:

@@ -23,20 +23,27 @@ from bci.synthetic import EEGUser, make_eeg_session
 from gateway import keys
 from gateway.messages import SignalChunk, StimMsg
 from gateway.node import Node, zenoh_config
-from gateway.stim_follow import StimFollower
+from gateway.stim_follow import MAX_HOLD_S, StimFollower
 from gateway.stim_template import CHANNEL_LIST_INTER_PULSE_S
 from plant_sim.live_signals import ArtifactSet, CrankHistory, LiveSignals
 from tests.gateway.helpers import free_port
 from tests.waiting import wait_until
 
 
-def _gateway(gw: Node, live: LiveSignals, sent: list[StimMsg], stop: threading.Event) -> None:
-    """Put ``stim`` every 25 ms from stream time 1 s to 4 s, then the zero."""
+def _gateway(gw: Node, live: LiveSignals, sent: list[StimMsg], stop: threading.Event,
+             hiccup_s: float = 0.0) -> None:
+    """Put ``stim`` every 25 ms from stream time 1 s to 4 s, then the zero.
+
+    ``hiccup_s``: at 2.5 s the gateway is silent that long (a loaded machine), then goes on.
+    """
     while live.start_mono_s is None:
         time.sleep(0.001)
     t_on = None
     k = 0
     while not stop.is_set():
+        if hiccup_s and time.monotonic() - live.start_mono_s >= 2.5:
+            time.sleep(hiccup_s)
+            hiccup_s = 0.0
         t = time.monotonic() - live.start_mono_s
         if t < 1.0:
             time.sleep(0.005)
@@ -60,7 +67,10 @@ def _gateway(gw: Node, live: LiveSignals, sent: list[StimMsg], stop: threading.E
 
 
 @pytest.mark.timeout(120)
-def test_the_live_eeg_carries_the_announced_pulses() -> None:
+@pytest.mark.parametrize("hiccup_s", [0.0, 0.4])
+def test_the_live_eeg_carries_the_announced_pulses(hiccup_s: float) -> None:
+    """Also when ``stim`` comes later than a detector waits (0.4 s > MAX_HOLD_S): the body
+    holds its samples for the pulses, which were real all along (BODY_MAX_HOLD_S)."""
     rng = np.random.default_rng(5)
     rec = make_eeg_session(rng, EEGUser(), n_trials=0, imagery_at_s=[], duration_s=6.0)
     pat = ArtifactPatient.draw(np.random.default_rng(6), peak_ratio=50.0, beta_uV=1.2)
@@ -82,7 +92,8 @@ def test_the_live_eeg_carries_the_announced_pulses() -> None:
         with Node(src_s, "t", "patient") as src, Node(gw_s, "t", "gateway") as gw:
             live = LiveSignals(src, rec, None, ArtifactSet(pat, pat, (0.0, 0.0, 0.0)), crank)
             assert gw.wait_matching(keys.stim("t"), 30.0)
-            g = threading.Thread(target=_gateway, args=(gw, live, sent, stop), daemon=True)
+            g = threading.Thread(target=_gateway, args=(gw, live, sent, stop, hiccup_s),
+                                 daemon=True)
             g.start()
             live.run(stop)
             g.join(5.0)
@@ -98,4 +109,8 @@ def test_the_live_eeg_carries_the_announced_pulses() -> None:
     want = pulse_artifacts(rec.n_samples, rec.fs_hz, 0.0, pulses, pat)
     added = out - rec.data
     np.testing.assert_allclose(added, want, atol=1e-6)
-    assert np.abs(added).max() > 20.0 and live.counters["held_ms_max"] <= 160.0
+    assert np.abs(added).max() > 20.0 and live.counters["late_pulses"] == 0
+    if hiccup_s:
+        assert live.counters["held_ms_max"] > 1e3 * MAX_HOLD_S  # the body waited for them
+    else:
+        assert live.counters["held_ms_max"] <= 160.0
