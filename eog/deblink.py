@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["BlinkTemplate", "blink_span_s", "blink_wave", "fit_blink", "remove_blink"]
+__all__ = ["BlinkTemplate", "blink_span_s", "blink_wave", "fit_blink", "remove_blink",
+           "subtract_blink"]
 
 Array = NDArray[np.float64]
 BEFORE_S = 0.15
@@ -190,11 +191,35 @@ def remove_blink(hv: Array, fs_hz: float, peak: int, template: BlinkTemplate,
     """
     a_v, a_h, s_best = fit_blink(hv[:, :fit_end], fs_hz, peak, template, tau_s)
     out = hv.copy()
-    lo = max(0, peak - round(BEFORE_S * fs_hz))
-    w = blink_wave(template, (np.arange(lo, hv.shape[1]) - peak) / fs_hz, tau_s)
-    out[1, lo:] -= a_v * w
-    out[0, lo:] -= a_h * w
+    subtract_blink(out, fs_hz, peak, (a_v, a_h), template, tau_s)
     return out, s_best
+
+
+def subtract_blink(hv: Array, fs_hz: float, peak: int, amplitudes: tuple[float, float],
+                   template: BlinkTemplate, tau_s: float, start: int = 0) -> None:
+    """Subtract a fitted blink (:func:`blink_wave`) from ``hv[:, start:]``, in place.
+
+    Parameters
+    ----------
+    hv : ndarray, shape (2, n)
+        Horizontal and vertical EOG [uV]; changed in place.
+    fs_hz : float
+        Sampling rate [Hz].
+    peak : int
+        Sample of the blink's peak (may lie before ``hv``: a live buffer moved on).
+    amplitudes : (float, float)
+        The blink's amplitude on V and on H (:func:`fit_blink`).
+    template : BlinkTemplate
+        The blink's shape.
+    tau_s : float
+        Time constant of the AC coupling [s] (inf: DC).
+    start : int
+        First sample to change (a live detector's newly appended samples).
+    """
+    lo = max(start, peak - round(BEFORE_S * fs_hz), 0)
+    w = blink_wave(template, (np.arange(lo, hv.shape[1]) - peak) / fs_hz, tau_s)
+    hv[1, lo:] -= amplitudes[0] * w
+    hv[0, lo:] -= amplitudes[1] * w
 
 
 def fit_blink(hv: Array, fs_hz: float, peak: int, template: BlinkTemplate,

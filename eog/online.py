@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from eog.blink import DEFAULT_FWHM_S
 from eog.classify import GazeCalibrator
-from eog.deblink import blink_span_s, blink_wave, fit_blink
+from eog.deblink import blink_span_s, fit_blink, subtract_blink
 from eog.directions import Direction, GazeClass, Size
 from eog.dsp import SEED_LOWPASS_HZ, SPEED_CUTOFF_HZ, EOGFilter, SpeedFilter, speed
 from eog.features import LAMBDA, WINDOW_S, Excursion, excursion, saccade_onsets
@@ -226,11 +226,8 @@ class GazeDetector:
 
     def _subtract_blink(self, peak_g: int, a_v: float, a_h: float, from_g: int) -> None:
         """Subtract one removed blink from the buffered samples from ``from_g`` on."""
-        i = from_g - self._buf_start
-        t = (np.arange(from_g, self._buf_start + self._buf.shape[1]) - peak_g) / self.fs_hz
-        w = blink_wave(self.cal.template_, t, self.cal.tau_s_)
-        self._buf[1, i:] -= a_v * w
-        self._buf[0, i:] -= a_h * w
+        subtract_blink(self._buf, self.fs_hz, peak_g - self._buf_start, (a_v, a_h),
+                       self.cal.template_, self.cal.tau_s_, from_g - self._buf_start)
 
     def _continue_blinks(self) -> None:
         """Subtract the removed blinks' tails from the samples just appended."""
