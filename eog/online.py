@@ -262,12 +262,12 @@ class GazeDetector:
     def _issue(self, e: Excursion, g: int, thr: float) -> GazeCommand | None:
         t = self._t(g)
         since_blink = e.onset_index + self._buf_start - self._blink_peak_g
-        if (since_blink <= round(AFTER_BLINK_S * self.fs_hz) and self.cal.blink_.is_return(e)
+        after_blink = since_blink <= round(AFTER_BLINK_S * self.fs_hz)
+        if (after_blink and self.cal.blink_.is_return(e)
                 and (e.fwhm_s < DEFAULT_FWHM_S or self.cal.blink_.has_blink_shape(e))):
             return None  # the removed blink's own fall: shaped as a blink, of its polarity
         if e.norm_fwhm_s < MIN_LOOK_S:
             return None
-        after_blink = since_blink <= round(AFTER_BLINK_S * self.fs_hz)
         if self._await is not None and t > self._await[2]:
             self._await = None
         if self._await is not None and _opposite(e.centroid, self._await[:2]):
@@ -303,7 +303,7 @@ class GazeDetector:
 
 
 def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: str,
-                 chunk_s: float = 0.032) -> list[GazeCommand]:
+                 chunk_s: float = 0.032, pulses: Pulses | None = None) -> list[GazeCommand]:
     """Feed a recording to the cue-free detector in live-sized chunks, with its pulses.
 
     The recording's ``stim`` train annotations (if any) are given to the detector with the
@@ -321,6 +321,8 @@ def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: s
         Label of the vertical channel.
     chunk_s : float
         Chunk length [s] (as live).
+    pulses : Pulses, optional
+        Every pulse of the recording (None: those of its ``stim`` annotations).
 
     Returns
     -------
@@ -329,7 +331,8 @@ def run_detector(det: GazeDetector, rec: Recording, horizontal: str, vertical: s
     """
     hv = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
     n = max(1, round(chunk_s * rec.fs_hz))
-    pulses = recording_pulses(rec)
+    if pulses is None:
+        pulses = recording_pulses(rec)
     out: list[GazeCommand] = []
     for i in range(0, hv.shape[1], n):
         out.extend(det.update(hv[:, i:i + n], i / rec.fs_hz,

@@ -237,9 +237,9 @@ def is_urgent(key: str) -> bool:
     bool
         True for a command key or a ``state``, ``controller`` or ``ack`` key of a session.
     """
-    parts = key.split("/")
     if is_command(key):
         return True
+    parts = key.split("/")
     return len(parts) >= 3 and parts[0] == PREFIX and (
         (len(parts) == 3 and parts[2] in ("state", "controller"))
         or (len(parts) == 4 and parts[2] == "ack"))

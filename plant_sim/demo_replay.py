@@ -15,13 +15,12 @@ follow the machine's load: the same scenario gives slightly different EOG in eve
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from eog.classify import GazeCalibrator
-from eog.online import GazeDetector
+from eog.online import GazeDetector, run_detector
 from gateway.messages import StimMsg
 from gateway.recordings import read_recording
 from gateway.stim_follow import StimFollower
@@ -54,20 +53,10 @@ def replay_gaze(folder: Path) -> dict[str, Any]:
     stims = [StimMsg.from_bytes(json.dumps({k: v for k, v in m.items() if k != "t"}).encode())
              for m in log["stim"]]
     follower = StimFollower("eog")
-    det = GazeDetector(cal, rec.fs_hz)
-    hv = rec.data[[rec.labels.index(cal.horizontal), rec.labels.index(cal.vertical)]]
-    n = max(1, round(rec.fs_hz * CHUNK_S))
-    k = 0
-    out = []
-    for i in range(0, hv.shape[1], n):
-        end_s = min(i + n, hv.shape[1]) / rec.fs_hz
-        while k < len(stims) and (stims[k].t_stream_s or {}).get("eog", -np.inf) < end_s:
-            follower.on_stim(stims[k])
-            k += 1
-        if k < len(stims):  # the next step's message tells the pulses up to its time
-            follower.on_stim(stims[k])
-            k += 1
-        out += det.update(hv[:, i:i + n], i / rec.fs_hz, pulses=follower.take(end_s))
+    for msg in stims:
+        follower.on_stim(msg)
+    out = run_detector(GazeDetector(cal, rec.fs_hz), rec, cal.horizontal, cal.vertical,
+                       CHUNK_S, pulses=follower.take(math.inf))
     return {"replayed": [(round(c.onset_s, 3), c.direction.value) for c in out],
             "live": [(round(m["onset_s"], 3), m["direction"]) for m in log["cmd/eog"]],
             "decided_s": [round(c.t_s, 3) for c in out], "pulses": follower.counters}
