@@ -18,8 +18,8 @@ from safety.cli import emit, make_parser, run_main
 from safety.errors import ConfigError
 
 PROG = "python -m plant_sim"
-CONTROLLERS = ("rise", "pid", "pid_ilc", "fuzzy", "c2c", "c2c_fixed", "c2c_pid", "open_loop",
-               "identify")
+CONTROLLERS = ("rise", "pid", "pid_ilc", "fuzzy", "fuzzy_table1", "c2c", "c2c_fixed", "c2c_pid",
+               "open_loop", "identify")
 
 
 def _model(args: argparse.Namespace) -> int:

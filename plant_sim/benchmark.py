@@ -44,7 +44,8 @@ __all__ = ["CONDITIONS", "CONTROLLERS", "add_parser", "run_benchmark"]
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILE = ROOT / "examples" / "profile.toml"
-CONTROLLERS = ("open_loop", "pid", "pid_ilc", "rise", "fuzzy", "c2c", "c2c_fixed", "c2c_pid")
+CONTROLLERS = ("open_loop", "pid", "pid_ilc", "rise", "fuzzy", "fuzzy_table1", "c2c", "c2c_fixed",
+               "c2c_pid")
 CONDITIONS: dict[str, tuple[float, Fatigue, int | None]] = {
     "fresh": (60.0, Fatigue(), None),
     "fatigue_cycles": (90.0, Fatigue("cycles", onset_rev=20, alpha_rev=50.0), 20),
@@ -214,12 +215,14 @@ def claims(records: list[dict[str, Any]]) -> list[str]:
                    f"{f2['oscillation_flips']}; over all subjects fixed "
                    f"{sum(r['oscillation_flips'] for r in fixed)}, adjusted "
                    f"{sum(r['oscillation_flips'] for r in adj)}.")
-    fast = pick("fuzzy", "fatigue_fast")
-    if fast:
-        n_going = sum(r["cadence_mean_rpm_last_10s"] > 0.5 * TARGET_RPM for r in fast)
-        out.append(f"- Seed 002 keeps pedalling with a 4 s fatigue constant and 40 % atrophy: "
-                   f"{n_going}/{len(fast)} subjects above half the target over the last 10 s "
-                   f"(mean {_ms([r['cadence_mean_rpm_last_10s'] for r in fast], 1)} rpm).")
+    for name, gains in (("fuzzy", "gains under the guard"), ("fuzzy_table1", "Table 1's gains")):
+        fast = pick(name, "fatigue_fast")
+        if fast:
+            n_going = sum(r["cadence_mean_rpm_last_10s"] > 0.5 * TARGET_RPM for r in fast)
+            out.append(f"- Seed 002 ({gains}) keeps pedalling with a 4 s fatigue constant and "
+                       f"40 % atrophy: {n_going}/{len(fast)} subjects above half the target over "
+                       f"the last 10 s (mean "
+                       f"{_ms([r['cadence_mean_rpm_last_10s'] for r in fast], 1)} rpm).")
     return out
 
 

@@ -42,7 +42,8 @@ from gateway.cycling.pattern import StimPattern
 from gateway.cycling.rise import RAMP_S
 from gateway.cycling.torque_map import TorqueMap
 
-__all__ = ["AdaptiveFuzzy", "FuzzyCycling", "FuzzyGains", "TrackingDifferentiator", "allocate"]
+__all__ = ["UNDER_THE_GUARD", "AdaptiveFuzzy", "FuzzyCycling", "FuzzyGains",
+           "TrackingDifferentiator", "allocate"]
 
 Array = NDArray[np.float64]
 
@@ -171,6 +172,26 @@ class FuzzyGains:
     e_width_rad: float = 0.4
     de_centres_rad_s: tuple[float, ...] = (-2.0, 2.0)
     de_width_rad_s: float = 2.0
+    rule_kp_Nm_per_rad: float = 0.0
+    """Initial rules: each rule's torque starts at ``kp e_c + kd e'_c`` of its centre [N m/rad]
+    (0: the seed's w(0) = 0)."""
+    rule_kd_Nm_s_per_rad: float = 0.0
+    """The rate part of the initial rules [N m s/rad]."""
+
+
+UNDER_THE_GUARD = FuzzyGains(gamma=0.01, kg=20.0, w_max_Nm=8.0, rule_kp_Nm_per_rad=2.0,
+                             rule_kd_Nm_s_per_rad=1.0)
+"""The gains ``fuzzy`` runs with through the profile and the safety guard (issue 20).
+
+Table 1's adaptation (gamma 100 with P b = (75, 15)) drives every weight to +/- w_max within
+milliseconds of an error: tau_d is a +/- 15 N m relay, and the inner loop's kg = 200 asks
+200-300 N m of muscles that give about 8 at t_max. Under the guard's 10 mA/s rise every
+"off" of that relay throws away seconds of ramped current, and the crank limit-cycles between
+5 and 60 rpm. Here the rules start as a fuzzy PD (2 N m/rad, 1 N m s/rad: tau_d in the range
+the muscles can give), adapt 10^4 times slower (the adaptation is the slow part: the torque
+the load and fatigue need), w_max is 8 N m and kg 20. Chosen on a tuning population
+(``population(20, seed=2)``, not the benchmark's): fresh median RMS 15.8 -> 6.1 rpm, fast
+fatigue 8 -> 18 of 21 above half the target (docs/results/controllers.md)."""
 
 
 class AdaptiveFuzzy:
@@ -183,11 +204,14 @@ class AdaptiveFuzzy:
 
         p = scipy.linalg.solve_continuous_lyapunov(lam.T, -g.kq * np.eye(2))
         self.pb = p @ np.array([0.0, 1.0])
-        self.w = np.zeros(len(g.e_centres_rad) * len(g.de_centres_rad_s))
+        self.w0 = np.array([g.rule_kp_Nm_per_rad * e + g.rule_kd_Nm_s_per_rad * de
+                            for e in g.e_centres_rad for de in g.de_centres_rad_s])
+        """The initial rules' torques [N m] (rule order: e-major, as :meth:`basis`)."""
+        self.w = np.clip(self.w0, -g.w_max_Nm, g.w_max_Nm)
 
     def reset(self) -> None:
-        """Forget the adapted weights."""
-        self.w[:] = 0.0
+        """Forget the adapted weights: back to the initial rules."""
+        self.w[:] = np.clip(self.w0, -self.g.w_max_Nm, self.g.w_max_Nm)
 
     def basis(self, e: float, de: float) -> Array:
         """Fuzzy basis functions xi(x) (eq. 14): normalised products of memberships.
@@ -241,9 +265,10 @@ class FuzzyCycling(CyclingController):
 
     name = "fuzzy"
 
-    def __init__(self, torque_map: TorqueMap, gains: FuzzyGains = FuzzyGains()) -> None:
+    def __init__(self, torque_map: TorqueMap, gains: FuzzyGains = UNDER_THE_GUARD) -> None:
         self.map = torque_map
         self.g = gains
+        self.name = "fuzzy_table1" if gains == FuzzyGains() else "fuzzy"
         self.outer = AdaptiveFuzzy(gains)
         self.td_tau = TrackingDifferentiator()
         self.td_u = TrackingDifferentiator()

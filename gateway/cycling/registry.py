@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from gateway.cycling.c2c import C2CFuzzy, C2CPid
 from gateway.cycling.controllers import CyclingController, OpenLoop, PidCadence, RiseCycling
-from gateway.cycling.fuzzy import FuzzyCycling
+from gateway.cycling.fuzzy import FuzzyCycling, FuzzyGains
 from gateway.cycling.identify import RelayIdentification, SubjectGains
 from gateway.cycling.ilc import PidChannelLearning
 from gateway.cycling.pattern import StimPattern
@@ -39,6 +39,7 @@ CONTROLLERS: dict[str, Callable[[ControllerContext], CyclingController]] = {
     "open_loop": lambda c: OpenLoop(),
     "pid": lambda c: PidCadence(c.gains.pid_kp, c.gains.pid_ki) if c.gains else PidCadence(),
     "fuzzy": lambda c: FuzzyCycling(c.torques()),
+    "fuzzy_table1": lambda c: FuzzyCycling(c.torques(), FuzzyGains()),
     "c2c": lambda c: C2CFuzzy(c.pattern, adjust=True),
     "c2c_fixed": lambda c: C2CFuzzy(c.pattern, adjust=False),
     "c2c_pid": lambda c: C2CPid(c.pattern),

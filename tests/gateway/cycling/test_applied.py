@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from gateway.cycling.c2c import C2CFuzzy
 from gateway.cycling.controllers import Mode, PidCadence, RiseCycling
+from gateway.cycling.fuzzy import UNDER_THE_GUARD, AdaptiveFuzzy
 from gateway.cycling.pattern import Arc, StimPattern
 from gateway.profile import StimProfile
 from plant_sim.closed_loop import LoopConfig, run_loop
@@ -138,3 +140,29 @@ def test_cycle_to_cycle_levels_stop_rising_when_the_guard_gives_less() -> None:
         runs[name] = [c.levels for c in ctrl.ch.values()]
     assert all(lv[3] > lv[1] for lv in runs["untold"])  # it keeps raising the level
     assert all(lv[3] == lv[1] for lv in runs["told"])  # nothing came: no further rise
+
+
+@pytest.mark.parametrize("subject", [0, 7, 15])
+def test_the_seed_002_fuzzy_pedals_under_the_guard_where_table_1_relays(subject: int) -> None:
+    # before this, `fuzzy` ran Table 1's gains: its weights at +/- w_max within milliseconds,
+    # intensities switching between 0 and t_max, 5-60 rpm (fresh RMS 15 rpm on the benchmark)
+    subj = population()[subject]
+    ours = run_loop(LoopConfig("fuzzy", PROFILE, subj, duration_s=40.0, target_rpm=30.0))
+    seed = run_loop(LoopConfig("fuzzy_table1", PROFILE, subj, duration_s=40.0, target_rpm=30.0))
+    s, t = ours.summary(), seed.summary()
+    assert abs(s["cadence_mean_rpm_last_10s"] - 30.0) < 3.0, s
+    assert s["cadence_rmse_rpm"] < 8.0 < t["cadence_rmse_rpm"], (s, t)
+
+
+def test_the_fuzzy_rules_start_as_a_pd_and_adapt_slowly() -> None:
+    f = AdaptiveFuzzy(UNDER_THE_GUARD)
+    assert f.basis(0.0, 0.0) @ f.w == pytest.approx(0.0, abs=1e-12)  # symmetric rules
+    behind = [float(f.basis(e, 0.0) @ f.w) for e in (0.1, 0.3, 0.6)]
+    slowing = [float(f.basis(0.0, de) @ f.w) for de in (0.5, 1.0, 2.0)]
+    assert 0 < behind[0] < behind[1] < behind[2] and 0 < slowing[0] < slowing[1] < slowing[2]
+    w0 = f.w.copy()
+    for _ in range(40):  # 1 s a third of a radian behind
+        f.step(0.3, 0.0, 0.025)
+    assert 0 < float(np.max(np.abs(f.w - w0))) < 0.5  # Table 1 would be at w_max already
+    f.reset()
+    assert np.array_equal(f.w, w0)
