@@ -8,9 +8,14 @@ edge's own direction: does the filter's response to an ideal step explain the ed
 its response to any transition of :data:`MIN_SACCADE_S` or longer? The answer is an F-like
 statistic, the drop of the residual sum of squares from the best transition to the step over
 the step's residual variance, so that noise (which makes every edge look steep sample by sample)
-does not make a saccade a step. The threshold :data:`STEP_F` was set on the dev population's
-distributions (seams 65-86 % above it at 128-500 Hz, saccades 0.1-0.2 %): a saccade taken for a
-step is a missed command, and live recordings have no seams, so it errs towards the eye.
+does not make a saccade a step. The threshold :data:`STEP_F` (10; 20 until 2026-12-23) was set
+on the dev population: at 20 the seams that passed it gave most of the false commands of
+baseline-corrected epochs end to end (1.13/min median); at 10 0.69/min, with the continuous
+recordings' correct and false figures unchanged (``docs/results/eog_population.md``). On the
+filter's own responses in white noise (``tests/eog/test_steps.py``) a step of a short look's
+size in 8 uV noise is found 0.78 -> 1.00 of the time at 250 and 500 Hz (0.55 and 1.00 at 20);
+saccades of 20-50 ms are taken for steps 0-2.5 % of the time (0-0.8 % at 20): a saccade taken
+for a step is a missed command, and live recordings have no seams.
 """
 
 from __future__ import annotations
@@ -28,9 +33,9 @@ MIN_SACCADE_S = 0.015
 rise, and two samples at 128 Hz, where a step of the recording is one."""
 TRANSITIONS_S = (0.0, MIN_SACCADE_S, 0.02, 0.03, 0.045, 0.065)
 """Transition lengths fitted: 0 is the step, the rest the eye's hypotheses [s]."""
-STEP_F = 20.0
+STEP_F = 10.0
 """Drop of the residual sum of squares (step against the best eye transition), in units of the
-step fit's residual variance, above which an edge is a step of the recording."""
+step fit's residual variance, above which an edge is a step of the recording (see above)."""
 PRE_S = 0.02
 POST_S = 0.08
 SHIFT_S = 0.012

@@ -101,3 +101,16 @@ def test_behind_a_slow_low_pass_nothing_is_a_step(fs_hz: float) -> None:
         np.vstack([np.r_[np.zeros(at), np.full(at, 60.0)], np.zeros(2 * at)]))
     assert test.f(trace, at) == 0.0
     assert StepTest(fs_hz, EOGFilter(fs_hz).sos).enabled
+
+
+@pytest.mark.parametrize("fs_hz", [250.0, 500.0])
+def test_a_step_in_twice_the_noise_is_still_mostly_a_step(fs_hz: float) -> None:
+    # the seams of noisy baseline-corrected sets: with STEP_F = 20, 0.55 of them at 250 Hz
+    test = StepTest(fs_hz, EOGFilter(fs_hz).sos)
+    at = round(1.0 * fs_hz)
+    steps = [test.f(_filtered(fs_hz, np.ones(1), 8.0, s), at) for s in range(40)]
+    saccades = [test.f(_filtered(fs_hz, saccade_profile(max(2, round(d_s * fs_hz)))[1:], 8.0, s),
+                       at + 1)
+                for s in range(40) for d_s in (0.02, 0.03, 0.05)]
+    assert np.mean(np.asarray(steps) > STEP_F) >= 0.75, np.round(steps, 1)
+    assert np.mean(np.asarray(saccades) > STEP_F) <= 0.03, np.round(saccades, 1)
