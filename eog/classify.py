@@ -380,8 +380,8 @@ class GazeCalibrator(BaseEstimator):
                                     "accuracy over all cued trials is better by more than one "
                                     "trial and, for another low-pass, the cue-free detector "
                                     "on this recording gets no fewer looks right less false "
-                                    f"commands; cue-free detection keeps {LAMBDA:g} x the "
-                                    "noise on the chosen speed; a candidate is not fitted "
+                                    "commands; the cue-free detector runs at the chosen "
+                                    "threshold and speed; a candidate is not fitted "
                                     "(null) when the kept one cannot be beaten by a trial")}
         return self
 

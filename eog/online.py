@@ -89,7 +89,7 @@ class GazeDetector:
         self.cal = calibration
         self.fs_hz = float(fs_hz if fs_hz is not None else calibration.fs_hz_)
         self._w = round(WINDOW_S * self.fs_hz)
-        self._lambda = LAMBDA  # not the calibration's cue-based one (eog.classify)
+        self._lambda = float(getattr(calibration, "saccade_lambda_", LAMBDA))  # the user's own
         self._cutoff_hz = float(getattr(calibration, "speed_cutoff_hz_", SPEED_CUTOFF_HZ))
         self.reset()
 

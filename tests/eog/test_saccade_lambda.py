@@ -12,8 +12,9 @@ import pytest
 from eog.classify import SACCADE_LAMBDAS, GazeCalibrator
 from eog.dsp import SPEED_CUTOFF_HZ, SPEED_CUTOFFS_HZ
 from eog.features import LAMBDA
-from eog.online import GazeDetector
+from eog.online import GazeDetector, run_detector
 from eog.population import GazeUser, make_session
+from eog.scoring import score_commands
 from safety.errors import ConfigError
 
 
@@ -46,8 +47,23 @@ def test_a_lower_threshold_only_when_it_gets_more_trials_right(weak: GazeCalibra
             best = by[k]
     assert by[chosen] == best
     assert chosen != keys[0]  # this user: the default misses saccades
-    assert GazeDetector(weak)._lambda == LAMBDA  # cue-free keeps the default
     assert weak.noise_ * weak.saccade_lambda_ > 0
+
+
+def test_the_cue_free_detector_runs_at_the_users_threshold(weak: GazeCalibrator) -> None:
+    # until 2026-12-23 late it kept the default 6: this user's short looks went unseen
+    user = GazeUser(fs_hz=250.0, gain_h_uV_per_deg=9.0, gain_v_uV_per_deg=8.0,
+                    noise_uV=9.0, short_deg=4.0, long_deg=9.0, trial_s=1.8)
+    rec = make_session(np.random.default_rng(50), user)
+    ours = GazeDetector(weak)
+    default = GazeDetector(weak)
+    default._lambda = LAMBDA
+    assert ours._lambda == weak.saccade_lambda_ < LAMBDA
+    got = {name: score_commands(run_detector(det, rec, "EOG H", "EOG V"), rec.annotations,
+                                rec.duration_s) for name, det in (("ours", ours),
+                                                                  ("default", default))}
+    assert got["ours"].correct > got["default"].correct, got
+    assert got["ours"].false <= got["default"].false + 2, got
 
 
 def test_a_clear_user_keeps_the_default() -> None:
