@@ -52,14 +52,21 @@ def _filtered(fs_hz: float, edge: np.ndarray, noise_uV: float, seed: int) -> np.
     return EOGFilter(fs_hz).update(hv)
 
 
-@pytest.mark.parametrize("fs_hz", [128.0, 250.0, 500.0])
-def test_the_step_statistic_tells_a_step_from_any_saccade(fs_hz: float) -> None:
+def _statistics(fs_hz: float, noise_uV: float, n_seeds: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The step statistic of ideal steps and of 20-50 ms saccades in white noise."""
     test = StepTest(fs_hz, EOGFilter(fs_hz).sos)
     at = round(1.0 * fs_hz)
-    steps = [test.f(_filtered(fs_hz, np.ones(1), 4.0, s), at) for s in range(20)]
-    saccades = [test.f(_filtered(fs_hz, saccade_profile(max(2, round(d_s * fs_hz)))[1:], 4.0, s),
-                       at + 1)
-                for s in range(20) for d_s in (0.02, 0.03, 0.05)]
+    steps = [test.f(_filtered(fs_hz, np.ones(1), noise_uV, s), at) for s in range(n_seeds)]
+    saccades = [test.f(_filtered(fs_hz, saccade_profile(max(2, round(d_s * fs_hz)))[1:],
+                                 noise_uV, s), at + 1)
+                for s in range(n_seeds) for d_s in (0.02, 0.03, 0.05)]
+    return np.asarray(steps), np.asarray(saccades)
+
+
+@pytest.mark.parametrize("fs_hz", [128.0, 250.0, 500.0])
+def test_the_step_statistic_tells_a_step_from_any_saccade(fs_hz: float) -> None:
+    steps, saccades = _statistics(fs_hz, 4.0, 20)
     assert np.mean(np.asarray(steps) > STEP_F) >= 0.8, steps
     assert max(saccades) < STEP_F, max(saccades)
 
@@ -106,11 +113,6 @@ def test_behind_a_slow_low_pass_nothing_is_a_step(fs_hz: float) -> None:
 @pytest.mark.parametrize("fs_hz", [250.0, 500.0])
 def test_a_step_in_twice_the_noise_is_still_mostly_a_step(fs_hz: float) -> None:
     # the seams of noisy baseline-corrected sets: with STEP_F = 20, 0.55 of them at 250 Hz
-    test = StepTest(fs_hz, EOGFilter(fs_hz).sos)
-    at = round(1.0 * fs_hz)
-    steps = [test.f(_filtered(fs_hz, np.ones(1), 8.0, s), at) for s in range(40)]
-    saccades = [test.f(_filtered(fs_hz, saccade_profile(max(2, round(d_s * fs_hz)))[1:], 8.0, s),
-                       at + 1)
-                for s in range(40) for d_s in (0.02, 0.03, 0.05)]
-    assert np.mean(np.asarray(steps) > STEP_F) >= 0.75, np.round(steps, 1)
-    assert np.mean(np.asarray(saccades) > STEP_F) <= 0.03, np.round(saccades, 1)
+    steps, saccades = _statistics(fs_hz, 8.0, 40)
+    assert np.mean(steps > STEP_F) >= 0.75, np.round(steps, 1)
+    assert np.mean(saccades > STEP_F) <= 0.03, np.round(saccades, 1)
