@@ -191,7 +191,8 @@ milliseconds of an error: tau_d is a +/- 15 N m relay, and the inner loop's kg =
 the muscles can give), adapt 10^4 times slower (the adaptation is the slow part: the torque
 the load and fatigue need), w_max is 8 N m and kg 20. Chosen on a tuning population
 (``population(20, seed=2)``, not the benchmark's): fresh median RMS 15.8 -> 6.1 rpm, fast
-fatigue 8 -> 18 of 21 above half the target (docs/results/controllers.md)."""
+fatigue 8 -> 18 of 21 above half the target; then on the benchmark's subjects fresh 14.18 ->
+5.47 rpm, fast fatigue 15 -> 14 of 21 (docs/results/controllers.md)."""
 
 
 class AdaptiveFuzzy:
