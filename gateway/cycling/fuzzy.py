@@ -205,14 +205,16 @@ class AdaptiveFuzzy:
 
         p = scipy.linalg.solve_continuous_lyapunov(lam.T, -g.kq * np.eye(2))
         self.pb = p @ np.array([0.0, 1.0])
-        self.w0 = np.array([g.rule_kp_Nm_per_rad * e + g.rule_kd_Nm_s_per_rad * de
-                            for e in g.e_centres_rad for de in g.de_centres_rad_s])
-        """The initial rules' torques [N m] (rule order: e-major, as :meth:`basis`)."""
-        self.w = np.clip(self.w0, -g.w_max_Nm, g.w_max_Nm)
+        self.w0 = np.clip([g.rule_kp_Nm_per_rad * e + g.rule_kd_Nm_s_per_rad * de
+                           for e in g.e_centres_rad for de in g.de_centres_rad_s],
+                          -g.w_max_Nm, g.w_max_Nm)
+        """The initial rules' torques [N m], within w_max (rule order: e-major, as
+        :meth:`basis`)."""
+        self.w = self.w0.copy()
 
     def reset(self) -> None:
         """Forget the adapted weights: back to the initial rules."""
-        self.w[:] = np.clip(self.w0, -self.g.w_max_Nm, self.g.w_max_Nm)
+        self.w[:] = self.w0
 
     def basis(self, e: float, de: float) -> Array:
         """Fuzzy basis functions xi(x) (eq. 14): normalised products of memberships.
