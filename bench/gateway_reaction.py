@@ -5,11 +5,13 @@ this process holds two client sessions: one puts, the other subscribes. The bare
 16-byte put from one client to the other through the gateway's router, measured between the
 switches (same run, same load: crank state at 100 Hz); the reaction is a
 brain switch put by the first client until the second receives the resulting ``state``
-(start: armed -> running, stop: running -> armed), which the gateway puts only after the
-phase record is durable in its journal (one fsync). The ratio of the medians is the figure
-issue 16 targets (<= 4); an fsync of this disk is measured beside it, and ``--reference``
-measures the floor of any Python gateway in the same arrangement: a trivial router process
-that answers each switch with one fdatasync'd line and a ``state`` put.
+(start: armed -> running, stop: running -> armed), which the gateway puts once the phase
+record is written to its journal, and fdatasyncs right after the put (issue 16 item 11; until
+2026-12-24 the fdatasync came before the put). The ratio of the medians is the figure issue 16
+targets (<= 4); an fsync of this disk is measured beside it, and ``--reference`` measures the
+floor of any Python gateway in the same arrangement: a trivial router process that answers
+each switch with one line and a ``state`` put, the line fdatasync'd before the put (``echo_``)
+and, as the gateway now does, after it (``echo_put_first_``).
 
 Usage: ``.venv/bin/python bench/gateway_reaction.py [--n 200] [--reference] [--json]``.
 """
@@ -104,7 +106,7 @@ def _gateway(endpoint: str, journal: str, link: str) -> subprocess.Popen[bytes]:
         cwd=ROOT, stderr=subprocess.DEVNULL)
 
 
-def serve_echo(endpoint: str, journal: str) -> None:
+def serve_echo(endpoint: str, journal: str, put_first: bool = False) -> None:
     """The reference: a trivial Python router answering each switch (one fdatasync, a put)."""
     conf = zenoh_config(mode="router", listen=[endpoint])
     fd = os.open(journal, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
@@ -121,8 +123,11 @@ def serve_echo(endpoint: str, journal: str) -> None:
             json.loads(bytes(sample.payload.to_bytes()))
             phase[0] = "running" if phase[0] == "armed" else "armed"
             os.write(fd, json.dumps({"kind": "phase", "after": phase[0]}).encode() + b"\n")
+            if put_first:
+                state()
             os.fdatasync(fd)
-            state()
+            if not put_first:
+                state()
 
         subs = [z.declare_subscriber(keys.cmd_bci("b"), on_switch),
                 z.declare_subscriber(keys.cmd_clinician("b"), lambda _s: state()),
@@ -151,10 +156,11 @@ def main() -> None:
     ap.add_argument("--reference", action="store_true",
                     help="also measure the trivial echo + fdatasync router (the floor)")
     ap.add_argument("--serve-echo", nargs=2, metavar=("ENDPOINT", "FILE"), help=argparse.SUPPRESS)
+    ap.add_argument("--echo-put-first", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.serve_echo:
-        serve_echo(*args.serve_echo)
+        serve_echo(*args.serve_echo, put_first=args.echo_put_first)
         return
     endpoint = f"tcp/127.0.0.1:{_port()}"
     with tempfile.TemporaryDirectory() as tmp:
@@ -177,7 +183,9 @@ def main() -> None:
         result["fsync_spaced_10ms_p50_us"] = round(_fsync_us(tmp, 100, 0.01), 1)
         if args.reference:
             result |= {f"echo_{k}": v for k, v in _reference(tmp, args.n).items()}
-    for prefix in ("", "echo_"):
+            result |= {f"echo_put_first_{k}": v
+                       for k, v in _reference(tmp, args.n, put_first=True).items()}
+    for prefix in ("", "echo_", "echo_put_first_"):
         if f"{prefix}bare_hop" not in result:
             continue
         b = result[f"{prefix}bare_hop"]["p50_us"]
@@ -187,13 +195,15 @@ def main() -> None:
         print(json.dumps(result))
     else:
         for k, v in result.items():
-            print(f"{k:>24}: {v}")
+            print(f"{k:>34}: {v}")
 
 
-def _reference(tmp: str, n: int) -> dict[str, dict[str, float]]:
+def _reference(tmp: str, n: int, put_first: bool = False) -> dict[str, dict[str, float]]:
     endpoint = f"tcp/127.0.0.1:{_port()}"
+    order = ["--echo-put-first"] if put_first else []
     echo = subprocess.Popen([sys.executable, __file__, "--serve-echo", endpoint,
-                             str(Path(tmp) / "echo.jsonl")], stdin=subprocess.PIPE, cwd=ROOT)
+                             str(Path(tmp) / "echo.jsonl"), *order], stdin=subprocess.PIPE,
+                            cwd=ROOT)
     try:
         return _measure(endpoint, n)
     finally:

@@ -1,7 +1,10 @@
 """The safety journal: JSON lines, durable before a transition is reported.
 
-- :meth:`Journal.record` (phase changes, faults, clinician actions) writes, flushes and
-  fsyncs before it returns, so a ``kill -9`` right after loses nothing that was reported.
+- :meth:`Journal.record` (phase changes, faults, clinician actions) writes the record with
+  one system call, so a ``kill -9`` right after loses nothing, and fsyncs it before it returns;
+  with ``sync=False`` the fsync is owed to the caller's :meth:`Journal.sync` (the gateway
+  publishes a phase between the two: written is what a killed process needs; durable, what a
+  power cut needs, follows before the session acts on anything else).
 - :meth:`Journal.record_async` (clamp/reject start and end, commands) queues the record for a
   writer thread that fsyncs at least every ``flush_period_s`` (default 50 ms, bound 100 ms),
   so a ``kill -9`` loses at most that much of them.
@@ -56,6 +59,9 @@ class Journal:
         self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         self._fd_open = True
         self._lock = threading.Lock()
+        self._sync_lock = threading.Lock()
+        self._written = 0  # writes made (under _lock)
+        self._synced = 0  # of those, made durable (under _sync_lock)
         self._pending: list[str] = []
         self._callbacks: list[Callable[[], None]] = []
         self._notes: list[tuple[str, dict[str, Any]]] = []
@@ -99,13 +105,15 @@ class Journal:
                "mono_ns": self._clock.monotonic_ns(), "kind": kind, **fields}
         return json.dumps(rec, default=str, allow_nan=False) + "\n"
 
-    def record(self, kind: str, **fields: Any) -> None:
-        """Append a record and make it durable (fsync) before returning.
+    def record(self, kind: str, *, sync: bool = True, **fields: Any) -> None:
+        """Append a record (one write: a ``kill -9`` after it loses nothing) and fsync it.
 
         Parameters
         ----------
         kind : str
             The record's kind (``phase``, ``fault``, ``command``...).
+        sync : bool
+            Make it durable before returning; False: the caller owes a :meth:`sync`.
         **fields
             JSON-ready fields of the record.
         """
@@ -116,10 +124,27 @@ class Journal:
         with self._lock:
             self._check_open()
             self._append("".join(batch) + line)
-        if callbacks:  # durable now; the writer thread calls them (never under a caller's lock)
+        if sync:
+            self.sync()
+        if callbacks:  # the writer thread syncs, then calls them (never under a caller's lock)
             with self._cond:
                 self._callbacks[:0] = callbacks
                 self._cond.notify()
+
+    def sync(self) -> None:
+        """Make every record written so far durable (``fdatasync``; returns at once if none).
+
+        ``fdatasync`` where the system has it: the data and the file size (what a reader needs)
+        reach the disk, without the other metadata ``fsync`` also writes.
+        """
+        if self._synced >= self._written:
+            return
+        with self._sync_lock:
+            target = self._written
+            if self._synced >= target or not self._fd_open:
+                return
+            _sync(self._fd)
+            self._synced = target
 
     def record_async(self, kind: str, *, on_durable: Callable[[], None] | None = None,
                      **fields: Any) -> None:
@@ -146,16 +171,12 @@ class Journal:
                 self._callbacks.append(on_durable)
 
     def _append(self, text: str) -> None:
-        """Write ``text`` with one system call and make it durable (caller holds the lock).
-
-        ``fdatasync`` where the system has it: the data and the file size (what a reader needs)
-        reach the disk, without the other metadata ``fsync`` also writes.
-        """
+        """Write ``text`` with one system call, not yet durable (caller holds ``_lock``)."""
         data = text.encode("utf-8")
         while data:
             n = os.write(self._fd, data)
             data = data[n:]
-        _sync(self._fd)
+        self._written += 1
 
     def _check_open(self) -> None:
         if self._closed:
@@ -179,6 +200,10 @@ class Journal:
                 notes, self._notes = self._notes, []
             if batch:
                 self._write_batch(batch)
+            try:
+                self.sync()  # also what a record(sync=False) left: callbacks mean durable
+            except OSError:
+                log.exception("journal %s: fdatasync failed", self.path)
             self._tell_listeners(notes)
             for done in callbacks:
                 try:
@@ -239,9 +264,10 @@ class Journal:
         with self._cond:
             notes, self._notes = self._notes, []
         self._tell_listeners(notes)
-        with self._lock:
+        with self._lock, self._sync_lock:
             self._append("".join(self._pending))
             self._pending = []
+            _sync(self._fd)
             os.close(self._fd)
             self._fd_open = False
 

@@ -8,9 +8,10 @@ never be overtaken by a control step already in flight: stop always wins.
 
 Order on every transition (``design.md``): the output goes to zero first (the zero command is
 written to the link, which does not wait for the device's ack on this path), then the journal
-record is made durable, then the caller may publish the new state. The phase is read and
-written under one lock, so nobody sees (or publishes) a phase whose record is not yet in the
-journal, whichever thread made the transition.
+record is written (and made durable, unless the caller asks ``sync=False`` to publish the new
+state first and :meth:`Supervisor.sync_journal` right after), then the caller may publish.
+The phase is read and written under one lock, so nobody sees (or publishes) a phase whose
+record is not yet in the journal, whichever thread made the transition.
 
 The ``output`` sink returns whether the link accepted the command (``False``: a failed or
 faulted link); :attr:`Supervisor.last_delivered` keeps that, so that ``stim`` reports only what
@@ -111,11 +112,14 @@ class Supervisor:
         return not self.dogs[CRANK].expired(self.now_ns() if t_ns is None else t_ns)
 
     def request(self, event: Event, reason: str = "", *, log_now: bool = True,
-                **info: Any) -> Transition:
+                sync: bool = True, **info: Any) -> Transition:
         """Ask for a transition; on a change the output is zeroed and journaled first.
 
         ``log_now=False``: the caller logs it with :meth:`log_transition` once it has told
         the others (a log line's cost is then not on the way to the published state).
+        ``sync=False``: the phase record is written (a ``kill -9`` cannot lose it) but its
+        fdatasync is left to the caller's :meth:`sync_journal`, after it has published the
+        change; no stimulation pulse is emitted before it is durable (:meth:`step` syncs).
 
         Parameters
         ----------
@@ -125,6 +129,8 @@ class Supervisor:
             Why, for the journal and the ``state`` message.
         log_now : bool
             Log the transition before returning (see above).
+        sync : bool
+            Make the phase record durable before returning (see above).
         **info
             More fields for the journal record (e.g. ``node``, ``user``).
 
@@ -145,7 +151,7 @@ class Supervisor:
                     self._emit(zero(t))  # the output first
                 self.last_transition = tr
                 self._guard = self._guard.stopped(t)
-                self._record("phase", event=event.value, before=tr.before.value,
+                self._record("phase", sync=sync, event=event.value, before=tr.before.value,
                              after=tr.after.value, reason=tr.reason, **info)
             elif event in FAULT_EVENTS:
                 self._emit(zero(t))
@@ -239,6 +245,8 @@ class Supervisor:
             decision = check(request, self._guard, self.limits, t,
                              running=self.phase is Phase.RUNNING, cadence_rad_s=cadence)
             self._commit(decision, t)
+            if not decision.command.is_zero:  # no pulse before the start's record is durable
+                self.sync_journal()
             self._emit(decision.command)
             return decision.command
 
@@ -311,9 +319,14 @@ class Supervisor:
         if self._output is not None:
             self.last_delivered = self._output(command) is not False
 
-    def _record(self, kind: str, **fields: Any) -> None:
+    def _record(self, kind: str, *, sync: bool = True, **fields: Any) -> None:
         if self._journal is not None:
-            self._journal.record(kind, **fields)
+            self._journal.record(kind, sync=sync, **fields)
+
+    def sync_journal(self) -> None:
+        """Make every journal record written so far durable (after ``request(sync=False)``)."""
+        if self._journal is not None:
+            self._journal.sync()
 
     def _record_async(self, kind: str, **fields: Any) -> None:
         if self._journal is not None:

@@ -16,7 +16,11 @@ Rules (``contracts.md``, Phases):
   every required node alive and heard within its heartbeat timeout, fresh crank state (the
   supervisor checks that) and a healthy link; so does an arm.
 - Stops (a switch while running or paused, the menu's ``pause``, an estop) never wait on a
-  slow operation: no fsync or device ack is made under the session lock.
+  slow operation: the supervisor zeroes the output and writes the phase record before the
+  session lock is taken, and no device ack is waited for.
+- A transition's record is written before ``state`` is published (a ``kill -9`` cannot lose
+  a published phase) and fdatasync'd right after the put, before the session lock is let go
+  (before the next command and before a started session's first pulse).
 - Gaze commands act through ``[menu]``; mode changes (cadence target, intensity, controller)
   are journaled in the journal's next batch (one fsync for many), and published once durable.
 - A controller whose output is not finite is a fault (estop), not silence.
@@ -577,12 +581,15 @@ class Session:
 
     def _ask(self, event: Event, reason: str, **info: Any) -> Transition:
         """Request a transition; its log line waits until :meth:`_after` has published it."""
-        return self.sup.request(event, reason, log_now=False, **info)
+        return self.sup.request(event, reason, log_now=False, sync=False, **info)
 
     def _after(self, tr: Transition) -> None:
         if not tr.accepted:  # the supervisor journaled the refusal
             self._refuse(tr.event.value, tr.reason, journal=False)
-        self._sync()
+        try:
+            self._sync()
+        finally:
+            self.sup.sync_journal()  # the record was written; durable before anything else
         if self._train is not None and self.sup.last_command.is_zero:
             self._publish_stim(self.sup.last_command)  # the zero the transition sent
         self.sup.log_transition(tr)

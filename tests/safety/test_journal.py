@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from safety import journal as journal_module
 from safety.__main__ import main as safety_main
 from safety.errors import ConfigError
 from safety.journal import Journal, read_journal
@@ -27,6 +28,29 @@ def test_durable_and_batched_records(tmp_path: Path) -> None:
     assert {"seq", "wall", "mono_ns", "kind"} <= set(recs[0])
     with pytest.raises(ConfigError):
         j.record("phase")
+
+
+def test_a_record_left_unsynced_is_readable_and_synced_once(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``record(sync=False)``: in the file at once, durable at the next ``sync()`` only."""
+    syncs: list[int] = []
+    real_sync = journal_module._sync
+    monkeypatch.setattr(journal_module, "_sync", lambda fd: (syncs.append(fd), real_sync(fd)))
+    path = tmp_path / "j.jsonl"
+    done: list[int] = []
+    with Journal(path, flush_period_s=0.1) as j:  # the writer waits; record() takes the mode
+        j.record_async("mode", on_durable=lambda: done.append(len(syncs)), cadence_rpm=50)
+        j.record("phase", sync=False, after="running")
+        assert [r["kind"] for r in read_journal(path)] == ["mode", "phase"]  # written
+        j.sync()
+        j.sync()  # nothing new: no second fdatasync
+        assert len(syncs) == 1
+        deadline = time.monotonic() + 5
+        while not done and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert done and done[0] >= 1  # the mode's callback ran only once it was durable
+        j.record("phase", after="armed")  # sync=True: durable before it returns
+        assert len(syncs) == 2
 
 
 def test_truncated_last_line_is_skipped(tmp_path: Path) -> None:

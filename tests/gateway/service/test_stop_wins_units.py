@@ -30,6 +30,7 @@ from gateway.service.admission import InstanceRegistry, RateLimiter
 from gateway.service.config import build_config
 from gateway.service.intake import Intake
 from gateway.service.session import Session
+from safety import journal as journal_module
 from safety.clock import ManualClock
 from safety.command import SafeStimCommand
 from safety.errors import ConfigError, MessageError
@@ -39,6 +40,7 @@ from safety.phases import Event, Phase
 from safety.supervisor import Supervisor
 from tests.gateway.helpers import EXAMPLES, RecordingOutbox, session_config
 from tests.gateway.service.test_session import PERIOD_NS, Rig
+from tests.safety.helpers import req
 
 SID = "t"
 
@@ -191,6 +193,64 @@ def test_a_phase_read_waits_for_its_journal_record(tmp_path: Path) -> None:
         reader.join(5)
         assert seen == [Phase.PAUSED]
         assert read_journal(tmp_path / "j.jsonl")[-1]["after"] == "paused"
+
+
+def test_a_published_phase_is_written_before_its_put_and_durable_before_the_next_command(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 16 item 11: the record's fdatasync follows the ``state`` put, inside the call.
+
+    Written before the put is what a ``kill -9`` needs (item 3); the fdatasync (a power cut)
+    follows before the call returns. Before item 11 the fdatasync came before the put.
+    """
+    path = tmp_path / "j.jsonl"
+    events: list[str] = []
+    real_sync = journal_module._sync
+
+    def noted_sync(fd: int) -> None:
+        real_sync(fd)
+        events.append("fdatasync")
+
+    monkeypatch.setattr(journal_module, "_sync", noted_sync)
+    with Journal(path) as j:
+        r = Rig(j, start_policy="switch", required_nodes=[]).armed()
+
+        def on_state(phase: str) -> None:
+            after = [x["after"] for x in read_journal(path) if x["kind"] == "phase"]
+            events.append(f"state {phase} (journal has it: {after[-1] == phase})")
+
+        r.out.on_state = on_state
+        for t_s, phase in ((1.0, "running"), (2.0, "armed")):
+            events.clear()
+            r.s.switch(t_s)
+            assert events == [f"state {phase} (journal has it: True)", "fdatasync"]
+            r.tick(3)
+
+
+def test_no_pulse_leaves_before_the_start_record_is_durable(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A start whose fdatasync was left to its caller is synced by the first pulse's step."""
+    events: list[str] = []
+    real_sync = journal_module._sync
+
+    def noted_sync(fd: int) -> None:
+        real_sync(fd)
+        events.append("fdatasync")
+
+    monkeypatch.setattr(journal_module, "_sync", noted_sync)
+    clock = ManualClock(1_000_000_000)
+    with Journal(tmp_path / "j.jsonl") as j:
+        sup = Supervisor(StimLimits(), output=lambda c: events.append(
+            "zero" if c.is_zero else "pulse") is None, journal=j, clock=clock)
+        sup.crank(clock.monotonic_ns(), -5.0)
+        sup.request(Event.ARM)
+        events.clear()
+        assert sup.request(Event.START, sync=False).changed
+        assert events == []  # written, not yet durable
+        clock.advance_ns(25_000_000)
+        sup.step(req(clock.monotonic_ns(), (1, 5.0, 200.0)))
+        assert events == ["fdatasync", "pulse"]
+        sup.step(req(clock.monotonic_ns() + 25_000_000, (1, 5.0, 200.0)))
+        assert events == ["fdatasync", "pulse", "pulse"]  # nothing owed: no second sync
 
 
 def test_a_mode_is_published_only_once_its_record_is_durable(tmp_path: Path) -> None:
