@@ -184,6 +184,13 @@ class BrainSwitchCalibrator(BaseEstimator):
         The ``usable`` rule on the cross-validated scores.
     usable_alpha : float
         Largest chance probability of the held-out hits still called usable.
+    ers_alpha : float
+        Largest chance probability of the held-out hits of the sign-fixed discriminant (the
+        ERS check of a ``discriminant`` choice): it has to show that a beta rise detects the
+        trials at all, not to be a switch on its own (the free one, which runs, passed the
+        usable rule). 0.05: on 24 ERD-only users of :class:`bci.synthetic.EEGUser` the
+        smallest was 0.11; the full usable rule instead turned away 7 of 31 dev responders
+        whose claims held on new data (``docs/results/bci_population.md``, 2026-12-24).
     random_state : int
         Seed of the event shuffling for the chance level.
     pipelines : tuple of str
@@ -220,7 +227,7 @@ class BrainSwitchCalibrator(BaseEstimator):
                  mains_hz: tuple[float, ...] = (50.0, 60.0),
                  cv_folds: int = 5, min_events: int = 3, usable_tpr: float = 0.5,
                  usable_fp_per_min: float = 1.0, usable_alpha: float = 0.01,
-                 random_state: int = 0,
+                 ers_alpha: float = 0.05, random_state: int = 0,
                  pipelines: tuple[str, ...] = ("band-search+gate", "band-search", "plain",
                                                "discriminant"),
                  extrapolate_fp: bool = False, subtract_stimulation: bool = True,
@@ -240,6 +247,7 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.usable_tpr = usable_tpr
         self.usable_fp_per_min = usable_fp_per_min
         self.usable_alpha = usable_alpha
+        self.ers_alpha = ers_alpha
         self.random_state = random_state
         self.pipelines = pipelines
         self.extrapolate_fp = extrapolate_fp
@@ -367,18 +375,19 @@ class BrainSwitchCalibrator(BaseEstimator):
     def _ers_check(self, base: disc.DiscriminantBase, events: list[Event],
                    spans: list[tuple[float, float]], folds: int, kw: dict[str, Any]
                    ) -> dict[str, Any]:
-        """Cross-validate the discriminant with its signs fixed (a beta-ERS switch of its own).
+        """Cross-validate the discriminant with its signs fixed (does a beta rise detect?).
 
-        The usable rule of the chosen pipeline, applied to :func:`bci.discriminant.
-        cross_validate` with ``ers_only`` (see :mod:`bci.discriminant`).
+        :func:`bci.discriminant.cross_validate` with ``ers_only`` (see :mod:`bci.discriminant`);
+        it passes when its held-out hits are above chance at ``ers_alpha``.
         """
         m, found = disc.cross_validate(base, events, spans, folds=folds, ers_only=True, **kw)
         chance = self._chance_tpr(found, events, spans)
         p = float(stats.binom.sf(m.hits - 1, m.n_events, chance))
         return {"cv_tpr": round(m.tpr, 4), "cv_fp_per_min": round(m.fp_per_min, 4),
-                "cv_chance_p": round(p, 4), "passes": self._passes(m.tpr, m.fp_per_min, p),
-                "rule": "the same rule, on the discriminant with its weights' signs fixed "
-                        "(8-36 Hz >= 0, 38-45 Hz <= 0)"}
+                "cv_chance_p": round(p, 4), "passes": bool(p <= self.ers_alpha),
+                "rule": f"cv_chance_p <= {self.ers_alpha} for the discriminant with its "
+                        "weights' signs fixed (8-36 Hz >= 0, 38-45 Hz <= 0): a beta rise "
+                        "detects the held-out trials above chance"}
 
     def _template(self, data: CalibrationData) -> ArtifactTemplate | None:
         """Return the stimulation artefacts' waveforms, if the calibration was stimulated."""

@@ -16,8 +16,8 @@ ERD (mu or beta power falling during imagery) must not be called usable on it, a
 power also comes from eyes, attention or drowsiness. So the calibrator calls a discriminant
 usable only when the same discriminant with each weight's sign fixed (``ers_only``,
 :func:`signed_lda`: power in 8-36 Hz may only raise the score, 38-45 Hz only lower it) also
-passes the usable rule in cross-validation; the free one, better on responders, is the one
-that runs.
+detects the held-out trials above chance in cross-validation (``ers_alpha``, 0.05); the free
+one, better on responders, is the one that runs and passed the usable rule.
 
 The threshold is chosen on *out-of-fold* scores (each block of trials scored by a
 discriminant fitted on the others), so it is set on scores the discriminant did not see,

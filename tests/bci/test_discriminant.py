@@ -129,6 +129,29 @@ def test_an_erd_alone_does_not_make_a_usable_switch() -> None:
     assert (free.matrix()[:, 0] < 0).any()  # the free one leans on the mu ERD
 
 
+def test_a_responder_whose_rise_is_a_weak_switch_alone_is_not_turned_away() -> None:
+    """The ERS check asks for a beta rise above chance, not for a switch of its own.
+
+    Dev population user 22 (beta gain 2.85): its sign-fixed discriminant detects the held-out
+    trials far above chance but at more than 1 FP/min. Until 2026-12-24 the check was the
+    whole usable rule and this responder was not usable; its claim holds on new data.
+    """
+    from bci.population import draw_user
+
+    rng = np.random.default_rng(22)
+    user = draw_user(rng)
+    cal = make_session(rng, user, kind="calibration")
+    test = make_session(rng, user, kind="test", idle_s=120.0)
+    fitted = BrainSwitchCalibrator(pipelines=ONLY).fit(cal)
+    ers = fitted.quality_["ers_check"]
+    assert user.responder and fitted.usable_ and ers["passes"]
+    assert ers["cv_fp_per_min"] > fitted.usable_fp_per_min  # the case: a weak switch alone
+    events = list(CalibrationData.from_recording(test, "Cz-FCz", "feet").events)
+    m = score(run_detector(fitted.detector(test.fs_hz), test.derivation("Cz-FCz"), test.fs_hz),
+              events, test.duration_s)
+    assert m.tpr >= 0.5 and m.fp_per_min <= 2.0, m  # the usable claim holds
+
+
 def test_labels_at_random_times_give_no_usable_switch(ers_user: BrainUser) -> None:
     """The threshold is set on out-of-fold scores: a fit to noise does not pass as control."""
     rec = make_session(np.random.default_rng(26), ers_user)
