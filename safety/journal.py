@@ -60,6 +60,8 @@ class Journal:
         self._fd_open = True
         self._lock = threading.Lock()
         self._sync_lock = threading.Lock()
+        self.error: OSError | None = None
+        """The last write or fdatasync that failed (None: none); the supervisor latches estop."""
         self._written = 0  # writes made (under _lock)
         self._synced = 0  # of those, made durable (under _sync_lock)
         self._pending: list[str] = []
@@ -143,7 +145,11 @@ class Journal:
             target = self._written
             if self._synced >= target or not self._fd_open:
                 return
-            _sync(self._fd)
+            try:
+                _sync(self._fd)
+            except OSError as err:
+                self.error = err
+                raise
             self._synced = target
 
     def record_async(self, kind: str, *, on_durable: Callable[[], None] | None = None,
@@ -173,9 +179,13 @@ class Journal:
     def _append(self, text: str) -> None:
         """Write ``text`` with one system call, not yet durable (caller holds ``_lock``)."""
         data = text.encode("utf-8")
-        while data:
-            n = os.write(self._fd, data)
-            data = data[n:]
+        try:
+            while data:
+                n = os.write(self._fd, data)
+                data = data[n:]
+        except OSError as err:
+            self.error = err
+            raise
         self._written += 1
 
     def _check_open(self) -> None:
@@ -265,9 +275,13 @@ class Journal:
             notes, self._notes = self._notes, []
         self._tell_listeners(notes)
         with self._lock, self._sync_lock:
-            self._append("".join(self._pending))
+            try:
+                self._append("".join(self._pending))
+                _sync(self._fd)
+            except OSError as err:  # the file is closed all the same
+                self.error = err
+                log.exception("journal %s: last write failed", self.path)
             self._pending = []
-            _sync(self._fd)
             os.close(self._fd)
             self._fd_open = False
 

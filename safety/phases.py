@@ -52,11 +52,12 @@ class Event(Enum):
     NODE_GONE = "node_gone"
     LOOP_OVERRUN = "loop_overrun"
     CONTROLLER_FAULT = "controller_fault"
+    JOURNAL_ERROR = "journal_error"
     RESET = "reset"
 
 
 FAULT_EVENTS = frozenset({Event.ESTOP, Event.LINK_ERROR, Event.DEVICE_ERROR, Event.NODE_GONE,
-                          Event.LOOP_OVERRUN, Event.CONTROLLER_FAULT})
+                          Event.LOOP_OVERRUN, Event.CONTROLLER_FAULT, Event.JOURNAL_ERROR})
 """Events that latch estop from any phase."""
 
 TRANSITIONS: dict[tuple[Phase, Event], Phase] = {

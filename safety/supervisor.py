@@ -151,8 +151,15 @@ class Supervisor:
                     self._emit(zero(t))  # the output first
                 self.last_transition = tr
                 self._guard = self._guard.stopped(t)
-                self._record("phase", sync=sync, event=event.value, before=tr.before.value,
-                             after=tr.after.value, reason=tr.reason, **info)
+                try:
+                    self._record("phase", sync=sync, event=event.value,
+                                 before=tr.before.value, after=tr.after.value,
+                                 reason=tr.reason, **info)
+                except OSError as err:  # no record, no session: estop, whatever was asked
+                    tr = self._journal_failed(err, t)
+                else:
+                    if event is Event.RESET and self._journal is not None:
+                        self._journal.error = None  # the reset's record went in: writable again
             elif event in FAULT_EVENTS:
                 self._emit(zero(t))
                 # already latched: nothing changed, so no fsync (a flood of estops stays cheap)
@@ -240,15 +247,18 @@ class Supervisor:
         """
         with self._lock:
             t = self.now_ns()
+            if self._journal is not None and self._journal.error is not None:
+                self._journal_failed(self._journal.error, t)  # a batch the writer lost
             self._watch(t)
             cadence = self._cadence_rad_s if self.crank_fresh(t) else None
             decision = check(request, self._guard, self.limits, t,
                              running=self.phase is Phase.RUNNING, cadence_rad_s=cadence)
             self._commit(decision, t)
-            if not decision.command.is_zero:  # no pulse before the start's record is durable
-                self.sync_journal()
-            self._emit(decision.command)
-            return decision.command
+            command = decision.command
+            if not command.is_zero and not self.sync_journal():  # durable before a pulse
+                command = zero(t)
+            self._emit(command)
+            return command
 
     def check_loop(self, t_ns: int | None = None) -> Transition | None:
         """Latch estop if the control loop has not stepped within ``loop_watchdog_s``.
@@ -323,10 +333,40 @@ class Supervisor:
         if self._journal is not None:
             self._journal.record(kind, sync=sync, **fields)
 
-    def sync_journal(self) -> None:
-        """Make every journal record written so far durable (after ``request(sync=False)``)."""
-        if self._journal is not None:
+    def sync_journal(self) -> bool:
+        """Make every journal record written so far durable (after ``request(sync=False)``).
+
+        Returns
+        -------
+        bool
+            False when the fdatasync failed: estop is then latched (zero output).
+        """
+        if self._journal is None:
+            return True
+        try:
             self._journal.sync()
+        except OSError as err:
+            with self._lock:
+                self._journal_failed(err, self.now_ns())
+            return False
+        return True
+
+    def _journal_failed(self, err: OSError, t: int) -> Transition:
+        """Latch estop and zero the output: the journal cannot be written (caller holds the lock).
+
+        A session whose records cannot be kept must not stimulate (``docs/hazards.md`` H25);
+        the estop is logged (its record could not be written either), and every later
+        transition fails the same way until the journal is writable again (a reset too).
+        """
+        reason = f"journal write failed: {err}"
+        if self._phases.phase is Phase.ESTOP:
+            return Transition(Event.JOURNAL_ERROR, Phase.ESTOP, Phase.ESTOP, True, reason)
+        tr = self._phases.request(Event.JOURNAL_ERROR, reason)
+        self._emit(zero(t))
+        self.last_transition = tr
+        self._guard = self._guard.stopped(t)
+        log.error("fault journal_error: phase %s -> estop (%s)", tr.before.value, reason)
+        return tr
 
     def _record_async(self, kind: str, **fields: Any) -> None:
         if self._journal is not None:

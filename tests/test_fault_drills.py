@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import resource
 import signal
 import threading
 import time
@@ -239,3 +240,31 @@ def test_kill_9_of_plant_sim_serve_device_and_plant_gone(tmp_path: Path) -> None
     print(f"drill kill -9 plant_sim serve: estop seen after {t_estop - t_kill:.3f} s")
     assert "port lost" in st["reason"] and st["link"]["fault"] is not None
     assert _journal_phases(tmp_path)[-1] == "estop"
+
+
+def test_a_journal_that_runs_out_of_space_latches_estop(tmp_path: Path) -> None:
+    """The gateway's file size limit is set just above its journal: the next records fail.
+
+    A session that cannot keep its records must not stimulate: estop, zero output, and the
+    reason in ``status``. (Python ignores SIGXFSZ, so the write fails with EFBIG, as a full
+    disk fails with ENOSPC.)
+    """
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with served(tmp_path, endpoint, "start_policy=switch") as (emu, gw, z), \
+            Ergometer(z, "p"), command_node(endpoint, "bci") as bci, \
+            command_node(endpoint, "eog") as eog:
+        _running_session(z, emu, bci)
+        size = (tmp_path / "journal" / "p.jsonl").stat().st_size
+        _, hard = resource.prlimit(gw.pid, resource.RLIMIT_FSIZE)
+        t_full = time.monotonic()
+        resource.prlimit(gw.pid, resource.RLIMIT_FSIZE, (size + 512, hard))
+        for k in range(20):  # journaled commands (cadence up/down), until the file is full
+            _say(eog, f"gaze {'R' if k % 2 else 'L'} short {10.0 + k}")
+            if _phase(z) == "estop":
+                break
+        assert wait_until(lambda: _phase(z) == "estop", 10)
+        t_zero = emu.zero_since(t_full)
+        st = query_status(z, "p")
+    assert t_zero is not None and "journal write failed" in st["reason"], st
+    print(f"drill journal full: zero output after {t_zero - t_full:.3f} s")
+    assert "running" in _journal_phases(tmp_path)  # what was written before is kept

@@ -588,8 +588,9 @@ class Session:
             self._refuse(tr.event.value, tr.reason, journal=False)
         try:
             self._sync()
-        finally:
-            self.sup.sync_journal()  # the record was written; durable before anything else
+        finally:  # the record was written; durable before anything else
+            if not self.sup.sync_journal():
+                self._sync()  # the fdatasync failed: estop latched, published now
         if self._train is not None and self.sup.last_command.is_zero:
             self._publish_stim(self.sup.last_command)  # the zero the transition sent
         self.sup.log_transition(tr)

@@ -6,7 +6,7 @@ from safety.phases import Event, Phase, PhaseMachine, next_phase
 
 I, A, R, P, E = Phase.IDLE, Phase.ARMED, Phase.RUNNING, Phase.PAUSED, Phase.ESTOP  # noqa: E741
 FAULTS = [Event.ESTOP, Event.LINK_ERROR, Event.DEVICE_ERROR, Event.NODE_GONE, Event.LOOP_OVERRUN,
-          Event.CONTROLLER_FAULT]
+          Event.CONTROLLER_FAULT, Event.JOURNAL_ERROR]  # the last two: extensions of the table
 
 # The transition table of contracts.md, written out independently of safety.phases.
 EXPECTED = {
