@@ -195,6 +195,17 @@ def test_a_phase_read_waits_for_its_journal_record(tmp_path: Path) -> None:
         assert read_journal(tmp_path / "j.jsonl")[-1]["after"] == "paused"
 
 
+def _note_fdatasyncs(monkeypatch: pytest.MonkeyPatch, events: list[str]) -> None:
+    """Append ``"fdatasync"`` to ``events`` after each of the journal's fdatasyncs."""
+    real_sync = journal_module._sync
+
+    def noted_sync(fd: int) -> None:
+        real_sync(fd)
+        events.append("fdatasync")
+
+    monkeypatch.setattr(journal_module, "_sync", noted_sync)
+
+
 def test_a_published_phase_is_written_before_its_put_and_durable_before_the_next_command(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Issue 16 item 11: the record's fdatasync follows the ``state`` put, inside the call.
@@ -204,13 +215,7 @@ def test_a_published_phase_is_written_before_its_put_and_durable_before_the_next
     """
     path = tmp_path / "j.jsonl"
     events: list[str] = []
-    real_sync = journal_module._sync
-
-    def noted_sync(fd: int) -> None:
-        real_sync(fd)
-        events.append("fdatasync")
-
-    monkeypatch.setattr(journal_module, "_sync", noted_sync)
+    _note_fdatasyncs(monkeypatch, events)
     with Journal(path) as j:
         r = Rig(j, start_policy="switch", required_nodes=[]).armed()
 
@@ -230,13 +235,7 @@ def test_no_pulse_leaves_before_the_start_record_is_durable(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A start whose fdatasync was left to its caller is synced by the first pulse's step."""
     events: list[str] = []
-    real_sync = journal_module._sync
-
-    def noted_sync(fd: int) -> None:
-        real_sync(fd)
-        events.append("fdatasync")
-
-    monkeypatch.setattr(journal_module, "_sync", noted_sync)
+    _note_fdatasyncs(monkeypatch, events)
     clock = ManualClock(1_000_000_000)
     with Journal(tmp_path / "j.jsonl") as j:
         sup = Supervisor(StimLimits(), output=lambda c: events.append(
