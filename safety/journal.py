@@ -208,13 +208,17 @@ class Journal:
                 batch, self._pending = self._pending, []
                 callbacks, self._callbacks = self._callbacks, []
                 notes, self._notes = self._notes, []
-            if batch:
-                self._write_batch(batch)
+            durable = self._write_batch(batch) if batch else True
             try:
                 self.sync()  # also what a record(sync=False) left: callbacks mean durable
             except OSError:
+                durable = False
                 log.exception("journal %s: fdatasync failed", self.path)
             self._tell_listeners(notes)
+            if not durable and callbacks:  # what waits for durability is never told it
+                log.error("journal %s: %d record(s) not durable, not reported as such",
+                          self.path, len(callbacks))
+                callbacks = []
             for done in callbacks:
                 try:
                     done()
@@ -254,14 +258,17 @@ class Journal:
                 except Exception:  # a listener never costs a journal record
                     log.exception("journal listener failed")
 
-    def _write_batch(self, batch: list[str]) -> None:
+    def _write_batch(self, batch: list[str]) -> bool:
+        """Write a batch; return False when the write failed (logged, kept in ``error``)."""
         with self._lock:
             if not self._fd_open:
-                return
+                return True
             try:
                 self._append("".join(batch))
             except OSError:
                 log.exception("journal %s: write failed", self.path)
+                return False
+        return True
 
     def close(self) -> None:
         """Write what is queued, stop the writer thread and close the file (idempotent)."""

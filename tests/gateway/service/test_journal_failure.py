@@ -38,3 +38,18 @@ def test_a_failed_fdatasync_after_the_put_is_published_as_estop(
         assert r.out.phases[-2:] == ["running", "estop"]
         r.tick(10)
         assert all(c.is_zero for c in r.sent)
+
+
+def test_a_mode_change_the_full_disk_lost_is_never_published(tmp_path: Path) -> None:
+    """A mode is published once its record is durable: a lost batch publishes none."""
+    with Journal(tmp_path / "j.jsonl") as j:
+        r = Rig(j, start_policy="switch", required_nodes=[]).armed()
+        r.s.switch(1.0)
+        r.tick(3)
+        cadences = {s["mode"]["cadence_target_rpm"] for s in r.out.states}
+        with disk_full(j):
+            r.s.gaze(5.0, "R", "short")  # cadence up: the session's mode, its record queued
+            j.flush()  # the writer's batch fails
+            r.tick()
+        assert {s["mode"]["cadence_target_rpm"] for s in r.out.states} == cadences
+        assert r.phase is Phase.ESTOP and r.out.phases[-1] == "estop"
