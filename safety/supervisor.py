@@ -69,6 +69,7 @@ class Supervisor:
         self._journal = journal
         self._clock = clock
         self._lock = threading.RLock()
+        self._phase_unsynced = False  # a phase record written with sync=False, fdatasync owed
         self._phases = PhaseMachine()
         self._guard = GuardState()
         self._cadence_rad_s: float | None = None
@@ -158,6 +159,7 @@ class Supervisor:
                 except OSError as err:  # no record, no session: estop, whatever was asked
                     tr = self._journal_failed(err, t)
                 else:
+                    self._phase_unsynced = not sync
                     if event is Event.RESET and self._journal is not None:
                         self._journal.error = None  # the reset's record went in: writable again
             elif event in FAULT_EVENTS:
@@ -255,8 +257,8 @@ class Supervisor:
                              running=self.phase is Phase.RUNNING, cadence_rad_s=cadence)
             self._commit(decision, t)
             command = decision.command
-            if not command.is_zero and not self.sync_journal():  # durable before a pulse
-                command = zero(t)
+            if not command.is_zero and self._phase_unsynced and not self.sync_journal():
+                command = zero(t)  # no pulse before the start's record is durable
             self._emit(command)
             return command
 
@@ -343,6 +345,8 @@ class Supervisor:
         """
         if self._journal is None:
             return True
+        with self._lock:  # a phase record written after this is owed again (request sets it)
+            self._phase_unsynced = False
         try:
             self._journal.sync()
         except OSError as err:
