@@ -188,9 +188,10 @@ class BrainSwitchCalibrator(BaseEstimator):
         Largest chance probability of the held-out hits of the sign-fixed discriminant (the
         ERS check of a ``discriminant`` choice): it has to show that a beta rise detects the
         trials at all, not to be a switch on its own (the free one, which runs, passed the
-        usable rule). 0.05: on 24 ERD-only users of :class:`bci.synthetic.EEGUser` the
-        smallest was 0.11; the full usable rule instead turned away 7 of 31 dev responders
-        whose claims held on new data (``docs/results/bci_population.md``, 2026-12-24).
+        usable rule). 0.05: on 24 ERD-only users of :class:`bci.synthetic.EEGUser` (the 21
+        whose free discriminant passed) the smallest was 0.11; the full usable rule instead
+        turned away 7 of 31 dev responders whose claims held on new data
+        (``docs/results/bci_population.md``, 2026-12-24).
     random_state : int
         Seed of the event shuffling for the chance level.
     pipelines : tuple of str
