@@ -40,6 +40,14 @@ def disk_full(j: Journal) -> Iterator[None]:
         os.close(full)
 
 
+def failing_fdatasyncs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Make every later fdatasync of the journal fail with EIO (a disk that errs)."""
+    def failing_sync(fd: int) -> None:
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(journal_module, "_sync", failing_sync)
+
+
 class Rig:
     """A supervisor with a real journal, a crank turning and the output recorded."""
 
@@ -93,11 +101,7 @@ def test_a_failed_fdatasync_before_the_first_pulse_stops_it(
         rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
     rig.sup.request(Event.ARM)
     assert rig.sup.request(Event.START, sync=False).changed  # written, fdatasync owed
-
-    def failing_sync(fd: int) -> None:
-        raise OSError(errno.EIO, "Input/output error")
-
-    monkeypatch.setattr(journal_module, "_sync", failing_sync)
+    failing_fdatasyncs(monkeypatch)
     assert rig.step().is_zero  # the owed fdatasync failed: no pulse
     assert rig.sup.phase is Phase.ESTOP and all(c.is_zero for c in rig.sent)
 

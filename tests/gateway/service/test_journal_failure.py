@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import errno
 from pathlib import Path
 
 import pytest
 
-from safety import journal as journal_module
 from safety.journal import Journal
 from safety.phases import Phase
 from tests.gateway.service.test_session import Rig
-from tests.safety.test_journal_failure import disk_full
+from tests.safety.test_journal_failure import disk_full, failing_fdatasyncs
 
 
 def test_a_start_on_a_full_disk_is_an_estop_the_clinician_sees(tmp_path: Path) -> None:
@@ -29,11 +27,7 @@ def test_a_failed_fdatasync_after_the_put_is_published_as_estop(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     with Journal(tmp_path / "j.jsonl") as j:
         r = Rig(j, start_policy="switch", required_nodes=[]).armed()
-
-        def failing_sync(fd: int) -> None:
-            raise OSError(errno.EIO, "Input/output error")
-
-        monkeypatch.setattr(journal_module, "_sync", failing_sync)
+        failing_fdatasyncs(monkeypatch)
         r.s.switch(1.0)  # written and published as running; its fdatasync fails
         assert r.out.phases[-2:] == ["running", "estop"]
         r.tick(10)
