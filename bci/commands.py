@@ -72,9 +72,10 @@ def load_calibration(args: argparse.Namespace) -> BrainSwitchCalibrator:
     return cal.fit(rec)
 
 
-OFFLINE_CHUNK_S = 1.0
+OFFLINE_CHUNK_S = 10.0
 """Chunk length of the offline commands [s]: the streaming detector gives the same detections
-for any chunking (tests/bci/test_online.py), and 1 s chunks cost 30x fewer calls than 32 ms."""
+for any chunking (tests/bci/test_online.py); 10 s chunks run an hour of 1 kHz EEG in about
+half the time of 1 s chunks (fewer calls, still in the cache; ``bench/bci_detect_cli.py``)."""
 
 
 def run_detector(detector: BrainSwitchDetector, x: np.ndarray, fs_hz: float,

@@ -265,21 +265,87 @@ def free_lda(target: Array, rest: Array, not_positive: NDArray[np.bool_]) -> Arr
     ndarray, shape (d,)
         The direction (in the features' own units; 0 for the columns left out).
     """
-    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
-
-    x = np.vstack((target, rest))
-    y = np.r_[np.ones(target.shape[0]), np.zeros(rest.shape[0])]
-    keep = np.ones(x.shape[1], dtype=bool)
-    w = np.zeros(x.shape[1])
+    keep = np.ones(target.shape[1], dtype=bool)
+    w = np.zeros(target.shape[1])
     while keep.any():
         w[:] = 0.0
-        w[keep] = LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto").fit(
-            x[:, keep], y).coef_[0]
+        w[keep] = lsqr_lda_direction(target[:, keep], rest[:, keep])
         wrong = not_positive & (w > 0)
         if not wrong.any():
             break
         keep &= ~wrong
     return w
+
+
+def lsqr_lda_direction(target: Array, rest: Array) -> Array:
+    """Two-class ``LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto").coef_[0]``.
+
+    scikit-learn's arithmetic step by step (class means, each class standardised and shrunk
+    by :func:`ledoit_wolf_cov`, the prior-weighted sum, ``lstsq``), without the estimator's
+    per-call validation, which costs more than the fit on a calibration's few thousand rows
+    (a test holds the two equal to 1e-9).
+
+    Parameters
+    ----------
+    target, rest : ndarray, shape (n, d)
+        Feature rows of the two classes (the target is scikit-learn's class 1).
+
+    Returns
+    -------
+    ndarray, shape (d,)
+        The direction (in the features' own units).
+    """
+    from scipy.linalg import lstsq
+
+    n = target.shape[0] + rest.shape[0]
+    means = np.zeros((2, target.shape[1]))
+    cov = np.zeros((target.shape[1], target.shape[1]))
+    for k, x in enumerate((rest, target)):  # classes in sorted order: 0 = rest, 1 = target
+        np.add.at(means, np.full(x.shape[0], k), x)
+        means[k] /= x.shape[0]
+        cov += x.shape[0] / float(n) * ledoit_wolf_cov(x)
+    coef = lstsq(cov, means.T)[0].T
+    return np.asarray(coef[1, :] - coef[0, :])
+
+
+def ledoit_wolf_cov(x: Array) -> Array:
+    """Covariance of ``x`` as scikit-learn's LDA shrinks it (``_cov(x, "auto")``).
+
+    The columns standardised (population SD, 1 where it is 0), the Ledoit-Wolf shrunk
+    covariance of the result (:func:`sklearn.covariance.ledoit_wolf`), scaled back.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n, d)
+        Rows of one class.
+
+    Returns
+    -------
+    ndarray, shape (d, d)
+        The shrunk covariance (in the features' units squared).
+    """
+    mean = x.mean(axis=0)
+    scale = x.std(axis=0)
+    scale[scale <= 10 * np.finfo(np.float64).eps * np.maximum(np.abs(mean), 1.0)] = 1.0
+    xs = (x - mean) / scale
+    n, d = xs.shape
+    xc = xs - xs.mean(0)
+    if d == 1:
+        return scale[:, None] * np.atleast_2d((xc ** 2).mean()) * scale[None, :]
+    x2 = xc ** 2
+    trace_terms = np.sum(x2, axis=0) / n
+    mu = np.sum(trace_terms) / d
+    beta_ = float(np.sum(np.dot(x2.T, x2)))
+    delta_ = float(np.sum(np.dot(xc.T, xc) ** 2)) / n ** 2
+    beta = 1.0 / (d * n) * (beta_ / n - delta_)
+    delta = (delta_ - 2.0 * mu * trace_terms.sum() + d * mu ** 2) / d
+    beta = min(beta, delta)
+    shrinkage = 0 if beta == 0 else beta / delta
+    emp = np.dot(xc.T, xc) / n
+    mu_emp = np.sum(np.trace(emp)) / d
+    shrunk = (1.0 - shrinkage) * emp
+    shrunk.flat[:: d + 1] += shrinkage * mu_emp
+    return scale[:, None] * shrunk * scale[None, :]
 
 
 def signed_lda(target: Array, rest: Array, signs: Array) -> Array:

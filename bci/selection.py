@@ -18,7 +18,9 @@ from numpy.typing import NDArray
 from bci.dsp import reference_band
 from bci.metrics import Event, Metrics, score
 from bci.online import BrainSwitchDetector, StreamingBandPower, SwitchParams, _runs
-from bci.switch import hold_after, switch_events, true_runs
+from bci.switch import hold_after
+from bci.switch_grid import grid_events
+from bci.threads import parallel_map
 
 __all__ = ["BandTrace", "Choice", "Span", "SpanScorer", "blocked_cv", "candidate_bands", "choose",
            "cross_validate", "decimation_step", "score_spans", "trace", "traces",
@@ -210,13 +212,7 @@ def trace(x: Array, fs_hz: float, band_hz: tuple[float, float], *, average_s: fl
     det = BrainSwitchDetector(SwitchParams(fs_hz, band_hz, 1.0, 1.0, 1.0, ref_band, np.inf,
                                            average_s, mains_hz))
     out = det.update(x, t0_s)
-    ok = out.valid
-    nan = float("nan")
-    ref = out.reference_power
-    return BandTrace(band_hz, out.t_s, out.power, ok, ref_band, ref,
-                     float(np.median(out.power[ok])) if ok.any() else nan,
-                     float(np.median(ref[ok])) if ok.any() and ref_band else nan,
-                     float(np.quantile(ref[ok], 0.995)) if ok.any() and ref_band else nan)
+    return _band_trace(band_hz, out.t_s, out.power, out.valid, ref_band, out.reference_power)
 
 
 class _NotchTap:
@@ -278,22 +274,38 @@ def traces(x: Array, fs_hz: float, bands: Sequence[tuple[float, float]], *, aver
         cache[ref0] = out.reference_power
 
     def power_of(band: tuple[float, float]) -> Array:
-        got = cache.get(band)
-        if got is None:
-            bp = StreamingBandPower(fs_hz, band, average_s=average_s, mains_hz=())
-            got = np.full(x.size, np.nan)
-            for (a, b), y in zip(runs, tap.segments, strict=True):
-                bp.reset()
-                got[a:b] = bp.update(y)
-            cache[band] = got
+        bp = StreamingBandPower(fs_hz, band, average_s=average_s, mains_hz=())
+        if [(0, x.size)] == runs:  # one valid run: the power is the whole output
+            return bp.update(tap.segments[0])
+        got = np.full(x.size, np.nan)
+        for (a, b), y in zip(runs, tap.segments, strict=True):
+            bp.reset()
+            got[a:b] = bp.update(y)
         return got
 
-    result = []
-    for band in bands:
-        ref_band = reference_band(fs_hz, band)
-        result.append(_band_trace(band, out.t_s, power_of(band), out.valid, ref_band,
-                                  power_of(ref_band) if ref_band else np.full(x.size, np.nan)))
-    return result
+    refs = {band: reference_band(fs_hz, band) for band in bands}
+    ref_bands = [b for b in dict.fromkeys(refs.values()) if b is not None]
+    needed = [b for b in dict.fromkeys([*bands, *ref_bands]) if b not in cache]
+    cache.update(zip(needed, parallel_map(power_of, needed), strict=True))  # bands side by side
+    ok = out.valid
+    every = list(dict.fromkeys([*bands, *ref_bands]))
+    median = dict(zip(every, parallel_map(lambda b: _valid_quantile(cache[b], ok, 0.5), every),
+                      strict=True))
+    q995 = dict(zip(ref_bands, parallel_map(lambda b: _valid_quantile(cache[b], ok, 0.995),
+                                            ref_bands), strict=True))
+    nan, no = np.full(x.size, np.nan), float("nan")
+    return [BandTrace(band, out.t_s, cache[band], ok, refs[band],
+                      cache[ref] if (ref := refs[band]) else nan, median[band],
+                      median[ref] if ref else no, q995[ref] if ref else no) for band in bands]
+
+
+def _valid_quantile(power: Array, ok: NDArray[np.bool_], q: float) -> float:
+    """Return the quantile ``q`` of the valid samples (NaN when none is valid)."""
+    if not ok.any():
+        return float("nan")
+    if q == 0.5:
+        return float(np.median(power[ok], overwrite_input=True))
+    return float(np.quantile(power[ok], q, overwrite_input=True))
 
 
 def valid_runs(x: Array, params: SwitchParams) -> list[tuple[int, int]]:
@@ -318,10 +330,9 @@ def valid_runs(x: Array, params: SwitchParams) -> list[tuple[int, int]]:
 def _band_trace(band: tuple[float, float], t_s: Array, power: Array, ok: NDArray[np.bool_],
                 ref_band: tuple[float, float] | None, ref: Array) -> BandTrace:
     nan = float("nan")
-    return BandTrace(band, t_s, power, ok, ref_band, ref,
-                     float(np.median(power[ok])) if ok.any() else nan,
-                     float(np.median(ref[ok])) if ok.any() and ref_band else nan,
-                     float(np.quantile(ref[ok], 0.995)) if ok.any() and ref_band else nan)
+    return BandTrace(band, t_s, power, ok, ref_band, ref, _valid_quantile(power, ok, 0.5),
+                     _valid_quantile(ref, ok, 0.5) if ref_band else nan,
+                     _valid_quantile(ref, ok, 0.995) if ref_band else nan)
 
 
 def in_spans(t_s: Array, spans: Sequence[Span]) -> NDArray[np.bool_]:
@@ -369,15 +380,59 @@ def auc(tr: BandTrace, events: Sequence[Event], spans: Sequence[Span]) -> float:
     float
         Area under the ROC curve in [0, 1] (0.5: chance).
     """
+    return auc_of(tr.power, *auc_masks(tr, events, spans))
+
+
+def auc_masks(tr: BandTrace, events: Sequence[Event], spans: Sequence[Span]
+              ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Return the hit-window and rest samples :func:`auc` compares (usable, in ``spans``).
+
+    They depend on the trace's times and validity only: the same for every band of one
+    calibration, so :func:`choose` finds them once.
+
+    Parameters
+    ----------
+    tr : BandTrace
+        A trace (its ``t_s`` and ``usable``).
+    events : sequence of Event
+        The foot-imagery trials (onset and duration [s]).
+    spans : sequence of tuple
+        The (start, stop) [s] parts of the recording to use.
+
+    Returns
+    -------
+    tuple of ndarray of bool
+        The target and the rest samples.
+    """
     span = in_spans(tr.t_s, spans) & tr.usable
     target = in_spans(tr.t_s, [e.window for e in events])
     rest = ~in_spans(tr.t_s, [(e.onset_s - 1.0, e.window[1] + 1.0) for e in events])
-    a = tr.power[span & target]
-    b = tr.power[span & rest]
+    return span & target, span & rest
+
+
+def auc_of(power: Array, target: NDArray[np.bool_], rest: NDArray[np.bool_]) -> float:
+    """AUC of ``power`` on the ``target`` samples against the ``rest`` samples (:func:`auc`).
+
+    Parameters
+    ----------
+    power : ndarray
+        Band power [uV^2].
+    target, rest : ndarray of bool
+        The two classes' samples (:func:`auc_masks`).
+
+    Returns
+    -------
+    float
+        Area under the ROC curve in [0, 1] (0.5: chance or an empty class).
+    """
+    a = power[target]
+    b = power[rest]
     if a.size == 0 or b.size == 0:
         return 0.5
     a, b = a[:: max(1, a.size // 3000)], b[:: max(1, b.size // 3000)]
-    ranks = np.argsort(np.argsort(np.concatenate([a, b]))) + 1.0
+    both = np.concatenate([a, b])
+    ranks = np.empty(both.size)
+    ranks[np.argsort(both)] = np.arange(1.0, both.size + 1.0)  # argsort of the argsort
     return float((ranks[: a.size].sum() - a.size * (a.size + 1) / 2) / (a.size * b.size))
 
 
@@ -403,29 +458,42 @@ def detections(tr: BandTrace, threshold: float, dwell_s: float, refractory_s: fl
     list of float
         Detection times [s].
     """
-    return _events(_above(tr, threshold, spans), dwell_s, refractory_s)
+    return _grid_events(_above_grid(tr, np.array([threshold]), spans), 1, dwell_s,
+                        refractory_s)[0]
 
 
-Segment = tuple[Array, NDArray[np.bool_], tuple[NDArray[np.int64], NDArray[np.int64]]]
+def _above_grid(tr: BandTrace, thresholds: Array, spans: Sequence[Span]
+                ) -> list[tuple[Array, NDArray[np.bool_], list[float]]]:
+    """Return, per span, its times and whether each sample is above each threshold.
 
-
-def _above(tr: BandTrace, threshold: float, spans: Sequence[Span]) -> list[Segment]:
-    """Per span: sample times, whether the input is above threshold (and valid), its runs."""
-    gated = tr.gated(threshold)
+    Above: usable, over the threshold and not held by the EMG gate at that threshold (the
+    gate over the whole trace, as online). The times also as a list (for
+    :func:`bci.switch_grid.grid_events`).
+    """
+    thr = np.asarray(thresholds, dtype=np.float64)
+    gated: NDArray[np.bool_] | None = None
+    gates = np.array([tr.gate_for(float(v)) for v in thr])
+    if np.isfinite(gates).any():
+        gated = np.array([tr.gated(float(v)) for v in thr])
     out = []
     for a, b in spans:
         i, j = np.searchsorted(tr.t_s, [a, b])
-        above = tr.usable[i:j] & (tr.power[i:j] > threshold) & ~gated[i:j]
-        out.append((tr.t_s[i:j], above, true_runs(above)))
+        above = tr.usable[i:j] & (tr.power[i:j] > thr[:, None])
+        if gated is not None:
+            above &= ~gated[:, i:j]
+        out.append((tr.t_s[i:j], above, tr.t_s[i:j].tolist()))
     return out
 
 
-def _events(segments: Sequence[Segment], dwell_s: float, refractory_s: float) -> list[float]:
-    found: list[float] = []
-    for t, above, runs in segments:
-        ev, _ = switch_events(t, above, dwell_s, refractory_s, runs=runs)
-        found.extend(ev)
-    return found
+def _grid_events(grid: Sequence[tuple[Array, NDArray[np.bool_], list[float]]], n_rows: int,
+                 dwell_s: float, refractory_s: float) -> list[list[float]]:
+    """Per threshold row, the switch's detections in all spans (idle at each span's start)."""
+    rows: list[list[float]] = [[] for _ in range(n_rows)]
+    for t, above, times in grid:
+        for row, found in zip(rows, grid_events(t, above, dwell_s, refractory_s, times=times),
+                              strict=True):
+            row.extend(found)
+    return rows
 
 
 def score_spans(found: Sequence[float], events: Sequence[Event], spans: Sequence[Span]
@@ -512,6 +580,40 @@ class SpanScorer:
         return Metrics(hits / n if n else 0.0, fp / max(self.minutes, 1e-9), None, hits, n,
                        fp, self.minutes)
 
+    def metrics_many(self, found_rows: Sequence[Sequence[float]]) -> list[Metrics]:
+        """:meth:`metrics` of each of several detection lists, in one vectorised pass.
+
+        Parameters
+        ----------
+        found_rows : sequence of sequence of float
+            Detection times [s], one list per configuration.
+
+        Returns
+        -------
+        list of Metrics
+            ``[self.metrics(f) for f in found_rows]``.
+        """
+        if not self.fast:
+            return [self.metrics(f) for f in found_rows]
+        rows = len(found_rows)
+        sizes = [len(f) for f in found_rows]
+        d = np.fromiter(itertools.chain.from_iterable(found_rows), np.float64, sum(sizes))
+        row = np.repeat(np.arange(rows), sizes)
+        k = np.searchsorted(self.starts, d, side="right") - 1
+        ok = (k >= 0) & (d < self.stops[np.maximum(k, 0)])
+        d, k, row = d[ok], k[ok], row[ok]
+        n = int(self.lo.size)
+        w = np.searchsorted(self.lo, d, side="right") - 1
+        wc = np.maximum(w, 0)
+        inside = ((w >= 0) & (d <= self.hi[wc]) & (self.span_of[wc] == k) if n
+                  else np.zeros(d.size, dtype=bool))
+        pairs = np.unique(row[inside] * max(n, 1) + w[inside])
+        hits = np.bincount(pairs // max(n, 1), minlength=rows).tolist()
+        fps = np.bincount(row[~inside], minlength=rows).tolist()
+        minutes = max(self.minutes, 1e-9)
+        return [Metrics(h / n if n else 0.0, f / minutes, None, h, n, f, self.minutes)
+                for h, f in zip(hits, fps, strict=True)]
+
 
 def _latencies(det: Sequence[float], events: Sequence[Event]) -> list[float]:
     out = []
@@ -558,7 +660,18 @@ def choose(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence
     Choice
         Band [Hz], threshold [uV^2], dwell [s] and the figures on ``spans``.
     """
-    scored = sorted(((auc(tr, events, spans), k) for k, tr in enumerate(traces)), reverse=True)
+    found: list[tuple[BandTrace, tuple[NDArray[np.bool_], NDArray[np.bool_]]]] = []
+
+    def masks(tr: BandTrace) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        for seen, got in found:  # the bands of one calibration share times and validity
+            if ((seen.t_s is tr.t_s or np.array_equal(seen.t_s, tr.t_s))
+                    and (seen.usable is tr.usable or np.array_equal(seen.usable, tr.usable))):
+                return got
+        found.append((tr, auc_masks(tr, events, spans)))
+        return found[-1][1]
+
+    scored = sorted(((auc_of(tr.power, *masks(tr)), k) for k, tr in enumerate(traces)),
+                    reverse=True)
     scorer = SpanScorer(events, spans)
     results: list[Choice] = []
     for band_auc, k in scored[:n_top_bands]:
@@ -568,9 +681,10 @@ def choose(traces: Sequence[BandTrace], events: Sequence[Event], spans: Sequence
         if not rest.any():
             continue
         thresholds = np.quantile(tr.power[rest], np.linspace(0.80, 0.999, n_thresholds))
-        above = [_above(tr, float(thr), spans) for thr in thresholds]  # shared by the dwells
+        grid = _above_grid(tr, thresholds, spans)  # shared by the dwells
         for dwell in dwell_grid_s:
-            row = [scorer.metrics(_events(seg, dwell, refractory_s)) for seg in above]
+            row = scorer.metrics_many(_grid_events(grid, thresholds.size, dwell,
+                                                   refractory_s))
             counts = [m.false_positives for m in row]
             expected = smoothed_false_positives(thresholds, counts)
             fitted = bool(np.any(expected != np.asarray(counts, dtype=np.float64)))

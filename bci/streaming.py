@@ -118,18 +118,21 @@ class StreamingBandPower:
         """
         if x.size == 0:
             return np.zeros(0)
-        y = self._filter(x)
+        y = self._filter(x)  # a new array: squared in place
         n, m, n_tail = self._n, y.size, self._tail.size
-        buf = np.concatenate((self._tail, y * y))
-        c = np.zeros(buf.size + 1)
+        buf = np.square(y, out=y) if n_tail == 0 else np.concatenate((self._tail, y * y))
+        c = np.empty(buf.size + 1)
+        c[0] = 0.0
         np.cumsum(buf, out=c[1:])
-        if n_tail == n - 1:  # steady state: a full window behind every new sample
-            out = (c[n:] - c[:m]) / n
-        else:  # the first second of a stream: fewer samples in the window
-            k = np.arange(n_tail + 1, buf.size + 1)
-            lo = np.maximum(k - n, 0)
-            out = (c[k] - c[lo]) / (k - lo)
-        self._tail = buf[buf.size - min(buf.size, n - 1):] if n > 1 else buf[:0]
+        out = np.empty(m)
+        warm = min(max(n - 1 - n_tail, 0), m)  # the first second of a stream: a shorter window
+        if warm:
+            k = np.arange(n_tail + 1, n_tail + 1 + warm)
+            out[:warm] = (c[k] - c[0]) / k
+        lo, hi = n_tail + warm + 1, n_tail + m + 1  # then a full window behind every sample
+        np.subtract(c[lo:hi], c[lo - n:hi - n], out=out[warm:])
+        out[warm:] /= n
+        self._tail = buf[buf.size - min(buf.size, n - 1):].copy() if n > 1 else buf[:0].copy()
         return out
 
 

@@ -5,8 +5,9 @@ Usage: ``.venv/bin/python bench/bci_detect_cli.py [--hours 1] [--runs 3]``
 Writes a 6-minute 1 kHz calibration recording (a population user, ``bci.population``) and
 an hour of 1 kHz EEG of the same user as BDF+ files, then times (a) the calibration alone in
 this process and (b) ``python -m bci detect --calibration CAL --input REC --json`` as a
-process, start-up, reading, calibration and the streaming detector included. Issue 17's
-targets: (a) <= 2 s, (b) >= 1000x real time.
+process, start-up, reading, calibration and the streaming detector included, and (c) the
+interpreter's start with the command's imports alone. Issue 17's targets: (a) <= 2 s,
+(b) >= 1000x real time.
 """
 
 from __future__ import annotations
@@ -37,7 +38,11 @@ def main() -> None:
                      emg_per_min=2.0, mains_uV=100.0)
     rng = np.random.default_rng(0)
     cal = make_session(rng, user, n_trials=24)
-    rec = make_session(rng, user, kind="test", n_trials=round(args.hours * 3600 / 16))
+    want_s = args.hours * 3600.0
+    n_trials = round(want_s / 16)
+    rec = make_session(np.random.default_rng(1), user, kind="test", n_trials=n_trials)
+    n_trials = round(n_trials * want_s / rec.duration_s)  # trials last 13 s on average
+    rec = make_session(np.random.default_rng(1), user, kind="test", n_trials=n_trials)
     with tempfile.TemporaryDirectory() as tmp:
         cal_path, rec_path = Path(tmp) / "cal.bdf", Path(tmp) / "rec.bdf"
         write_recording(cal_path, cal)
@@ -47,6 +52,11 @@ def main() -> None:
             t0 = time.perf_counter()
             BrainSwitchCalibrator().fit(cal)
             fits.append(time.perf_counter() - t0)
+        imports = []
+        for _ in range(args.runs):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-c", "import bci.__main__"], cwd=ROOT, check=True)
+            imports.append(time.perf_counter() - t0)
         walls = []
         for _ in range(args.runs):
             t0 = time.perf_counter()
@@ -59,6 +69,7 @@ def main() -> None:
         "calibration_duration_s": round(cal.duration_s, 1),
         "calibration_fit_s": [round(x, 2) for x in fits],
         "recording_duration_s": round(rec.duration_s, 1),
+        "process_start_and_imports_s": [round(x, 2) for x in imports],
         "detect_wall_s": [round(x, 2) for x in walls],
         "real_time_factor": [round(rec.duration_s / x) for x in walls],
         "detections": n}))

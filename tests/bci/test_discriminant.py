@@ -212,3 +212,20 @@ def test_the_emg_gate_reads_the_same_power_when_the_model_weighs_that_band(
     np.testing.assert_array_equal(traces[0][0], traces[1][0])
     np.testing.assert_array_equal(traces[0][1], traces[1][1])
     assert traces[0][1].any()
+
+
+@pytest.mark.parametrize("d", [1, 2, 12, 32])
+def test_the_direction_is_scikit_learns_shrinkage_lda(d: int) -> None:
+    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+
+    from bci.discriminant import lsqr_lda_direction
+
+    rng = np.random.default_rng(d)
+    mix = rng.normal(size=(d, d))
+    target = rng.normal(size=(150, d)) @ mix * rng.uniform(0.1, 10, d) + rng.uniform(-5, 5, d)
+    rest = rng.normal(size=(2000, d)) @ mix
+    rest[:, 0] = 3.0 if d > 1 else rest[:, 0]  # a constant column: its SD counts as 1
+    want = LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto").fit(
+        np.vstack((target, rest)), np.r_[np.ones(150), np.zeros(2000)]).coef_[0]
+    np.testing.assert_allclose(lsqr_lda_direction(target, rest), want, rtol=1e-9,
+                               atol=1e-12 * np.abs(want).max())

@@ -110,8 +110,13 @@ def test_unknown_pipeline_and_old_files(tmp_path: Path) -> None:
     assert back.pipeline_ == "band-search+gate" and back.band_hz_ == (20.0, 30.0)
 
 
-def test_many_traces_at_once_equal_one_trace_per_band() -> None:
+@pytest.mark.parametrize("threads", [1, 3])
+def test_many_traces_at_once_equal_one_trace_per_band(threads: int,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    import bci.threads
     from bci.selection import candidate_bands, trace, traces
+
+    monkeypatch.setattr(bci.threads, "FILTER_THREADS", threads)
 
     rec = make_session(np.random.default_rng(4), BrainUser(fs_hz=500.0, n_calibration_trials=6,
                                                            emg_per_min=3.0))
