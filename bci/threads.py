@@ -27,7 +27,8 @@ def parallel_map(fn: Callable[[T], R], items: Iterable[T]) -> list[R]:
     """Return ``[fn(item) for item in items]``, computed by :data:`FILTER_THREADS` threads.
 
     The threads live for this call only (a pool per call: a whole recording's work, for
-    which starting two threads costs nothing; no thread outlives the call).
+    which starting two threads costs nothing; no thread outlives the call). The first error
+    of ``fn`` is raised, after the items already running have finished.
 
     Parameters
     ----------
@@ -44,6 +45,9 @@ def parallel_map(fn: Callable[[T], R], items: Iterable[T]) -> list[R]:
     work = list(items)
     if FILTER_THREADS <= 1 or len(work) <= 1:
         return [fn(item) for item in work]
-    with ThreadPoolExecutor(max_workers=min(FILTER_THREADS, len(work)),
-                            thread_name_prefix="bci-filter") as pool:
+    pool = ThreadPoolExecutor(max_workers=min(FILTER_THREADS, len(work)),
+                              thread_name_prefix="bci-filter")
+    try:
         return list(pool.map(fn, work))
+    finally:  # an error or Ctrl-C: the bands not started are dropped, the running ones end
+        pool.shutdown(wait=True, cancel_futures=True)

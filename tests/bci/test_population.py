@@ -158,3 +158,26 @@ def test_span_scorer_counts_as_score_spans() -> None:
         assert got.minutes_outside == want.minutes_outside
 
     check()
+
+
+def test_a_failing_band_raises_and_leaves_no_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    import threading
+    import time
+
+    import bci.threads
+
+    monkeypatch.setattr(bci.threads, "FILTER_THREADS", 2)
+    done: list[int] = []
+
+    def work(k: int) -> int:
+        if k == 3:
+            raise ValueError("band 3 failed")
+        time.sleep(0.002)  # a band's filtering takes a while
+        done.append(k)
+        return k
+
+    assert bci.threads.parallel_map(work, range(3)) == [0, 1, 2]
+    with pytest.raises(ValueError, match="band 3"):
+        bci.threads.parallel_map(work, range(3, 400))
+    assert len(done) < 3 + 396  # the bands not started were dropped
+    assert not [t for t in threading.enumerate() if t.name.startswith("bci-filter")]
