@@ -301,7 +301,7 @@ def lsqr_lda_direction(target: Array, rest: Array) -> Array:
     means = np.zeros((2, target.shape[1]))
     cov = np.zeros((target.shape[1], target.shape[1]))
     for k, x in enumerate((rest, target)):  # classes in sorted order: 0 = rest, 1 = target
-        np.add.at(means, np.full(x.shape[0], k), x)
+        np.add.at(means, np.full(x.shape[0], k), x)  # row by row, as scikit-learn sums
         means[k] /= x.shape[0]
         cov += x.shape[0] / float(n) * ledoit_wolf_cov(x)
     coef = lstsq(cov, means.T)[0].T

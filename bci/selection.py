@@ -563,22 +563,7 @@ class SpanScorer:
         Metrics
             Hits and false positives (latency not computed).
         """
-        if not self.fast:
-            m = score_spans(found, self.events, self.spans)
-            return replace(m, median_latency_s=None)
-        d = np.asarray(found, dtype=np.float64)
-        k = np.searchsorted(self.starts, d, side="right") - 1
-        ok = (k >= 0) & (d < self.stops[np.maximum(k, 0)])
-        d, k = d[ok], k[ok]
-        w = np.searchsorted(self.lo, d, side="right") - 1
-        wc = np.maximum(w, 0)
-        inside = (w >= 0) & (d <= self.hi[wc]) & (self.span_of[wc] == k) if self.lo.size \
-            else np.zeros(d.size, dtype=bool)
-        hits = int(np.unique(w[inside]).size)
-        fp = int((~inside).sum())
-        n = int(self.lo.size)
-        return Metrics(hits / n if n else 0.0, fp / max(self.minutes, 1e-9), None, hits, n,
-                       fp, self.minutes)
+        return self.metrics_many([found])[0]
 
     def metrics_many(self, found_rows: Sequence[Sequence[float]]) -> list[Metrics]:
         """:meth:`metrics` of each of several detection lists, in one vectorised pass.
@@ -591,10 +576,11 @@ class SpanScorer:
         Returns
         -------
         list of Metrics
-            ``[self.metrics(f) for f in found_rows]``.
+            Per row, its hits and false positives (latency not computed).
         """
         if not self.fast:
-            return [self.metrics(f) for f in found_rows]
+            return [replace(score_spans(f, self.events, self.spans), median_latency_s=None)
+                    for f in found_rows]
         rows = len(found_rows)
         sizes = [len(f) for f in found_rows]
         d = np.fromiter(itertools.chain.from_iterable(found_rows), np.float64, sum(sizes))

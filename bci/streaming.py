@@ -132,7 +132,7 @@ class StreamingBandPower:
         lo, hi = n_tail + warm + 1, n_tail + m + 1  # then a full window behind every sample
         np.subtract(c[lo:hi], c[lo - n:hi - n], out=out[warm:])
         out[warm:] /= n
-        self._tail = buf[buf.size - min(buf.size, n - 1):].copy() if n > 1 else buf[:0].copy()
+        self._tail = buf[buf.size - min(buf.size, n - 1):] if n > 1 else buf[:0]
         return out
 
 

@@ -148,10 +148,7 @@ class Supervisor:
             else:
                 tr = self._phases.request(event, reason, crank_fresh=fresh)
             if tr.changed:
-                if not self._output_is_zero(tr.after):
-                    self._emit(zero(t))  # the output first
-                self.last_transition = tr
-                self._guard = self._guard.stopped(t)
+                self._enter(tr, t)
                 try:
                     self._record("phase", sync=sync, event=event.value,
                                  before=tr.before.value, after=tr.after.value,
@@ -318,6 +315,13 @@ class Supervisor:
                 self._record_async("decision_end", reason=f.reason, ch=f.ch)
         self._active = now
 
+    def _enter(self, tr: Transition, t: int) -> None:
+        """Take a change of phase: its zero first (:meth:`_output_is_zero`), the guard stopped."""
+        if not self._output_is_zero(tr.after):
+            self._emit(zero(t))  # the output first
+        self.last_transition = tr
+        self._guard = self._guard.stopped(t)
+
     def _output_is_zero(self, after: Phase) -> bool:
         """Whether a change into ``after`` may skip re-sending zero.
 
@@ -366,9 +370,7 @@ class Supervisor:
         if self._phases.phase is Phase.ESTOP:
             return Transition(Event.JOURNAL_ERROR, Phase.ESTOP, Phase.ESTOP, True, reason)
         tr = self._phases.request(Event.JOURNAL_ERROR, reason)
-        self._emit(zero(t))
-        self.last_transition = tr
-        self._guard = self._guard.stopped(t)
+        self._enter(tr, t)
         log.error("fault journal_error: phase %s -> estop (%s)", tr.before.value, reason)
         return tr
 

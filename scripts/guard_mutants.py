@@ -24,7 +24,7 @@ MUTANTS = [
     ("reset returns to running", "safety/phases.py",
      "(Phase.ESTOP, Event.RESET): Phase.IDLE,", "(Phase.ESTOP, Event.RESET): Phase.RUNNING,"),
     ("stop does not zero the output at once", "safety/supervisor.py",
-     "                self._emit(zero(t))  # the output first\n",
+     "            self._emit(zero(t))  # the output first\n",
      "\n"),
     ("charge limit computed with the shortest pulse width", "safety/guard.py",
      "amp_max = lim.charge_per_phase_max_uC * 1000.0 / pwe",
