@@ -27,7 +27,24 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                      help="run tests marked 'hardware' (need a real device)")
 
 
+SERIAL_MODULES = frozenset({
+    "tests/contracts/test_canopen_across_processes.py", "tests/contracts/test_link_contract.py",
+    "tests/gateway/service/test_processes.py", "tests/plant_sim/test_live_signals.py",
+    "tests/plant_sim/test_p24_emulator.py", "tests/plant_sim/test_rehastim2_emulator.py",
+    "tests/test_clinic.py", "tests/test_clinic_acl.py", "tests/test_clinic_scale.py",
+    "tests/test_end_to_end.py", "tests/test_fault_drills.py", "tests/test_live_pulses.py",
+    "tests/test_p24_session.py", "tests/test_stop_drills.py"})
+"""Modules whose drills run the service's processes against deadlines or a stimulator's timing
+(a link at its rate, the demo, the stop drills, the clinic's routers): ``./run test`` runs
+them one at a time (``-m serial``) after the others have run on every core (pytest-xdist),
+so that no drill shares the CPU with another test."""
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    serial_mark = pytest.mark.serial
+    for item in items:
+        if item.path.relative_to(PROJECT_ROOT).as_posix() in SERIAL_MODULES:
+            item.add_marker(serial_mark)
     if config.getoption("--run-hardware"):
         return
     skip = pytest.mark.skip(reason="needs hardware: run with --run-hardware")

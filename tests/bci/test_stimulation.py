@@ -141,7 +141,8 @@ def test_the_template_removes_what_the_pulses_add_to_the_band() -> None:
     from_calibration = template.subtract(y, t, p4)
     online = ArtifactSubtractor(FS, None)  # no calibration template: learned online
     online.add_pulses(p4)
-    refined = np.concatenate([online.update(y[i:i + 8], t[i]) for i in range(0, y.size, 8)])
+    refined = np.concatenate([online.update(y[i:i + 250], t[i])
+                              for i in range(0, y.size, 250)])
     late = slice(int(70 * FS), int(99 * FS))  # after the online estimate took over
     added = _band_power(y[late] - clean[late], (20.0, 30.0))
     beta = EEGUser().upper_beta_uV ** 2  # the rhythm the switch follows [uV^2]
@@ -165,7 +166,7 @@ def test_a_calibration_template_refined_on_the_session_leaves_less() -> None:
         sub = ArtifactSubtractor(FS, template if refine is not None else None,
                                  refine=bool(refine))
         sub.add_pulses(p4)
-        out = np.concatenate([sub.update(y[i:i + 8], t[i]) for i in range(0, y.size, 8)])
+        out = np.concatenate([sub.update(y[i:i + 250], t[i]) for i in range(0, y.size, 250)])
         early, late = slice(int(21 * FS), int(35 * FS)), slice(int(70 * FS), int(99 * FS))
         left[refine] = [_band_power(out[s] - clean[s], (20.0, 30.0)) for s in (early, late)]
         assert (sub.template is template) is (refine is False)
