@@ -27,6 +27,7 @@ run). A few trials cannot show control (5 held-out trials at a chance TPR of 0.3
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -63,7 +64,7 @@ from gateway.stim_template import (
 from safety.cli import read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
-__all__ = ["BrainSwitchCalibrator", "CalibrationData", "plain_calibrator"]
+__all__ = ["BrainSwitchCalibrator", "CalibrationData", "plain_calibrator", "rest_needed_min"]
 
 FORMAT = "fesgate.bci.calibration/1"
 PIPELINES = ("plain", "band-search", "band-search+gate", "discriminant")
@@ -184,6 +185,13 @@ class BrainSwitchCalibrator(BaseEstimator):
         The ``usable`` rule on the cross-validated scores.
     usable_alpha : float
         Largest chance probability of the held-out hits still called usable.
+    usable_fp_bound_per_min : float
+        A false-positive rate [1/min] the held-out rest must be able to show for ``usable``:
+        it must be long enough that seeing no false positive in it rules this rate out at
+        95 % (Poisson: ``-ln 0.05 / rate`` minutes outside the trials' hit windows,
+        ``rest_needed_min``). 2.0 is the rate at which a usable claim counts as contradicted
+        on new data; it asks for 1.5 min of rest (a calibration of short rests and no rest
+        baseline cannot tell its false-positive rate, whatever it counted).
     ers_alpha : float
         Largest chance probability of the held-out hits of the sign-fixed discriminant (the
         ERS check of a ``discriminant`` choice): it has to show that a beta rise detects the
@@ -228,7 +236,8 @@ class BrainSwitchCalibrator(BaseEstimator):
                  mains_hz: tuple[float, ...] = (50.0, 60.0),
                  cv_folds: int = 5, min_events: int = 3, usable_tpr: float = 0.5,
                  usable_fp_per_min: float = 1.0, usable_alpha: float = 0.01,
-                 ers_alpha: float = 0.05, random_state: int = 0,
+                 usable_fp_bound_per_min: float = 2.0, ers_alpha: float = 0.05,
+                 random_state: int = 0,
                  pipelines: tuple[str, ...] = ("band-search+gate", "band-search", "plain",
                                                "discriminant"),
                  extrapolate_fp: bool = False, subtract_stimulation: bool = True,
@@ -248,6 +257,7 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.usable_tpr = usable_tpr
         self.usable_fp_per_min = usable_fp_per_min
         self.usable_alpha = usable_alpha
+        self.usable_fp_bound_per_min = usable_fp_bound_per_min
         self.ers_alpha = ers_alpha
         self.random_state = random_state
         self.pipelines = pipelines
@@ -341,7 +351,9 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.reference_band_hz_ = tr.reference_band_hz
         self.gate_threshold_ = tr.gate_for(choice.threshold)
         p_chance = float(stats.binom.sf(cv.hits - 1, cv.n_events, cv_chance))
-        ok = self._passes(cv.tpr, cv.fp_per_min, p_chance)
+        rest_needed = rest_needed_min(self.usable_fp_bound_per_min)
+        ok = self._passes(cv.tpr, cv.fp_per_min, p_chance) and (
+            cv.minutes_outside >= rest_needed)
         ers = (self._ers_check(base, events, spans, folds, kw)
                if ok and base is not None and self.discriminant_ is not None else None)
         self.usable_ = ok and (ers is None or bool(ers["passes"]))
@@ -352,6 +364,8 @@ class BrainSwitchCalibrator(BaseEstimator):
             "calibration_fp_per_min": round(choice.metrics.fp_per_min, 4),
             "chance_tpr": round(chance, 4), "cv_hits": cv.hits, "n_events": len(events),
             "cv_chance_tpr": round(cv_chance, 4), "cv_chance_p": round(p_chance, 4),
+            "cv_rest_min": round(cv.minutes_outside, 3),
+            "rest_needed_min": round(rest_needed, 3),
             "candidates": {n: {"cv_tpr": round(m.tpr, 4), "cv_fp_per_min": round(m.fp_per_min, 4),
                                "cv_score": round(_cv_score(m), 4)}
                            for n, (m, _) in cvs.items()},
@@ -359,8 +373,11 @@ class BrainSwitchCalibrator(BaseEstimator):
                             "(ties: the first of " + ", ".join(self.pipelines) + ")"),
             "rule": (f"cv_tpr >= {self.usable_tpr} and cv_fp_per_min <= "
                      f"{self.usable_fp_per_min} and cv_chance_p <= {self.usable_alpha} "
-                     "(binomial probability of the held-out hits at cv_chance_tpr)"),
-            "verdict": self._verdict(cv.tpr, cv.fp_per_min, cv_chance, p_chance, ok),
+                     "(binomial probability of the held-out hits at cv_chance_tpr) and "
+                     "cv_rest_min >= rest_needed_min (rest outside the trials in which no "
+                     f"false positive rules out {self.usable_fp_bound_per_min:g}/min at 95 %)"),
+            "verdict": self._verdict(cv.tpr, cv.fp_per_min, cv_chance, p_chance, ok,
+                                     cv.minutes_outside, rest_needed),
         }
         if ers is not None:
             self.quality_["ers_check"] = ers
@@ -452,9 +469,17 @@ class BrainSwitchCalibrator(BaseEstimator):
         return bool(tpr >= self.usable_tpr and fp <= self.usable_fp_per_min
                     and p_chance <= self.usable_alpha)
 
-    def _verdict(self, tpr: float, fp: float, chance: float, p_chance: float, ok: bool) -> str:
+    def _verdict(self, tpr: float, fp: float, chance: float, p_chance: float, ok: bool,
+                 rest_min: float, rest_needed: float) -> str:
         if ok:
             return "usable: the switch detects imagery in held-out calibration trials"
+        if (tpr >= self.usable_tpr and fp <= self.usable_fp_per_min
+                and p_chance <= self.usable_alpha):
+            return (f"not usable yet: held-out TPR {tpr:.2f} at {fp:.2f} FP/min, but only "
+                    f"{rest_min:.1f} min of rest outside the trials, too little to tell the "
+                    f"false-positive rate (no false positive in {rest_needed:.1f} min rules "
+                    f"out {self.usable_fp_bound_per_min:g}/min). Record a minute of rest "
+                    "before the trials, or longer rests between them.")
         if tpr >= self.usable_tpr and fp <= self.usable_fp_per_min:
             return (f"not usable yet: held-out TPR {tpr:.2f} at {fp:.2f} FP/min, but chance "
                     f"alone (TPR {chance:.2f}) gives as many hits with probability "
@@ -629,6 +654,24 @@ def _check_loaded(cal: BrainSwitchCalibrator) -> None:
                           "'discriminant' (and only it has one)")
     if cal.discriminant_ is not None:
         cal.discriminant_.check(cal.fs_hz_)
+
+
+def rest_needed_min(rate_per_min: float) -> float:
+    """Return the rest [min] in which seeing no false positive rules a rate out at 95 %.
+
+    Parameters
+    ----------
+    rate_per_min : float
+        The false-positive rate to rule out [1/min] (0 or less: none needed).
+
+    Returns
+    -------
+    float
+        ``-ln(0.05) / rate`` (Poisson: no event in that time has probability 0.05).
+    """
+    if not rate_per_min > 0 or math.isinf(rate_per_min):
+        return 0.0
+    return float(-math.log(0.05) / rate_per_min)
 
 
 def _cv_score(m: Metrics) -> float:

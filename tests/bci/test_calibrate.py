@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from sklearn.base import clone
 
-from bci.calibrate import BrainSwitchCalibrator, CalibrationData
+from bci.calibrate import BrainSwitchCalibrator, CalibrationData, rest_needed_min
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.recordings import Recording
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
@@ -44,8 +44,38 @@ def test_few_trials_cannot_show_control() -> None:
     assert not cal._passes(0.6, 0.0, p)
     assert cal._passes(0.6, 0.0, 0.005)
     assert not cal._passes(0.4, 0.0, 0.001) and not cal._passes(0.9, 1.5, 0.001)
-    text = cal._verdict(0.6, 0.0, 0.32, p, False)
+    text = cal._verdict(0.6, 0.0, 0.32, p, False, 1.0, 3.0)
     assert "too few trials" in text and f"{p:.2f}" in text
+
+
+def test_the_rest_needed_is_poissons() -> None:
+    assert rest_needed_min(2.0) == pytest.approx(1.5, abs=0.01)  # -ln(0.05) / 2 per min
+    assert math.exp(-2.0 * rest_needed_min(2.0)) == pytest.approx(0.05)
+    assert rest_needed_min(1.0) > rest_needed_min(2.0) > 0.0
+    assert rest_needed_min(math.inf) == 0.0 == rest_needed_min(0.0)
+
+
+def test_a_calibration_without_rest_cannot_claim_a_false_positive_rate() -> None:
+    """Short rests and no rest baseline: too little rest to tell 2 FP/min, so not usable.
+
+    The same user with a rest baseline first (as EEGMMIDB's R01/R02) is usable. Without the
+    bound, the short-rest calibration passes the rest of the rule on ~1 min of rest.
+    """
+    user = EEGUser()
+    short = make_eeg_session(np.random.default_rng(31), user, n_trials=20, rest_s=(4.5, 6.0),
+                             lead_s=4.0)
+    cal = BrainSwitchCalibrator().fit(short)
+    q = cal.quality_
+    assert q["cv_rest_min"] < q["rest_needed_min"] == pytest.approx(1.5, abs=0.01)
+    assert q["cv_tpr"] >= 0.5 and q["cv_fp_per_min"] <= 1.0 and q["cv_chance_p"] <= 0.01
+    assert not cal.usable_ and "min of rest outside the trials" in q["verdict"]
+    assert "Record a minute of rest" in q["verdict"]
+    lenient = BrainSwitchCalibrator(usable_fp_bound_per_min=math.inf).fit(short)
+    assert lenient.usable_
+    rested = make_eeg_session(np.random.default_rng(31), user, n_trials=20,
+                              rest_s=(4.5, 6.0), lead_s=120.0)
+    cal = BrainSwitchCalibrator().fit(rested)
+    assert cal.usable_ and cal.quality_["cv_rest_min"] >= 1.5
 
 
 def test_json_round_trip(fitted: BrainSwitchCalibrator, tmp_path: Path) -> None:
