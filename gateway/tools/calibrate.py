@@ -3,7 +3,7 @@
 The tool follows a cue schedule in *stream time* (the live ``signal/*`` stream's own clock, so
 it works the same with an amplifier, an LSL node or a replay at any speed):
 
-- ``bci``: the seed's protocol: a rest lead, then trials of foot imagery (cue ``feet``, 4 s)
+- ``bci``: the seed's protocol: a minute of rest, then trials of foot imagery (cue ``feet``, 4 s)
   each followed by rest (8-12 s, jittered);
 - ``eog``: gaze targets at 5 deg (``short``) and 10 deg (``long``) in 8 directions, each shown
   for 2 s with a return to centre (2 s), in shuffled order, plus deliberate blink and rest
@@ -102,7 +102,7 @@ class CueSpec:
 
 
 def bci_schedule(n_trials: int = 20, *, imagery_s: float = 4.0,
-                 rest_s: tuple[float, float] = (8.0, 12.0), lead_s: float = 10.0,
+                 rest_s: tuple[float, float] = (8.0, 12.0), lead_s: float = 60.0,
                  seed: int = 0) -> list[CueSpec]:
     """Foot-imagery cues with jittered rests (the seed's protocol); ends with ``done``.
 
@@ -115,7 +115,9 @@ def bci_schedule(n_trials: int = 20, *, imagery_s: float = 4.0,
     rest_s : tuple of float
         Range of the rests between trials [s].
     lead_s : float
-        Time before the first cue [s].
+        Rest before the first cue [s]: a minute, as EEGMMIDB's baseline runs, so that the
+        calibration can tell its false-positive rate (``bci.calibrate``: ``usable`` needs
+        1.5 min of rest outside the trials; 10 trials of the rests above have about 1.4).
     seed : int
         Seed of the jitter.
 
