@@ -473,8 +473,7 @@ class BrainSwitchCalibrator(BaseEstimator):
                  rest_min: float, rest_needed: float) -> str:
         if ok:
             return "usable: the switch detects imagery in held-out calibration trials"
-        if (tpr >= self.usable_tpr and fp <= self.usable_fp_per_min
-                and p_chance <= self.usable_alpha):
+        if self._passes(tpr, fp, p_chance):  # all but the rest
             return (f"not usable yet: held-out TPR {tpr:.2f} at {fp:.2f} FP/min, but only "
                     f"{rest_min:.1f} min of rest outside the trials, too little to tell the "
                     f"false-positive rate (no false positive in {rest_needed:.1f} min rules "

@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python scripts/bci_oracle.py [--population dev] [--n 60] [--jobs 2]
-        [--out /tmp/bci_oracle]
+        [--ours docs/results/bci_population.json] [--out docs/results/bci_ceiling]
 
 A ceiling, not a method: for each user of ``scripts/bci_population.py`` (same seeds, same
 test recording) the switch is calibrated *on the test recording it is then scored on*, so
@@ -37,6 +37,7 @@ from bci.commands import run_detector
 from bci.metrics import score
 from bci.population import BrainUser, draw_user, make_session
 from bci.selection import trace
+from safety.errors import FesError
 
 COMMON: dict[str, Any] = {"target_fp_per_min": 0.5, "subtract_stimulation": False,
                           "refine_stimulation": False}
@@ -99,7 +100,7 @@ def evaluate_user(seed: int) -> dict[str, Any]:
     for name, kw in settings(user).items():
         try:
             fitted = BrainSwitchCalibrator(**(COMMON | kw)).fit(test)
-        except Exception as exc:  # a band the rate cannot carry: say so in the row
+        except FesError as exc:  # a band the rate cannot carry: say so in the row
             row[name] = {"error": str(exc)}
             continue
         m = score(run_detector(fitted.detector(test.fs_hz), x, test.fs_hz), events,
@@ -133,7 +134,7 @@ def summary(rows: list[dict[str, Any]], ours: dict[int, dict[str, Any]] | None =
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(ap, "/tmp/bci_oracle")
+    add_arguments(ap, "docs/results/bci_ceiling")
     ap.add_argument("--ours", type=Path, help="a bci_population.py JSON of the same users: "
                     "its ours and plain (calibrated on the calibration) beside the ceilings")
     args = ap.parse_args(argv)
