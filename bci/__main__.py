@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from bci import commands
+from bci.calibrate import TARGET_FP_PER_MIN
 from gateway import stim_frequency
 from gateway.node import add_client_arguments
 from gateway.recordings import add_recording_arguments
@@ -16,12 +17,25 @@ from safety.cli import make_parser, run_main
 PROG = "python -m bci"
 
 
+def _fit_options(p: argparse.ArgumentParser) -> None:
+    """Add the false-positive rate a calibration fitted here aims at, and its certification."""
+    p.add_argument("--target-fp-per-min", type=float, default=TARGET_FP_PER_MIN,
+                   help="false switches per minute of rest the threshold aims at (it aims at "
+                        "half of it; default %(default)g; a stop switch for a whole session "
+                        "may want 0.1). Ignored with a calibration JSON")
+    p.add_argument("--extrapolate-fp", action="store_true",
+                   help="certify a threshold by the log-linear fit of its false positives "
+                        "over the thresholds, where the calibration's rest is too short to "
+                        "count the target rate (rest minutes x target < 1)")
+
+
 def _common(p: argparse.ArgumentParser, *, calibration: bool = True) -> None:
     if calibration:
         p.add_argument("--calibration", required=True,
                        help="calibration recording (EDF+/BDF+/GDF) or a calibration JSON")
         p.add_argument("--calibration-crop", metavar="START:STOP",
                        help="use only this part of the calibration recording [s]")
+        _fit_options(p)
     p.add_argument("--input", required=True, help="recording to process")
     p.add_argument("--input-crop", metavar="START:STOP", help="use only this part [s]")
     p.add_argument("--derivation", default="Cz-FCz", help="'A-B' or one label (default Cz-FCz)")
@@ -41,6 +55,7 @@ def _fitted_calibration(p: argparse.ArgumentParser) -> None:
     p.add_argument("--derivation", default="Cz-FCz", help="bipolar 'A-B' or one channel label")
     p.add_argument("--target-label", default="feet",
                    help="annotation text of the foot-imagery events")
+    _fit_options(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -63,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--derivation", default="Cz-FCz", help="bipolar 'A-B' or one channel label")
     p.add_argument("--target-label", default="feet",
                    help="annotation text of the foot-imagery events (--input)")
+    _fit_options(p)
     p.add_argument("--out", help="with --input: the calibration JSON to write; with --session: "
                                  "the folder for the EDF+ recording and the JSON (default .)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")

@@ -64,7 +64,8 @@ from gateway.stim_template import (
 from safety.cli import read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
-__all__ = ["BrainSwitchCalibrator", "CalibrationData", "plain_calibrator", "rest_needed_min"]
+__all__ = ["TARGET_FP_PER_MIN", "BrainSwitchCalibrator", "CalibrationData", "plain_calibrator",
+           "rest_needed_min"]
 
 FORMAT = "fesgate.bci.calibration/1"
 PIPELINES = ("plain", "band-search", "band-search+gate", "discriminant")
@@ -152,6 +153,10 @@ class CalibrationData:
                                tuple((a, b) for a, b in kept if b > a), self.pulses)
 
 
+TARGET_FP_PER_MIN = 0.5
+"""The false-positive rate a calibration aims at by default [1/min] (at half of it on ties)."""
+
+
 class BrainSwitchCalibrator(BaseEstimator):
     """Per-user calibration of the brain switch (see the module docstring).
 
@@ -174,7 +179,9 @@ class BrainSwitchCalibrator(BaseEstimator):
     refractory_s : float or None
         Refractory period [s]; None: median event duration + 3 s.
     target_fp_per_min : float
-        False positives per minute the threshold aims at [1/min].
+        False positives per minute the threshold aims at [1/min] (a stop switch for a whole
+        session may want 0.1: one false stop in ten minutes; with a rest too short to count
+        that rate, only ``extrapolate_fp`` certifies a threshold for it).
     mains_hz : tuple of float
         Mains frequencies notched [Hz].
     cv_folds : int
@@ -232,7 +239,8 @@ class BrainSwitchCalibrator(BaseEstimator):
                  band_widths_hz: tuple[float, ...] = (4.0, 6.0, 8.0, 10.0),
                  band_step_hz: float = 1.0, average_s: float = 1.0,
                  dwell_grid_s: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5, 2.0),
-                 refractory_s: float | None = None, target_fp_per_min: float = 0.5,
+                 refractory_s: float | None = None,
+                 target_fp_per_min: float = TARGET_FP_PER_MIN,
                  mains_hz: tuple[float, ...] = (50.0, 60.0),
                  cv_folds: int = 5, min_events: int = 3, usable_tpr: float = 0.5,
                  usable_fp_per_min: float = 1.0, usable_alpha: float = 0.01,
@@ -304,6 +312,9 @@ class BrainSwitchCalibrator(BaseEstimator):
                 f"found {len(events)}")
         if not np.isfinite(data.signal).all():
             raise CalibrationError("calibration signal has NaN or infinite samples")
+        if not (np.isfinite(self.target_fp_per_min) and self.target_fp_per_min > 0):
+            raise ConfigError(f"target_fp_per_min must be a positive rate [1/min], got "
+                              f"{self.target_fp_per_min!r}")
         unknown = [p for p in self.pipelines if p not in PIPELINES]
         if unknown or not self.pipelines:
             raise ConfigError(f"unknown brain-switch pipelines {unknown}; known: "

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from bci.calibrate import BrainSwitchCalibrator, CalibrationData
+from bci.calibrate import TARGET_FP_PER_MIN, BrainSwitchCalibrator, CalibrationData
 from bci.erds import erds_map, plot_erds
 from bci.metrics import chance_tpr, score
 from bci.node import BciNode
@@ -68,8 +68,28 @@ def load_calibration(args: argparse.Namespace) -> BrainSwitchCalibrator:
     if path.suffix.lower() == ".json":
         return BrainSwitchCalibrator.load(path)
     rec = _crop(read_input(args, path), getattr(args, "calibration_crop", None))
-    cal = BrainSwitchCalibrator(derivation=args.derivation, target_label=args.target_label)
-    return cal.fit(rec)
+    return calibrator(args, args.target_label).fit(rec)
+
+
+def calibrator(args: argparse.Namespace, target_label: str) -> BrainSwitchCalibrator:
+    """Return the unfitted calibrator the command line asks for.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        ``--derivation``, ``--target-fp-per-min`` and ``--extrapolate-fp``.
+    target_label : str
+        Annotation text of the foot-imagery events.
+
+    Returns
+    -------
+    BrainSwitchCalibrator
+        Not fitted.
+    """
+    return BrainSwitchCalibrator(
+        derivation=args.derivation, target_label=target_label,
+        target_fp_per_min=getattr(args, "target_fp_per_min", TARGET_FP_PER_MIN),
+        extrapolate_fp=bool(getattr(args, "extrapolate_fp", False)))
 
 
 OFFLINE_CHUNK_S = 10.0
@@ -196,8 +216,7 @@ def calibrate(args: argparse.Namespace) -> int:
     """
     if args.session is not None:
         return run_live(args, CalibrationKind.BCI, bci_schedule(args.trials or 20, seed=args.seed),
-                        BrainSwitchCalibrator(derivation=args.derivation,
-                                              target_label="feet").fit)
+                        calibrator(args, "feet").fit)
     cal = load_calibration(args)
     if args.out:
         cal.save(args.out)

@@ -5,19 +5,20 @@
 1. A synthetic patient: calibration sessions (EEG with foot imagery ending in a minute of
    low-level stimulation, so the brain switch learns the pulse artefact; EOG gaze targets),
    then the session's EEG (foot imagery at 8 s to start, at 50 s to stop, while the legs are
-   stimulated) and EOG (a look up 1 s after the patient sees the switch fire, to confirm the
-   start; a short look right at 36 s to raise the cadence target, a blink storm at 40-48 s,
-   spontaneous blinks), written to EDF+, and the patient's artefact transfer (issue 23). The
-   patient's reaction follows the calibrated switch on this EEG (run offline here, as the
-   patient watches the bar), so the script holds whatever band, dwell and latency the
-   calibration chose.
+   stimulated; each again 8 s later if the patient saw no switch) and EOG (a look up 1 s after the
+   patient sees the switch fire, to confirm the start; a short look right at 36 s to raise
+   the cadence target, a blink storm at 40-48 s, spontaneous blinks), written to EDF+, and
+   the patient's artefact transfer (issue 23). The patient's reaction follows the calibrated
+   switch on this EEG (run offline here, as the patient watches the bar), so the script
+   holds whatever band, dwell and latency the calibration chose. The switch is calibrated
+   for :data:`STOP_SWITCH_FP_PER_MIN`, a stop switch's rate.
 2. Processes: ``plant_sim serve`` (the plant and its RehaStim2 on a pty, or ``--device
    canopen``; it plays the patient's EEG and EOG live and adds the pulse artefacts of what the
    gateway stimulates and the pedalling sway of its plant, :mod:`plant_sim.live_signals`),
    ``gateway run`` (router; ScienceMode2 link to that pty, or CANopen over slcan), ``bci run``
    and ``eog run`` (both follow the gateway's ``stim`` to place the pulses), and the
    clinician's ``gateway console arm``.
-3. The scripted fault: at 62 s the stimulator link is lost (serial unplug, or the CANopen node's
+3. The scripted fault: at 68 s the stimulator link is lost (serial unplug, or the CANopen node's
    heartbeat stops): zero output and estop.
 4. A summary, and the session report (``<out>/report/index.html``), whose path is the last line.
 """
@@ -58,15 +59,27 @@ from plant_sim.params import ARTIFACT_RATIO
 from safety.journal import read_journal
 from safety.limits import StimLimits
 
-__all__ = ["run_scenario"]
+__all__ = ["calibrate_switch", "run_scenario"]
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 SESSION = "demo"
-DURATION_S = 75.0
-FAULT_AT_S = 62.0
+DURATION_S = 80.0
+FAULT_AT_S = 68.0
+START_IMAGERY_S = 8.0
+"""The patient's start: foot imagery [s]."""
 STOP_IMAGERY_S = 50.0
 """The patient's stop: foot imagery while the legs are stimulated [s]."""
+AGAIN_AFTER_S = 8.0
+"""A patient who sees no switch by the end of an attempt's hit window (onset, 4 s of imagery
+and 4 s for the rebound) imagines again then [s after the onset]."""
+STOP_SWITCH_FP_PER_MIN = 0.1
+"""The false-positive rate the demo's switch is calibrated for [1/min]: the switch stops a
+running session, so the clinician asks for one false stop in ten minutes rather than the
+calibrator's default 0.5. The calibration's 5 minutes of rest cannot count that rate, so the
+calibrator takes the conservative edge of its widest plateau (no extrapolation; on 12
+default patients 0.008 false switches per idle minute at a median TPR of 0.93 against 0.26
+at 0.97 by default; docs/results/stop_switch_rate.md): a missed switch the patient repeats."""
 CADENCE_UP_S = 36.0
 """A short look right (cadence up): after the gaze canceller's first 20 s of stimulation [s]."""
 STORM_S = (40.0, 48.0)
@@ -119,30 +132,18 @@ def make_patient(folder: Path, seed: int = 2,
     """
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    art_rng = np.random.default_rng([seed, 23])
     user = EEGUser()
-    artifacts = ArtifactSet(
-        ArtifactPatient.draw(art_rng, peak_ratio=artifact_ratio, beta_uV=user.upper_beta_uV),
-        ArtifactPatient.draw(art_rng, peak_ratio=artifact_ratio, beta_uV=1.2),
-        (float(art_rng.uniform(0, 2 * np.pi)), float(art_rng.uniform(0, 2 * np.pi)),
-         float(art_rng.uniform(0, 2 * np.pi))))
+    bci_cal, artifacts = calibrate_switch(rng, seed, artifact_ratio)
     write_artifacts(folder / "artifacts.json", artifacts)
-    gaps = 4.0 + rng.uniform(8.0, 12.0, CALIBRATION_TRIALS - 1)
-    onsets = (60.0 + np.concatenate([[0.0], np.cumsum(gaps)])).tolist()
-    end = onsets[-1] + 14.0 + CALIBRATION_STIM_S
-    cal = make_eeg_session(rng, user, imagery_at_s=onsets, duration_s=end)
-    bci_cal = BrainSwitchCalibrator().fit(with_stimulated_rest(cal, artifacts.eeg, art_rng))
     bci_cal.save(folder / "bci-calibration.json")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         eog_cal = GazeCalibrator(lowpass_hz=GAZE_LOWPASS_HZ).fit(
             make_eog_session(rng, n_per_class=3))
     eog_cal.save(folder / "eog-calibration.json")
-    eeg = make_eeg_session(rng, user, n_trials=0, imagery_at_s=[8.0, STOP_IMAGERY_S],
-                           duration_s=DURATION_S)
+    eeg, fired = _session_eeg(rng, user, bci_cal)
     # the patient, ready from 5 s, confirms the first switch they see fire
-    seen = [t for t in run_detector(bci_cal.detector(eeg.fs_hz), eeg.derivation("Cz-FCz"),
-                                    eeg.fs_hz) if 5.0 < t < 20.0]
+    seen = [t for t in fired if 5.0 < t < START_IMAGERY_S + AGAIN_AFTER_S + 8.0]
     confirm_s = round(seen[0] + REACTION_S, 3) if seen else 11.5
     storm = [Trial(STORM_S[0] + k, "blink") for k in range(9)]
     eog_rng_state = rng.bit_generator.state
@@ -163,6 +164,70 @@ def make_patient(folder: Path, seed: int = 2,
     return {"bci": folder / "bci-calibration.json", "eog": folder / "eog-calibration.json",
             "eeg": folder / "session-eeg.edf", "eog_rec": folder / "session-eog.edf",
             "artifacts": folder / "artifacts.json", "confirm_s": folder / "confirm_s"}
+
+
+def calibrate_switch(rng: np.random.Generator, seed: int, artifact_ratio: float = ARTIFACT_RATIO,
+                     **calibrator: Any) -> tuple[BrainSwitchCalibrator, ArtifactSet]:
+    """Draw the patient's artefact transfer and fit the brain switch on their calibration.
+
+    The calibration: a minute of rest, :data:`CALIBRATION_TRIALS` foot-imagery trials of the
+    default :class:`bci.synthetic.EEGUser` with 8-12 s rests, then low-level stimulation
+    (:func:`bci.stim_artifacts.with_stimulated_rest`), so that the switch learns the pulses.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The patient's generator (the session's recordings are drawn from it afterwards).
+    seed : int
+        The patient's seed (the artefact transfer's generator).
+    artifact_ratio : float
+        Pulse spike at Cz over the beta RMS (0: no artefacts).
+    **calibrator
+        :class:`bci.calibrate.BrainSwitchCalibrator` settings (default: the demo's,
+        ``target_fp_per_min`` :data:`STOP_SWITCH_FP_PER_MIN`).
+
+    Returns
+    -------
+    tuple
+        The fitted calibration and the artefact transfer (EEG, EOG, phases).
+    """
+    art_rng = np.random.default_rng([seed, 23])
+    user = EEGUser()
+    artifacts = ArtifactSet(
+        ArtifactPatient.draw(art_rng, peak_ratio=artifact_ratio, beta_uV=user.upper_beta_uV),
+        ArtifactPatient.draw(art_rng, peak_ratio=artifact_ratio, beta_uV=1.2),
+        (float(art_rng.uniform(0, 2 * np.pi)), float(art_rng.uniform(0, 2 * np.pi)),
+         float(art_rng.uniform(0, 2 * np.pi))))
+    gaps = 4.0 + rng.uniform(8.0, 12.0, CALIBRATION_TRIALS - 1)
+    onsets = (60.0 + np.concatenate([[0.0], np.cumsum(gaps)])).tolist()
+    end = onsets[-1] + 14.0 + CALIBRATION_STIM_S
+    cal = make_eeg_session(rng, user, imagery_at_s=onsets, duration_s=end)
+    settings: dict[str, Any] = {"target_fp_per_min": STOP_SWITCH_FP_PER_MIN} | calibrator
+    return (BrainSwitchCalibrator(**settings).fit(
+        with_stimulated_rest(cal, artifacts.eeg, art_rng)), artifacts)
+
+
+def _session_eeg(rng: np.random.Generator, user: EEGUser, cal: BrainSwitchCalibrator
+                 ) -> tuple[Recording, list[float]]:
+    """Return the session's EEG and the switch's detections on it (offline, as the patient sees).
+
+    Imagery at :data:`START_IMAGERY_S` (start) and :data:`STOP_IMAGERY_S` (stop); a patient
+    who sees no switch within :data:`AGAIN_AFTER_S` of either imagines once more then (the
+    EEG drawn again from the same state, with the second attempts).
+    """
+    state = rng.bit_generator.state
+    onsets = [START_IMAGERY_S, STOP_IMAGERY_S]
+    for attempt in range(2):
+        rng.bit_generator.state = state
+        eeg = make_eeg_session(rng, user, n_trials=0, imagery_at_s=sorted(onsets),
+                               duration_s=DURATION_S)
+        fired = run_detector(cal.detector(eeg.fs_hz), eeg.derivation("Cz-FCz"), eeg.fs_hz)
+        again = [t0 + AGAIN_AFTER_S for t0 in (START_IMAGERY_S, STOP_IMAGERY_S)
+                 if not any(t0 < t < t0 + AGAIN_AFTER_S for t in fired)]
+        if attempt or not again:
+            break
+        onsets += again
+    return eeg, fired
 
 
 def _confirmed(cal: GazeCalibrator, eog: Recording, switch_s: float) -> bool:
@@ -301,7 +366,8 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print, seed
             serve.stdin.flush()
             say(f"[patient] EEG and EOG live ({DURATION_S:.0f} s), with the stimulation's "
                 "pulse artefacts and the pedalling: imagery at 8 s (start) and "
-                f"{STOP_IMAGERY_S:.0f} s (stop, stimulated), gaze up at "
+                f"{STOP_IMAGERY_S:.0f} s (stop, stimulated; each again {AGAIN_AFTER_S:.0f} s "
+                "later if no switch is seen), gaze up at "
                 f"{files['confirm_s'].read_text().strip()} s (confirm), right "
                 f"at {CADENCE_UP_S:.0f} s (cadence up), blink storm "
                 f"{STORM_S[0]:.0f}-{STORM_S[1]:.0f} s")

@@ -47,9 +47,15 @@ from bci.stim_artifacts import (
 from gateway.recordings import Recording
 from gateway.stim_template import Pulses, pulses_from_annotations
 
-METHODS = ("ours", "ours-template-only", "ours-no-subtraction", "plain")
+ALL_METHODS = ("ours", "ours-template-only", "ours-no-subtraction", "plain", "ours-stop-switch")
 """``ours``: the calibration's template, refined on the session's own stimulation (the default);
-``ours-template-only``: the calibration's template alone (before issue 23's refinement)."""
+``ours-template-only``: the calibration's template alone (before issue 23's refinement);
+``ours-stop-switch``: ours calibrated for a stop switch's rate, ``target_fp_per_min`` 0.1 (as
+``./run demo``; ``docs/results/stop_switch_rate.md``)."""
+DEFAULT_METHODS = ALL_METHODS[:4]
+METHODS: tuple[str, ...] = DEFAULT_METHODS
+"""The methods of this run (``--methods``; the workers inherit it)."""
+STOP_SWITCH_FP_PER_MIN = 0.1
 PEAK_RATIO = 50.0
 
 
@@ -88,14 +94,19 @@ def evaluate_user(seed: int, peak_ratio: float = PEAK_RATIO) -> dict[str, Any]:
     stim, pulses, events = stimulated(test, patient, art_rng)
     row: dict[str, Any] = {"seed": seed, "responder": user.responder, "fs_hz": user.fs_hz,
                            "peak_gain": user.peak_gain}
-    ests = (("ours", BrainSwitchCalibrator()),
-            ("ours-no-subtraction", BrainSwitchCalibrator(subtract_stimulation=False)),
-            ("plain", plain_calibrator()))
-    for name, est in ests:
+    ests = {"ours": BrainSwitchCalibrator,
+            "ours-no-subtraction": partial(BrainSwitchCalibrator, subtract_stimulation=False),
+            "plain": plain_calibrator,
+            "ours-stop-switch": partial(BrainSwitchCalibrator,
+                                        target_fp_per_min=STOP_SWITCH_FP_PER_MIN)}
+    wanted = [n for n in ests if n in METHODS or (n == "ours" and "ours-template-only" in METHODS)]
+    for name in wanted:
+        est = ests[name]()
         t0 = time.perf_counter()
         fitted = est.fit(cal)
-        variants = [(name, est.refine_stimulation),
-                    *([("ours-template-only", False)] if name == "ours" else [])]
+        variants = [v for v in [(name, est.refine_stimulation),
+                                *([("ours-template-only", False)] if name == "ours" else [])]
+                    if v[0] in METHODS]
         for shown, refine in variants:
             row[shown] = {"usable": bool(fitted.usable_), "fit_s": time.perf_counter() - t0}
             for cond, rec in (("off", test), ("on", stim)):
@@ -134,7 +145,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, len(METHODS), figsize=(4 * len(METHODS), 7.5))
+    fig, axes = plt.subplots(2, len(METHODS), figsize=(4 * len(METHODS), 7.5), squeeze=False)
     for j, m in enumerate(METHODS):
         sel = [r for r in rows if r[m]["usable"]]
         for i, (k, lim) in enumerate((("tpr", 1.0), ("fp_per_min", 3.0))):
@@ -153,7 +164,11 @@ def main(argv: list[str] | None = None) -> int:
     add_arguments(ap, "docs/results/bci_stimulation")
     ap.add_argument("--peak-ratio", type=float, default=PEAK_RATIO,
                     help="pulse spike at Cz over the user's beta RMS")
+    ap.add_argument("--methods", nargs="+", choices=ALL_METHODS, default=list(METHODS),
+                    help="methods to run (default: the first four)")
     args = ap.parse_args(argv)
+    global METHODS
+    METHODS = tuple(args.methods)
     ratio = args.peak_ratio
     rows, wall_s = run(partial(evaluate_user, peak_ratio=ratio), seeds(args), args.jobs,
                        _describe)
@@ -161,7 +176,9 @@ def main(argv: list[str] | None = None) -> int:
     lines = [f"# Brain switch with stimulation off and on ({args.population} population, "
              f"pulse spikes {ratio:g}x beta)", "",
              f"`.venv/bin/python scripts/bci_stimulation.py --population {args.population} "
-             f"--n {args.n} --peak-ratio {ratio:g}` ({wall_s:.0f} s)", "", *summary(rows), "",
+             f"--n {args.n} --peak-ratio {ratio:g}"
+             + ("" if DEFAULT_METHODS == METHODS else f" --methods {' '.join(METHODS)}")
+             + f"` ({wall_s:.0f} s)", "", *summary(rows), "",
              f"![on against off per user]({out.with_suffix('.png').name})", ""]
     report(out, rows, lines, plot)
     return 0

@@ -8,10 +8,11 @@ Usage::
 Runs ``python -m plant_sim demo --seed S`` (every part its own process; ``plant_sim serve``
 plays the patient's EEG and EOG live and adds the pulse artefacts of what the gateway
 stimulates, :mod:`plant_sim.live_signals`) for each seed and reads its session log: did the
-patient's brain switch start the session, and did the foot imagery at 50 s, while the legs
-were stimulated, stop it (``running -> armed`` by a patient switch before the scripted link
-fault at 62 s)? Also counted: brain switch events while stimulating other than the stop (false
-switches) and gaze commands while stimulating outside the patient's look right.
+patient's brain switch start the session, and did the foot imagery at 50 s (again at 58 s if
+the patient saw no stop), while the legs were stimulated, stop it (``running -> armed`` by a
+patient switch before the scripted link fault at 68 s)? Also counted: brain switch events
+while stimulating other than the stop (false switches) and gaze commands while stimulating
+outside the patient's look right.
 Issue 23's target: the stop succeeds in 10 of 10 seeded runs.
 """
 
@@ -27,10 +28,11 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from bci.metrics import HIT_AFTER_S, HIT_BEFORE_S
+from gateway.recordings import read_recording
+from plant_sim.e2e import CADENCE_UP_S, FAULT_AT_S, STOP_IMAGERY_S
+
 ROOT = Path(__file__).resolve().parents[1]
-STOP_IMAGERY_S = 50.0
-FAULT_AT_S = 62.0
-CADENCE_UP_S = 36.0
 
 
 def run_one(seed: int, ratio: float, folder: Path) -> dict[str, Any]:
@@ -48,6 +50,15 @@ def run_one(seed: int, ratio: float, folder: Path) -> dict[str, Any]:
     return read_run(row, out)
 
 
+def stop_windows(out: Path) -> list[tuple[float, float]]:
+    """The hit windows of the patient's stop imagery (``contracts.md``: onset + 0.5 s to the
+    end + 3 s), from the session EEG's annotations: a switch outside them is a false one,
+    also when it stops the session after the stop imagery began."""
+    rec = read_recording(out / "patient" / "session-eeg.edf")
+    return [(a.onset_s + HIT_AFTER_S, a.onset_s + a.duration_s + HIT_BEFORE_S)
+            for a in rec.events("feet") if a.onset_s >= STOP_IMAGERY_S]
+
+
 def read_run(row: dict[str, Any], out: Path) -> dict[str, Any]:
     """Add to ``row`` what the session log of the run in ``out`` says."""
     log = json.loads((out / "session-log.json").read_text())
@@ -60,11 +71,13 @@ def read_run(row: dict[str, Any], out: Path) -> dict[str, Any]:
                started_s=None if start is None else start["t"],
                stopped_s=None if end is None else end["t"],
                stopped_by=None if end is None else end["reason"][:40])
-    row["stop_ok"] = (end is not None and "patient switch" in end["reason"]
-                      and STOP_IMAGERY_S < end["t"] < FAULT_AT_S)
+    windows = stop_windows(out)
     on = (start["t"], end["t"] if end else FAULT_AT_S) if start else (0.0, 0.0)
-    switches = [m["t"] for m in log["cmd/bci"] if on[0] + 0.5 < m["t"] <= on[1] + 0.05
-                and not STOP_IMAGERY_S < m["t"] < STOP_IMAGERY_S + 8.0]
+    switches = [m["t_s"] for m in log["cmd/bci"] if on[0] + 0.5 < m["t"] <= on[1] + 0.05]
+    hits = [t for t in switches if any(a <= t <= b for a, b in windows)]
+    row["stop_ok"] = (end is not None and "patient switch" in end["reason"]
+                      and bool(hits) and end["t"] < FAULT_AT_S)
+    switches = [t for t in switches if t not in hits]
     gaze = [m for m in log["cmd/eog"] if on[0] + 0.5 < m["t"] < on[1]  # not the confirm
             and not abs(m["t_s"] - CADENCE_UP_S) < 2.0]
     row["stimulated_s"] = round(on[1] - on[0], 1)

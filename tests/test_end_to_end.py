@@ -23,7 +23,9 @@ from typing import Any
 
 import pytest
 
+from bci.metrics import HIT_AFTER_S
 from plant_sim.demo_replay import replay_gaze
+from plant_sim.e2e import FAULT_AT_S, STOP_IMAGERY_S
 from safety.journal import read_journal
 from tests.browser import Browser, chromium_path
 
@@ -93,7 +95,9 @@ def test_demo_session_end_to_end(demos: dict[str, tuple[Any, Path]], device: str
     late = re.findall(r"'late_pulses': (\d+)", (tmp_path / "logs" / "eog-run.log").read_text())
     assert late and (again["replayed"] == again["live"] or int(late[-1]) > 0), again
     stop = next(s for s in log["state"] if s["phase"] == "armed" and s["t"] > 0)
-    assert "patient switch" in stop["reason"] and 50.0 < stop["t"] < 62.0  # stimulated stop
+    # by the patient's stop imagery (in its hit window, contracts.md), while stimulated
+    assert "patient switch" in stop["reason"]
+    assert STOP_IMAGERY_S + HIT_AFTER_S < stop["t"] < FAULT_AT_S
     assert any(m["channels"] for m in log["stim"] if 45.0 < m["t"] < 50.0)
     journal = read_journal(tmp_path / "journal" / "demo.jsonl")
     recorded = [r["after"] for r in journal if r["kind"] == "phase"]

@@ -9,6 +9,8 @@ import pytest
 from sklearn.base import clone
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData, rest_needed_min
+from bci.commands import run_detector
+from bci.metrics import Event, score
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.recordings import Recording
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
@@ -76,6 +78,31 @@ def test_a_calibration_without_rest_cannot_claim_a_false_positive_rate() -> None
                               rest_s=(4.5, 6.0), lead_s=120.0)
     cal = BrainSwitchCalibrator().fit(rested)
     assert cal.usable_ and cal.quality_["cv_rest_min"] >= 1.5
+
+
+def test_a_lower_false_positive_target_gives_fewer_false_switches() -> None:
+    # the demo's stop switch (0.1/min: more than the calibration's rest can count, so the
+    # conservative edge of the widest plateau) against the default (0.5/min) on three
+    # default users' 10 minutes of idle EEG: fewer false switches, the trials still detected
+    counts = {0.5: 0, 0.1: 0}
+    hits = {0.5: 0, 0.1: 0}
+    for seed in range(3):
+        cal = make_eeg_session(np.random.default_rng([seed, 1]), EEGUser(), n_trials=20)
+        idle = make_eeg_session(np.random.default_rng([seed, 2]), EEGUser(), n_trials=0,
+                                imagery_at_s=[], duration_s=600.0)
+        trials = make_eeg_session(np.random.default_rng([seed, 3]), EEGUser(), n_trials=10,
+                                  lead_s=10.0)
+        for target in counts:
+            fitted = BrainSwitchCalibrator(target_fp_per_min=target).fit(cal)
+            counts[target] += len(run_detector(fitted.detector(idle.fs_hz),
+                                               idle.derivation("Cz-FCz"), idle.fs_hz, 10.0))
+            found = run_detector(fitted.detector(trials.fs_hz), trials.derivation("Cz-FCz"),
+                                 trials.fs_hz, 10.0)
+            events = [Event(a.onset_s, a.duration_s) for a in trials.events("feet")]
+            hits[target] += score(found, events, trials.duration_s).hits
+    assert counts[0.1] < counts[0.5], counts
+    assert counts[0.1] <= 0.25 * 30, counts  # at most 0.25/min over the 30 idle minutes
+    assert hits[0.1] >= 0.8 * 30, hits
 
 
 def test_json_round_trip(fitted: BrainSwitchCalibrator, tmp_path: Path) -> None:

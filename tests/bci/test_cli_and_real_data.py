@@ -75,6 +75,25 @@ def test_bad_input_one_line_error(edf_pair: tuple[Path, Path], extra: list[str],
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
 
 
+def test_the_clinician_sets_the_false_positive_rate(edf_pair: tuple[Path, Path], tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    cal, rec = edf_pair
+    out = tmp_path / "stop-switch.json"
+    code, _, _ = _run(["calibrate", "--input", str(cal), "--target-fp-per-min", "0.1",
+                       "--extrapolate-fp", "--out", str(out)], capsys)
+    assert code in (0, 3)  # usable or not: the file is written either way
+    saved = json.loads(out.read_text())
+    assert saved["settings"]["target_fp_per_min"] == 0.1
+    assert saved["settings"]["extrapolate_fp"] is True
+    code, strict, _ = _run(["detect", "--calibration", str(out), "--input", str(rec), "--json"],
+                           capsys)
+    assert code == 0 and strict["calibration"]["threshold"] == saved["threshold"]
+    code, _, err = _run(["detect", "--calibration", str(cal), "--input", str(rec),
+                         "--target-fp-per-min", "-1", "--json"], capsys)
+    assert code == 1 and "target_fp_per_min must be a positive rate" in err
+    assert err.count("\n") == 1
+
+
 def test_missing_file_exit_code(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "bci", "detect", "--calibration",
                            str(tmp_path / "a.edf"), "--input", str(tmp_path / "b.edf"), "--json"],
