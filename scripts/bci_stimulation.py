@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     add_arguments(ap, "docs/results/bci_stimulation")
     ap.add_argument("--peak-ratio", type=float, default=PEAK_RATIO,
                     help="pulse spike at Cz over the user's beta RMS")
-    ap.add_argument("--methods", nargs="+", choices=ALL_METHODS, default=list(METHODS),
+    ap.add_argument("--methods", nargs="+", choices=ALL_METHODS, default=list(DEFAULT_METHODS),
                     help="methods to run (default: the first four)")
     args = ap.parse_args(argv)
     global METHODS
