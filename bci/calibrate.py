@@ -180,8 +180,10 @@ class BrainSwitchCalibrator(BaseEstimator):
         Refractory period [s]; None: median event duration + 3 s.
     target_fp_per_min : float
         False positives per minute the threshold aims at [1/min] (a stop switch for a whole
-        session may want 0.1: one false stop in ten minutes; with a rest too short to count
-        that rate, only ``extrapolate_fp`` certifies a threshold for it).
+        session may want 0.1: one false stop in ten minutes). With a rest too short to count
+        the rate only ``extrapolate_fp`` certifies a threshold for it; without it the choice
+        is the top of the widest plateau of hits minus false positives, conservative when the
+        rest shows no false positive.
     mains_hz : tuple of float
         Mains frequencies notched [Hz].
     cv_folds : int

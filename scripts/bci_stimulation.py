@@ -46,6 +46,7 @@ from bci.stim_artifacts import (
 )
 from gateway.recordings import Recording
 from gateway.stim_template import Pulses, pulses_from_annotations
+from plant_sim.e2e import STOP_SWITCH_FP_PER_MIN
 
 ALL_METHODS = ("ours", "ours-template-only", "ours-no-subtraction", "plain", "ours-stop-switch")
 """``ours``: the calibration's template, refined on the session's own stimulation (the default);
@@ -55,7 +56,6 @@ ALL_METHODS = ("ours", "ours-template-only", "ours-no-subtraction", "plain", "ou
 DEFAULT_METHODS = ALL_METHODS[:4]
 METHODS: tuple[str, ...] = DEFAULT_METHODS
 """The methods of this run (``--methods``; the workers inherit it)."""
-STOP_SWITCH_FP_PER_MIN = 0.1
 PEAK_RATIO = 50.0
 
 

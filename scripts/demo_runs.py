@@ -28,7 +28,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from bci.metrics import HIT_AFTER_S, HIT_BEFORE_S
+from bci.calibrate import CalibrationData
 from gateway.recordings import read_recording
 from plant_sim.e2e import CADENCE_UP_S, FAULT_AT_S, STOP_IMAGERY_S
 
@@ -55,8 +55,8 @@ def stop_windows(out: Path) -> list[tuple[float, float]]:
     end + 3 s), from the session EEG's annotations: a switch outside them is a false one,
     also when it stops the session after the stop imagery began."""
     rec = read_recording(out / "patient" / "session-eeg.edf")
-    return [(a.onset_s + HIT_AFTER_S, a.onset_s + a.duration_s + HIT_BEFORE_S)
-            for a in rec.events("feet") if a.onset_s >= STOP_IMAGERY_S]
+    return [e.window for e in CalibrationData.from_recording(rec).events
+            if e.onset_s >= STOP_IMAGERY_S]
 
 
 def read_run(row: dict[str, Any], out: Path) -> dict[str, Any]:

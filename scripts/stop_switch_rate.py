@@ -10,10 +10,10 @@ Each seed is one default patient calibrated as ``./run demo`` calibrates them
 with the demo's stop-switch rate (``target_fp_per_min`` 0.1: the conservative edge of the
 widest plateau, as 5 minutes of rest cannot count it), with the same rate certified by the
 log-linear fit (``extrapolate_fp``) and with the calibrator's default (0.5), all from the same
-recording. Both switches then run (streaming, 10 s
-chunks) over 20 minutes of the patient's idle EEG (false switches per minute) and a session of
-40 foot-imagery trials (TPR), both new. The demo needs about 40 s of stimulated idle before its
-stop without a false switch: ``1 - exp(-rate x 40 s)`` of runs lose the stop to one.
+recording. Each switch then runs (streaming, 10 s chunks) over 20 minutes of the patient's
+idle EEG (false switches per minute) and a session of 40 foot-imagery trials (TPR), both new.
+The demo needs about 40 s of stimulated idle before its stop without a false switch:
+``1 - exp(-rate x 40 s)`` of runs lose the stop to one.
 Writes ``<out>.json`` and ``<out>.md``.
 """
 
@@ -27,8 +27,9 @@ from typing import Any
 import numpy as np
 from population_common import distribution, run, write
 
+from bci.calibrate import CalibrationData
 from bci.commands import run_detector
-from bci.metrics import Event, score
+from bci.metrics import score
 from bci.synthetic import EEGUser, make_eeg_session
 from plant_sim.e2e import STOP_SWITCH_FP_PER_MIN, calibrate_switch
 
@@ -43,12 +44,12 @@ default, fitted on the same recording."""
 
 
 def evaluate(seed: int) -> dict[str, Any]:
-    """Fit both settings on the patient's calibration; score them on new idle and trials."""
+    """Fit each setting on the patient's calibration; score it on new idle EEG and trials."""
     test_rng = np.random.default_rng([seed, 7])
     user = EEGUser()
     idle = make_eeg_session(test_rng, user, n_trials=0, imagery_at_s=[], duration_s=IDLE_S)
     trials = make_eeg_session(test_rng, user, n_trials=TRIALS, lead_s=10.0)
-    events = [Event(a.onset_s, a.duration_s) for a in trials.events("feet")]
+    events = CalibrationData.from_recording(trials).events
     row: dict[str, Any] = {"seed": seed}
     for name, settings in CONFIGS.items():
         cal, _ = calibrate_switch(np.random.default_rng(seed), seed, **settings)

@@ -10,7 +10,7 @@ from sklearn.base import clone
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData, rest_needed_min
 from bci.commands import run_detector
-from bci.metrics import Event, score
+from bci.metrics import score
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.recordings import Recording
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
@@ -98,7 +98,7 @@ def test_a_lower_false_positive_target_gives_fewer_false_switches() -> None:
                                                idle.derivation("Cz-FCz"), idle.fs_hz, 10.0))
             found = run_detector(fitted.detector(trials.fs_hz), trials.derivation("Cz-FCz"),
                                  trials.fs_hz, 10.0)
-            events = [Event(a.onset_s, a.duration_s) for a in trials.events("feet")]
+            events = CalibrationData.from_recording(trials).events
             hits[target] += score(found, events, trials.duration_s).hits
     assert counts[0.1] < counts[0.5], counts
     assert counts[0.1] <= 0.25 * 30, counts  # at most 0.25/min over the 30 idle minutes
