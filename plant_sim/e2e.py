@@ -78,8 +78,10 @@ STOP_SWITCH_FP_PER_MIN = 0.1
 running session, so the clinician asks for one false stop in ten minutes rather than the
 calibrator's default 0.5. The calibration's 5 minutes of rest cannot count that rate, so the
 calibrator takes the conservative edge of its widest plateau (no extrapolation; on 12
-default patients 0.008 false switches per idle minute at a median TPR of 0.93 against 0.26
-at 0.97 by default; docs/results/stop_switch_rate.md): a missed switch the patient repeats."""
+default patients, the ones the setting was chosen on, 0.008 false switches per idle minute
+at a median TPR of 0.93 against 0.26 at 0.97 by default; on 12 held-back ones 0.11 at 0.93
+against 0.28 at 0.96; docs/results/stop_switch_rate*.md): a missed switch the patient
+repeats."""
 CADENCE_UP_S = 36.0
 """A short look right (cadence up): after the gaze canceller's first 20 s of stimulation [s]."""
 STORM_S = (40.0, 48.0)
