@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,7 @@ from bci.stim_artifacts import ArtifactPatient, StimPeriod, with_stimulation
 from bci.synthetic import EEGUser, make_eeg_session
 from gateway.node import announce_calibration, client_config, serve
 from gateway.profile import StimProfile
-from gateway.recordings import Recording, read_input, write_recording
+from gateway.recordings import Recording, derivation_labels, read_input, write_recording
 from gateway.stim_frequency import choose_frequency
 from gateway.stim_template import Pulses, chunk_pulses, recording_pulses
 from gateway.tools.calibrate import CalibrationKind, bci_schedule, run_live
@@ -67,7 +68,8 @@ def load_calibration(args: argparse.Namespace) -> BrainSwitchCalibrator:
     path = Path(args.calibration)
     if path.suffix.lower() == ".json":
         return BrainSwitchCalibrator.load(path)
-    rec = _crop(read_input(args, path), getattr(args, "calibration_crop", None))
+    rec = _crop(read_input(args, path, channels=_derivation(args.derivation)),
+                getattr(args, "calibration_crop", None))
     return calibrator(args, args.target_label).fit(rec)
 
 
@@ -99,12 +101,14 @@ half the time of 1 s chunks (fewer calls, still in the cache; ``bench/bci_detect
 
 
 def run_detector(detector: BrainSwitchDetector, x: np.ndarray, fs_hz: float,
-                 chunk_s: float = 0.032, pulses: Pulses | None = None) -> list[float]:
+                 chunk_s: float = OFFLINE_CHUNK_S, pulses: Pulses | None = None) -> list[float]:
     """Feed ``x`` to the streaming detector in chunks of ``chunk_s`` [s]; return detections [s].
 
-    The default is live-sized (32 ms); the offline commands use :data:`OFFLINE_CHUNK_S`.
-    ``pulses``: the stimulation given meanwhile (each chunk gets those up to its end, as a
-    live node learns them from the gateway's ``stim`` before the EEG they reach).
+    The default is :data:`OFFLINE_CHUNK_S`; a live node's chunks are about 32 ms, which gives
+    the same detections (the detector is chunk-invariant, tests/bci/test_online.py) at about
+    60 times the cost offline. ``pulses``: the stimulation given meanwhile (each chunk gets
+    those up to its end, as a live node learns them from the gateway's ``stim`` before the
+    EEG they reach).
 
     Parameters
     ----------
@@ -115,7 +119,7 @@ def run_detector(detector: BrainSwitchDetector, x: np.ndarray, fs_hz: float,
     fs_hz : float
         Its rate [Hz].
     chunk_s : float
-        Chunk length [s] (as live).
+        Chunk length [s].
     pulses : Pulses or None
         The stimulation pulses of the recording, if any.
 
@@ -132,8 +136,20 @@ def run_detector(detector: BrainSwitchDetector, x: np.ndarray, fs_hz: float,
     return found
 
 
+def _derivation(*specs: str) -> Callable[[Sequence[str]], list[str]]:
+    """Return a chooser of the derivations' channels among a file's.
+
+    Only they are read: other channels may have other rates or NaN.
+    """
+    def choose(labels: Sequence[str]) -> list[str]:
+        names = [n for spec in specs for n in derivation_labels(spec, labels)]
+        return list(dict.fromkeys(names))
+    return choose
+
+
 def _input(args: argparse.Namespace) -> tuple[Recording, np.ndarray]:
-    rec = _crop(read_input(args, args.input), getattr(args, "input_crop", None))
+    rec = _crop(read_input(args, args.input, channels=_derivation(args.derivation)),
+                getattr(args, "input_crop", None))
     return rec, rec.derivation(args.derivation)
 
 
@@ -247,8 +263,8 @@ def erds(args: argparse.Namespace) -> int:
     int
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
-    rec = read_input(args, args.input)
     derivations = [args.derivation, *(args.derivation_list or [])]
+    rec = read_input(args, args.input, channels=_derivation(*derivations))
     maps = [erds_map(rec, d, args.target_label) for d in derivations]
     path = plot_erds(maps, args.out)
     emit(args, {"png": str(path), "derivations": derivations,

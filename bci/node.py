@@ -23,11 +23,11 @@ from bci.switch import SwitchMode
 from gateway import keys
 from gateway.messages import BciCommand, BciFeedback, SeqTracker, SignalChunk
 from gateway.node import Node
-from gateway.recordings import normalise_label
+from gateway.recordings import derivation_labels
 from gateway.stim_follow import PulsedFeed
 from gateway.stim_template import Pulses
 from gateway.streams import StreamClock, log_restart
-from safety.errors import FesError, MessageError, RecordingError
+from safety.errors import FesError, MessageError
 
 __all__ = ["BciNode"]
 
@@ -125,14 +125,5 @@ class BciNode:
 
 def _rows(labels: list[str], spec: str) -> tuple[int, int | None]:
     """Rows of a derivation ``A-B`` or a single label among a chunk's labels."""
-    index = {normalise_label(label): i for i, label in enumerate(labels)}
-
-    def row(label: str) -> int:
-        if normalise_label(label) not in index:
-            raise RecordingError(f"no channel {label!r} in the chunk; labels: {labels}")
-        return index[normalise_label(label)]
-
-    if normalise_label(spec) in index or "-" not in spec:
-        return row(spec), None
-    a, b = spec.split("-", 1)
-    return row(a), row(b)
+    names = derivation_labels(spec, labels, "the chunk")
+    return labels.index(names[0]), (labels.index(names[1]) if len(names) > 1 else None)

@@ -50,7 +50,15 @@ def load_calibration(args: argparse.Namespace) -> GazeCalibrator:
             raise ConfigError(f"--lowpass-hz {lowpass_hz:g} does not apply to {path}: it was "
                               f"calibrated with {cal.lowpass_hz:g} Hz; calibrate again")
         return cal
-    return _calibrator(args).fit(read_input(args, path))
+    return _calibrator(args).fit(read_input(args, path, channels=_pair(args)))
+
+
+def _pair(args: argparse.Namespace) -> list[str]:
+    """Return the two EOG channels the command line names.
+
+    Only they are read: other channels may have other rates or NaN.
+    """
+    return [args.horizontal, args.vertical]
 
 
 def _calibrator(args: argparse.Namespace) -> GazeCalibrator:
@@ -75,7 +83,7 @@ def classify(args: argparse.Namespace) -> int:
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
     cal = load_calibration(args)
-    rec = read_input(args, args.input)
+    rec = read_input(args, args.input, channels=[cal.horizontal, cal.vertical])
     emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]}, lambda o: table(
         [(t["onset_s"], t["direction"], t["size"]) for t in o["trials"]],
         ("onset [s]", "direction", "size")))
@@ -96,7 +104,7 @@ def detect(args: argparse.Namespace) -> int:
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
     cal = load_calibration(args)
-    rec = read_input(args, args.input)
+    rec = read_input(args, args.input, channels=_pair(args))
     cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, args.horizontal, args.vertical,
                         args.chunk_s)
     emit(args, {"commands": [c.as_dict() for c in cmds]}, lambda o: f"{len(o['commands'])} "
@@ -145,7 +153,7 @@ def blinks(args: argparse.Namespace) -> int:
     int
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
-    rec = read_input(args, args.input)
+    rec = read_input(args, args.input, channels=_pair(args))
     t = find_blinks(rec, args.horizontal, args.vertical, dc_coupled=args.dc_coupled)
     emit(args, {"blinks_s": [float(x) for x in t], "per_min": len(t) / rec.duration_s * 60})
     return 0
@@ -165,7 +173,8 @@ def plot(args: argparse.Namespace) -> int:
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
     cal = load_calibration(args)
-    path = plot_trial(cal, read_input(args, args.input), args.trial, args.out)
+    path = plot_trial(cal, read_input(args, args.input, channels=[cal.horizontal, cal.vertical]),
+                      args.trial, args.out)
     emit(args, {"png": str(path)})
     return 0
 

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from safety.errors import RecordingError
 
-__all__ = ["Annotation", "Recording", "normalise_label"]
+__all__ = ["Annotation", "Recording", "derivation_labels", "normalise_label"]
 
 _PREFIX = re.compile(r"^(eeg|eog)\s+", re.IGNORECASE)
 
@@ -48,6 +48,60 @@ def normalise_label(label: str) -> str:
     """
     text = _PREFIX.sub("", label.strip())
     return text.replace(".", "").replace(" ", "").lower()
+
+
+def derivation_labels(spec: str, labels: Sequence[str],
+                      source: str | None = None) -> tuple[str, ...]:
+    """Return the channels a derivation is made of, as ``labels`` spell them.
+
+    ``"A-B"`` is bipolar (A minus B), any other label a single channel; a label that itself
+    contains ``-`` (``"EEG Fpz-Cz"``) is taken whole first, then every split of ``spec`` at
+    a ``-`` whose two sides both name channels. Labels match as :func:`normalise_label` says.
+
+    >>> derivation_labels("cz-fcz", ["Fcz.", "Cz..", "Oz.."])
+    ('Cz..', 'Fcz.')
+
+    Parameters
+    ----------
+    spec : str
+        ``"Cz"`` or ``"Cz-FCz"``.
+    labels : sequence of str
+        The channels present.
+    source : str or None
+        What holds them, for the error message (a file name); None: no prefix.
+
+    Returns
+    -------
+    tuple of str
+        ``(A,)`` or ``(A, B)``.
+
+    Raises
+    ------
+    RecordingError
+        If a channel is missing; the message names it and lists the labels present.
+    """
+    index: dict[str, str] = {}
+    for label in labels:
+        index.setdefault(normalise_label(label), label)
+    where = f"{source}: " if source else ""
+
+    def find(want: str) -> str:
+        if normalise_label(want) not in index:
+            raise RecordingError(
+                f"{where}no channel {want!r}; channels present: {', '.join(labels)}")
+        return index[normalise_label(want)]
+
+    if normalise_label(spec) in index or "-" not in spec:
+        return (find(spec),)
+    parts = spec.split("-")
+    for cut in range(1, len(parts)):
+        a, b = "-".join(parts[:cut]), "-".join(parts[cut:])
+        if normalise_label(a) in index and normalise_label(b) in index:
+            return index[normalise_label(a)], index[normalise_label(b)]
+    a, b = spec.split("-", 1)
+    find(a)
+    find(b)  # one of them is missing: raises, naming it
+    raise RecordingError(f"{where}cannot derive {spec!r}")  # pragma: no cover
 
 
 @dataclass(frozen=True)
@@ -194,7 +248,8 @@ class Recording:
     def derivation(self, spec: str) -> NDArray[np.float64]:
         """Return a single channel or a bipolar derivation ``"A-B"`` (A minus B).
 
-        A label that itself contains ``-`` (``"EEG Fpz-Cz"``) is taken whole first.
+        A label that itself contains ``-`` (``"EEG Fpz-Cz"``) is taken whole first
+        (:func:`derivation_labels`).
 
         Parameters
         ----------
@@ -206,16 +261,10 @@ class Recording:
         ndarray, shape (n_samples,)
             The derived signal (a new array).
         """
-        if self.has_channel(spec) or "-" not in spec:
-            return self.channel(spec).copy()
-        parts = spec.split("-")
-        for cut in range(1, len(parts)):
-            a, b = "-".join(parts[:cut]), "-".join(parts[cut:])
-            if self.has_channel(a) and self.has_channel(b):
-                return self.channel(a) - self.channel(b)
-        a, b = spec.split("-", 1)
-        self.index(a if not self.has_channel(a) else b)  # raises, naming the missing one
-        raise RecordingError(f"cannot derive {spec!r}")  # pragma: no cover
+        labels = derivation_labels(spec, self.labels, self.source)
+        if len(labels) == 1:
+            return self.channel(labels[0]).copy()
+        return self.channel(labels[0]) - self.channel(labels[1])
 
     def events(self, text: str) -> list[Annotation]:
         """Return the annotations whose text equals ``text`` (stripped, case sensitive).

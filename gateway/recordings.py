@@ -18,7 +18,7 @@ import sys
 import tempfile
 import threading
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,26 +26,32 @@ import numpy as np
 import pyedflib
 from numpy.typing import NDArray
 
-from gateway.recording import Annotation, Recording, normalise_label
+from gateway.recording import Annotation, Recording, derivation_labels, normalise_label
 from gateway.xdf import read_xdf
 from safety.errors import RecordingError
 
 __all__ = [
     "Annotation",
+    "ChannelChoice",
     "Recording",
     "add_recording_arguments",
+    "derivation_labels",
     "normalise_label",
     "read_input",
     "read_recording",
     "write_recording",
 ]
 
+ChannelChoice = Sequence[str] | Callable[[Sequence[str]], Sequence[str]] | None
+"""Which channels to read: all (``None``), these labels, or a function of the file's labels
+that returns the ones wanted (``lambda labels: derivation_labels("Cz-FCz", labels)``)."""
+
 _VOLT_SCALE_TO_UV = {"uv": 1.0, "µv": 1.0, "μv": 1.0, "mv": 1e3, "v": 1e6, "nv": 1e-3}
 _EDF_HEADER_BYTES = 256
 _EDF_SIGNAL_HEADER_BYTES = 256
 
 
-def read_recording(path: str | os.PathLike[str], *, channels: Sequence[str] | None = None,
+def read_recording(path: str | os.PathLike[str], *, channels: ChannelChoice = None,
                    allow_truncated: bool = False, stream: str | None = None) -> Recording:
     """Read an EDF+/BDF+ file (pyedflib), an XDF file (pyxdf) or, with MNE, GDF and others.
 
@@ -53,9 +59,11 @@ def read_recording(path: str | os.PathLike[str], *, channels: Sequence[str] | No
     ----------
     path : path-like
         The file. ``.edf``/``.bdf`` are read with pyedflib; other suffixes with MNE.
-    channels : sequence of str, optional
-        Read only these channels (matching rules of :func:`normalise_label`). Only the
-        selected channels need to share one sampling rate.
+    channels : sequence of str or callable, optional
+        Read only these channels (matching rules of :func:`normalise_label`), or those a
+        function of the file's labels returns (:data:`ChannelChoice`). Only the selected
+        channels need to share one sampling rate (an EDF+ with an accelerometer at 50 Hz
+        beside EEG at 250 Hz reads when the EEG is selected) or to be free of NaN.
     allow_truncated : bool
         If True, a file cut short (e.g. a recorder killed mid-write) is read up to its last
         complete data record instead of raising.
@@ -79,7 +87,9 @@ def read_recording(path: str | os.PathLike[str], *, channels: Sequence[str] | No
     if kind in ("edf", "bdf"):
         return _read_edf(p, channels, allow_truncated)
     if kind == "xdf":
-
+        if callable(channels):
+            rec = read_xdf(p, stream=stream)
+            return rec.select(_select_labels(rec.labels, channels, str(p)))
         return read_xdf(p, channels=channels, stream=stream)
     if kind is None:
         raise RecordingError(f"cannot read {p}: not a recording format fesgate reads "
@@ -195,7 +205,7 @@ TRUNCATED_HINT = ("the file is shorter than its header says, or was never closed
                   "records")
 
 
-def _read_edf(path: Path, channels: Sequence[str] | None, allow_truncated: bool) -> Recording:
+def _read_edf(path: Path, channels: ChannelChoice, allow_truncated: bool) -> Recording:
     try:
         with _c_stdout_muted():
             reader = pyedflib.EdfReader(str(path))
@@ -212,7 +222,7 @@ def _read_edf(path: Path, channels: Sequence[str] | None, allow_truncated: bool)
 
 
 def _recording_from_reader(reader: pyedflib.EdfReader, path: Path,
-                           channels: Sequence[str] | None) -> Recording:
+                           channels: ChannelChoice) -> Recording:
     labels = [str(s) for s in reader.getSignalLabels()]
     rows = _select_rows(labels, channels, str(path))
     rates = {float(reader.getSampleFrequency(r)) for r in rows}
@@ -235,7 +245,7 @@ def _recording_from_reader(reader: pyedflib.EdfReader, path: Path,
                      str(path))
 
 
-def _read_truncated_edf(path: Path, channels: Sequence[str] | None) -> Recording:
+def _read_truncated_edf(path: Path, channels: ChannelChoice) -> Recording:
     """Copy the complete data records of a truncated EDF/BDF into a fixed temporary file."""
     raw = path.read_bytes()
     if len(raw) < _EDF_HEADER_BYTES:
@@ -271,9 +281,20 @@ def _read_truncated_edf(path: Path, channels: Sequence[str] | None) -> Recording
     return rec
 
 
-def _select_rows(labels: Sequence[str], channels: Sequence[str] | None, source: str) -> list[int]:
+def _select_labels(labels: Sequence[str], choose: Callable[[Sequence[str]], Sequence[str]],
+                   source: str) -> Sequence[str]:
+    """Return the labels a selector chooses; its error names the file."""
+    try:
+        return choose(labels)
+    except RecordingError as err:
+        raise RecordingError(f"{source}: {err}") from err
+
+
+def _select_rows(labels: Sequence[str], channels: ChannelChoice, source: str) -> list[int]:
     if channels is None:
         return list(range(len(labels)))
+    if callable(channels):
+        channels = _select_labels(labels, channels, source)
     index: dict[str, int] = {}
     for i, label in enumerate(labels):
         index.setdefault(normalise_label(label), i)
@@ -295,7 +316,7 @@ def _to_microvolts(unit: str) -> tuple[float, str]:
     return 1.0, unit.strip()
 
 
-def _read_with_mne(path: Path, channels: Sequence[str] | None) -> Recording:
+def _read_with_mne(path: Path, channels: ChannelChoice) -> Recording:
     try:
         import mne
     except ImportError as err:

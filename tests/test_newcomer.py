@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from bci.synthetic import EEGUser, make_eeg_session
-from gateway.recordings import write_recording
+from gateway.recordings import Recording, write_recording
 from tests.gateway.helpers import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,3 +210,46 @@ def test_status_says_why_a_start_is_refused(tmp_path: Path) -> None:
         p = _run("gateway", "status", "--session", "p", "--connect", endpoint, "--json")
         assert "no crank state yet: start plant_sim serve or the ergometer" in \
             json.loads(p.stdout)["start_blockers"]
+
+
+def _with_accelerometer(rec: Recording, path: Path) -> Path:
+    """Write ``rec`` as EDF+ beside an accelerometer channel at 50 Hz (as clinical files do)."""
+    import pyedflib
+
+    n_acc = round(rec.duration_s * 50.0)
+    w = pyedflib.EdfWriter(str(path), len(rec.labels) + 1, file_type=pyedflib.FILETYPE_EDFPLUS)
+    hdr = {"dimension": "uV", "physical_min": -2000.0, "physical_max": 2000.0,
+           "digital_min": -32768, "digital_max": 32767, "transducer": "", "prefilter": ""}
+    w.setSignalHeaders([{**hdr, "label": label, "sample_frequency": rec.fs_hz}
+                        for label in rec.labels]
+                       + [{**hdr, "label": "Accel X", "dimension": "mg",
+                           "sample_frequency": 50.0}])
+    w.writeSamples([*rec.data, np.linspace(-900.0, 900.0, n_acc)])
+    for a in rec.annotations:
+        w.writeAnnotation(a.onset_s, a.duration_s or -1, a.text)
+    w.close()
+    return path
+
+
+def test_a_channel_at_another_rate_beside_the_signals_is_not_read(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from bci.__main__ import main as bci_main
+    from eog.__main__ import main as eog_main
+    from eog.synthetic import make_eog_session
+
+    eeg = make_eeg_session(np.random.default_rng(21), EEGUser(), n_trials=8)
+    eog = make_eog_session(np.random.default_rng(21), n_per_class=2)
+    for main, rec, cmd, key in ((bci_main, eeg, "detect", "detections_s"),
+                                (eog_main, eog, "detect", "commands"),
+                                (eog_main, eog, "classify", "trials")):
+        plain = write_recording(tmp_path / f"{key}.edf", rec)
+        mixed = _with_accelerometer(rec, tmp_path / f"{key}-acc.edf")
+        out = {}
+        for path in (plain, mixed):
+            assert main([cmd, "--calibration", str(path), "--input", str(path), "--json"]) == 0
+            out[path] = json.loads(capsys.readouterr().out)[key]
+        assert out[mixed] == out[plain] and out[plain], (cmd, key)  # something to compare
+    mixed = tmp_path / "detections_s-acc.edf"
+    line = _one_line_error(_run("bci", "detect", "--calibration", str(mixed), "--input",
+                                str(mixed), "--derivation", "Cz-Accel X"))
+    assert "mixed sampling rates" in line and "Accel X=50 Hz" in line

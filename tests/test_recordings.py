@@ -238,3 +238,28 @@ def test_many_annotations_are_all_written_or_refused(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="do not fit"):
         write_recording(tmp_path / "b.edf", Recording(data, 250.0, ("Cz",), ("uV",), too_many))
     assert not (tmp_path / "b.edf").exists()
+
+
+def test_a_chooser_reads_only_the_channels_a_derivation_needs(tmp_path: Path) -> None:
+    import pyedflib
+
+    from gateway.recordings import derivation_labels
+
+    path = tmp_path / "mixed.edf"
+    w = pyedflib.EdfWriter(str(path), 3, file_type=pyedflib.FILETYPE_EDFPLUS)
+    hdr = {"dimension": "uV", "physical_min": -100, "physical_max": 100,
+           "digital_min": -32768, "digital_max": 32767, "transducer": "", "prefilter": ""}
+    w.setSignalHeaders([{**hdr, "label": "Cz..", "sample_frequency": 250},
+                        {**hdr, "label": "SpO2", "sample_frequency": 1},
+                        {**hdr, "label": "EEG Fpz-Cz", "sample_frequency": 250}])
+    w.writeSamples([np.full(250, 10.0), np.zeros(1), np.full(250, 4.0)])
+    w.close()
+    rec = read_recording(path, channels=lambda labels: derivation_labels("cz-fpz-cz", labels))
+    assert rec.labels == ("Cz..", "EEG Fpz-Cz")
+    assert np.allclose(rec.derivation("Cz-Fpz-Cz"), 6.0, atol=0.01)
+    assert read_recording(path, channels=lambda labels: derivation_labels("Fpz-Cz", labels)
+                          ).labels == ("EEG Fpz-Cz",)
+    with pytest.raises(RecordingError, match=r"mixed.edf: no channel 'Pz'; channels present: "
+                                             r"Cz\.\., SpO2, EEG Fpz-Cz"):
+        read_recording(path, channels=lambda labels: derivation_labels("Cz-Pz", labels))
+    assert derivation_labels("cz-fcz", ["Fcz.", "Cz..", "Oz.."]) == ("Cz..", "Fcz.")

@@ -61,8 +61,9 @@ def test_energy_conserved_over_ten_revolutions() -> None:
     body = BODY
     x0 = [0.0, -14.0]  # fast enough to go over the top
     e0 = PlantTables.build(body, n=64).energy(*x0, body)
+    # rtol 1e-9: the integration's own drift is about 1.4e-8, far inside the bound below
     sol = solve_ivp(lambda t, x: dynamics_exact(t, x, 0.0, body), (0, 10.0), x0,
-                    method="DOP853", rtol=1e-11, atol=1e-11, dense_output=True)
+                    method="DOP853", rtol=1e-9, atol=1e-9)
     revolutions = abs(sol.y[0, -1]) / (2 * np.pi)
     assert revolutions >= 10
     tab = PlantTables.build(body, n=64)
