@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 
@@ -28,6 +29,8 @@ def _model(args: argparse.Namespace) -> int:
         angles = [float(a) for a in args.angles_rad.split(",") if a.strip()]
     except ValueError as err:
         raise ConfigError(f"--angles-rad must be comma-separated numbers: {err}") from err
+    if not angles or not all(math.isfinite(a) for a in angles):
+        raise ConfigError(f"--angles-rad must be finite numbers, got {args.angles_rad!r}")
     t = reduced_terms(np.array(angles), body)
     points = [{"angle_rad": a, "joints_rad": [float(t.right.q1[k]), float(t.right.q2[k]),
                                               float(t.left.q1[k]), float(t.left.q2[k])],
@@ -38,6 +41,11 @@ def _model(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.duration_s <= 0:
+        raise ConfigError(f"--duration-s must be positive, got {args.duration_s:g}")
+    if args.target_rpm <= 0:
+        raise ConfigError(f"--target-rpm must be positive (forward pedalling, a magnitude), "
+                          f"got {args.target_rpm:g}")
     if (args.controller != "rise" or args.subject not in (None, 0) or args.physiological
             or args.gains):
         return _run_loop(args)

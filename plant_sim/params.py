@@ -9,6 +9,7 @@ joint, radius of gyration 0.323 L (thigh) and 0.416 L (shank + foot), I = m (Rg 
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -47,10 +48,22 @@ class BodyParams:
         for f in fields(self):
             v = getattr(self, f.name)
             vals = v if isinstance(v, tuple) else (v,)
-            if any(not isinstance(x, int | float) for x in vals):
+            if any(not isinstance(x, int | float) or isinstance(x, bool) for x in vals):
                 raise ConfigError(f"body parameter {f.name} must be a number, got {v!r}")
+            if not all(math.isfinite(x) for x in vals):
+                raise ConfigError(f"body parameter {f.name} must be finite, got {v!r}")
         if min(self.thigh_length_m, self.shank_length_m, self.crank_length_m) <= 0:
             raise ConfigError("segment lengths must be positive")
+        for name in ("thigh_mass_kg", "shank_mass_kg", "crank_mass_kg", "thigh_inertia_kg_m2",
+                     "shank_inertia_kg_m2", "crank_inertia_kg_m2"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"body parameter {name} must not be negative, "
+                                  f"got {getattr(self, name)!r}")
+        for segment in ("thigh", "shank", "crank"):
+            com, length = getattr(self, f"{segment}_com_m"), getattr(self, f"{segment}_length_m")
+            if not 0 <= com <= length:
+                raise ConfigError(f"body parameter {segment}_com_m must lie on the {segment} "
+                                  f"(0-{length:g} m from its proximal joint), got {com!r}")
         cx, cy = self.crank_center_m
         far = (cx**2 + cy**2) ** 0.5 + self.crank_length_m
         near = (cx**2 + cy**2) ** 0.5 - self.crank_length_m
@@ -69,7 +82,8 @@ class BodyParams:
         Parameters
         ----------
         path : str or os.PathLike
-            BODY.json: the fields of :class:`BodyParams` in SI units.
+            BODY.json: every field of :class:`BodyParams` in SI units (a missing or unknown
+            field is an error).
 
         Returns
         -------
@@ -84,6 +98,9 @@ class BodyParams:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(f"{p}: unknown body parameter(s) {unknown}; known: {sorted(known)}")
+        missing = sorted(known - set(data))
+        if missing:  # contracts.md: BODY.json holds every field (no silent reference values)
+            raise ConfigError(f"{p}: missing body parameter(s) {missing}")
         try:
             return cls(**data)
         except TypeError as err:

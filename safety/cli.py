@@ -12,6 +12,7 @@ import atexit
 import json
 import logging
 import logging.handlers
+import math
 import os
 import queue as _queue
 import sys
@@ -29,6 +30,7 @@ __all__ = [
     "EXIT_USAGE",
     "configure_logging",
     "emit",
+    "finite_float",
     "make_parser",
     "print_json",
     "read_json_file",
@@ -52,6 +54,59 @@ class HelpFormatter(argparse.HelpFormatter):
         shown = action.default not in (None, False, True, argparse.SUPPRESS) \
             and action.option_strings and "default" not in text and action.nargs != 0
         return f"{text} (default: %(default)s)" if shown else text
+
+
+def finite_float(text: str) -> float:
+    """Parse a command-line number; NaN and infinities are a usage error.
+
+    Every ``type=float`` option of the tools is parsed with this (:class:`ArgumentParser`):
+    ``--duration-s inf`` or ``--target-rpm nan`` is no meaningful request.
+
+    Parameters
+    ----------
+    text : str
+        The option's value.
+
+    Returns
+    -------
+    float
+        The number.
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        If ``text`` is not a finite number.
+    """
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """The tools' parser: ``type=float`` options take finite numbers only (subcommands too)."""
+
+    def add_argument(self, *args: Any, **kwargs: Any) -> argparse.Action:
+        """Add an option as :meth:`argparse.ArgumentParser.add_argument` does.
+
+        Parameters
+        ----------
+        *args : str
+            The option's names.
+        **kwargs
+            As argparse's; ``type=float`` becomes :func:`finite_float`.
+
+        Returns
+        -------
+        argparse.Action
+            The option.
+        """
+        if kwargs.get("type") is float:
+            kwargs["type"] = finite_float
+        return super().add_argument(*args, **kwargs)
 
 
 def with_defaults_shown(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -90,8 +145,7 @@ def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
     argparse.ArgumentParser
         A parser with ``-v``/``--verbose`` (repeatable) and ``-q``/``--quiet``.
     """
-    parser = argparse.ArgumentParser(prog=prog, description=description,
-                                     formatter_class=HelpFormatter)
+    parser = ArgumentParser(prog=prog, description=description, formatter_class=HelpFormatter)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     parser.add_argument("-q", "--quiet", action="store_true", help="errors only")
     return parser
@@ -188,14 +242,14 @@ def run_command(prog: str, func: Callable[[], int]) -> int:
     Returns
     -------
     int
-        ``func``'s status, 1 on a fesgate or OS error, 130 on Ctrl-C.
+        ``func``'s status, 1 on a fesgate, OS, value or arithmetic error, 130 on Ctrl-C.
     """
     try:
         return func()
     except FesError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return EXIT_ERROR
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, ArithmeticError) as err:
         print(f"{prog}: error: {type(err).__name__}: {err}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:

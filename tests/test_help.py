@@ -35,3 +35,38 @@ def test_defaults_are_shown() -> None:
     sub = dict(_parsers(parser, "bci"))["bci calibrate"]
     text = " ".join(sub.format_help().split())
     assert "(default: feet)" in text and "(default: Cz-FCz)" in text
+
+
+@pytest.mark.parametrize("cli", CLIS)
+def test_no_number_option_takes_nan_or_infinity(cli: str) -> None:
+    from safety.cli import finite_float
+
+    parser = importlib.import_module(f"{cli}.__main__").build_parser()
+    actions = [(name, a) for name, p in _parsers(parser, cli) for a in p._actions]
+    plain = [f"{name} {a.option_strings[0]}" for name, a in actions if a.type is float]
+    assert not plain, f"float options that would take nan or inf: {plain}"
+    checked = [a for _, a in actions if a.type is finite_float]
+    if cli != "safety":  # the safety tool has no number options
+        assert checked
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "-inf", "1e999", "abc"])
+def test_a_duration_of_inf_is_a_usage_error_not_a_traceback(
+        value: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from plant_sim.__main__ import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "--duration-s", value, "--json"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.rstrip().splitlines()[-1].startswith(
+        "python -m plant_sim run: error: argument --duration-s: ")
+
+
+@pytest.mark.parametrize(("option", "value"), [("--duration-s", "0"), ("--target-rpm", "-5")])
+def test_a_run_needs_a_positive_duration_and_target(option: str, value: str,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    from plant_sim.__main__ import main
+
+    assert main(["run", option, value, "--json"]) == 1
+    assert f"{option} must be positive" in capsys.readouterr().err

@@ -138,13 +138,28 @@ def test_physiological_mode_with_fatigue_runs() -> None:
     assert s["max_amplitude_mA"] <= 60.0 + 1e-9
 
 
-def test_bad_body(tmp_path: Path) -> None:
+def test_bad_body(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(ConfigError, match="reach"):
         BodyParams(crank_center_m=(1.2, 0.0))
     f = tmp_path / "b.json"
     f.write_text('{"thigh_length": 0.4}')
     with pytest.raises(ConfigError, match="unknown body parameter"):
         BodyParams.from_json(f)
+    full = BODY.as_dict()
+    for change, match in (({"thigh_mass_kg": -1.0}, "thigh_mass_kg must not be negative"),
+                          ({"shank_com_m": 0.9}, "shank_com_m must lie on the shank"),
+                          ({"gravity_m_s2": float("nan")}, "gravity_m_s2 must be finite"),
+                          ({"crank_length_m": True}, "crank_length_m must be a number")):
+        f.write_text(json.dumps({**full, **change}))
+        with pytest.raises(ConfigError, match=match):
+            BodyParams.from_json(f)
+    f.write_text(json.dumps({k: v for k, v in full.items() if k != "crank_mass_kg"}))
+    with pytest.raises(ConfigError, match=r"missing body parameter\(s\) \['crank_mass_kg'\]"):
+        BodyParams.from_json(f)
+    f.write_text(json.dumps(full))
+    assert BodyParams.from_json(f) == BODY
+    assert main(["model", "--params", str(f), "--angles-rad", "0,nan", "--json"]) == 1
+    assert "--angles-rad must be finite numbers, got '0,nan'" in capsys.readouterr().err
 
 
 def test_model_cli_contract(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
