@@ -77,6 +77,11 @@ SELECTION_RATE_HZ = 50.0
 _MIN_DURATION_S = 0.1
 
 
+FLAT_UV = 0.01
+"""A calibration derivation whose standard deviation is below this [uV] carries no EEG (a
+channel subtracted from itself, a disconnected amplifier); scalp EEG is some uV."""
+
+
 @dataclass(frozen=True)
 class CalibrationData:
     """One derivation with its target events (what :meth:`BrainSwitchCalibrator.fit` needs)."""
@@ -314,6 +319,10 @@ class BrainSwitchCalibrator(BaseEstimator):
                 f"found {len(events)}")
         if not np.isfinite(data.signal).all():
             raise CalibrationError("calibration signal has NaN or infinite samples")
+        if np.std(data.signal) < FLAT_UV:
+            raise CalibrationError(
+                f"the calibration's {self.derivation} is flat (standard deviation "
+                f"{np.std(data.signal):.2g} uV): check the electrodes and the channels named")
         if not (np.isfinite(self.target_fp_per_min) and self.target_fp_per_min > 0):
             raise ConfigError(f"target_fp_per_min must be a positive rate [1/min], got "
                               f"{self.target_fp_per_min!r}")

@@ -55,6 +55,9 @@ from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 __all__ = ["GazeCalibrator", "Prepared", "TrialResult", "first_gaze", "prepare"]
 
 FORMAT = "fesgate.eog.calibration/1"
+FLAT_UV = 0.1
+"""An EOG channel whose standard deviation over the calibration is below this [uV] carries no
+eye movement (a disconnected electrode, a wrong channel); looks are tens of uV."""
 Array = NDArray[np.float64]
 
 
@@ -350,6 +353,12 @@ class GazeCalibrator(BaseEstimator):
         if self.model not in ("auto", "seed", "strong"):
             raise ConfigError(f"Invalid value for 'model': allowed 'auto', 'seed', 'strong', "
                               f"got {self.model!r}")
+        for label in (self.horizontal, self.vertical):
+            spread = float(np.std(X.channel(label)))
+            if not spread >= FLAT_UV:  # NaN too
+                raise CalibrationError(f"the calibration's {label} is flat (standard deviation "
+                                       f"{spread:.2g} uV): check the electrodes and the "
+                                       "channels named")
         best: GazeCalibrator | None = None
         best_acc = float("nan")
         tried: dict[str, float | None] = {}

@@ -88,8 +88,9 @@ def read_recording(path: str | os.PathLike[str], *, channels: ChannelChoice = No
         return _read_edf(p, channels, allow_truncated)
     if kind == "xdf":
         if callable(channels):
-            rec = read_xdf(p, stream=stream)
-            return rec.select(_select_labels(rec.labels, channels, str(p)))
+            choose = channels
+            return read_xdf(p, channels=lambda labels: _select_labels(labels, choose, str(p)),
+                            stream=stream)
         return read_xdf(p, channels=channels, stream=stream)
     if kind is None:
         raise RecordingError(f"cannot read {p}: not a recording format fesgate reads "

@@ -253,3 +253,21 @@ def test_a_channel_at_another_rate_beside_the_signals_is_not_read(
     line = _one_line_error(_run("bci", "detect", "--calibration", str(mixed), "--input",
                                 str(mixed), "--derivation", "Cz-Accel X"))
     assert "mixed sampling rates" in line and "Accel X=50 Hz" in line
+
+
+def test_a_flat_calibration_channel_is_named(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    from bci.__main__ import main as bci_main
+    from eog.__main__ import main as eog_main
+    from eog.synthetic import make_eog_session
+
+    eeg = write_recording(tmp_path / "eeg.edf", make_eeg_session(
+        np.random.default_rng(4), EEGUser(), n_trials=4))
+    assert bci_main(["calibrate", "--input", str(eeg), "--derivation", "Cz-Cz"]) == 1
+    assert "the calibration's Cz-Cz is flat (standard deviation 0 uV)" in capsys.readouterr().err
+    rec = make_eog_session(np.random.default_rng(4), n_per_class=1)
+    flat = Recording(rec.data * np.array([[0.0], [1.0]]), rec.fs_hz, rec.labels, rec.units,
+                     rec.annotations)
+    eog = write_recording(tmp_path / "eog.edf", flat)
+    assert eog_main(["calibrate", "--input", str(eog)]) == 1
+    assert "the calibration's EOG H is flat" in capsys.readouterr().err

@@ -88,3 +88,22 @@ def test_bci_detect_reads_xdf(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     shown = json.loads(capsys.readouterr().out)
     assert shown["metrics"]["n_events"] == 12  # the cues came through as annotations
     assert shown["metrics"]["tpr"] >= 0.5  # on the EEG stream's clock: detections at the cues
+
+
+def test_a_nan_in_a_channel_not_read_does_not_refuse_the_stream(tmp_path: Path) -> None:
+    from gateway.recordings import derivation_labels
+
+    eeg = _eeg()
+    values = np.asarray(eeg.values)
+    eeg.values = np.c_[values, np.full(len(values), np.nan)].tolist()
+    eeg.labels = [*eeg.labels, "Resp"]
+    eeg.units = [*eeg.units, "microvolts"]
+    path = write_xdf(tmp_path / "nan.xdf", [eeg])
+    with pytest.raises(RecordingError, match="NaN"):
+        read_recording(path)
+    rec = read_recording(path, channels=lambda labels: derivation_labels("Cz-FCz", labels))
+    assert rec.labels == ("Cz", "FCz") and np.isfinite(rec.data).all()
+    assert read_recording(path, channels=["fcz"]).labels == ("FCz",)
+    with pytest.raises(RecordingError, match=r"nan.xdf: no channel 'Pz'; channels present: "
+                                             r"Cz, FCz, Resp"):
+        read_recording(path, channels=lambda labels: derivation_labels("Cz-Pz", labels))
