@@ -12,6 +12,7 @@ only when cross-validation on the calibration data says it is better; both are r
 from __future__ import annotations
 
 import json
+import logging
 import os
 import warnings
 from dataclasses import dataclass
@@ -53,6 +54,8 @@ from safety.cli import read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
 __all__ = ["GazeCalibrator", "Prepared", "TrialResult", "first_gaze", "prepare"]
+
+_log = logging.getLogger(__name__)
 
 FORMAT = "fesgate.eog.calibration/1"
 FLAT_UV = 0.1
@@ -259,6 +262,20 @@ def _trials(rec: Recording) -> list[tuple[float, float, GazeClass | str]]:
     return out
 
 
+def _recorded_trials(rec: Recording) -> list[tuple[float, float, GazeClass | str]]:
+    """Return the trials a calibration can learn from: those inside the recording.
+
+    An annotation before the first sample or past the last (a cue list longer than the
+    recording, a clock offset) holds no samples: it is left out, with a warning.
+    """
+    trials = _trials(rec)
+    inside = [t for t in trials if t[0] >= 0.0 and t[0] + t[1] <= rec.duration_s]
+    if len(inside) < len(trials):
+        _log.warning("%s: %d trial annotation(s) outside the recording (0-%.1f s) left out",
+                     rec.source, len(trials) - len(inside), rec.duration_s)
+    return inside
+
+
 def _cue_free_holds(cand: GazeCalibrator, best: GazeCalibrator, rec: Recording,
                     nets: dict[int, tuple[GazeCalibrator, int]]) -> bool:
     """Whether ``cand``'s speed low-pass serves the cue-free detector as well as ``best``'s.
@@ -403,7 +420,8 @@ class GazeCalibrator(BaseEstimator):
             np.vstack([X.channel(self.horizontal), X.channel(self.vertical)]), X.fs_hz)
         prep = self.prepare(X)
         fs = prep.fs_hz
-        trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in _trials(X)]
+        inside = _recorded_trials(X)
+        trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in inside]
         rule = BlinkModel(dc_coupled=self.dc_coupled)
         blinks = [after[0] for o, k, ex in trials if k == "blink"
                   and (after := [e for e in ex if e.onset_index / fs >= o])]
@@ -413,7 +431,7 @@ class GazeCalibrator(BaseEstimator):
         self.template_ = BlinkTemplate.from_blinks(prep.hv[1], [b.peak_index for b in blinks], fs)
         self.tau_s_ = _coupling_tau(gazes)
         prep = prep.deblinked(self.blink_, self.template_, self.tau_s_)
-        trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in _trials(X)]
+        trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in inside]
         feats: list[Excursion] = []
         labels: list[str] = []
         for o, k, ex in trials:

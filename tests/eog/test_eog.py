@@ -280,3 +280,18 @@ def test_a_removed_blink_takes_its_ac_undershoot_along() -> None:
     cleaned, _ = remove_blink(hv, fs, peak, template, tau, fit_end=peak + round(0.46 * fs))
     after = cleaned[1, peak - round(0.15 * fs):round(peaks_s[1] * fs) - round(0.3 * fs)]
     assert np.abs(after).max() < 0.05 * 300.0, np.abs(after).max()
+
+
+def test_a_cue_past_the_recordings_end_is_left_out_of_the_calibration(
+        caplog: pytest.LogCaptureFixture) -> None:
+    from gateway.recording import Annotation, Recording
+
+    rec = make_eog_session(np.random.default_rng(12), n_per_class=2)
+    late = Recording(rec.data, rec.fs_hz, rec.labels, rec.units,
+                     (*rec.annotations, Annotation(rec.duration_s + 50.0, 2.0, "gaze:UR:long")))
+    want = GazeCalibrator().fit(rec).quality_
+    with caplog.at_level("WARNING", logger="eog.classify"):
+        got = GazeCalibrator().fit(late).quality_
+    assert "1 trial annotation(s) outside the recording" in caplog.text
+    keys = [k for k in want if k.startswith("cv_")]
+    assert keys and json.dumps({k: got[k] for k in keys}) == json.dumps({k: want[k] for k in keys})
