@@ -64,7 +64,9 @@ __all__ = ["calibrate_switch", "run_scenario"]
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 SESSION = "demo"
-DURATION_S = 80.0
+DURATION_S = 72.0
+"""Length of the live session [s]: the scripted link fault at :data:`FAULT_AT_S` and 4 s to
+see the estop and the zero output after it (the estop follows within 0.1 s)."""
 FAULT_AT_S = 68.0
 START_IMAGERY_S = 8.0
 """The patient's start: foot imagery [s]."""
