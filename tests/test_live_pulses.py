@@ -38,7 +38,7 @@ from tests.waiting import wait_until
 FS = 250.0
 STEP_S = 0.025
 F_HZ = 40.0
-ON_S = (5.0, 65.0)
+ON_S = (5.0, 45.0)
 SPEED = 4.0
 """The publisher's pace [x real time]."""
 
@@ -77,8 +77,8 @@ def test_the_bci_node_detects_as_offline_with_the_pulses_of_stim() -> None:
     fitted = BrainSwitchCalibrator().fit(
         offline_stimulation(cal, [StimPeriod(end - 40.0, end, level=0.3)], pat, rng))
     assert fitted.template_ is not None
-    rec = make_eeg_session(rng, EEGUser(), n_trials=0, imagery_at_s=[20.0, 50.0],
-                           duration_s=70.0)
+    rec = make_eeg_session(rng, EEGUser(), n_trials=0, imagery_at_s=[15.0, 32.0],
+                           duration_s=50.0)
     steps = _steps()
     pulses = _pulses(steps)
     data = rec.data + pulse_artifacts(rec.n_samples, FS, 0.0, pulses, pat)[
@@ -122,4 +122,4 @@ def test_the_bci_node_detects_as_offline_with_the_pulses_of_stim() -> None:
         sub.undeclare()
     assert follower["stim"] == len(steps) and follower["late_pulses"] == 0, follower
     assert [round(m["t_s"], 3) for m in got] == [round(t, 3) for t in offline]
-    assert any(20.0 < t < 30.0 for t in offline)
+    assert any(15.0 < t < 25.0 for t in offline)
