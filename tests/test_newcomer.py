@@ -16,12 +16,33 @@ from gateway.recordings import Recording, write_recording
 from tests.gateway.helpers import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
+Cap = pytest.CaptureFixture[str]
 
 
 def _run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
     env = os.environ | {"PYTHONPATH": str(ROOT)}
     return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT, env=env, check=False)
+
+
+def _inproc(capfd: Cap, *args: str) -> subprocess.CompletedProcess[str]:
+    """Run ``python -m TOOL ARGS`` as its ``main(argv)`` in this process.
+
+    The same code path without the interpreter's start-up (about 2 s of CPU per call);
+    stdout and stderr are captured at the file descriptors, so a C library's stray line
+    shows as it would. Tests that need a process of their own (a port, a signal) use
+    :func:`_run`.
+    """
+    import importlib
+
+    main = importlib.import_module(f"{args[0]}.__main__").main
+    capfd.readouterr()
+    try:
+        code = main(list(args[1:]))
+    except SystemExit as exit_:
+        code = exit_.code if isinstance(exit_.code, int) else 1
+    out, err = capfd.readouterr()
+    return subprocess.CompletedProcess(list(args), code, out, err)
 
 
 def _one_line_error(p: subprocess.CompletedProcess[str]) -> str:
@@ -84,48 +105,49 @@ def test_calibrate_checks_its_output_folder_before_the_first_cue(tmp_path: Path)
     assert "cannot create the folder" in line or "is a file" in line
 
 
-def test_a_text_file_is_not_a_recording(tmp_path: Path) -> None:
+def test_a_text_file_is_not_a_recording(tmp_path: Path, capfd: Cap) -> None:
     txt = tmp_path / "readme.txt"
     txt.write_text("not EEG\n")
     for args in (("bci", "detect", "--calibration", str(txt), "--input", str(txt)),
                  ("eog", "detect", "--calibration", str(txt), "--input", str(txt)),
                  ("bci", "calibrate", "--input", str(txt))):
-        line = _one_line_error(_run(*args))
+        line = _one_line_error(_inproc(capfd, *args))
         assert "not a recording format fesgate reads" in line and "EDF+ .edf" in line
 
 
-def test_a_truncated_edf_says_how_to_read_it(tmp_path: Path) -> None:
+def test_a_truncated_edf_says_how_to_read_it(tmp_path: Path, capfd: Cap) -> None:
     rec = make_eeg_session(np.random.default_rng(4), EEGUser(), n_trials=8)
     full = write_recording(tmp_path / "full.edf", rec)
     cut = tmp_path / "cut.edf"
     cut.write_bytes(full.read_bytes()[: full.stat().st_size * 2 // 3])
-    p = _run("bci", "calibrate", "--input", str(cut))
+    p = _inproc(capfd, "bci", "calibrate", "--input", str(cut))
     assert p.stdout == ""  # no stray line from the EDF library
     assert "--allow-truncated" in _one_line_error(p)
-    p = _run("bci", "calibrate", "--input", str(cut), "--allow-truncated", "--json")
+    p = _inproc(capfd, "bci", "calibrate", "--input", str(cut), "--allow-truncated", "--json")
     assert p.returncode in (0, 3), p.stderr
     assert json.loads(p.stdout)["format"] == "fesgate.bci.calibration/1"
 
 
-def test_calibrate_exits_3_when_not_usable(tmp_path: Path) -> None:
+def test_calibrate_exits_3_when_not_usable(tmp_path: Path, capfd: Cap) -> None:
     rec = make_eeg_session(np.random.default_rng(5), EEGUser(responder=False), n_trials=15)
     path = write_recording(tmp_path / "non.edf", rec)
-    p = _run("bci", "calibrate", "--input", str(path), "--out", str(tmp_path / "c.json"))
+    p = _inproc(capfd, "bci", "calibrate", "--input", str(path), "--out", str(tmp_path / "c.json"))
     assert p.returncode == 3, p.stderr
     assert "not usable" in p.stdout.lower() and (tmp_path / "c.json").is_file()
 
 
-def test_eog_calibrate_says_usable_and_refuses_a_silent_dc_flag(tmp_path: Path) -> None:
+def test_eog_calibrate_says_usable_and_refuses_a_silent_dc_flag(tmp_path: Path, capfd: Cap) -> None:
     from eog.synthetic import make_eog_session
 
     rec = make_eog_session(np.random.default_rng(6), n_per_class=4)
     edf = write_recording(tmp_path / "eog.edf", rec)
-    p = _run("eog", "calibrate", "--input", str(edf), "--out", str(tmp_path / "e.json"),
-             "--json")
+    p = _inproc(capfd, "eog", "calibrate", "--input", str(edf), "--out",
+                str(tmp_path / "e.json"), "--json")
     out = json.loads(p.stdout)
     assert isinstance(out["usable"], bool) and p.returncode == (0 if out["usable"] else 3)
-    line = _one_line_error(_run("eog", "classify", "--calibration", str(tmp_path / "e.json"),
-                                "--input", str(edf), "--dc-coupled"))
+    line = _one_line_error(_inproc(capfd, "eog", "classify", "--calibration",
+                                   str(tmp_path / "e.json"), "--input", str(edf),
+                                   "--dc-coupled"))
     assert "--dc-coupled does not apply" in line
 
 
@@ -148,20 +170,20 @@ def test_the_emulator_pty_can_be_opened_again() -> None:
             emu.wait(10)
 
 
-def test_a_hand_edited_calibration_is_one_line_in_both(tmp_path: Path) -> None:
+def test_a_hand_edited_calibration_is_one_line_in_both(tmp_path: Path, capfd: Cap) -> None:
     from eog.synthetic import make_eog_session
 
     rec = make_eog_session(np.random.default_rng(7), n_per_class=3)
     edf = write_recording(tmp_path / "eog.edf", rec)
-    _run("eog", "calibrate", "--input", str(edf), "--out", str(tmp_path / "e.json"))
+    _inproc(capfd, "eog", "calibrate", "--input", str(edf), "--out", str(tmp_path / "e.json"))
     good = json.loads((tmp_path / "e.json").read_text())
     for edit, words in ((lambda d: d.pop("blink"), "incomplete or invalid"),
                         (lambda d: d.update(min_norm=-1.0), "min_norm = -1.0 is out of range")):
         d = json.loads(json.dumps(good))
         edit(d)
         (tmp_path / "bad.json").write_text(json.dumps(d))
-        line = _one_line_error(_run("eog", "detect", "--calibration", str(tmp_path / "bad.json"),
-                                    "--input", str(edf)))
+        line = _one_line_error(_inproc(capfd, "eog", "detect", "--calibration",
+                                       str(tmp_path / "bad.json"), "--input", str(edf)))
         assert words in line
     cal = tmp_path / "b.json"
     _fitted_bci(cal)
@@ -170,17 +192,19 @@ def test_a_hand_edited_calibration_is_one_line_in_both(tmp_path: Path) -> None:
     cal.write_text(json.dumps(d))
     eeg = write_recording(tmp_path / "eeg.edf",
                           make_eeg_session(np.random.default_rng(8), EEGUser(), n_trials=3))
-    line = _one_line_error(_run("bci", "detect", "--calibration", str(cal), "--input", str(eeg)))
+    line = _one_line_error(_inproc(capfd, "bci", "detect", "--calibration", str(cal),
+                                   "--input", str(eeg)))
     assert "dwell_s = -0.5 is out of range" in line
 
 
-def test_an_unknown_label_lists_the_labels_and_output_is_a_table(tmp_path: Path) -> None:
+def test_an_unknown_label_lists_the_labels_and_output_is_a_table(tmp_path: Path,
+                                                                 capfd: Cap) -> None:
     rec = make_eeg_session(np.random.default_rng(9), EEGUser(), n_trials=10)
     edf = write_recording(tmp_path / "eeg.edf", rec)
-    line = _one_line_error(_run("bci", "calibrate", "--input", str(edf), "--target-label",
+    line = _one_line_error(_inproc(capfd, "bci", "calibrate", "--input", str(edf), "--target-label",
                                 "T2"))
     assert "no 'T2' annotations" in line and "'feet'" in line
-    p = _run("bci", "detect", "--calibration", str(edf), "--input", str(edf))
+    p = _inproc(capfd, "bci", "detect", "--calibration", str(edf), "--input", str(edf))
     assert p.returncode == 0, p.stderr
     assert "detections" in p.stdout and "t [s]" in p.stdout and "{" not in p.stdout
     from eog.synthetic import make_eog_session
@@ -188,7 +212,7 @@ def test_an_unknown_label_lists_the_labels_and_output_is_a_table(tmp_path: Path)
     eog = write_recording(tmp_path / "eog.edf", make_eog_session(np.random.default_rng(9),
                                                                  n_per_class=3))
     for cmd, column in (("detect", "direction"), ("classify", "onset [s]")):
-        p = _run("eog", cmd, "--calibration", str(eog), "--input", str(eog))
+        p = _inproc(capfd, "eog", cmd, "--calibration", str(eog), "--input", str(eog))
         assert p.returncode == 0 and column in p.stdout and "{" not in p.stdout, p.stderr
 
 
