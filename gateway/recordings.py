@@ -230,8 +230,8 @@ def _recording_from_reader(reader: pyedflib.EdfReader, path: Path,
     if len(rates) != 1:
         detail = ", ".join(f"{labels[r]}={reader.getSampleFrequency(r):g} Hz" for r in rows)
         raise RecordingError(
-            f"{path}: channels have mixed sampling rates ({detail}); select channels that "
-            "share one rate with channels=[...]")
+            f"{path}: channels have mixed sampling rates ({detail}); read only channels of "
+            "one rate (gateway replay: --eeg-channels/--eog-channels; Python: channels=[...])")
     n = min(int(reader.getNSamples()[r]) for r in rows)
     data = np.empty((len(rows), n))
     units = []

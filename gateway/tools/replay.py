@@ -142,12 +142,16 @@ def add_parser(sub: Any) -> None:
 
 
 def _speed(text: str) -> float:
+    """``--speed``: ``max`` or a positive finite factor (checked before connecting)."""
     if text == "max":
         return math.inf
     try:
-        return float(text)
+        speed = float(text)
     except ValueError:
         raise ConfigError(f"--speed must be a number or max, got {text!r}") from None
+    if not (math.isfinite(speed) and speed > 0):
+        raise ConfigError(f"--speed must be a positive factor of real time or max, got {text!r}")
+    return speed
 
 
 def _labels(text: str | None) -> list[str] | None:

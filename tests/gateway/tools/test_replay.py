@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import zenoh
 
 from bci.calibrate import BrainSwitchCalibrator
@@ -144,3 +145,16 @@ def test_replay_errors() -> None:
                           "/nonexistent.edf"], cwd=ROOT, capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 1 and "nonexistent" in out.stderr
+
+
+@pytest.mark.parametrize("speed", ["0", "-1", "nan", "inf", "fast"])
+def test_a_speed_that_is_no_factor_is_refused_before_connecting(
+        speed: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from gateway.__main__ import main
+
+    eeg = write_recording(tmp_path / "eeg.edf", make_eeg_session(
+        np.random.default_rng(0), EEGUser(), n_trials=0, duration_s=5.0))
+    assert main(["replay", "--eeg", str(eeg), "--session", "s", "--speed", speed,
+                 "--connect", "tcp/127.0.0.1:1", "--connect-timeout-s", "1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--speed must be a" in err[0], err
