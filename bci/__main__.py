@@ -12,14 +12,21 @@ from gateway import stim_frequency
 from gateway.node import add_client_arguments
 from gateway.recordings import add_recording_arguments
 from gateway.tools.calibrate import add_live_arguments
-from safety.cli import make_parser, run_main
+from safety.cli import (
+    NON_NEGATIVE,
+    NON_NEGATIVE_INT,
+    POSITIVE,
+    SIGNAL_RATE_HZ,
+    make_parser,
+    run_main,
+)
 
 PROG = "python -m bci"
 
 
 def _fit_options(p: argparse.ArgumentParser) -> None:
     """Add the false-positive rate a calibration fitted here aims at, and its certification."""
-    p.add_argument("--target-fp-per-min", type=float, default=TARGET_FP_PER_MIN,
+    p.add_argument("--target-fp-per-min", type=POSITIVE, default=TARGET_FP_PER_MIN,
                    help="false switches per minute of rest the threshold aims at (it aims at "
                         "half of it; default %(default)g; a stop switch for a whole session "
                         "may want 0.1). Ignored with a calibration JSON")
@@ -40,7 +47,7 @@ def _common(p: argparse.ArgumentParser, *, calibration: bool = True) -> None:
     p.add_argument("--input-crop", metavar="START:STOP", help="use only this part [s]")
     p.add_argument("--derivation", default="Cz-FCz", help="'A-B' or one label (default Cz-FCz)")
     p.add_argument("--target-label", default="feet", help="annotation of the imagery events")
-    p.add_argument("--chunk-s", type=float, default=commands.OFFLINE_CHUNK_S,
+    p.add_argument("--chunk-s", type=POSITIVE, default=commands.OFFLINE_CHUNK_S,
                    help="chunk length fed to the streaming detector [s] (default "
                         f"{commands.OFFLINE_CHUNK_S:g}; any chunking gives the same detections)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -110,11 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "10-50 Hz")
     p.add_argument("--profile", help="the patient's stimulation profile (its frequency_hz is "
                                      "the one to keep if it is clear)")
-    p.add_argument("--current-hz", type=float,
+    p.add_argument("--current-hz", type=POSITIVE,
                    help="the present frequency [Hz] (default: the profile's, else 40)")
-    p.add_argument("--fs-hz", type=float,
+    p.add_argument("--fs-hz", type=POSITIVE,
                    help="the EEG's sampling rate [Hz] (default: the calibration's)")
-    p.add_argument("--margin-hz", type=float, default=stim_frequency.MARGIN_HZ,
+    p.add_argument("--margin-hz", type=NON_NEGATIVE, default=stim_frequency.MARGIN_HZ,
                    help="distance every harmonic keeps from the band [Hz]")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     add_recording_arguments(p)
@@ -123,8 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="EDF+ file to write")
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--non-responder", action="store_true", help="no ERS, no rebound")
-    p.add_argument("--n-trials", type=int, default=20, help="foot-imagery trials")
-    p.add_argument("--imagery-s", type=float, default=4.0, help="imagery (cue) duration [s]")
+    p.add_argument("--n-trials", type=NON_NEGATIVE_INT, default=20, help="foot-imagery trials")
+    p.add_argument("--imagery-s", type=POSITIVE, default=4.0, help="imagery (cue) duration [s]")
     p.add_argument("--imagery-at", help="comma-separated imagery onsets [s]")
     p.add_argument("--schedule", choices=("calibrate",),
                    help="imagery at the cues of 'bci calibrate --session' (with "
@@ -132,13 +139,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "replay the file into a calibration to rehearse it")
     p.add_argument("--schedule-seed", type=int, default=0,
                    help="--seed of bci calibrate --session")
-    p.add_argument("--duration-s", type=float,
+    p.add_argument("--duration-s", type=POSITIVE,
                    help="recording length [s] (default: long enough for the trials)")
-    p.add_argument("--fs-hz", type=float, default=250.0, help="sampling rate [Hz]")
-    p.add_argument("--emg-per-min", type=float, default=0.0, help="EMG bursts per minute")
-    p.add_argument("--blinks-per-min", type=float, default=0.0, help="blinks per minute")
-    p.add_argument("--mains-hz", type=float, help="mains frequency to add [Hz] (50 or 60)")
-    p.add_argument("--mains-uv", type=float, default=0.0, help="mains amplitude [uV]")
+    p.add_argument("--fs-hz", type=SIGNAL_RATE_HZ, default=250.0, help="sampling rate [Hz]")
+    p.add_argument("--emg-per-min", type=NON_NEGATIVE, default=0.0, help="EMG bursts per minute")
+    p.add_argument("--blinks-per-min", type=NON_NEGATIVE, default=0.0, help="blinks per minute")
+    p.add_argument("--mains-hz", type=float, choices=(50.0, 60.0),
+                   help="mains frequency to add [Hz] (50 or 60)")
+    p.add_argument("--mains-uv", type=NON_NEGATIVE, default=0.0, help="mains amplitude [uV]")
     p.add_argument("--target-label", default="feet",
                    help="annotation text of the foot-imagery events")
     p.add_argument("--stimulation", metavar="START:STOP[@LEVEL]", action="append",
@@ -146,11 +154,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "channels in their arcs, their pulse and pedalling artefacts added, "
                         "each pulse train annotated ('stim chN 40Hz 40mA 300us'); LEVEL "
                         "scales the 40 mA (default 1)")
-    p.add_argument("--stim-frequency-hz", type=float, default=40.0,
+    p.add_argument("--stim-frequency-hz", type=POSITIVE, default=40.0,
                    help="stimulation frequency of --stimulation [Hz]")
-    p.add_argument("--cadence-rpm", type=float, default=35.0,
+    p.add_argument("--cadence-rpm", type=NON_NEGATIVE, default=35.0,
                    help="pedalling cadence of --stimulation [rpm]")
-    p.add_argument("--artifact-ratio", type=float, default=20.0,
+    p.add_argument("--artifact-ratio", type=NON_NEGATIVE, default=20.0,
                    help="pulse spike at Cz of the strongest channel over the user's upper-beta "
                         "RMS (issue 23's worst case: 50)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")

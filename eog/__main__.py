@@ -10,7 +10,15 @@ from eog import commands
 from gateway.node import add_client_arguments
 from gateway.recordings import add_recording_arguments
 from gateway.tools.calibrate import add_live_arguments
-from safety.cli import make_parser, run_main
+from safety.cli import (
+    NON_NEGATIVE,
+    NON_NEGATIVE_INT,
+    POSITIVE,
+    POSITIVE_INT,
+    SIGNAL_RATE_HZ,
+    make_parser,
+    run_main,
+)
 
 PROG = "python -m eog"
 
@@ -20,7 +28,7 @@ def _channels(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vertical", default="EOG V", help="vertical channel label")
     p.add_argument("--dc-coupled", action="store_true",
                    help="input is DC coupled (default: AC coupled as the seed's amplifier)")
-    p.add_argument("--lowpass-hz", type=float, default=None,
+    p.add_argument("--lowpass-hz", type=POSITIVE, default=None,
                    help="calibrate with a low-pass at this frequency [Hz] (15 for sessions "
                         "steered by gaze while stimulating; default: the seed's 100 Hz band)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -32,7 +40,7 @@ def _with_calibration(sub: argparse._SubParsersAction, name: str, text: str,
     p = sub.add_parser(name, help=text)
     p.add_argument("--calibration", required=True, help="calibration EDF+/BDF+ or JSON")
     p.add_argument("--input", required=True, help="recording to process")
-    p.add_argument("--chunk-s", type=float, default=0.032, help="live chunk length [s]")
+    p.add_argument("--chunk-s", type=POSITIVE, default=0.032, help="live chunk length [s]")
     _channels(p)
     p.set_defaults(func=func)
     return p
@@ -46,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
                       commands.classify)
     _with_calibration(sub, "detect", "cue-free commands over a recording", commands.detect)
     p = _with_calibration(sub, "plot", "the seed's Fig. 1 for one trial (PNG)", commands.plot)
-    p.add_argument("--trial", type=int, default=0, help="gaze trial number (0-based)")
+    p.add_argument("--trial", type=NON_NEGATIVE_INT, default=0, help="gaze trial number (0-based)")
     p.add_argument("--out", required=True, help="PNG file")
     p = sub.add_parser("run", help="cue-free gaze commands as a zenoh node (signal/eog -> cmd/eog)")
     p.add_argument("--session", required=True, help="session id")
@@ -72,10 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("synth", help="write synthetic EOG with cue annotations (EDF+)")
     p.add_argument("--out", required=True, help="EDF+ file to write")
     p.add_argument("--seed", type=int, default=0, help="random seed")
-    p.add_argument("--gain", type=float, default=17.0, help="horizontal gain [uV/deg]")
-    p.add_argument("--fs-hz", type=float, default=250.0, help="sampling rate [Hz]")
-    p.add_argument("--n-per-class", type=int, default=5, help="trials per gaze class")
-    p.add_argument("--blinks-per-min", type=float, default=0.0, help="blinks per minute")
+    p.add_argument("--gain", type=POSITIVE, default=17.0, help="horizontal gain [uV/deg]")
+    p.add_argument("--fs-hz", type=SIGNAL_RATE_HZ, default=250.0, help="sampling rate [Hz]")
+    p.add_argument("--n-per-class", type=POSITIVE_INT, default=5, help="trials per gaze class")
+    p.add_argument("--blinks-per-min", type=NON_NEGATIVE, default=0.0, help="blinks per minute")
     p.add_argument("--one-size", action="store_true", help="one size (annotations gaze:DIR)")
     p.add_argument("--four", action="store_true", help="4 directions only")
     p.add_argument("--schedule", choices=("calibrate",),
@@ -85,8 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--seed of eog calibrate --session")
     p.add_argument("--dc-coupled", action="store_true",
                    help="DC-coupled amplifier (no 0.5 Hz high-pass)")
-    p.add_argument("--mains-hz", type=float, help="mains frequency to add [Hz] (50 or 60)")
-    p.add_argument("--mains-uv", type=float, default=0.0, help="mains amplitude [uV]")
+    p.add_argument("--mains-hz", type=float, choices=(50.0, 60.0),
+                   help="mains frequency to add [Hz] (50 or 60)")
+    p.add_argument("--mains-uv", type=NON_NEGATIVE, default=0.0, help="mains amplitude [uV]")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=commands.synth)
     return parser

@@ -28,6 +28,7 @@ import zenoh
 
 from gateway import keys
 from gateway.messages import Heartbeat, Message
+from safety.cli import POSITIVE
 from safety.errors import ConfigError, LinkConfigError, LinkError, LinkTimeout
 
 __all__ = ["Node", "add_client_arguments", "client_config", "new_epoch", "serve",
@@ -108,7 +109,7 @@ def add_client_arguments(parser: argparse.ArgumentParser) -> None:
                         help="gateway endpoint (default tcp/127.0.0.1:7447; tls/... if secured)")
     parser.add_argument("--zenoh-config", metavar="JSON5",
                         help="zenoh client configuration (certificates, user/password)")
-    parser.add_argument("--connect-timeout-s", type=float, default=10.0,
+    parser.add_argument("--connect-timeout-s", type=POSITIVE, default=10.0,
                         help="how long to keep trying to reach the gateway [s]")
 
 

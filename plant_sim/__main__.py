@@ -15,7 +15,7 @@ from plant_sim.mechanics import reduced_terms
 from plant_sim.params import BodyParams
 from plant_sim.report import write_loop_outputs, write_outputs
 from plant_sim.simulate import SimConfig, simulate
-from safety.cli import emit, make_parser, run_main
+from safety.cli import POSITIVE, emit, make_parser, run_main
 from safety.errors import ConfigError
 
 PROG = "python -m plant_sim"
@@ -41,11 +41,6 @@ def _model(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.duration_s <= 0:
-        raise ConfigError(f"--duration-s must be positive, got {args.duration_s:g}")
-    if args.target_rpm <= 0:
-        raise ConfigError(f"--target-rpm must be positive (forward pedalling, a magnitude), "
-                          f"got {args.target_rpm:g}")
     if (args.controller != "rise" or args.subject not in (None, 0) or args.physiological
             or args.gains):
         return _run_loop(args)
@@ -86,8 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_model)
     p = sub.add_parser("run", help="closed-loop FES-cycling simulation")
     p.add_argument("--controller", choices=CONTROLLERS, default="rise", help="cycling controller")
-    p.add_argument("--duration-s", type=float, default=60.0, help="simulated time [s]")
-    p.add_argument("--target-rpm", type=float, default=48.0, help="target cadence [rpm]")
+    p.add_argument("--duration-s", type=POSITIVE, default=60.0, help="simulated time [s]")
+    p.add_argument("--target-rpm", type=POSITIVE, default=48.0, help="target cadence [rpm]")
     p.add_argument("--subject", type=int, help="0 = reference, 1-20 the population")
     p.add_argument("--physiological", action="store_true",
                    help="rise too through profile, guard and muscle model (others always are)")

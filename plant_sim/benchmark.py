@@ -37,6 +37,7 @@ from gateway.plots import pyplot, save_figure
 from gateway.profile import StimProfile
 from plant_sim.closed_loop import Fatigue, LoopConfig, run_loop
 from plant_sim.population import population
+from safety.cli import NON_NEGATIVE_INT, POSITIVE_INT
 from safety.errors import ConfigError
 from safety.limits import StimLimits
 
@@ -289,12 +290,13 @@ def write_report(records: list[dict[str, Any]], out: Path, wall_s: float) -> Pat
 def add_parser(sub: Any) -> None:
     """Register ``benchmark``."""
     p = sub.add_parser("benchmark", help="every controller on every subject, fresh and fatigued")
-    p.add_argument("--subjects", type=int, default=20, help="subjects besides the reference")
+    p.add_argument("--subjects", type=NON_NEGATIVE_INT, default=20,
+                   help="subjects besides the reference")
     p.add_argument("--controllers", default=",".join(CONTROLLERS),
                    help="comma-separated controllers to compare")
     p.add_argument("--conditions", default=",".join(CONDITIONS),
                    help="comma-separated plant conditions")
-    p.add_argument("--workers", type=int, help="parallel processes (default: all cores)")
+    p.add_argument("--workers", type=POSITIVE_INT, help="parallel processes (default: all cores)")
     p.add_argument("--out", default="docs/results", help="folder of controllers.md")
     p.set_defaults(func=_main)
 

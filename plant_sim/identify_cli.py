@@ -17,7 +17,7 @@ from gateway.cycling.identify import SubjectGains
 from gateway.profile import StimProfile
 from plant_sim.closed_loop import LoopConfig, run_loop
 from plant_sim.population import Subject, population
-from safety.cli import emit, read_json_file
+from safety.cli import POSITIVE, emit, read_json_file
 from safety.errors import CalibrationError, ConfigError
 from safety.limits import StimLimits
 
@@ -99,8 +99,8 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser("identify", help="relay identification run: the patient's loop gain and "
                        "controller gains")
     p.add_argument("--subject", type=int, help="0 = reference, 1-20 the population")
-    p.add_argument("--target-rpm", type=float, default=30.0, help="cadence to identify at [rpm]")
-    p.add_argument("--duration-s", type=float, default=150.0,
+    p.add_argument("--target-rpm", type=POSITIVE, default=30.0, help="cadence to identify at [rpm]")
+    p.add_argument("--duration-s", type=POSITIVE, default=150.0,
                    help="longest run [s] (the relay usually ends by 100 s)")
     p.add_argument("--out", help="write the result (with the gains) to this JSON file")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")

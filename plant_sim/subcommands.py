@@ -13,6 +13,7 @@ from typing import Any
 from gateway.node import add_client_arguments
 from plant_sim.emulators.devices import DEVICES
 from plant_sim.params import ARTIFACT_RATIO
+from safety.cli import NON_NEGATIVE
 
 __all__ = ["add_demo_parser", "add_serve_parser"]
 
@@ -45,7 +46,7 @@ def add_demo_parser(sub: Any) -> None:
                    help="stimulator link: ScienceMode2 (rehastim2) or ScienceMode4 (p24) on a "
                    "pty, or CANopen over slcan")
     p.add_argument("--seed", type=int, default=2, help="the synthetic patient (default: 2)")
-    p.add_argument("--artifact-ratio", type=float, default=ARTIFACT_RATIO,
+    p.add_argument("--artifact-ratio", type=NON_NEGATIVE, default=ARTIFACT_RATIO,
                    help="stimulation pulse spike at Cz over the patient's beta RMS; 0: clean "
                    f"EEG/EOG (default: {ARTIFACT_RATIO:g})")
     p.add_argument("--tour", action="store_true",
@@ -68,7 +69,7 @@ def add_serve_parser(sub: Any) -> None:
     p.add_argument("--profile", default=str(ROOT / "examples" / "profile.toml"),
                    help="patient profile TOML (limits, channels)")
     p.add_argument("--subject", type=int, default=0, help="0 = reference, 1-20 the population")
-    p.add_argument("--assist-rpm", type=float, default=15.0, help="motor assist (0 = none)")
+    p.add_argument("--assist-rpm", type=NON_NEGATIVE, default=15.0, help="motor assist (0 = none)")
     p.add_argument("--eeg", help="the patient's EEG recording, played live on signal/eeg")
     p.add_argument("--eog", help="the patient's EOG recording, played live on signal/eog")
     p.add_argument("--artifacts", help="artefact patients (JSON, plant_sim.live_signals): add "

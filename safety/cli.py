@@ -28,6 +28,13 @@ __all__ = [
     "EXIT_NOT_USABLE",
     "EXIT_OK",
     "EXIT_USAGE",
+    "NON_NEGATIVE",
+    "NON_NEGATIVE_INT",
+    "POSITIVE",
+    "POSITIVE_INT",
+    "SIGNAL_RATE_HZ",
+    "Bounded",
+    "bounded",
     "configure_logging",
     "emit",
     "finite_float",
@@ -84,6 +91,76 @@ def finite_float(text: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
     return value
+
+
+class Bounded:
+    """An argparse ``type`` for a finite number within bounds (:func:`bounded` builds it)."""
+
+    def __init__(self, kind: type[float] | type[int], gt: float | None, ge: float | None,
+                 le: float | None) -> None:
+        self.kind, self.gt, self.ge, self.le = kind, gt, ge, le
+        parts = [f"{w}{v:g}" for w, v in (("> ", gt), (">= ", ge), ("<= ", le)) if v is not None]
+        self.rule = " and ".join(parts)
+        self.__name__ = f"{kind.__name__} {self.rule}"
+
+    def __call__(self, text: str) -> Any:
+        """Parse ``text``; raise :class:`argparse.ArgumentTypeError` naming the bound.
+
+        Parameters
+        ----------
+        text : str
+            The option's value.
+
+        Returns
+        -------
+        float or int
+            The number.
+        """
+        if self.kind is int:
+            try:
+                value: float = int(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        else:
+            value = finite_float(text)
+        if ((self.gt is not None and not value > self.gt)
+                or (self.ge is not None and not value >= self.ge)
+                or (self.le is not None and not value <= self.le)):
+            what = "a whole number" if self.kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"must be {what} {self.rule}, got {text!r}")
+        return value
+
+
+def bounded(kind: type[float] | type[int], *, gt: float | None = None,
+            ge: float | None = None, le: float | None = None) -> Bounded:
+    """Return an argparse ``type`` for a finite number within bounds.
+
+    Parameters
+    ----------
+    kind : type
+        ``float`` or ``int``.
+    gt, ge, le : float or None
+        Greater than, at least, at most (None: no bound).
+
+    Returns
+    -------
+    Bounded
+        ``str -> float | int``; a value out of bounds is argparse's one-line usage error
+        naming the bound (exit status 2).
+    """
+    return Bounded(kind, gt, ge, le)
+
+
+POSITIVE = bounded(float, gt=0.0)
+"""A finite number > 0 (durations, rates, gains)."""
+NON_NEGATIVE = bounded(float, ge=0.0)
+"""A finite number >= 0 (event rates, amplitudes that may be off)."""
+POSITIVE_INT = bounded(int, ge=1)
+"""A whole number >= 1 (counts that must hold something)."""
+NON_NEGATIVE_INT = bounded(int, ge=0)
+"""A whole number >= 0 (counts that may be none, indices)."""
+SIGNAL_RATE_HZ = bounded(float, ge=100.0, le=2000.0)
+"""A sampling rate of EEG/EOG [Hz], the range ``contracts.md`` says recordings have."""
 
 
 class ArgumentParser(argparse.ArgumentParser):

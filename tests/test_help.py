@@ -39,13 +39,13 @@ def test_defaults_are_shown() -> None:
 
 @pytest.mark.parametrize("cli", CLIS)
 def test_no_number_option_takes_nan_or_infinity(cli: str) -> None:
-    from safety.cli import finite_float
+    from safety.cli import Bounded, finite_float
 
     parser = importlib.import_module(f"{cli}.__main__").build_parser()
     actions = [(name, a) for name, p in _parsers(parser, cli) for a in p._actions]
     plain = [f"{name} {a.option_strings[0]}" for name, a in actions if a.type is float]
     assert not plain, f"float options that would take nan or inf: {plain}"
-    checked = [a for _, a in actions if a.type is finite_float]
+    checked = [a for _, a in actions if a.type is finite_float or isinstance(a.type, Bounded)]
     if cli != "safety":  # the safety tool has no number options
         assert checked
 
@@ -63,10 +63,23 @@ def test_a_duration_of_inf_is_a_usage_error_not_a_traceback(
         "python -m plant_sim run: error: argument --duration-s: ")
 
 
-@pytest.mark.parametrize(("option", "value"), [("--duration-s", "0"), ("--target-rpm", "-5")])
-def test_a_run_needs_a_positive_duration_and_target(option: str, value: str,
-                                                    capsys: pytest.CaptureFixture[str]) -> None:
-    from plant_sim.__main__ import main
-
-    assert main(["run", option, value, "--json"]) == 1
-    assert f"{option} must be positive" in capsys.readouterr().err
+@pytest.mark.parametrize(("tool", "argv", "says"), [
+    ("plant_sim", ["run", "--duration-s", "0"], "--duration-s: must be a number > 0, got '0'"),
+    ("plant_sim", ["run", "--target-rpm", "-5"], "--target-rpm: must be a number > 0"),
+    ("bci", ["synth", "--out", "x.edf", "--fs-hz", "10"], "--fs-hz: must be a number >= 100 "
+                                                         "and <= 2000, got '10'"),
+    ("bci", ["synth", "--out", "x.edf", "--n-trials", "-1"], "must be a whole number >= 0"),
+    ("bci", ["synth", "--out", "x.edf", "--mains-hz", "55"], "invalid choice: 55.0"),
+    ("eog", ["synth", "--out", "x.edf", "--n-per-class", "0"], "must be a whole number >= 1"),
+    ("eog", ["detect", "--calibration", "c", "--input", "i", "--chunk-s", "0"], "> 0"),
+    ("gateway", ["threshold", "--profile", "p", "--link", "l", "--channel", "9"],
+     "--channel: must be a whole number >= 1 and <= 8, got '9'"),
+])
+def test_numbers_out_of_range_are_usage_errors(tool: str, argv: list[str], says: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    main = importlib.import_module(f"{tool}.__main__").main
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2
+    last = capsys.readouterr().err.rstrip().splitlines()[-1]
+    assert ": error: argument " in last and says in last, last

@@ -20,7 +20,7 @@ import zenoh
 from gateway import keys
 from gateway.messages import Ack, ClinicianCommand, Message, StateMsg
 from gateway.node import Node, add_client_arguments, client_config, open_session
-from safety.cli import print_json
+from safety.cli import POSITIVE, print_json
 from safety.errors import LinkTimeout, PhaseError
 
 __all__ = ["add_parser", "console", "query_status"]
@@ -40,7 +40,7 @@ def add_status_parser(sub: Any) -> None:
     p = sub.add_parser("status", help="a session's status: phase, last refusal, what a start "
                                       "needs")
     p.add_argument("--session", required=True, help="session id")
-    p.add_argument("--timeout-s", type=float, default=2.0, help="wait for the answer [s]")
+    p.add_argument("--timeout-s", type=POSITIVE, default=2.0, help="wait for the answer [s]")
     p.add_argument("--json", action="store_true", help="the whole status answer as JSON")
     add_client_arguments(p)
     p.set_defaults(func=_status_main)
@@ -64,7 +64,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--user", default="clinician", help="who acts (journaled)")
     add_client_arguments(p)
     p.add_argument("--node", default="console", help="node name of this console")
-    p.add_argument("--timeout-s", type=float, default=5.0, help="wait for the state [s]")
+    p.add_argument("--timeout-s", type=POSITIVE, default=5.0, help="wait for the state [s]")
     p.add_argument("--json", action="store_true", help="print the resulting state as JSON")
     p.set_defaults(func=_main)
 

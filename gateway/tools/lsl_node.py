@@ -20,6 +20,7 @@ import numpy as np
 
 from gateway.node import add_client_arguments
 from gateway.tools.acquisition import run, serve
+from safety.cli import POSITIVE
 from safety.errors import ConfigError, LinkTimeout
 
 __all__ = ["LslSource", "add_parser", "run", "unit_scale_to_uV"]
@@ -127,7 +128,7 @@ def add_parser(sub: Any) -> None:
     g.add_argument("--stream-type", help="LSL stream type (e.g. EEG)")
     g.add_argument("--source-id", help="LSL source id")
     p.add_argument("--unit", help="unit when the stream declares none (uV, mV, V)")
-    p.add_argument("--resolve-timeout-s", type=float, default=10.0,
+    p.add_argument("--resolve-timeout-s", type=POSITIVE, default=10.0,
                    help="how long to look for the LSL stream [s]")
     p.add_argument("--name", default="amp", help="node name")
     add_client_arguments(p)

@@ -25,6 +25,7 @@ import zenoh
 from gateway import keys
 from gateway.node import add_client_arguments, client_config, open_session
 from gateway.tools.console import query_status, status_lines
+from safety.cli import NON_NEGATIVE, POSITIVE
 from safety.errors import ConfigError, LinkError
 
 __all__ = ["ClinicMonitor", "Monitor", "add_parser"]
@@ -250,9 +251,9 @@ def add_parser(sub: Any) -> None:
     which.add_argument("--session", help="session id")
     which.add_argument("--all", action="store_true",
                        help="every session on the network, one line each (the clinic view)")
-    p.add_argument("--period-s", type=float, default=0.5, help="redraw period [s]")
+    p.add_argument("--period-s", type=POSITIVE, default=0.5, help="redraw period [s]")
     p.add_argument("--once", action="store_true", help="print one frame and exit")
-    p.add_argument("--after-s", type=float, default=1.0, help="with --once: wait this long")
+    p.add_argument("--after-s", type=NON_NEGATIVE, default=1.0, help="with --once: wait this long")
     add_client_arguments(p)
     p.set_defaults(func=_main)
 

@@ -24,7 +24,7 @@ from gateway import keys
 from gateway.messages import SignalChunk
 from gateway.node import Node, add_client_arguments, client_config, open_session
 from gateway.recordings import Recording, add_recording_arguments, read_input
-from safety.cli import print_json
+from safety.cli import NON_NEGATIVE, print_json
 from safety.errors import ConfigError, LinkTimeout
 
 __all__ = ["Stream", "add_parser", "chunks", "replay"]
@@ -135,7 +135,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--eog-channels", help="comma-separated EOG labels to send (default: all)")
     add_client_arguments(p)
     p.add_argument("--node", default="replay", help="node name (default: replay)")
-    p.add_argument("--wait-s", type=float, default=10.0, help="wait for subscribers [s]")
+    p.add_argument("--wait-s", type=NON_NEGATIVE, default=10.0, help="wait for subscribers [s]")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     add_recording_arguments(p)
     p.set_defaults(func=_main)

@@ -22,11 +22,15 @@ from typing import Any, TextIO
 
 from gateway.links.base import open_link
 from gateway.profile import StimProfile
+from safety.cli import NON_NEGATIVE, POSITIVE, bounded
 from safety.command import ChannelRequest, StimRequest
 from safety.errors import ConfigError, ProtocolError
 from safety.guard import GuardState, check_pulse
 from safety.journal import Journal
 from safety.limits import StimLimits
+
+CHANNEL = bounded(int, ge=1, le=8)
+"""A stimulation channel, numbered 1-8 as on the RehaStim2's front panel."""
 
 __all__ = ["add_parser", "search_threshold", "write_threshold"]
 
@@ -154,11 +158,12 @@ def add_parser(sub: Any) -> None:
     """Register ``threshold``."""
     p = sub.add_parser("threshold", help="guided motor-threshold search of one channel")
     p.add_argument("--profile", required=True, help="the patient's profile TOML (updated)")
-    p.add_argument("--channel", type=int, required=True, help="stimulation channel to search (1-8)")
+    p.add_argument("--channel", type=CHANNEL, required=True,
+                   help="stimulation channel to search (1-8)")
     p.add_argument("--link", required=True, help="stimulator URL (ScienceMode2)")
     p.add_argument("--limits", help="limits TOML (default: the built-in table)")
-    p.add_argument("--start-mA", type=float, default=5.0, help="first amplitude tried [mA]")
-    p.add_argument("--step-mA", type=float, default=1.0, help="amplitude step [mA]")
+    p.add_argument("--start-mA", type=NON_NEGATIVE, default=5.0, help="first amplitude tried [mA]")
+    p.add_argument("--step-mA", type=POSITIVE, default=1.0, help="amplitude step [mA]")
     p.add_argument("--journal", help="journal file (default: beside the profile)")
     p.set_defaults(func=_main)
 

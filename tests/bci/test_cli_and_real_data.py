@@ -88,10 +88,12 @@ def test_the_clinician_sets_the_false_positive_rate(edf_pair: tuple[Path, Path],
     code, strict, _ = _run(["detect", "--calibration", str(out), "--input", str(rec), "--json"],
                            capsys)
     assert code == 0 and strict["calibration"]["threshold"] == saved["threshold"]
-    code, _, err = _run(["detect", "--calibration", str(cal), "--input", str(rec),
-                         "--target-fp-per-min", "-1", "--json"], capsys)
-    assert code == 1 and "target_fp_per_min must be a positive rate" in err
-    assert err.count("\n") == 1
+    with pytest.raises(SystemExit) as exit_:  # a usage error, before anything is read
+        main(["detect", "--calibration", str(cal), "--input", str(rec),
+              "--target-fp-per-min", "-1", "--json"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.rstrip().splitlines()[-1].endswith(
+        "argument --target-fp-per-min: must be a number > 0, got '-1'")
 
 
 def test_missing_file_exit_code(tmp_path: Path) -> None:
