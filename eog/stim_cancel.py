@@ -25,7 +25,10 @@ on the pulse-cancelled trace, takes each channel's pulse *rate* (pulses per seco
 below :data:`SWAY_LOWPASS_HZ`: a square wave at the cadence whose phase is its arc) as
 regressors; eight arcs span the crank's first harmonics. Both sides are high-passed at
 :data:`SWAY_HIGHPASS_HZ` (no offset, no drift), weighted by Huber as the pulse fit is, and
-solved at the same moments.
+solved at the same moments. The stream from the first pulse until the pulse weights exist is
+kept, and the sway is fitted on it the moment they do: both sets of weights are ready
+together (before, the sway came uncancelled for :data:`MIN_SWAY_FIT_S` after the pulses
+were).
 """
 
 from __future__ import annotations
@@ -68,6 +71,9 @@ SWAY_LAGS_S = (0.0, 0.2, 0.4)
 """Delays of each channel's pulse rate in the sway regression [s]: arcs shifted in phase."""
 MIN_SWAY_FIT_S = 10.0
 """Pulse-cancelled stream in the sway fit before its weights are used [s]."""
+EARLY_MAX_BLOCKS = 60
+"""Blocks (of :data:`REFIT_S`) kept from the first pulse until the pulse weights exist, for
+the sway fit (:meth:`PulseCanceller._fit_sway_on_early`); about :data:`MIN_FIT_S` are."""
 
 
 class PulseCanceller:
@@ -133,6 +139,8 @@ class PulseCanceller:
         self._sway_lagged = _Lagged(n_ch, sway_lags)
         self._zi_rate = np.zeros((self._sway_sos.shape[0], n_ch, 2))
         self._zi_sway_y: Array | None = None
+        self._early: list[list[tuple[Array, Array, Array]]] = []  # blocks before the weights
+        self._early_block: list[tuple[Array, Array, Array]] = []
 
     def add_pulses(self, pulses: Pulses) -> None:
         """Tell the canceller of pulses given (stream times [s]).
@@ -249,7 +257,8 @@ class PulseCanceller:
         self._pulse.add(self._lagged_fit(r_fit), y_fit.T)
         at = self._count % self._refit_n
         self._count += n
-        if self._pulse.weights is None:
+        if self._pulse.weights is None:  # kept: the sway is fitted on it once they exist
+            self._early_block.append((x, rates, y.copy()))
             return y.copy()
         # the new weights fade in over the block, so a refit never puts a step in the trace
         fade = np.minimum(1.0, (at + 1.0 + np.arange(n)) / self._refit_n)[:, None]
@@ -278,11 +287,39 @@ class PulseCanceller:
         residual of the present weights over the block's robust scale): the eyes' own fast
         movements, blinks and saccades, count as outliers instead of pulling the weights.
         """
+        if self._early_block:
+            self._early = [*self._early[-(EARLY_MAX_BLOCKS - 1):], self._early_block]
+            self._early_block = []
         for fit in (self._pulse, self._sway):
             fit.fold(self._decay)
             fit.solve()
         if self._pulse.weights is not None and self._ready_from is None:
             self._ready_from = self._count
+            self._fit_sway_on_early()
+
+    def _fit_sway_on_early(self) -> None:
+        """Fit the sway on the stream kept since the first pulse, the pulses now cancelled.
+
+        The sway regression runs on the pulse-cancelled trace, which exists only once the
+        pulse weights do (:data:`MIN_FIT_S` after the first pulse); fitted only from then
+        on, it would be ready :data:`MIN_SWAY_FIT_S` later, and for those seconds the sway
+        (tens of microvolts at the cadence) reached the detector uncancelled (the demo's
+        false look in the blink storm, H24). The kept blocks are cancelled with the first
+        weights and folded as they came, so the sway weights are ready with the pulse ones.
+        """
+        assert self._pulse.weights is not None
+        for block in self._early:
+            for x, rates, y in block:
+                cancelled = y - (x @ self._pulse.weights).T
+                if self._zi_sway_y is None:  # its high-pass starts in the trace's steady state
+                    self._zi_sway_y = (signal.sosfilt_zi(self._sway_fit_sos)[:, None, :]
+                                       * cancelled[None, :, :1])
+                sway_y, self._zi_sway_y = signal.sosfilt(self._sway_fit_sos, cancelled,
+                                                         axis=1, zi=self._zi_sway_y)
+                self._sway.add(rates, sway_y.T)
+            self._sway.fold(self._decay)
+        self._early = []
+        self._sway.solve()
 
 
 class _Fit:

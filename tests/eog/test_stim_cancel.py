@@ -108,6 +108,33 @@ def test_the_pedalling_sway_is_taken_out_with_the_pulses(seed: int) -> None:
     assert np.all(left.std(axis=1) < 0.5 * _slow(sway)[:, late].std(axis=1))  # without: 1.0
 
 
+def test_the_sway_is_taken_out_from_the_first_weights_on() -> None:
+    """The sway fit learns on the stream kept since the first pulse: no sway-only seconds."""
+    art, dirty, pulses = _scene(8, gaze_uV=60.0, sway_uV=25.0)
+    pulse_only, _, _ = _scene(8, gaze_uV=60.0)
+    sway = art - pulse_only
+    y = dirty[:, : round(60 * FS_HZ)]
+    for sizes in ([y.shape[1]], [32], [5, 333]):  # the kept blocks do not depend on chunks
+        c = PulseCanceller(FS_HZ, EOGFilter(FS_HZ, lowpass_hz=15.0).sos)
+        out, i, k = [], 0, 0
+        while i < y.shape[1]:
+            n = sizes[k % len(sizes)]
+            k += 1
+            got = chunk_pulses(pulses, i, n, y.shape[1], FS_HZ)
+            if got is not None:
+                c.add_pulses(got)
+            out.append(c.update(y[:, i:i + n], i / FS_HZ))
+            i += n
+        left = np.concatenate(out, axis=1)
+        if len(sizes) == 1 and sizes[0] == y.shape[1]:
+            one = left
+        assert np.allclose(left, one, rtol=1e-9, atol=1e-9), sizes
+    assert c._ready_from is not None and c.sway_weights_ is not None
+    first = slice(c._ready_from, c._ready_from + round(10 * FS_HZ))  # the first 10 s
+    residual = _slow(one - (y - art[:, :y.shape[1]]))[:, first]
+    assert np.all(residual.std(axis=1) < 0.7 * _slow(sway[:, :y.shape[1]])[:, first].std(axis=1))
+
+
 def test_without_pulses_the_signal_passes_unchanged() -> None:
     y = np.random.default_rng(5).normal(size=(2, 1000))
     c = PulseCanceller(FS_HZ, EOGFilter(FS_HZ, lowpass_hz=15.0).sos)
