@@ -63,36 +63,6 @@ class HelpFormatter(argparse.HelpFormatter):
         return f"{text} (default: %(default)s)" if shown else text
 
 
-def finite_float(text: str) -> float:
-    """Parse a command-line number; NaN and infinities are a usage error.
-
-    Every ``type=float`` option of the tools is parsed with this (:class:`ArgumentParser`):
-    ``--duration-s inf`` or ``--target-rpm nan`` is no meaningful request.
-
-    Parameters
-    ----------
-    text : str
-        The option's value.
-
-    Returns
-    -------
-    float
-        The number.
-
-    Raises
-    ------
-    argparse.ArgumentTypeError
-        If ``text`` is not a finite number.
-    """
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
-    return value
-
-
 class Bounded:
     """An argparse ``type`` for a finite number within bounds (:func:`bounded` builds it)."""
 
@@ -122,7 +92,12 @@ class Bounded:
             except ValueError:
                 raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
         else:
-            value = finite_float(text)
+            try:
+                value = float(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+            if not math.isfinite(value):  # --duration-s inf, --target-rpm nan: no request
+                raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
         if ((self.gt is not None and not value > self.gt)
                 or (self.ge is not None and not value >= self.ge)
                 or (self.le is not None and not value <= self.le)):
@@ -151,6 +126,8 @@ def bounded(kind: type[float] | type[int], *, gt: float | None = None,
     return Bounded(kind, gt, ge, le)
 
 
+finite_float = bounded(float)
+"""A finite number: what every ``type=float`` option takes (:class:`ArgumentParser`)."""
 POSITIVE = bounded(float, gt=0.0)
 """A finite number > 0 (durations, rates, gains)."""
 NON_NEGATIVE = bounded(float, ge=0.0)
@@ -174,7 +151,7 @@ class ArgumentParser(argparse.ArgumentParser):
         *args : str
             The option's names.
         **kwargs
-            As argparse's; ``type=float`` becomes :func:`finite_float`.
+            As argparse's; ``type=float`` becomes :data:`finite_float`.
 
         Returns
         -------

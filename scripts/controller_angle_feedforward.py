@@ -22,14 +22,12 @@ the learning has settled). Writes ``<out>.json`` and ``<out>.md``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from population_common import run_in_order, write_rows
 
 from gateway.cycling import registry
 from gateway.cycling.controllers import RPM_PER_RAD_S, Mode
@@ -157,15 +155,9 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--check: one of {list(SETTINGS)}")
         jobs += [(label, BENCHMARK_SEED, s) for label in ("pid_ilc", args.check)
                  for s in range(21)]
-    rows = []
-    with ProcessPoolExecutor(args.jobs) as pool:
-        for k, r in enumerate(pool.map(_run, jobs), 1):
-            rows.append(r)
-            if k % 20 == 0 or k == len(jobs):
-                print(f"[{k}/{len(jobs)}]", file=sys.stderr)
+    rows = run_in_order(_run, jobs, args.jobs)
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
+    write_rows(out, rows)
     check = f" --check '{args.check}'" if args.check else ""
     lines = ["# Angle-locked feedforward on top of pid_ilc (issue 20, tried)", "",
              f"`.venv/bin/python scripts/controller_angle_feedforward.py{check} --out "

@@ -23,13 +23,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from population_common import run_in_order, write_rows
 
 import plant_sim.closed_loop as closed_loop
 from gateway.cycling import registry
@@ -120,15 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="docs/results/controller_scans")
     args = ap.parse_args(argv)
     jobs = _jobs()
-    rows = []
-    with ProcessPoolExecutor(args.jobs) as pool:
-        for k, r in enumerate(pool.map(_run, jobs), 1):
-            rows.append(r)
-            if k % 20 == 0 or k == len(jobs):
-                print(f"[{k}/{len(jobs)}]", file=sys.stderr)
+    rows = run_in_order(_run, jobs, args.jobs)
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
+    write_rows(out, rows)
     lines = ["# Controller gain scans (issue 20: is per-subject tuning the missing piece?)", "",
              f"`.venv/bin/python scripts/controller_scans.py --out {args.out}`", "",
              *_table(rows), ""]

@@ -51,6 +51,23 @@ def run(evaluate: Callable[[int], Row], seed_list: list[int], jobs: int,
     return rows, time.monotonic() - t0
 
 
+def run_in_order(func: Callable[[Any], Row], jobs: list[Any], workers: int) -> list[Row]:
+    """Run ``func`` over ``jobs`` in ``workers`` processes; rows in the jobs' order, progress."""
+    rows = []
+    with ProcessPoolExecutor(workers) as pool:
+        for k, r in enumerate(pool.map(func, jobs), 1):
+            rows.append(r)
+            if k % 20 == 0 or k == len(jobs):
+                print(f"[{k}/{len(jobs)}]", file=sys.stderr)
+    return rows
+
+
+def write_rows(out: Path, rows: list[Row]) -> None:
+    """Write ``<out>.json`` (the folder made if needed)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(rows, indent=1) + "\n")
+
+
 def write(out: Path, rows: list[Row], lines: list[str]) -> None:
     """``<out>.json`` (every row) and ``<out>.md`` (the report lines)."""
     out.parent.mkdir(parents=True, exist_ok=True)

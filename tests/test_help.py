@@ -39,13 +39,13 @@ def test_defaults_are_shown() -> None:
 
 @pytest.mark.parametrize("cli", CLIS)
 def test_no_number_option_takes_nan_or_infinity(cli: str) -> None:
-    from safety.cli import Bounded, finite_float
+    from safety.cli import Bounded
 
     parser = importlib.import_module(f"{cli}.__main__").build_parser()
     actions = [(name, a) for name, p in _parsers(parser, cli) for a in p._actions]
     plain = [f"{name} {a.option_strings[0]}" for name, a in actions if a.type is float]
     assert not plain, f"float options that would take nan or inf: {plain}"
-    checked = [a for _, a in actions if a.type is finite_float or isinstance(a.type, Bounded)]
+    checked = [a for _, a in actions if isinstance(a.type, Bounded)]
     if cli != "safety":  # the safety tool has no number options
         assert checked
 

@@ -183,17 +183,23 @@ def test_nan_is_rejected() -> None:
         Recording(data, 250.0, ("Cz",))
 
 
-def test_mixed_rates(tmp_path: Path) -> None:
+def _edf_of_rates(path: Path, signals: list[tuple[str, float, np.ndarray]]) -> Path:
+    """Write an EDF+ whose channels (label, rate [Hz], 1 s of samples [uV]) may differ in rate."""
     import pyedflib
 
-    path = tmp_path / "mixed.edf"
-    w = pyedflib.EdfWriter(str(path), 2, file_type=pyedflib.FILETYPE_EDFPLUS)
+    w = pyedflib.EdfWriter(str(path), len(signals), file_type=pyedflib.FILETYPE_EDFPLUS)
     hdr = {"dimension": "uV", "physical_min": -100, "physical_max": 100,
            "digital_min": -32768, "digital_max": 32767, "transducer": "", "prefilter": ""}
-    w.setSignalHeaders([{**hdr, "label": "Cz", "sample_frequency": 250},
-                        {**hdr, "label": "FCz", "sample_frequency": 125}])
-    w.writeSamples([np.zeros(250), np.zeros(125)])
+    w.setSignalHeaders([{**hdr, "label": label, "sample_frequency": fs}
+                        for label, fs, _ in signals])
+    w.writeSamples([x for _, _, x in signals])
     w.close()
+    return path
+
+
+def test_mixed_rates(tmp_path: Path) -> None:
+    path = _edf_of_rates(tmp_path / "mixed.edf", [("Cz", 250, np.zeros(250)),
+                                                  ("FCz", 125, np.zeros(125))])
     with pytest.raises(RecordingError, match=r"mixed sampling rates.*Cz=250 Hz, FCz=125 Hz"):
         read_recording(path)
     assert read_recording(path, channels=["FCz"]).fs_hz == 125.0
@@ -241,19 +247,11 @@ def test_many_annotations_are_all_written_or_refused(tmp_path: Path) -> None:
 
 
 def test_a_chooser_reads_only_the_channels_a_derivation_needs(tmp_path: Path) -> None:
-    import pyedflib
-
     from gateway.recordings import derivation_labels
 
-    path = tmp_path / "mixed.edf"
-    w = pyedflib.EdfWriter(str(path), 3, file_type=pyedflib.FILETYPE_EDFPLUS)
-    hdr = {"dimension": "uV", "physical_min": -100, "physical_max": 100,
-           "digital_min": -32768, "digital_max": 32767, "transducer": "", "prefilter": ""}
-    w.setSignalHeaders([{**hdr, "label": "Cz..", "sample_frequency": 250},
-                        {**hdr, "label": "SpO2", "sample_frequency": 1},
-                        {**hdr, "label": "EEG Fpz-Cz", "sample_frequency": 250}])
-    w.writeSamples([np.full(250, 10.0), np.zeros(1), np.full(250, 4.0)])
-    w.close()
+    path = _edf_of_rates(tmp_path / "mixed.edf", [("Cz..", 250, np.full(250, 10.0)),
+                                                  ("SpO2", 1, np.zeros(1)),
+                                                  ("EEG Fpz-Cz", 250, np.full(250, 4.0))])
     rec = read_recording(path, channels=lambda labels: derivation_labels("cz-fpz-cz", labels))
     assert rec.labels == ("Cz..", "EEG Fpz-Cz")
     assert np.allclose(rec.derivation("Cz-Fpz-Cz"), 6.0, atol=0.01)

@@ -52,8 +52,9 @@ def _scene(seed: int, *, gaze_uV: float, sway_uV: float = 0.0
     return art_f, EOGFilter(FS_HZ, lowpass_hz=15.0).update(art + gaze), pulses_of([period])
 
 
-def _run(y: np.ndarray, pulses: Pulses | None, sizes: list[int]) -> np.ndarray:
-    c = PulseCanceller(FS_HZ, EOGFilter(FS_HZ, lowpass_hz=15.0).sos)
+def _run(y: np.ndarray, pulses: Pulses | None, sizes: list[int],
+         c: PulseCanceller | None = None) -> np.ndarray:
+    c = c or PulseCanceller(FS_HZ, EOGFilter(FS_HZ, lowpass_hz=15.0).sos)
     out, i, k = [], 0, 0
     while i < y.shape[1]:
         n = sizes[k % len(sizes)]
@@ -114,21 +115,10 @@ def test_the_sway_is_taken_out_from_the_first_weights_on() -> None:
     pulse_only, _, _ = _scene(8, gaze_uV=60.0)
     sway = art - pulse_only
     y = dirty[:, : round(60 * FS_HZ)]
-    for sizes in ([y.shape[1]], [32], [5, 333]):  # the kept blocks do not depend on chunks
-        c = PulseCanceller(FS_HZ, EOGFilter(FS_HZ, lowpass_hz=15.0).sos)
-        out, i, k = [], 0, 0
-        while i < y.shape[1]:
-            n = sizes[k % len(sizes)]
-            k += 1
-            got = chunk_pulses(pulses, i, n, y.shape[1], FS_HZ)
-            if got is not None:
-                c.add_pulses(got)
-            out.append(c.update(y[:, i:i + n], i / FS_HZ))
-            i += n
-        left = np.concatenate(out, axis=1)
-        if len(sizes) == 1 and sizes[0] == y.shape[1]:
-            one = left
-        assert np.allclose(left, one, rtol=1e-9, atol=1e-9), sizes
+    c = PulseCanceller(FS_HZ, EOGFilter(FS_HZ, lowpass_hz=15.0).sos)
+    one = _run(y, pulses, [y.shape[1]], c)
+    for sizes in ([32], [5, 333]):  # the kept blocks do not depend on the chunks
+        assert np.allclose(_run(y, pulses, sizes), one, rtol=1e-9, atol=1e-9), sizes
     assert c._ready_from is not None and c.sway_weights_ is not None
     first = slice(c._ready_from, c._ready_from + round(10 * FS_HZ))  # the first 10 s
     residual = _slow(one - (y - art[:, :y.shape[1]]))[:, first]
