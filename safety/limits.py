@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 from safety.cli import read_toml_file
 from safety.errors import ConfigError
@@ -24,6 +24,11 @@ __all__ = ["LIMIT_FIELDS", "N_CHANNELS", "LimitSpec", "StimLimits", "limits_mark
 
 N_CHANNELS = 8
 """Stimulation channels 1-8, as on the RehaStim2 front panel."""
+
+
+def _finite_number(v: object) -> TypeGuard[float]:
+    """Whether ``v`` is a finite int or float (``True`` and ``"50"`` are not)."""
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 @dataclass(frozen=True)
@@ -159,12 +164,18 @@ class StimLimits:
     loop_watchdog_s: float = _D["loop_watchdog_s"]
 
     def __post_init__(self) -> None:
-        caps = self.channel_cap_mA
-        if isinstance(caps, int | float):
-            caps = (float(caps),) * N_CHANNELS
-        caps = tuple(float(c) for c in caps)
+        raw: object = self.channel_cap_mA
+        many = isinstance(raw, list | tuple)
+        items: tuple[object, ...] = tuple(raw) if isinstance(raw, list | tuple) else (raw,)
+        numbers = [float(v) for v in items if _finite_number(v)]  # not "50", not true
+        if len(numbers) != len(items):
+            raise ConfigError(f"limit channel_cap_mA must be a finite number or a list of "
+                              f"{N_CHANNELS} of them, got {raw!r}")
+        caps = tuple(numbers) if many else (numbers[0],) * N_CHANNELS
         object.__setattr__(self, "channel_cap_mA", caps)
-        object.__setattr__(self, "gating_ramp_pulses", int(self.gating_ramp_pulses))
+        ramp = self.gating_ramp_pulses
+        if isinstance(ramp, bool) or not isinstance(ramp, int):
+            raise ConfigError(f"limit gating_ramp_pulses must be a whole number, got {ramp!r}")
         for f in fields(self):
             values = caps if f.name == "channel_cap_mA" else (getattr(self, f.name),)
             for v in values:

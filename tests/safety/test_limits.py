@@ -57,6 +57,10 @@ def test_toml(tmp_path: Path) -> None:
     ("slew_up_mA_per_s = nan", "finite"),
     ("burst_max_s = 'long'", "finite number"),
     ("channel_cap_mA = [10, 10]", "needs 8 values"),
+    ("channel_cap_mA = '50'", "channel_cap_mA must be a finite number or a list of 8"),
+    ("channel_cap_mA = [true, 50, 50, 50, 50, 50, 50, 50]", "a list of 8 of them, got \\[True"),
+    ("gating_ramp_pulses = 2.7", "gating_ramp_pulses must be a whole number, got 2.7"),
+    ("gating_ramp_pulses = true", "gating_ramp_pulses must be a whole number, got True"),
     ("keepalive_period_s = 1.0", "keepalive"),
     ("this is not toml", "not valid TOML"),
 ])
