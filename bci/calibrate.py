@@ -319,10 +319,11 @@ class BrainSwitchCalibrator(BaseEstimator):
                 f"found {len(events)}")
         if not np.isfinite(data.signal).all():
             raise CalibrationError("calibration signal has NaN or infinite samples")
-        if np.std(data.signal) < FLAT_UV:
+        spread = float(np.std(data.signal))
+        if spread < FLAT_UV:
             raise CalibrationError(
                 f"the calibration's {self.derivation} is flat (standard deviation "
-                f"{np.std(data.signal):.2g} uV): check the electrodes and the channels named")
+                f"{spread:.2g} uV): check the electrodes and the channels named")
         if not (np.isfinite(self.target_fp_per_min) and self.target_fp_per_min > 0):
             raise ConfigError(f"target_fp_per_min must be a positive rate [1/min], got "
                               f"{self.target_fp_per_min!r}")

@@ -53,12 +53,12 @@ def load_calibration(args: argparse.Namespace) -> GazeCalibrator:
     return _calibrator(args).fit(read_input(args, path, channels=_pair(args)))
 
 
-def _pair(args: argparse.Namespace) -> list[str]:
-    """Return the two EOG channels the command line names.
+def _pair(names: argparse.Namespace | GazeCalibrator) -> list[str]:
+    """Return the two EOG channels the command line or a calibration names.
 
     Only they are read: other channels may have other rates or NaN.
     """
-    return [args.horizontal, args.vertical]
+    return [names.horizontal, names.vertical]
 
 
 def _calibrator(args: argparse.Namespace) -> GazeCalibrator:
@@ -83,7 +83,7 @@ def classify(args: argparse.Namespace) -> int:
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
     cal = load_calibration(args)
-    rec = read_input(args, args.input, channels=[cal.horizontal, cal.vertical])
+    rec = read_input(args, args.input, channels=_pair(cal))
     emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]}, lambda o: table(
         [(t["onset_s"], t["direction"], t["size"]) for t in o["trials"]],
         ("onset [s]", "direction", "size")))
@@ -173,7 +173,7 @@ def plot(args: argparse.Namespace) -> int:
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
     cal = load_calibration(args)
-    path = plot_trial(cal, read_input(args, args.input, channels=[cal.horizontal, cal.vertical]),
+    path = plot_trial(cal, read_input(args, args.input, channels=_pair(cal)),
                       args.trial, args.out)
     emit(args, {"png": str(path)})
     return 0

@@ -263,11 +263,7 @@ class PulseCanceller:
         # the new weights fade in over the block, so a refit never puts a step in the trace
         fade = np.minimum(1.0, (at + 1.0 + np.arange(n)) / self._refit_n)[:, None]
         y = y - self._pulse.predict(x, fade).T
-        if self._zi_sway_y is None:  # its high-pass starts in the trace's steady state
-            self._zi_sway_y = signal.sosfilt_zi(self._sway_fit_sos)[:, None, :] * y[None, :, :1]
-        sway_y, self._zi_sway_y = signal.sosfilt(self._sway_fit_sos, y, axis=1,
-                                                 zi=self._zi_sway_y)
-        self._sway.add(rates, sway_y.T)  # on the pulse-cancelled trace only
+        self._sway.add(rates, self._sway_target(y).T)  # on the pulse-cancelled trace only
         return np.asarray(y - self._sway.predict(rates, fade).T)
 
     @property
@@ -310,16 +306,19 @@ class PulseCanceller:
         assert self._pulse.weights is not None
         for block in self._early:
             for x, rates, y in block:
-                cancelled = y - (x @ self._pulse.weights).T
-                if self._zi_sway_y is None:  # its high-pass starts in the trace's steady state
-                    self._zi_sway_y = (signal.sosfilt_zi(self._sway_fit_sos)[:, None, :]
-                                       * cancelled[None, :, :1])
-                sway_y, self._zi_sway_y = signal.sosfilt(self._sway_fit_sos, cancelled,
-                                                         axis=1, zi=self._zi_sway_y)
-                self._sway.add(rates, sway_y.T)
+                self._sway.add(rates, self._sway_target(y - (x @ self._pulse.weights).T).T)
             self._sway.fold(self._decay)
         self._early = []
         self._sway.solve()
+
+    def _sway_target(self, cancelled: Array) -> Array:
+        """Return the sway fit's target: the pulse-cancelled trace, high-passed (state kept)."""
+        if self._zi_sway_y is None:  # its high-pass starts in the trace's steady state
+            self._zi_sway_y = (signal.sosfilt_zi(self._sway_fit_sos)[:, None, :]
+                               * cancelled[None, :, :1])
+        out, self._zi_sway_y = signal.sosfilt(self._sway_fit_sos, cancelled, axis=1,
+                                              zi=self._zi_sway_y)
+        return np.asarray(out)
 
 
 class _Fit:

@@ -23,7 +23,6 @@ TOML layout::
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +32,7 @@ from gateway.cycling.pattern import Arc, StimPattern
 from safety.cli import read_toml_file
 from safety.command import ChannelRequest, SafeStimCommand, StimRequest
 from safety.errors import ConfigError
-from safety.limits import N_CHANNELS, StimLimits
+from safety.limits import N_CHANNELS, StimLimits, is_finite_number
 
 __all__ = ["ChannelProfile", "StimProfile", "finite_number"]
 
@@ -207,7 +206,7 @@ def finite_number(value: Any, what: str) -> float:
     float
         The number.
     """
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if not is_finite_number(value):
         raise ConfigError(f"{what} must be a finite number, got {value!r}")
     return float(value)
 

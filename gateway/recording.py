@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 
 from safety.errors import RecordingError
 
-__all__ = ["Annotation", "Recording", "derivation_labels", "normalise_label"]
+__all__ = ["Annotation", "ChannelChoice", "Recording", "channel_rows", "derivation_labels",
+           "normalise_label"]
 
 _PREFIX = re.compile(r"^(eeg|eog)\s+", re.IGNORECASE)
 
@@ -102,6 +103,50 @@ def derivation_labels(spec: str, labels: Sequence[str],
     find(a)
     find(b)  # one of them is missing: raises, naming it
     raise RecordingError(f"{where}cannot derive {spec!r}")  # pragma: no cover
+
+
+ChannelChoice = Sequence[str] | Callable[[Sequence[str]], Sequence[str]] | None
+"""Which channels to read: all (``None``), these labels, or a function of the file's labels
+that returns the ones wanted (``lambda labels: derivation_labels("Cz-FCz", labels)``)."""
+
+
+def channel_rows(labels: Sequence[str], channels: ChannelChoice, source: str) -> list[int]:
+    """Return the rows of the channels chosen among ``labels`` (as :func:`normalise_label`).
+
+    Parameters
+    ----------
+    labels : sequence of str
+        The channels present, in file order.
+    channels : ChannelChoice
+        All (None), these labels, or a function of ``labels`` that returns them.
+    source : str
+        What holds them, for the error message (a file name).
+
+    Returns
+    -------
+    list of int
+        The rows, in the order chosen.
+
+    Raises
+    ------
+    RecordingError
+        If a chosen channel is missing; the message names the file and the labels present.
+    """
+    if channels is None:
+        return list(range(len(labels)))
+    if callable(channels):
+        try:
+            channels = channels(labels)
+        except RecordingError as err:
+            raise RecordingError(f"{source}: {err}") from err
+    index: dict[str, int] = {}
+    for i, label in enumerate(labels):
+        index.setdefault(normalise_label(label), i)
+    for want in channels:
+        if normalise_label(want) not in index:
+            raise RecordingError(
+                f"{source}: no channel {want!r}; channels present: {', '.join(labels)}")
+    return [index[normalise_label(want)] for want in channels]
 
 
 @dataclass(frozen=True)

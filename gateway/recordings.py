@@ -18,7 +18,7 @@ import sys
 import tempfile
 import threading
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,14 @@ import numpy as np
 import pyedflib
 from numpy.typing import NDArray
 
-from gateway.recording import Annotation, Recording, derivation_labels, normalise_label
+from gateway.recording import (
+    Annotation,
+    ChannelChoice,
+    Recording,
+    channel_rows,
+    derivation_labels,
+    normalise_label,
+)
 from gateway.xdf import read_xdf
 from safety.errors import RecordingError
 
@@ -41,10 +48,6 @@ __all__ = [
     "read_recording",
     "write_recording",
 ]
-
-ChannelChoice = Sequence[str] | Callable[[Sequence[str]], Sequence[str]] | None
-"""Which channels to read: all (``None``), these labels, or a function of the file's labels
-that returns the ones wanted (``lambda labels: derivation_labels("Cz-FCz", labels)``)."""
 
 _VOLT_SCALE_TO_UV = {"uv": 1.0, "µv": 1.0, "μv": 1.0, "mv": 1e3, "v": 1e6, "nv": 1e-3}
 _EDF_HEADER_BYTES = 256
@@ -87,10 +90,6 @@ def read_recording(path: str | os.PathLike[str], *, channels: ChannelChoice = No
     if kind in ("edf", "bdf"):
         return _read_edf(p, channels, allow_truncated)
     if kind == "xdf":
-        if callable(channels):
-            choose = channels
-            return read_xdf(p, channels=lambda labels: _select_labels(labels, choose, str(p)),
-                            stream=stream)
         return read_xdf(p, channels=channels, stream=stream)
     if kind is None:
         raise RecordingError(f"cannot read {p}: not a recording format fesgate reads "
@@ -225,7 +224,7 @@ def _read_edf(path: Path, channels: ChannelChoice, allow_truncated: bool) -> Rec
 def _recording_from_reader(reader: pyedflib.EdfReader, path: Path,
                            channels: ChannelChoice) -> Recording:
     labels = [str(s) for s in reader.getSignalLabels()]
-    rows = _select_rows(labels, channels, str(path))
+    rows = channel_rows(labels, channels, str(path))
     rates = {float(reader.getSampleFrequency(r)) for r in rows}
     if len(rates) != 1:
         detail = ", ".join(f"{labels[r]}={reader.getSampleFrequency(r):g} Hz" for r in rows)
@@ -282,33 +281,6 @@ def _read_truncated_edf(path: Path, channels: ChannelChoice) -> Recording:
     return rec
 
 
-def _select_labels(labels: Sequence[str], choose: Callable[[Sequence[str]], Sequence[str]],
-                   source: str) -> Sequence[str]:
-    """Return the labels a selector chooses; its error names the file."""
-    try:
-        return choose(labels)
-    except RecordingError as err:
-        raise RecordingError(f"{source}: {err}") from err
-
-
-def _select_rows(labels: Sequence[str], channels: ChannelChoice, source: str) -> list[int]:
-    if channels is None:
-        return list(range(len(labels)))
-    if callable(channels):
-        channels = _select_labels(labels, channels, source)
-    index: dict[str, int] = {}
-    for i, label in enumerate(labels):
-        index.setdefault(normalise_label(label), i)
-    rows = []
-    for want in channels:
-        key = normalise_label(want)
-        if key not in index:
-            raise RecordingError(
-                f"{source}: no channel {want!r}; channels present: {', '.join(labels)}")
-        rows.append(index[key])
-    return rows
-
-
 def _to_microvolts(unit: str) -> tuple[float, str]:
     """Return the factor that turns ``unit`` into µV and the resulting unit label."""
     key = unit.strip().lower()
@@ -331,7 +303,7 @@ def _read_with_mne(path: Path, channels: ChannelChoice) -> Recording:
     except Exception as err:  # MNE's readers raise anything, down to AssertionError
         raise RecordingError(f"cannot read {path} ({type(err).__name__}): {err}") from err
     labels = list(raw.ch_names)
-    rows = _select_rows(labels, channels, str(path))
+    rows = channel_rows(labels, channels, str(path))
     data = raw.get_data(picks=rows)
     units = []
     for i, r in enumerate(rows):

@@ -13,14 +13,14 @@ is not used: it spreads a short gap over the samples around it.)
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyxdf
 
-from gateway.recording import Annotation, Recording, normalise_label
+from gateway.recording import Annotation, ChannelChoice, Recording, channel_rows
 from safety.errors import RecordingError
 
 __all__ = ["XDF_MAGIC", "read_xdf"]
@@ -86,8 +86,7 @@ def _channels(info: dict[str, Any], n: int) -> tuple[list[str], list[float]]:
     return labels, factors
 
 
-def read_xdf(path: str | Path, *,
-             channels: Sequence[str] | Callable[[Sequence[str]], Sequence[str]] | None = None,
+def read_xdf(path: str | Path, *, channels: ChannelChoice = None,
              stream: str | None = None) -> Recording:
     """Read one signal stream of an XDF file, with the marker streams as annotations.
 
@@ -132,7 +131,7 @@ def read_xdf(path: str | Path, *,
     t0 = float(np.polyfit(np.arange(ts.size), ts, 1)[1])
     labels, factors = _channels(info, data.shape[1])
     if channels is not None:
-        rows = _rows(labels, channels(labels) if callable(channels) else channels, p)
+        rows = channel_rows(labels, channels, str(p))
         labels, factors = [labels[r] for r in rows], [factors[r] for r in rows]
         data = data[:, rows]
     uv = data.T * np.asarray(factors)[:, None]
@@ -146,14 +145,3 @@ def read_xdf(path: str | Path, *,
                 ann.append(Annotation(float(t - t0), None, text))
     return Recording(uv, fs, tuple(labels), tuple("uV" for _ in labels), tuple(ann), str(p))
 
-
-def _rows(labels: Sequence[str], wanted: Sequence[str], path: Path) -> list[int]:
-    """Rows of the wanted channels (labels matched as :func:`normalise_label` says)."""
-    index: dict[str, int] = {}
-    for i, label in enumerate(labels):
-        index.setdefault(normalise_label(label), i)
-    missing = [w for w in wanted if normalise_label(w) not in index]
-    if missing:
-        raise RecordingError(f"{path}: no channel {missing[0]!r}; channels present: "
-                             f"{', '.join(labels)}")
-    return [index[normalise_label(w)] for w in wanted]

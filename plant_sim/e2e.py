@@ -369,7 +369,8 @@ def run_scenario(out: Path, device: str = "rehastim2", *, say: Any = print, seed
             serve.stdin.write(json.dumps({"play": True}) + "\n")
             serve.stdin.flush()
             say(f"[patient] EEG and EOG live ({DURATION_S:.0f} s), with the stimulation's "
-                "pulse artefacts and the pedalling: imagery at 8 s (start) and "
+                "pulse artefacts and the pedalling: imagery at "
+                f"{START_IMAGERY_S:.0f} s (start) and "
                 f"{STOP_IMAGERY_S:.0f} s (stop, stimulated; each again {AGAIN_AFTER_S:.0f} s "
                 "later if no switch is seen), gaze up at "
                 f"{files['confirm_s'].read_text().strip()} s (confirm), right "

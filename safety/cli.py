@@ -24,6 +24,7 @@ from typing import Any, TextIO
 from safety.errors import ConfigError, FesError
 
 __all__ = [
+    "CHANNEL",
     "EXIT_ERROR",
     "EXIT_NOT_USABLE",
     "EXIT_OK",
@@ -33,8 +34,8 @@ __all__ = [
     "POSITIVE",
     "POSITIVE_INT",
     "SIGNAL_RATE_HZ",
+    "TCP_PORT",
     "Bounded",
-    "bounded",
     "configure_logging",
     "emit",
     "finite_float",
@@ -64,14 +65,23 @@ class HelpFormatter(argparse.HelpFormatter):
 
 
 class Bounded:
-    """An argparse ``type`` for a finite number within bounds (:func:`bounded` builds it)."""
+    """An argparse ``type`` for a finite number within bounds.
 
-    def __init__(self, kind: type[float] | type[int], gt: float | None, ge: float | None,
-                 le: float | None) -> None:
+    A value out of bounds is argparse's one-line usage error naming the bound (exit 2).
+
+    Parameters
+    ----------
+    kind : type
+        ``float`` or ``int``.
+    gt, ge, le : float or None
+        Greater than, at least, at most (None: no bound).
+    """
+
+    def __init__(self, kind: type[float] | type[int], *, gt: float | None = None,
+                 ge: float | None = None, le: float | None = None) -> None:
         self.kind, self.gt, self.ge, self.le = kind, gt, ge, le
         parts = [f"{w}{v:g}" for w, v in (("> ", gt), (">= ", ge), ("<= ", le)) if v is not None]
         self.rule = " and ".join(parts)
-        self.__name__ = f"{kind.__name__} {self.rule}"
 
     def __call__(self, text: str) -> Any:
         """Parse ``text``; raise :class:`argparse.ArgumentTypeError` naming the bound.
@@ -106,38 +116,22 @@ class Bounded:
         return value
 
 
-def bounded(kind: type[float] | type[int], *, gt: float | None = None,
-            ge: float | None = None, le: float | None = None) -> Bounded:
-    """Return an argparse ``type`` for a finite number within bounds.
-
-    Parameters
-    ----------
-    kind : type
-        ``float`` or ``int``.
-    gt, ge, le : float or None
-        Greater than, at least, at most (None: no bound).
-
-    Returns
-    -------
-    Bounded
-        ``str -> float | int``; a value out of bounds is argparse's one-line usage error
-        naming the bound (exit status 2).
-    """
-    return Bounded(kind, gt, ge, le)
-
-
-finite_float = bounded(float)
+finite_float = Bounded(float)
 """A finite number: what every ``type=float`` option takes (:class:`ArgumentParser`)."""
-POSITIVE = bounded(float, gt=0.0)
+POSITIVE = Bounded(float, gt=0.0)
 """A finite number > 0 (durations, rates, gains)."""
-NON_NEGATIVE = bounded(float, ge=0.0)
+NON_NEGATIVE = Bounded(float, ge=0.0)
 """A finite number >= 0 (event rates, amplitudes that may be off)."""
-POSITIVE_INT = bounded(int, ge=1)
+POSITIVE_INT = Bounded(int, ge=1)
 """A whole number >= 1 (counts that must hold something)."""
-NON_NEGATIVE_INT = bounded(int, ge=0)
+NON_NEGATIVE_INT = Bounded(int, ge=0)
 """A whole number >= 0 (counts that may be none, indices)."""
-SIGNAL_RATE_HZ = bounded(float, ge=100.0, le=2000.0)
+SIGNAL_RATE_HZ = Bounded(float, ge=100.0, le=2000.0)
 """A sampling rate of EEG/EOG [Hz], the range ``contracts.md`` says recordings have."""
+CHANNEL = Bounded(int, ge=1, le=8)
+"""A stimulation channel, numbered 1-8 as on the RehaStim2's front panel."""
+TCP_PORT = Bounded(int, ge=0, le=65535)
+"""A TCP port (0: any free one)."""
 
 
 class ArgumentParser(argparse.ArgumentParser):

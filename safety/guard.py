@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 from enum import Enum
 
 from safety.command import ChannelOutput, ChannelRequest, SafeStimCommand, StimRequest, _build
-from safety.limits import N_CHANNELS, StimLimits
+from safety.limits import N_CHANNELS, StimLimits, is_finite_number
 
 __all__ = ["ChannelState", "Decision", "Finding", "GuardState", "Verdict", "check", "check_pulse",
            "zero"]
@@ -256,7 +256,7 @@ def _reject_reason(request: StimRequest | None, limits: StimLimits, t_ns: int) -
     if -age_s > limits.command_stale_s:
         return Finding("from_future", None, limits.command_stale_s, -age_s)
     f = request.frequency_hz
-    if not (_finite(f) and limits.frequency_min_hz <= f <= limits.frequency_max_hz):
+    if not (is_finite_number(f) and limits.frequency_min_hz <= f <= limits.frequency_max_hz):
         return Finding("frequency", None, limits.frequency_max_hz, _as_float(f))
     seen: set[int] = set()
     for c in request.channels:
@@ -273,15 +273,11 @@ def _channel_problem(c: ChannelRequest, seen: set[int]) -> Finding | None:
     if c.ch in seen:
         return Finding("repeated_channel", c.ch)
     for name, v in (("amplitude", c.amplitude_mA), ("pulse_width", c.pulse_width_us)):
-        if not _finite(v):
+        if not is_finite_number(v):
             return Finding(f"{name}_not_finite", c.ch, None, _as_float(v))
         if v < 0:
             return Finding(f"{name}_negative", c.ch, 0.0, float(v))
     return None
-
-
-def _finite(v: object) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _as_float(v: object) -> float | None:

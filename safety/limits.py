@@ -20,14 +20,26 @@ from typing import Any, TypeGuard
 from safety.cli import read_toml_file
 from safety.errors import ConfigError
 
-__all__ = ["LIMIT_FIELDS", "N_CHANNELS", "LimitSpec", "StimLimits", "limits_markdown"]
+__all__ = ["LIMIT_FIELDS", "N_CHANNELS", "LimitSpec", "StimLimits", "is_finite_number",
+           "limits_markdown"]
 
 N_CHANNELS = 8
 """Stimulation channels 1-8, as on the RehaStim2 front panel."""
 
 
-def _finite_number(v: object) -> TypeGuard[float]:
-    """Whether ``v`` is a finite int or float (``True`` and ``"50"`` are not)."""
+def is_finite_number(v: object) -> TypeGuard[float]:
+    """Return whether ``v`` is a finite int or float (``True``, ``"50"`` and NaN are not).
+
+    Parameters
+    ----------
+    v : object
+        A value from a file, a message or a caller.
+
+    Returns
+    -------
+    bool
+        True for a finite number.
+    """
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
@@ -165,13 +177,12 @@ class StimLimits:
 
     def __post_init__(self) -> None:
         raw: object = self.channel_cap_mA
-        many = isinstance(raw, list | tuple)
         items: tuple[object, ...] = tuple(raw) if isinstance(raw, list | tuple) else (raw,)
-        numbers = [float(v) for v in items if _finite_number(v)]  # not "50", not true
+        numbers = tuple(float(v) for v in items if is_finite_number(v))  # not "50", not true
         if len(numbers) != len(items):
             raise ConfigError(f"limit channel_cap_mA must be a finite number or a list of "
                               f"{N_CHANNELS} of them, got {raw!r}")
-        caps = tuple(numbers) if many else (numbers[0],) * N_CHANNELS
+        caps = numbers if isinstance(raw, list | tuple) else numbers * N_CHANNELS
         object.__setattr__(self, "channel_cap_mA", caps)
         ramp = self.gating_ramp_pulses
         if isinstance(ramp, bool) or not isinstance(ramp, int):
@@ -179,7 +190,7 @@ class StimLimits:
         for f in fields(self):
             values = caps if f.name == "channel_cap_mA" else (getattr(self, f.name),)
             for v in values:
-                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                if not is_finite_number(v):
                     raise ConfigError(f"limit {f.name} must be a finite number, got {v!r}")
                 if v < 0:
                     raise ConfigError(f"limit {f.name} must not be negative, got {v}")

@@ -32,11 +32,8 @@ from numpy.typing import NDArray
 
 from gateway.node import add_client_arguments
 from gateway.tools.acquisition import run, serve
-from safety.cli import bounded
+from safety.cli import TCP_PORT
 from safety.errors import ConfigError, LinkError
-
-PORT = bounded(int, ge=0, le=65535)
-"""A TCP port (0: any free one)."""
 
 __all__ = ["BoardSpec", "BrainFlowSource", "add_parser", "board_id", "fill_gaps", "run"]
 
@@ -310,7 +307,7 @@ def add_parser(sub: Any) -> None:
     for name in ("serial-port", "mac-address", "ip-address", "serial-number", "file",
                  "other-info", "master-board"):
         p.add_argument(f"--{name}", default="", help=f"BrainFlow's {name.replace('-', '_')}")
-    p.add_argument("--ip-port", type=PORT, default=0, help="BrainFlow's ip_port")
+    p.add_argument("--ip-port", type=TCP_PORT, default=0, help="BrainFlow's ip_port")
     p.add_argument("--name", default="amp", help="node name")
     add_client_arguments(p)
     p.set_defaults(func=_main, long_running=True)

@@ -40,11 +40,8 @@ from gateway.node import Node, add_client_arguments, client_config, open_session
 from gateway.recordings import Annotation, Recording, write_recording
 from gateway.service.recorder import SessionRecorder
 from gateway.tools.web.server import FeedbackHub, serve_page
-from safety.cli import EXIT_NOT_USABLE, EXIT_OK, POSITIVE, POSITIVE_INT, bounded, print_json
+from safety.cli import EXIT_NOT_USABLE, EXIT_OK, POSITIVE, POSITIVE_INT, TCP_PORT, print_json
 from safety.errors import ConfigError, LinkTimeout, MessageError
-
-PORT = bounded(int, ge=0, le=65535)
-"""A TCP port (0: any free one)."""
 
 __all__ = ["Calibration", "CalibrationKind", "CalibrationSession", "CueSpec", "FitCalibration",
            "add_live_arguments", "bci_schedule", "eog_schedule", "output_folder", "run_live"]
@@ -344,7 +341,7 @@ def add_live_arguments(p: argparse.ArgumentParser, source: Any, *, trials_help: 
     p.add_argument("--trials", type=POSITIVE_INT, help=f"with --session: {trials_help}")
     p.add_argument("--seed", type=int, default=0,
                    help="with --session: jitter / order of the cues")
-    p.add_argument("--page", type=PORT, metavar="PORT",
+    p.add_argument("--page", type=TCP_PORT, metavar="PORT",
                    help="with --session: also serve the patient's cue page here")
     p.add_argument("--timeout-s", type=POSITIVE, default=3600.0,
                    help="with --session: give up after this long [s, wall]")

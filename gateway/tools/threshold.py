@@ -22,15 +22,12 @@ from typing import Any, TextIO
 
 from gateway.links.base import open_link
 from gateway.profile import StimProfile
-from safety.cli import NON_NEGATIVE, POSITIVE, bounded
+from safety.cli import CHANNEL, NON_NEGATIVE, POSITIVE
 from safety.command import ChannelRequest, StimRequest
 from safety.errors import ConfigError, ProtocolError
 from safety.guard import GuardState, check_pulse
 from safety.journal import Journal
 from safety.limits import StimLimits
-
-CHANNEL = bounded(int, ge=1, le=8)
-"""A stimulation channel, numbered 1-8 as on the RehaStim2's front panel."""
 
 __all__ = ["add_parser", "search_threshold", "write_threshold"]
 

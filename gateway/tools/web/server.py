@@ -35,11 +35,8 @@ from gateway.node import add_client_arguments, client_config, open_session
 from gateway.service.config import load_config
 from gateway.tools.console import query_status, status_lines
 from gateway.tools.monitor import ClinicMonitor
-from safety.cli import bounded
+from safety.cli import TCP_PORT
 from safety.errors import LinkError
-
-PORT = bounded(int, ge=0, le=65535)
-"""A TCP port (0: any free one)."""
 
 __all__ = ["FeedbackHub", "add_parser", "serve_page"]
 
@@ -222,7 +219,7 @@ def add_parser(sub: Any) -> None:
     which.add_argument("--session", help="session id")
     which.add_argument("--all", action="store_true",
                        help="the clinic's page: every session on the network, one row each")
-    p.add_argument("--port", type=PORT, default=8765, help="local port (127.0.0.1 only)")
+    p.add_argument("--port", type=TCP_PORT, default=8765, help="local port (127.0.0.1 only)")
     p.add_argument("--config", help="gateway TOML, for the menu's labels")
     add_client_arguments(p)
     p.set_defaults(func=_main, long_running=True)
