@@ -7,15 +7,20 @@ of :mod:`eog.features`), so that the return to centre never enters it; rejects b
 shape (:mod:`eog.blink`) and excursions smaller than 40 % of the smallest class (rest) before
 classifying. A stronger model (LDA on the centroid, peak and end-of-window vectors) is used
 only when cross-validation on the calibration data says it is better; both are reported.
+Labelled sets that were not recorded with ``eog calibrate`` are met where they differ: a
+trial's search starts before its label when the calibration's looks begin before their
+labels (:func:`cue_offset_for`), and steps of the recording (the seams of epochs published end
+to end) are no looks (:data:`CUE_STEP_F`).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -49,11 +54,13 @@ from eog.pipelines import (
 )
 from eog.plain import trial_features
 from eog.scoring import score_commands
+from eog.steps import StepTest
 from gateway.recordings import Recording
 from safety.cli import read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
-__all__ = ["GazeCalibrator", "Prepared", "TrialResult", "first_gaze", "prepare"]
+__all__ = ["GazeCalibrator", "Prepared", "TrialResult", "cue_offset_for", "first_gaze",
+           "look_latencies", "prepare"]
 
 _log = logging.getLogger(__name__)
 
@@ -74,6 +81,10 @@ class Prepared:
     threshold: float
     blink_peaks_s: tuple[float, ...] = ()
     speed_cutoff_hz: float = SPEED_CUTOFF_HZ
+    steps: StepTest | None = field(default=None, compare=False)
+    """The preprocessing's step test: excursions that are steps of the recording (an epoch
+    seam of a labelled set, an electrode pop) are left out, as the cue-free detector leaves
+    them (:mod:`eog.steps`); None keeps every excursion."""
 
     def after_blink(self, t_s: float) -> bool:
         """Whether ``t_s`` lies in a removed blink's aftermath (-0.2 s to +0.7 s).
@@ -92,7 +103,7 @@ class Prepared:
 
     def excursions(self, onset_s: float, duration_s: float, lookback_s: float = 0.0
                    ) -> list[Excursion]:
-        """Excursions starting inside [onset - lookback, onset + duration].
+        """Excursions starting inside [onset - lookback, onset + duration], steps left out.
 
         Parameters
         ----------
@@ -114,7 +125,22 @@ class Prepared:
         idx = saccade_onsets(self.speed[lo:hi], self.threshold,
                              round(SACCADE_REFRACTORY_S * self.fs_hz)) + lo
         return [excursion(self.hv, self.fs_hz, int(i)) for i in idx
-                if i + w < self.hv.shape[1]]
+                if i + w < self.hv.shape[1] and not self.is_step(int(i))]
+
+    def is_step(self, onset: int) -> bool:
+        """Whether the edge at sample ``onset`` is a step of the recording, not an eye.
+
+        Parameters
+        ----------
+        onset : int
+            An excursion's onset sample.
+
+        Returns
+        -------
+        bool
+            True when the step test (:mod:`eog.steps`) says so.
+        """
+        return self.steps is not None and self.steps.f(self.hv, onset) > CUE_STEP_F
 
     def deblinked(self, blink: BlinkModel, template: BlinkTemplate, tau_s: float) -> Prepared:
         """Return the recording with every detected blink removed (:mod:`eog.deblink`).
@@ -140,7 +166,7 @@ class Prepared:
                 hv, _ = remove_blink(hv, self.fs_hz, e.peak_index, template, tau_s)
                 peaks.append(e.peak_index / self.fs_hz)
         return Prepared(hv, self.fs_hz, speed(hv, self.fs_hz, self.speed_cutoff_hz),
-                        self.threshold, tuple(peaks), self.speed_cutoff_hz)
+                        self.threshold, tuple(peaks), self.speed_cutoff_hz, self.steps)
 
 
 BLINK_RETURN_S = 0.45
@@ -152,6 +178,19 @@ REST_FRACTION = 0.4
 AFTER_BLINK_FRACTION = 0.7
 """In a removed blink's aftermath the fit's residue must not pass for a gaze: a stricter
 size floor (a real 5 degree saccade hidden under a blink is about 1.0 of the smallest class)."""
+AFTER_BLINK_RETURN_FRACTION = 1.0
+"""In a removed blink's aftermath, an excursion that looks like the blink's way back (down
+after a blink that goes up) must be the smallest class's median size to be a command: the
+cue-free detector's rule."""
+CUED_RETURN_FRACTION = 0.85
+"""The same floor for a cued trial's first excursion, where a look is expected: half of the
+"down" looks of a size near the smallest class's median that came right after a blink were
+lost at 1.0 (4-direction sets, ``scripts/eog_trial_sets.py``: 0.97 -> 0.99 of the directions
+with 0.85; the dev population's 16 classes 0.96 -> 0.97, its blink and rest trials unchanged;
+the cue-free detector at 0.85 gave more false commands, 0.34 -> 0.36/min, worst decile 1.41 ->
+2.11, so it keeps 1.0). The cross-validation that chooses the cue-free detector's threshold
+and speed low-pass scores the cue-free rule (with this one, a dev user's chosen low-pass moved
+and its cue-free looks right fell from 0.98 to 0.70)."""
 SACCADE_LAMBDAS = (LAMBDA, 5.0)
 """Saccade thresholds tried per user, in units of the robust speed noise (Engbert & Kliegl
 2003: 5-6): the first, unless a lower one gets more than one more cued trial right in
@@ -164,6 +203,28 @@ USABLE_ACCURACY = 0.8
 calibration needs."""
 LOOKBACK_S = 0.5
 """Cue-based search starts this long before the cue, to see a blink in progress [s]."""
+CUE_STEP_F = 50.0
+"""The step statistic (:mod:`eog.steps`) above which a cued trial's excursion is a step of the
+recording, not an eye: higher than the cue-free detector's :data:`eog.steps.STEP_F` (10), as a
+saccade taken for a step costs a cued trial. Measured on the dev population (seeds 0-59,
+their calibrated preprocessing, continuous test sessions): the largest statistic of any of
+23305 excursions was 31 (128 Hz; 99.9th percentile 23, 11 and 7 at 128, 250 and 500 Hz), while
+the seams of 4-direction epochs end to end (``scripts/eog_trial_sets.py``) that the step test
+finds have a median of 190-38700 and a 10th percentile of 31-160."""
+LATENCY_SEARCH_S = 0.6
+"""How long before a gaze trial's label its look is searched for, to tell its latency [s]."""
+LOOK_COSINE = 0.5
+"""An excursion goes a trial's labelled way when its peak lies within 60 degrees of it (the
+axes' gains and cross-talk bend a direction by up to about 30 degrees)."""
+LOOK_LEAD_S = 0.1
+"""A cued trial's search starts at least this long before most of its looks [s]."""
+MIN_LOOKS = 8
+"""Gaze trials with a look a calibration needs to move the search start off the label."""
+CUE_OFFSETS_S = (0.0, -0.25, -0.5)
+"""Where a cued trial's search for its look starts, relative to its label [s]: the label
+itself (``eog calibrate`` labels the cue), or earlier when the calibration's looks begin before
+or right at their labels (labelled sets whose labels come after the eye moved: an epoch cut
+around the saccade, a label of the held gaze); :func:`cue_offset_for` chooses."""
 
 
 def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,
@@ -233,10 +294,11 @@ def prepare(rec: Recording, horizontal: str, vertical: str, dc_coupled: bool,
         Filtered H and V [uV], the speed [uV/s] and the excursions.
     """
     raw = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
-    hv = EOGFilter(rec.fs_hz, dc_coupled=dc_coupled, mains_hz=mains_hz,
-                   lowpass_hz=lowpass_hz).update(raw)
+    filt = EOGFilter(rec.fs_hz, dc_coupled=dc_coupled, mains_hz=mains_hz, lowpass_hz=lowpass_hz)
+    hv = filt.update(raw)
     spd = speed(hv, rec.fs_hz, speed_cutoff_hz)
-    return Prepared(hv, rec.fs_hz, spd, saccade_lambda * noise_level(spd), (), speed_cutoff_hz)
+    return Prepared(hv, rec.fs_hz, spd, saccade_lambda * noise_level(spd), (), speed_cutoff_hz,
+                    StepTest(rec.fs_hz, filt.sos))
 
 
 @dataclass(frozen=True)
@@ -260,6 +322,78 @@ def _trials(rec: Recording) -> list[tuple[float, float, GazeClass | str]]:
         if kind is not None:
             out.append((a.onset_s, a.duration_s if a.duration_s else 1.5, kind))
     return out
+
+
+def _searched(trials: list[tuple[float, float, GazeClass | str]], offset_s: float
+              ) -> list[tuple[float, float, GazeClass | str]]:
+    """Return the trials' search windows: from the cue plus ``offset_s`` to the trial's end."""
+    return [(o + offset_s, d - offset_s, k) for o, d, k in trials]
+
+
+def look_latencies(cal: GazeCalibrator, rec: Recording) -> list[float]:
+    """Return when each gaze trial's look begins after its label [s] (negative: before it).
+
+    The look is the trial's first excursion (from :data:`LATENCY_SEARCH_S` before the label
+    to the trial's end; blinks and steps left out) that goes the labelled way (within
+    :data:`LOOK_COSINE`) with at least half the size of the largest such: the way out, not the
+    way back of this trial or the one before.
+
+    Parameters
+    ----------
+    cal : GazeCalibrator
+        A calibrator fitted at the first search start, or an unfitted one (its defaults and
+        the blink rule).
+    rec : Recording
+        The calibration recording.
+
+    Returns
+    -------
+    list of float
+        One latency per gaze trial with an excursion [s].
+    """
+    if hasattr(cal, "blink_"):
+        blink = cal.blink_
+        prep = cal.prepare(rec).deblinked(cal.blink_, cal.template_, cal.tau_s_)
+    else:
+        blink, prep = BlinkModel(dc_coupled=cal.dc_coupled), cal.prepare(rec)
+    out = []
+    for onset, dur, kind in _trials(rec):
+        if not isinstance(kind, GazeClass) or onset < 0 or onset + dur > rec.duration_s:
+            continue
+        way = (math.cos(kind.direction.angle_rad), math.sin(kind.direction.angle_rad))
+        ex = [e for e in prep.excursions(onset, dur, LATENCY_SEARCH_S) if not blink.is_blink(e)
+              and e.peak_h * way[0] + e.peak_v * way[1] >= LOOK_COSINE * e.peak_norm]
+        if ex:
+            top = max(e.peak_norm for e in ex)
+            look = next(e for e in ex if e.peak_norm >= 0.5 * top)
+            out.append(look.onset_index / prep.fs_hz - onset)
+    return out
+
+
+def cue_offset_for(latencies: list[float]) -> float:
+    """Return the latest search start of :data:`CUE_OFFSETS_S` that most looks follow.
+
+    The start must lie :data:`LOOK_LEAD_S` before the looks' median latency (at the cue, as
+    ``eog calibrate`` labels, looks come 0.15-0.3 s after it: the first start). The median,
+    not a lower quantile: a step of the recording before each label (the seams of
+    baseline-corrected epochs, 0.3 s before their cues) can pass for the look in a share
+    of the trials.
+
+    Parameters
+    ----------
+    latencies : list of float
+        :func:`look_latencies` of the calibration [s].
+
+    Returns
+    -------
+    float
+        The offset from the label [s]; the first without :data:`MIN_LOOKS` latencies.
+    """
+    if len(latencies) < MIN_LOOKS:
+        return CUE_OFFSETS_S[0]
+    median = float(np.median(latencies))
+    fits = [d for d in CUE_OFFSETS_S if d <= median - LOOK_LEAD_S]
+    return max(fits) if fits else min(CUE_OFFSETS_S)
 
 
 def _recorded_trials(rec: Recording) -> list[tuple[float, float, GazeClass | str]]:
@@ -376,6 +510,7 @@ class GazeCalibrator(BaseEstimator):
                 raise CalibrationError(f"the calibration's {label} is flat (standard deviation "
                                        f"{spread:.2g} uV): check the electrodes and the "
                                        "channels named")
+        offset_s, by_offset, first = self._cue_offset(X)
         best: GazeCalibrator | None = None
         best_acc = float("nan")
         tried: dict[str, float | None] = {}
@@ -386,8 +521,12 @@ class GazeCalibrator(BaseEstimator):
                         1, int(best.quality_["cv_trials"])) >= 1.0:
                     tried[f"{lam:g} x noise, {cutoff_hz:g} Hz"] = None  # cannot be beaten
                     continue
-                cand = clone(self)
-                cand._fit_at(X, lam, cutoff_hz)
+                if first is not None and (lam, cutoff_hz) == (SACCADE_LAMBDAS[0],
+                                                              SPEED_CUTOFFS_HZ[0]):
+                    cand = first  # fitted already, when the cue offset was chosen
+                else:
+                    cand = clone(self)
+                    cand._fit_at(X, lam, cutoff_hz, offset_s)
                 acc = float(cand.quality_["cv_accuracy_" + cand.pipeline_.replace("-", "_")])
                 tried[f"{lam:g} x noise, {cutoff_hz:g} Hz"] = acc
                 margin = 1.0 / max(1, int(cand.quality_["cv_trials"]))
@@ -399,6 +538,11 @@ class GazeCalibrator(BaseEstimator):
         quality: dict[str, Any] = dict(best.quality_)
         self.quality_: dict[str, Any] = quality | {
             "saccade_lambda": self.saccade_lambda_, "speed_cutoff_hz": self.speed_cutoff_hz_,
+            "cue_offset_s": self.cue_offset_s_, "cue_offset_from": by_offset,
+            "cue_offset_rule": (f"the latest of {list(CUE_OFFSETS_S)} s from the label at "
+                                f"least {LOOK_LEAD_S:g} s before the median of the looks' "
+                                f"latencies after their labels (at least {MIN_LOOKS} "
+                                "looks; else the label)"),
             "cv_accuracy_by_saccade_threshold": tried,
             "saccade_lambda_rule": (f"the saccade threshold {SACCADE_LAMBDAS[0]:g} x the speed "
                                     f"noise on a {SPEED_CUTOFFS_HZ[0]:g} Hz speed, other "
@@ -411,16 +555,42 @@ class GazeCalibrator(BaseEstimator):
                                     "(null) when the kept one cannot be beaten by a trial")}
         return self
 
+    def _cue_offset(self, X: Recording) -> tuple[float, dict[str, Any], GazeCalibrator | None]:
+        """Choose where a cued trial's search starts, relative to its label (see ``fit``).
+
+        Returns the offset [s], what it was chosen on (the looks' latencies after their
+        labels) and the candidate fitted at it (None when none could be fitted).
+        """
+        first: GazeCalibrator | None = clone(self)
+        assert first is not None
+        try:
+            first._fit_at(X, SACCADE_LAMBDAS[0], SPEED_CUTOFFS_HZ[0], CUE_OFFSETS_S[0])
+        except CalibrationError:  # no look found after the labels: maybe before them
+            first = None
+        latencies = look_latencies(self if first is None else first, X)
+        info: dict[str, Any] = {"n_looks": len(latencies), "median_latency_s": (
+            round(float(np.median(latencies)), 3) if latencies else None)}
+        offset_s = cue_offset_for(latencies)
+        if first is not None and offset_s == CUE_OFFSETS_S[0]:
+            return offset_s, info, first
+        cand = clone(self)
+        try:
+            cand._fit_at(X, SACCADE_LAMBDAS[0], SPEED_CUTOFFS_HZ[0], offset_s)
+        except CalibrationError:
+            return CUE_OFFSETS_S[0], info, first
+        return offset_s, info, cand
+
     def _fit_at(self, X: Recording, saccade_lambda: float,
-                speed_cutoff_hz: float = SPEED_CUTOFF_HZ) -> None:
+                speed_cutoff_hz: float = SPEED_CUTOFF_HZ, cue_offset_s: float = 0.0) -> None:
         """Fit everything with the saccade threshold at ``saccade_lambda`` x the noise."""
         self.saccade_lambda_ = float(saccade_lambda)
         self.speed_cutoff_hz_ = float(speed_cutoff_hz)
+        self.cue_offset_s_ = float(cue_offset_s)
         self.mains_hz_ = detect_mains(
             np.vstack([X.channel(self.horizontal), X.channel(self.vertical)]), X.fs_hz)
         prep = self.prepare(X)
         fs = prep.fs_hz
-        inside = _recorded_trials(X)
+        inside = _searched(_recorded_trials(X), cue_offset_s)
         trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in inside]
         rule = BlinkModel(dc_coupled=self.dc_coupled)
         blinks = [after[0] for o, k, ex in trials if k == "blink"
@@ -565,7 +735,8 @@ class GazeCalibrator(BaseEstimator):
             raise NotCalibratedError("the gaze classifier is not calibrated: call fit() or "
                                      "load() first") from err
 
-    def predict_excursion(self, e: Excursion, *, after_blink: bool = False) -> GazeClass | None:
+    def predict_excursion(self, e: Excursion, *, after_blink: bool = False,
+                          cued: bool = False) -> GazeClass | None:
         """Return the gaze command of one excursion, or None (blink, too small).
 
         Parameters
@@ -574,6 +745,10 @@ class GazeCalibrator(BaseEstimator):
             One excursion of the prepared signal.
         after_blink : bool
             It starts in a blink's aftermath (stricter rule).
+        cued : bool
+            It is a cued trial's first excursion (a look is expected: the aftermath rule
+            for return-like excursions is :data:`CUED_RETURN_FRACTION`, not
+            :data:`AFTER_BLINK_RETURN_FRACTION`).
 
         Returns
         -------
@@ -581,16 +756,18 @@ class GazeCalibrator(BaseEstimator):
             Direction and size, or None for no command.
         """
         self._check()
-        if self._rejected(e, after_blink):
+        if self._rejected(e, after_blink, cued):
             return None
         model = self.lda_ if self.model_ == "strong" and self.lda_ is not None else self.knn_
         return to_gaze(self._label(model, e))
 
-    def _rejected(self, e: Excursion, after_blink: bool) -> bool:
+    def _rejected(self, e: Excursion, after_blink: bool, cued: bool = False) -> bool:
         """Too small for a gaze (stricter in a blink's aftermath), or a blink."""
         floor = self.min_norm_
         if after_blink:  # the fit's residue must not pass for a gaze; it looks like a return
-            floor = self.class_norm_ * (1.0 if self.blink_.is_return(e) else AFTER_BLINK_FRACTION)
+            back = CUED_RETURN_FRACTION if cued else AFTER_BLINK_RETURN_FRACTION
+            floor = self.class_norm_ * (back if self.blink_.is_return(e)
+                                        else AFTER_BLINK_FRACTION)
         return bool(e.peak_norm < floor or self.blink_.is_blink(e))
 
     def predict(self, X: list[Excursion]) -> list[GazeClass | None]:
@@ -629,11 +806,13 @@ class GazeCalibrator(BaseEstimator):
                 self.trial_model_.predict(x_trial), strict=True)]
         prep = self.prepare(rec).deblinked(self.blink_, self.template_, self.tau_s_)
         out = []
-        for onset, dur, _kind in _trials(rec):
-            e = first_gaze(prep.excursions(onset, dur, LOOKBACK_S), self.blink_, prep.fs_hz,
-                           onset)
+        trials = _trials(rec)
+        searched = _searched(trials, getattr(self, "cue_offset_s_", 0.0))
+        for (onset, _, _), (start, dur, _) in zip(trials, searched, strict=True):
+            e = first_gaze(prep.excursions(start, dur, LOOKBACK_S), self.blink_, prep.fs_hz,
+                           start)
             gaze = None if e is None else self.predict_excursion(
-                e, after_blink=prep.after_blink(e.onset_index / prep.fs_hz))
+                e, after_blink=prep.after_blink(e.onset_index / prep.fs_hz), cued=True)
             out.append(TrialResult(onset, gaze))
         return out
 
@@ -644,7 +823,7 @@ class GazeCalibrator(BaseEstimator):
                 "X_seed": self.X_seed_.tolist(), "X_strong": self.X_strong_.tolist(),
                 "y": self.y_.tolist(), "min_norm": self.min_norm_, "fs_hz": self.fs_hz_,
                 "noise": self.noise_, "saccade_lambda": self.saccade_lambda_,
-                "speed_cutoff_hz": self.speed_cutoff_hz_,
+                "speed_cutoff_hz": self.speed_cutoff_hz_, "cue_offset_s": self.cue_offset_s_,
                 "model": self.model_, "blink": self.blink_.to_dict(),
                 "template": list(self.template_.values), "tau_s": (
                     self.tau_s_ if np.isfinite(self.tau_s_) else None),
@@ -701,6 +880,9 @@ class GazeCalibrator(BaseEstimator):
                     name == "speed_cutoff_hz" and not 5.0 <= value <= 50.0):
                 raise ConfigError(f"gaze calibration file {path}: {name} = {value!r} is out "
                                   "of range")
+        if not -2.0 <= self.cue_offset_s_ <= 1.0:  # NaN too
+            raise ConfigError(f"gaze calibration file {path}: cue_offset_s = "
+                              f"{self.cue_offset_s_!r} is out of range (-2 to 1 s)")
         return self
 
     @classmethod
@@ -717,6 +899,7 @@ class GazeCalibrator(BaseEstimator):
         self.fs_hz_, self.noise_, self.model_ = float(d["fs_hz"]), float(d["noise"]), d["model"]
         self.saccade_lambda_ = float(d.get("saccade_lambda", LAMBDA))  # older files: 6
         self.speed_cutoff_hz_ = float(d.get("speed_cutoff_hz", SPEED_CUTOFF_HZ))  # older: 25
+        self.cue_offset_s_ = float(d.get("cue_offset_s", 0.0))  # older files: the cue
         self.quality_ = dict(d.get("quality", self.quality_))
         self.usable_ = bool(self.quality_.get("usable", False))
         self.pipeline_ = str(d.get("pipeline", "excursion"))

@@ -26,11 +26,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from eog.directions import Direction, Size
+from eog.directions import Direction, GazeClass, Size, parse_trial_label
 from eog.synthetic import saccade_profile
 from gateway.recordings import Annotation, Recording
 
-__all__ = ["GazeUser", "draw_user", "make_session"]
+__all__ = ["GazeUser", "draw_user", "make_session", "trial_set"]
 
 Array = NDArray[np.float64]
 BASELINE_EPOCH_S = 0.3
@@ -116,10 +116,10 @@ def _blink(t: Array, t0: float, amp: float, rise_s: float, fall_s: float) -> Arr
 
 
 def _schedule(rng: np.random.Generator, n_per_class: int, n_null: int, trial_s: float,
-              lead_s: float) -> list[tuple[float, str, Direction | None, Size | None]]:
+              lead_s: float, directions: tuple[Direction, ...], sizes: tuple[Size, ...]
+              ) -> list[tuple[float, str, Direction | None, Size | None]]:
     kinds: list[tuple[str, Direction | None, Size | None]] = [
-        ("gaze", d, s) for d in Direction for s in (Size.SHORT, Size.LONG)
-        for _ in range(n_per_class)]
+        ("gaze", d, s) for d in directions for s in sizes for _ in range(n_per_class)]
     kinds += [("blink", None, None)] * n_null + [("rest", None, None)] * n_null
     out, t = [], lead_s
     for k in rng.permutation(len(kinds)):
@@ -130,7 +130,9 @@ def _schedule(rng: np.random.Generator, n_per_class: int, n_null: int, trial_s: 
 
 
 def make_session(rng: np.random.Generator, user: GazeUser, *, n_per_class: int = 5,
-                 n_null: int = 6, lead_s: float = 3.0) -> Recording:
+                 n_null: int = 6, lead_s: float = 3.0,
+                 directions: tuple[Direction, ...] = tuple(Direction),
+                 sizes: tuple[Size, ...] = (Size.SHORT, Size.LONG)) -> Recording:
     """Record one session: every class ``n_per_class`` times, ``n_null`` blink and rest trials.
 
     Parameters
@@ -145,13 +147,17 @@ def make_session(rng: np.random.Generator, user: GazeUser, *, n_per_class: int =
         Deliberate-blink trials and rest trials (each).
     lead_s : float
         Time before the first cue [s].
+    directions : tuple of Direction
+        The gaze directions cued (default all 8).
+    sizes : tuple of Size
+        The sizes cued (default both; one size gives ``gaze:DIR:SIZE`` trials of it only).
 
     Returns
     -------
     Recording
     """
     fs = user.fs_hz
-    plan = _schedule(rng, n_per_class, n_null, user.trial_s, lead_s)
+    plan = _schedule(rng, n_per_class, n_null, user.trial_s, lead_s, directions, sizes)
     total = plan[-1][0] + user.trial_s + 3.0
     t = np.arange(round(total * fs)) / fs
     pos = np.zeros((2, t.size))
@@ -243,6 +249,56 @@ def _baseline_corrected(t: Array, h: Array, v: Array, onsets: list[float]
             h[seg] -= raw_h[pre].mean()
             v[seg] -= raw_v[pre].mean()
     return h, v
+
+
+def trial_set(rec: Recording, *, pre_s: float, epoch_s: float, lowpass_hz: float,
+           shift_s: float = 0.0) -> Recording:
+    """Cut ``rec`` into its trials' epochs, low-passed and baseline-corrected, end to end.
+
+    A labelled trial set as some public ones are published: only the epochs, each from
+    ``pre_s`` before its cue to ``epoch_s`` after its start, the recording low-passed first
+    (zero phase), each epoch's baseline (its part before the cue, at least its first 0.1 s)
+    taken off, one annotation ``gaze:DIR`` (the size dropped), ``blink`` or ``rest`` per epoch,
+    placed ``shift_s`` after the cue (a labelling offset; never before the epoch's start).
+
+    Parameters
+    ----------
+    rec : Recording
+        A session of :func:`make_session` (one size per set: the sizes are dropped).
+    pre_s : float
+        Epoch start before the cue [s].
+    epoch_s : float
+        Epoch length [s] (both on the sample grid).
+    lowpass_hz : float
+        The set's low-pass [Hz] (capped at 0.45 times the rate).
+    shift_s : float
+        Annotation onset after the cue [s].
+
+    Returns
+    -------
+    Recording
+        The epochs end to end with their annotations (epochs past the recording's ends
+        are left out).
+    """
+    fs = rec.fs_hz
+    sos = signal.butter(4, min(lowpass_hz, 0.45 * fs), fs=fs, output="sos")
+    x = signal.sosfiltfilt(sos, rec.data, axis=1)
+    n_pre, n = round(pre_s * fs), round(epoch_s * fs)
+    pre_s, epoch_s = n_pre / fs, n / fs  # on the sample grid
+    parts: list[Array] = []
+    ann: list[Annotation] = []
+    for a in rec.annotations:
+        i0 = round(a.onset_s * fs) - n_pre
+        if i0 < 0 or i0 + n > x.shape[1]:
+            continue
+        seg = x[:, i0:i0 + n]
+        seg = seg - seg[:, :max(n_pre, round(0.1 * fs))].mean(axis=1, keepdims=True)
+        kind = parse_trial_label(a.text)
+        text = f"gaze:{kind.direction.value}" if isinstance(kind, GazeClass) else a.text
+        onset = len(parts) * epoch_s + max(0.0, pre_s + shift_s)
+        ann.append(Annotation(onset, (len(parts) + 1) * epoch_s - onset - 1.0 / fs, text))
+        parts.append(seg)
+    return Recording(np.hstack(parts), fs, rec.labels, rec.units, tuple(ann))
 
 
 def _label(kind: str, d: Direction | None, s: Size | None) -> str:
