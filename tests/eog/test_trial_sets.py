@@ -23,7 +23,7 @@ from eog.features import Excursion
 from eog.plain import PlainGazeClassifier
 from eog.population import GazeUser, make_session, trial_set
 from gateway.recordings import Recording
-from safety.errors import ConfigError
+from safety.errors import CalibrationError, ConfigError
 
 FOUR = (Direction.R, Direction.U, Direction.L, Direction.D)
 
@@ -143,3 +143,21 @@ def test_a_look_down_right_after_a_blink_counts_in_a_cued_trial(
     assert calibrated.predict_excursion(look, after_blink=True, cued=True) is not None
     smaller = dataclasses.replace(look, peak_norm=0.5 * calibrated.class_norm_)
     assert calibrated.predict_excursion(smaller, after_blink=True, cued=True) is None
+
+
+def test_a_calibration_that_finds_no_look_after_its_labels_searches_before_them(
+        late: tuple[Recording, Recording, GazeCalibrator],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    cal, test, _ = late
+    fit_at = GazeCalibrator._fit_at
+
+    def none_after_the_labels(self: GazeCalibrator, X: Recording, saccade_lambda: float,
+                              speed_cutoff_hz: float = 25.0, cue_offset_s: float = 0.0) -> None:
+        if cue_offset_s == 0.0:  # as when every look lies before its label
+            raise CalibrationError("gaze calibration needs at least 2 classes")
+        fit_at(self, X, saccade_lambda, speed_cutoff_hz, cue_offset_s)
+
+    monkeypatch.setattr(GazeCalibrator, "_fit_at", none_after_the_labels)
+    fitted = GazeCalibrator().fit(cal)  # the latencies from the unfitted defaults
+    assert fitted.cue_offset_s_ < 0
+    assert _scores([r.gaze for r in fitted.classify(test)], test)[0] >= 0.9
