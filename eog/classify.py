@@ -220,11 +220,13 @@ LOOK_LEAD_S = 0.1
 """A cued trial's search starts at least this long before most of its looks [s]."""
 MIN_LOOKS = 8
 """Gaze trials with a look a calibration needs to move the search start off the label."""
-CUE_OFFSETS_S = (0.0, -0.25, -0.5)
+CUE_OFFSETS_S = (0.0, -0.25, -0.5, 0.25)
 """Where a cued trial's search for its look starts, relative to its label [s]: the label
-itself (``eog calibrate`` labels the cue), or earlier when the calibration's looks begin before
-or right at their labels (labelled sets whose labels come after the eye moved: an epoch cut
-around the saccade, a label of the held gaze); :func:`cue_offset_for` chooses."""
+itself (``eog calibrate`` labels the cue), earlier when the calibration's looks begin before or
+right at their labels (labelled sets whose labels come after the eye moved: an epoch cut
+around the saccade, a label of the held gaze), or later when they begin 0.35 s or more after
+them (labels at each epoch's first sample, before the cue, where a seam of the recording is);
+:func:`cue_offset_for` chooses."""
 
 
 def first_gaze(excursions: list[Excursion], blink: BlinkModel, fs_hz: float,

@@ -97,8 +97,12 @@ def test_a_set_labelled_at_the_cue_keeps_the_cue() -> None:
 
 def test_epoch_seams_at_the_labels_are_no_looks(monkeypatch: pytest.MonkeyPatch) -> None:
     cal, test = _sets(-0.2)  # each label at its epoch's first sample: on the seam
+    fitted = GazeCalibrator().fit(cal)
+    assert fitted.cue_offset_s_ > 0  # the looks come 0.4 s after the labels: searched later
+    assert _scores([r.gaze for r in fitted.classify(test)], test) >= (0.9, 0.9)
+    monkeypatch.setattr(classify, "CUE_OFFSETS_S", (0.0,))  # searched from the seam itself
     directions, quiet = _ours(cal, test)
-    assert directions >= 0.9 and quiet >= 0.9
+    assert directions >= 0.9 and quiet >= 0.9  # the step test keeps the seams out
     monkeypatch.setattr(classify, "CUE_STEP_F", float("inf"))  # seams taken for eyes
     blind_directions, blind_quiet = _ours(cal, test)
     assert blind_directions < directions - 0.1 or blind_quiet < quiet - 0.1
@@ -124,6 +128,7 @@ def test_the_cue_offset_is_saved_and_checked_when_loaded(
 
 @pytest.mark.parametrize(("latencies_s", "offset_s"),
                          [([0.2] * 10, 0.0), ([0.02] * 10, -0.25), ([-0.2] * 10, -0.5),
+                          ([0.45] * 10, 0.25), ([0.3] * 10, 0.0),
                           ([-2.0] * 10, -0.5), ([-0.2] * 7, 0.0),
                           ([0.2] * 6 + [-0.3] * 5, 0.0)])  # a minority before: the median
 def test_the_search_start_follows_the_looks_latency(latencies_s: list[float],
