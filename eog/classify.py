@@ -563,24 +563,26 @@ class GazeCalibrator(BaseEstimator):
         Returns the offset [s], what it was chosen on (the looks' latencies after their
         labels) and the candidate fitted at it (None when none could be fitted).
         """
-        first: GazeCalibrator | None = clone(self)
-        assert first is not None
-        try:
-            first._fit_at(X, SACCADE_LAMBDAS[0], SPEED_CUTOFFS_HZ[0], CUE_OFFSETS_S[0])
-        except CalibrationError:  # no look found after the labels: maybe before them
-            first = None
-        latencies = look_latencies(self if first is None else first, X)
+        first = self._fitted_at_or_none(X, CUE_OFFSETS_S[0])
+        # without a fit at the label: the latencies by an unfitted copy's defaults (never a
+        # previous fit's blink model left on ``self``)
+        latencies = look_latencies(clone(self) if first is None else first, X)
         info: dict[str, Any] = {"n_looks": len(latencies), "median_latency_s": (
             round(float(np.median(latencies)), 3) if latencies else None)}
         offset_s = cue_offset_for(latencies)
-        if first is not None and offset_s == CUE_OFFSETS_S[0]:
+        if offset_s == CUE_OFFSETS_S[0]:
             return offset_s, info, first
+        moved = self._fitted_at_or_none(X, offset_s)
+        return (offset_s, info, moved) if moved is not None else (CUE_OFFSETS_S[0], info, first)
+
+    def _fitted_at_or_none(self, X: Recording, cue_offset_s: float) -> GazeCalibrator | None:
+        """Return a copy fitted at the first threshold and low-pass, None if no look is found."""
         cand = clone(self)
         try:
-            cand._fit_at(X, SACCADE_LAMBDAS[0], SPEED_CUTOFFS_HZ[0], offset_s)
+            cand._fit_at(X, SACCADE_LAMBDAS[0], SPEED_CUTOFFS_HZ[0], cue_offset_s)
         except CalibrationError:
-            return CUE_OFFSETS_S[0], info, first
-        return offset_s, info, cand
+            return None
+        return cand
 
     def _fit_at(self, X: Recording, saccade_lambda: float,
                 speed_cutoff_hz: float = SPEED_CUTOFF_HZ, cue_offset_s: float = 0.0) -> None:
@@ -809,7 +811,7 @@ class GazeCalibrator(BaseEstimator):
         prep = self.prepare(rec).deblinked(self.blink_, self.template_, self.tau_s_)
         out = []
         trials = _trials(rec)
-        searched = _searched(trials, getattr(self, "cue_offset_s_", 0.0))
+        searched = _searched(trials, self.cue_offset_s_)
         for (onset, _, _), (start, dur, _) in zip(trials, searched, strict=True):
             e = first_gaze(prep.excursions(start, dur, LOOKBACK_S), self.blink_, prep.fs_hz,
                            start)
