@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import logging
 import math
 import os
 import shutil
@@ -37,15 +38,19 @@ from gateway.recording import (
 from gateway.xdf import read_xdf
 from safety.errors import RecordingError
 
+_log = logging.getLogger(__name__)
+
 __all__ = [
     "Annotation",
     "ChannelChoice",
     "Recording",
     "add_recording_arguments",
     "derivation_labels",
+    "flat_seconds",
     "normalise_label",
     "read_input",
     "read_recording",
+    "warn_flat_channels",
     "write_recording",
 ]
 
@@ -84,6 +89,8 @@ def read_recording(path: str | os.PathLike[str], *, channels: ChannelChoice = No
         or a format that needs the ``formats`` extra when it is not installed.
     """
     p = Path(path)
+    if p.is_dir():
+        raise RecordingError(f"recording not found: {p} is a folder; name a file in it")
     if not p.is_file():
         raise RecordingError(f"recording not found: {p}")
     kind = sniff_format(p)
@@ -130,8 +137,56 @@ def read_input(args: Any, path: str | os.PathLike[str], **kw: Any) -> Recording:
     Recording
         The recording, samples in physical units.
     """
-    return read_recording(path, allow_truncated=getattr(args, "allow_truncated", False),
-                          stream=getattr(args, "stream", None), **kw)
+    rec = read_recording(path, allow_truncated=getattr(args, "allow_truncated", False),
+                         stream=getattr(args, "stream", None), **kw)
+    warn_flat_channels(rec, Path(path).name)
+    return rec
+
+
+FLAT_WINDOW_S = 1.0
+"""A channel is *flat* over a window of this length [s] where every sample is the same."""
+
+
+def flat_seconds(row: NDArray[np.float64], fs_hz: float) -> float:
+    """Return how long ``row`` is flat, in whole :data:`FLAT_WINDOW_S` windows [s].
+
+    Parameters
+    ----------
+    row : ndarray, shape (n_samples,)
+        One channel [any unit].
+    fs_hz : float
+        Its rate [Hz].
+
+    Returns
+    -------
+    float
+        Seconds of windows in which the channel does not change (an electrode off, a
+        disconnected input, a recorder writing zeros).
+    """
+    n = max(1, round(FLAT_WINDOW_S * fs_hz))
+    k = row.size // n
+    if k == 0:
+        return 0.0
+    w = row[:k * n].reshape(k, n)
+    return float(np.count_nonzero(w.max(axis=1) == w.min(axis=1)) * n / fs_hz)
+
+
+def warn_flat_channels(rec: Recording, name: str) -> None:
+    """Log one warning per channel of ``rec`` that is flat for a second or more.
+
+    Parameters
+    ----------
+    rec : Recording
+        The recording read.
+    name : str
+        Its name in the message.
+    """
+    for label, row in zip(rec.labels, rec.data, strict=True):
+        flat = flat_seconds(row, rec.fs_hz)
+        if flat >= FLAT_WINDOW_S:
+            _log.warning("%s: channel %s is flat for %.0f of %.0f s (electrode off or input "
+                         "disconnected?): nothing can be detected there", name, label, flat,
+                         row.size / rec.fs_hz)
 
 
 FORMATS_READ = ("EDF+ .edf, BDF+ .bdf, XDF .xdf; with the formats extra: GDF .gdf, "

@@ -178,6 +178,38 @@ def with_defaults_shown(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     return parser
 
 
+def with_shared_options_after_command(parser: argparse.ArgumentParser
+                                       ) -> argparse.ArgumentParser:
+    """Let ``-v`` and ``-q`` come after the subcommand too (``python -m bci synth ... -q``).
+
+    Each subcommand's parser gets the two options with a suppressed default, so that one
+    given before the subcommand is kept and one given after it wins.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The tool's parser (from :func:`make_parser`).
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The same parser (for chaining).
+    """
+    for action in parser._actions:
+        if not isinstance(action, argparse._SubParsersAction):
+            continue
+        for sub in action.choices.values():
+            known = {o for a in sub._actions for o in a.option_strings}
+            if "-v" not in known and "--verbose" not in known:
+                sub.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                                 help="more log output")
+            if "-q" not in known and "--quiet" not in known:
+                sub.add_argument("-q", "--quiet", action="store_true",
+                                 default=argparse.SUPPRESS, help="errors only")
+            with_shared_options_after_command(sub)
+    return parser
+
+
 def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
     """Return an argument parser with the options every tool shares (``-v``, ``-q``).
 
@@ -324,7 +356,7 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: 
     int
         The exit status: 0 ok, 1 error, 2 usage, 3 not usable, 130 interrupted.
     """
-    args = parse_or_exit(with_defaults_shown(parser), argv)
+    args = parse_or_exit(with_shared_options_after_command(with_defaults_shown(parser)), argv)
     stop_logging = configure_logging(args.verbose, args.quiet,
                                      info=getattr(args, "long_running", False))
     try:

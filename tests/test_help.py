@@ -83,3 +83,28 @@ def test_numbers_out_of_range_are_usage_errors(tool: str, argv: list[str], says:
     assert exit_.value.code == 2
     last = capsys.readouterr().err.rstrip().splitlines()[-1]
     assert ": error: argument " in last and says in last, last
+
+
+@pytest.mark.parametrize("cli", CLIS)
+def test_verbosity_options_work_after_every_subcommand_too(cli: str) -> None:
+    from safety.cli import with_shared_options_after_command
+
+    parser = with_shared_options_after_command(
+        importlib.import_module(f"{cli}.__main__").build_parser())
+    subs = [(name, p) for name, p in _parsers(parser, cli) if name != cli]
+    assert subs
+    for name, p in subs:
+        flags = {o for a in p._actions for o in a.option_strings}
+        assert {"-q", "--quiet", "--verbose"} <= flags, name
+
+
+def test_a_quiet_after_the_subcommand_wins_and_one_before_it_is_kept() -> None:
+    from safety.cli import with_shared_options_after_command
+
+    parser = with_shared_options_after_command(
+        importlib.import_module("bci.__main__").build_parser())
+    after = parser.parse_args(["synth", "--out", "x.edf", "-q"])
+    before = parser.parse_args(["-q", "synth", "--out", "x.edf"])
+    neither = parser.parse_args(["synth", "--out", "x.edf"])
+    assert after.quiet and before.quiet and not neither.quiet
+    assert parser.parse_args(["synth", "--out", "x.edf", "-v", "-v"]).verbose == 2

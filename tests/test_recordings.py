@@ -151,6 +151,39 @@ def test_missing_file(tmp_path: Path) -> None:
         read_recording(tmp_path / "absent.edf")
 
 
+def test_a_folder_named_as_a_recording_says_so(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="is a folder"):
+        read_recording(tmp_path)
+
+
+def test_flat_seconds_counts_whole_windows_of_a_constant_channel() -> None:
+    from gateway.recordings import flat_seconds
+
+    fs = 100.0
+    row = np.random.default_rng(0).normal(size=1000)
+    assert flat_seconds(row, fs) == 0.0
+    row[250:620] = 3.0  # 3.7 s constant: windows 3, 4 and 5 are wholly inside
+    assert flat_seconds(row, fs) == pytest.approx(3.0)
+    assert flat_seconds(np.zeros(50), fs) == 0.0  # shorter than a window
+
+
+def test_the_cli_reader_warns_of_a_flat_channel(tmp_path: Path,
+                                                caplog: pytest.LogCaptureFixture) -> None:
+    import types
+
+    from gateway.recordings import read_input
+
+    rng = np.random.default_rng(1)
+    data = np.vstack([rng.normal(size=2500), np.r_[rng.normal(size=500), np.zeros(2000)]])
+    path = tmp_path / "half_off.edf"
+    write_recording(path, Recording(data, 250.0, ("Cz", "FCz"), ("uV", "uV")))
+    args = types.SimpleNamespace(allow_truncated=False, stream=None)
+    with caplog.at_level("WARNING", logger="gateway.recordings"):
+        read_input(args, path)
+    msgs = [r.getMessage() for r in caplog.records]
+    assert len(msgs) == 1 and "channel FCz is flat for 8 of 10 s" in msgs[0], msgs
+
+
 def test_truncated_file_error_and_recovery(tmp_path: Path) -> None:
     rec = _toy(n=2500)
     path = write_recording(tmp_path / "t.edf", rec)
