@@ -79,7 +79,8 @@ def _narrowband(rng: np.random.Generator, n: int, fs_hz: float, band_hz: tuple[f
                 rms: float) -> Array:
     hi = min(band_hz[1], 0.45 * fs_hz)
     sos = signal.butter(4, [band_hz[0], hi], btype="bandpass", fs=fs_hz, output="sos")
-    x = signal.sosfiltfilt(sos, rng.normal(size=n))
+    # a burst cut by the recording's end can be shorter than the default edge padding
+    x = signal.sosfiltfilt(sos, rng.normal(size=n), padlen=min(3 * (2 * len(sos) + 1), n - 1))
     return x * (rms / (x.std() + 1e-300))
 
 
@@ -203,5 +204,6 @@ def _emg(rng: np.random.Generator, n: int, fs_hz: float, rms: float) -> Array:
     if n < 16:
         return np.zeros(n)
     sos = signal.butter(4, [20.0, 0.45 * fs_hz], btype="bandpass", fs=fs_hz, output="sos")
-    x = signal.sosfiltfilt(sos, rng.normal(size=n))
+    # a burst cut by the recording's end can be shorter than the default edge padding
+    x = signal.sosfiltfilt(sos, rng.normal(size=n), padlen=min(3 * (2 * len(sos) + 1), n - 1))
     return x * (rms / (x.std() + 1e-300)) * np.hanning(n)

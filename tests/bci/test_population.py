@@ -181,3 +181,11 @@ def test_a_failing_band_raises_and_leaves_no_thread(monkeypatch: pytest.MonkeyPa
         bci.threads.parallel_map(work, range(3, 400))
     assert len(done) < 3 + 396  # the bands not started were dropped
     assert not [t for t in threading.enumerate() if t.name.startswith("bci-filter")]
+
+
+@pytest.mark.parametrize("n", [16, 20, 27, 28, 40])
+def test_an_emg_burst_cut_short_by_the_recordings_end_is_still_drawn(n: int) -> None:
+    from bci.synthetic import _emg
+
+    x = _emg(np.random.default_rng(n), n, 250.0, 20.0)  # fewer samples than the filter's pad
+    assert x.shape == (n,) and np.isfinite(x).all() and x.std() > 0
