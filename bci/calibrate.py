@@ -20,8 +20,12 @@ than the contract (as it allows), the held-out hits are more than chance would g
 binomial probability of as many hits at the chance TPR of the held-out detections (events
 shuffled) is at most ``usable_alpha`` (0.01: a switch wrongly called usable starts and
 stops stimulation at random, a switch wrongly called not yet usable costs a calibration
-run). A few trials cannot show control (5 held-out trials at a chance TPR of 0.3 need all
-5 hits); the report says so rather than call a coin toss usable.
+run), shared by the candidate pipelines the choice compared (Bonferroni: the chosen one's
+at most ``usable_alpha / len(pipelines)``), and the switch that runs finds at least
+``usable_tpr`` of the calibration's trials itself (out of fold for the discriminant, in
+sample for a band): cross-validation measures the procedure, and one fit of it can land on
+a choice its folds did not make. A few trials cannot show control (5 held-out trials at a
+chance TPR of 0.3 need all 5 hits); the report says so rather than call a coin toss usable.
 """
 
 from __future__ import annotations
@@ -198,7 +202,8 @@ class BrainSwitchCalibrator(BaseEstimator):
     usable_tpr, usable_fp_per_min : float
         The ``usable`` rule on the cross-validated scores.
     usable_alpha : float
-        Largest chance probability of the held-out hits still called usable.
+        Largest chance probability of the held-out hits still called usable, shared by the
+        pipelines compared (each gets ``usable_alpha / len(pipelines)``).
     usable_fp_bound_per_min : float
         A false-positive rate [1/min] the held-out rest must be able to show for ``usable``:
         it must be long enough that seeing no false positive in it rules this rate out at
@@ -375,8 +380,9 @@ class BrainSwitchCalibrator(BaseEstimator):
         self.gate_threshold_ = tr.gate_for(choice.threshold)
         p_chance = float(stats.binom.sf(cv.hits - 1, cv.n_events, cv_chance))
         rest_needed = rest_needed_min(self.usable_fp_bound_per_min)
+        own_tpr = choice.metrics.tpr
         ok = self._passes(cv.tpr, cv.fp_per_min, p_chance) and (
-            cv.minutes_outside >= rest_needed)
+            cv.minutes_outside >= rest_needed) and own_tpr >= self.usable_tpr
         ers = (self._ers_check(base, events, spans, folds, kw)
                if ok and base is not None and self.discriminant_ is not None else None)
         self.usable_ = ok and (ers is None or bool(ers["passes"]))
@@ -394,13 +400,18 @@ class BrainSwitchCalibrator(BaseEstimator):
                            for n, (m, _) in cvs.items()},
             "choice_rule": ("the pipeline with the best cross-validated TPR - FP/min / 2 "
                             "(ties: the first of " + ", ".join(self.pipelines) + ")"),
+            "usable_alpha_per_pipeline": round(self._alpha, 6),
             "rule": (f"cv_tpr >= {self.usable_tpr} and cv_fp_per_min <= "
-                     f"{self.usable_fp_per_min} and cv_chance_p <= {self.usable_alpha} "
-                     "(binomial probability of the held-out hits at cv_chance_tpr) and "
-                     "cv_rest_min >= rest_needed_min (rest outside the trials in which no "
-                     f"false positive rules out {self.usable_fp_bound_per_min:g}/min at 95 %)"),
+                     f"{self.usable_fp_per_min} and cv_chance_p <= {self._alpha:.4g} "
+                     "(binomial probability of the held-out hits at cv_chance_tpr; "
+                     f"{self.usable_alpha} shared by the {len(self.pipelines)} pipelines the "
+                     "choice compared) and cv_rest_min >= rest_needed_min (rest outside the "
+                     "trials in which no false positive rules out "
+                     f"{self.usable_fp_bound_per_min:g}/min at 95 %) and calibration_tpr >= "
+                     f"{self.usable_tpr} (the switch that runs, on the calibration: out of "
+                     "fold for the discriminant, in sample for a band)"),
             "verdict": self._verdict(cv.tpr, cv.fp_per_min, cv_chance, p_chance, ok,
-                                     cv.minutes_outside, rest_needed),
+                                     cv.minutes_outside, rest_needed, own_tpr),
         }
         if ers is not None:
             self.quality_["ers_check"] = ers
@@ -488,14 +499,30 @@ class BrainSwitchCalibrator(BaseEstimator):
             tprs.append(score_spans(found, fake, spans).tpr)
         return float(np.mean(tprs)) if tprs else 0.0
 
+    @property
+    def _alpha(self) -> float:
+        """The chance level a usable claim needs from the chosen pipeline.
+
+        The choice took the best of ``pipelines`` by cross-validation, so its chance
+        probability is one of that many comparisons (Bonferroni): on 400 dev users
+        (``docs/results/bci_population.md``, 2026-12-24) 10 of 63 usable claims were
+        contradicted on new data with ``usable_alpha`` taken for the chosen one alone.
+        """
+        return self.usable_alpha / max(len(self.pipelines), 1)
+
     def _passes(self, tpr: float, fp: float, p_chance: float) -> bool:
         return bool(tpr >= self.usable_tpr and fp <= self.usable_fp_per_min
-                    and p_chance <= self.usable_alpha)
+                    and p_chance <= self._alpha)
 
     def _verdict(self, tpr: float, fp: float, chance: float, p_chance: float, ok: bool,
-                 rest_min: float, rest_needed: float) -> str:
+                 rest_min: float, rest_needed: float, own_tpr: float) -> str:
         if ok:
             return "usable: the switch detects imagery in held-out calibration trials"
+        if self._passes(tpr, fp, p_chance) and rest_min >= rest_needed:  # all but its own
+            return (f"not usable yet: held-out TPR {tpr:.2f} at {fp:.2f} FP/min in "
+                    f"cross-validation, but the switch fitted on the whole calibration finds "
+                    f"only {own_tpr:.2f} of its trials (below {self.usable_tpr}): the choice "
+                    "is not stable on this calibration. Record more calibration trials.")
         if self._passes(tpr, fp, p_chance):  # all but the rest
             return (f"not usable yet: held-out TPR {tpr:.2f} at {fp:.2f} FP/min, but only "
                     f"{rest_min:.1f} min of rest outside the trials, too little to tell the "
@@ -505,7 +532,7 @@ class BrainSwitchCalibrator(BaseEstimator):
         if tpr >= self.usable_tpr and fp <= self.usable_fp_per_min:
             return (f"not usable yet: held-out TPR {tpr:.2f} at {fp:.2f} FP/min, but chance "
                     f"alone (TPR {chance:.2f}) gives as many hits with probability "
-                    f"{p_chance:.2f} (> {self.usable_alpha}): too few trials to show control."
+                    f"{p_chance:.2g} (> {self._alpha:.2g}): too few trials to show control."
                     " Record more calibration trials.")
         return (f"not usable yet: held-out TPR {tpr:.2f} (chance {chance:.2f}) at {fp:.2f} "
                 f"FP/min; needs TPR >= {self.usable_tpr} at <= {self.usable_fp_per_min} FP/min."

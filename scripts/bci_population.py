@@ -33,6 +33,7 @@ from bci.metrics import score
 from bci.population import draw_user, make_session
 
 METHODS = ("ours", "plain")
+OUT_DEFAULT = "docs/results/bci_population"
 OURS: dict[str, Any] = {}
 """Settings of ours for an experiment (``--ours-average-s``); the workers inherit them."""
 
@@ -61,7 +62,13 @@ def evaluate_user(seed: int) -> dict[str, Any]:
                      "cv_fp_per_min": fitted.quality_["cv_fp_per_min"], "fit_s": fit_s,
                      "pipeline": fitted.pipeline_,
                      "cv_chance_p": fitted.quality_["cv_chance_p"],
-                     "n_cal_events": fitted.quality_["n_events"]}
+                     "n_cal_events": fitted.quality_["n_events"],
+                     "cv_hits": fitted.quality_["cv_hits"],
+                     "cv_rest_min": fitted.quality_["cv_rest_min"],
+                     "cv_chance_tpr": fitted.quality_["cv_chance_tpr"],
+                     "calibration_tpr": fitted.quality_["calibration_tpr"],
+                     "calibration_fp_per_min": fitted.quality_["calibration_fp_per_min"],
+                     "candidates": fitted.quality_["candidates"]}
     return row
 
 
@@ -121,7 +128,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(ap, "docs/results/bci_population")
+    add_arguments(ap, OUT_DEFAULT)
     ap.add_argument("--ours-average-s", type=float,
                     help="an experiment: ours with this moving-average window [s] (default 1)")
     ap.add_argument("--ours-pipelines", nargs="+", choices=PIPELINES,
@@ -135,7 +142,10 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     lines = [f"# Brain switch on the {args.population} population", "",
              f"`.venv/bin/python scripts/bci_population.py --population {args.population} "
-             f"--n {args.n}` ({wall_s:.0f} s)", "", *summary(rows), "",
+             f"--n {args.n}"
+             + (f" --seeds-from {args.seeds_from}" if args.seeds_from else "")
+             + (f" --out {args.out}" if args.out != OUT_DEFAULT else "")
+             + f"` ({wall_s:.0f} s)", "", *summary(rows), "",
              f"![TPR against FP/min per user]({out.with_suffix('.png').name})", ""]
     report(out, rows, lines, plot)
     return 0

@@ -44,10 +44,24 @@ def test_few_trials_cannot_show_control() -> None:
     # 3 of 5 held-out hits at a chance TPR of 0.32: the contract's rule passes, chance does not
     p = 1.0 - sum(math.comb(5, k) * 0.32**k * 0.68**(5 - k) for k in range(3))
     assert not cal._passes(0.6, 0.0, p)
-    assert cal._passes(0.6, 0.0, 0.005)
+    assert cal._passes(0.6, 0.0, 0.002)
     assert not cal._passes(0.4, 0.0, 0.001) and not cal._passes(0.9, 1.5, 0.001)
-    text = cal._verdict(0.6, 0.0, 0.32, p, False, 1.0, 3.0)
-    assert "too few trials" in text and f"{p:.2f}" in text
+    text = cal._verdict(0.6, 0.0, 0.32, p, False, 1.0, 3.0, 0.6)
+    assert "too few trials" in text and f"{p:.2g}" in text
+
+
+def test_the_chance_level_is_shared_by_the_pipelines_compared() -> None:
+    """The choice took the best of four: 0.005 passes for one pipeline, not for the best of 4."""
+    four = BrainSwitchCalibrator()
+    one = BrainSwitchCalibrator(pipelines=("plain",))
+    assert len(four.pipelines) == 4 and four._alpha == pytest.approx(0.0025)
+    assert one._passes(0.6, 0.0, 0.005) and not four._passes(0.6, 0.0, 0.005)
+
+
+def test_the_switch_that_runs_must_find_the_trials_itself() -> None:
+    cal = BrainSwitchCalibrator()
+    text = cal._verdict(0.62, 0.37, 0.2, 0.0007, False, 2.7, 1.5, 0.31)
+    assert "fitted on the whole calibration finds only 0.31" in text
 
 
 def test_the_rest_needed_is_poissons() -> None:
@@ -151,3 +165,17 @@ def test_excluding_a_block(responder_cal: Recording) -> None:
     cal = BrainSwitchCalibrator().fit(held)
     n_inside = sum(1 for e in data.events if 100.0 <= e.onset_s < 140.0)
     assert cal.quality_["n_events"] <= len(data.events) - n_inside
+
+
+def test_a_calibration_whose_own_switch_misses_its_trials_is_not_usable() -> None:
+    """Dev user 74: cross-validation 10 of 16 held-out trials, the discriminant fitted on
+    all of them finds 5 (out of fold); on new data it found 2 of 20 (it was called usable)."""
+    from bci.population import draw_user, make_session
+
+    rng = np.random.default_rng(74)
+    user = draw_user(rng)
+    fitted = BrainSwitchCalibrator().fit(make_session(rng, user, kind="calibration"))
+    q = fitted.quality_
+    assert user.responder and q["cv_tpr"] >= 0.5 and q["cv_chance_p"] <= fitted._alpha
+    assert q["calibration_tpr"] < 0.5 and not fitted.usable_
+    assert "fitted on the whole calibration finds only" in q["verdict"]
