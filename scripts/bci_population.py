@@ -25,7 +25,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from population_common import add_arguments, distribution, report, run, save_figure, seeds
+from population_common import (
+    add_arguments,
+    distribution,
+    population_options,
+    report,
+    run,
+    save_figure,
+    seeds,
+)
 
 from bci.calibrate import PIPELINES, BrainSwitchCalibrator, CalibrationData, plain_calibrator
 from bci.commands import run_detector
@@ -141,11 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     rows, wall_s = run(evaluate_user, seeds(args), args.jobs, _describe)
     out = Path(args.out)
     lines = [f"# Brain switch on the {args.population} population", "",
-             f"`.venv/bin/python scripts/bci_population.py --population {args.population} "
-             f"--n {args.n}"
-             + (f" --seeds-from {args.seeds_from}" if args.seeds_from else "")
-             + (f" --out {args.out}" if args.out != OUT_DEFAULT else "")
-             + f"` ({wall_s:.0f} s)", "", *summary(rows), "",
+             f"`.venv/bin/python scripts/bci_population.py "
+             f"{population_options(args, OUT_DEFAULT)}` ({wall_s:.0f} s)", "", *summary(rows), "",
              f"![TPR against FP/min per user]({out.with_suffix('.png').name})", ""]
     report(out, rows, lines, plot)
     return 0

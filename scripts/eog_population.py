@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from population_common import add_arguments, distribution, run, seeds, write
+from population_common import add_arguments, distribution, population_options, run, seeds, write
 
 from eog.classify import SACCADE_LAMBDAS, GazeCalibrator
 from eog.commands import run_detector
@@ -35,6 +35,8 @@ from eog.online import GazeDetector
 from eog.plain import PlainGazeClassifier
 from eog.population import draw_user, make_session
 from eog.scoring import score_commands
+
+OUT_DEFAULT = "docs/results/eog_population"
 
 
 def evaluate_user(seed: int, lowpass_hz: float = SEED_LOWPASS_HZ) -> dict[str, Any]:
@@ -122,15 +124,15 @@ def cue_free_by_recording(rows: list[dict[str, Any]]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(ap, "docs/results/eog_population")
+    add_arguments(ap, OUT_DEFAULT)
     ap.add_argument("--lowpass-hz", type=float, default=SEED_LOWPASS_HZ,
                     help="ours: the preprocessing's upper edge [Hz] (default: the seed's)")
     args = ap.parse_args(argv)
     rows, wall_s = run(partial(evaluate_user, lowpass_hz=args.lowpass_hz), seeds(args),
                        args.jobs, _describe)
     lines = [f"# Gaze commands on the {args.population} population", "",
-             f"`.venv/bin/python scripts/eog_population.py --population {args.population} "
-             f"--n {args.n} --lowpass-hz {args.lowpass_hz:g}` ({wall_s:.0f} s)", "",
+             f"`.venv/bin/python scripts/eog_population.py {population_options(args, OUT_DEFAULT)} "
+             f"--lowpass-hz {args.lowpass_hz:g}` ({wall_s:.0f} s)", "",
              *summary(rows), ""]
     write(Path(args.out), rows, lines)
     print("\n".join(lines[4:]))

@@ -30,6 +30,14 @@ def add_arguments(ap: argparse.ArgumentParser, out_default: str) -> None:
     ap.add_argument("--out", default=out_default, help="report path without suffix")
 
 
+def population_options(args: argparse.Namespace, out_default: str) -> str:
+    """The command line's population part as typed: ``--population``, ``--n`` and, when they are
+    not the defaults, ``--seeds-from`` and ``--out`` (for a report's run line)."""
+    return (f"--population {args.population} --n {args.n}"
+            + (f" --seeds-from {args.seeds_from}" if args.seeds_from else "")
+            + (f" --out {args.out}" if args.out != out_default else ""))
+
+
 def seeds(args: argparse.Namespace) -> list[int]:
     """The seeds of the chosen population."""
     return [SEED_BASE[args.population] + args.seeds_from + k for k in range(args.n)]
