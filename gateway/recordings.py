@@ -5,6 +5,13 @@ physical units (voltages converted to microvolts), the sampling rate, the channe
 units, and the annotations as onset / duration / text.
 
 Every bad input raises :class:`safety.errors.RecordingError` with a message a user can act on.
+
+pyedflib is not thread-safe: edflib keeps the open files in one process-wide table, and a file
+that fails to open on one thread can spoil a read on another (a truncated file opened beside
+a good one: 10 of 40 reads of the good one came back wrong, 2026-12-24). The product reads and
+writes EDF+/BDF+ under one process-wide lock, :data:`EDFLIB_LOCK` (the readers and writers here
+and the gateway's session recorder), so that sessions recorded side by side and a file read
+on another thread cannot meet inside edflib.
 """
 
 from __future__ import annotations
@@ -231,6 +238,8 @@ def sniff_format(path: Path) -> str | None:
 
 
 _C_STDOUT_LOCK = threading.Lock()
+EDFLIB_LOCK = threading.RLock()
+"""Held around every pyedflib call of the process (see the module docstring)."""
 
 
 @contextlib.contextmanager
@@ -261,6 +270,11 @@ TRUNCATED_HINT = ("the file is shorter than its header says, or was never closed
 
 
 def _read_edf(path: Path, channels: ChannelChoice, allow_truncated: bool) -> Recording:
+    with EDFLIB_LOCK:
+        return _read_edf_locked(path, channels, allow_truncated)
+
+
+def _read_edf_locked(path: Path, channels: ChannelChoice, allow_truncated: bool) -> Recording:
     try:
         with _c_stdout_muted():
             reader = pyedflib.EdfReader(str(path))
@@ -421,6 +435,14 @@ def write_recording(path: str | os.PathLike[str], recording: Recording, *,
             "fewer annotations")
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f".{p.name}.part")
+    with EDFLIB_LOCK:
+        _write_edf(tmp, recording, filetype, digital, n_signals, record_duration_s, data)
+    os.replace(tmp, p)
+    return p
+
+
+def _write_edf(tmp: Path, recording: Recording, filetype: int, digital: tuple[int, int],
+               n_signals: int, record_duration_s: float, data: NDArray[np.float64]) -> None:
     writer = pyedflib.EdfWriter(str(tmp), len(recording.labels), file_type=filetype)
     try:
         writer.set_number_of_annotation_signals(n_signals)
@@ -436,8 +458,6 @@ def write_recording(path: str | os.PathLike[str], recording: Recording, *,
                                    a.text)
     finally:
         writer.close()
-    os.replace(tmp, p)
-    return p
 
 
 _MAX_ANNOTATION_SIGNALS = 64

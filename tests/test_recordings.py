@@ -294,3 +294,27 @@ def test_a_chooser_reads_only_the_channels_a_derivation_needs(tmp_path: Path) ->
                                              r"Cz\.\., SpO2, EEG Fpz-Cz"):
         read_recording(path, channels=lambda labels: derivation_labels("Cz-Pz", labels))
     assert derivation_labels("cz-fcz", ["Fcz.", "Cz..", "Oz.."]) == ("Cz..", "Fcz.")
+
+
+def test_a_file_that_fails_to_open_on_another_thread_cannot_spoil_a_read(tmp_path: Path) -> None:
+    """edflib is not thread-safe: without the process-wide lock, a truncated file opened beside
+    a good one spoiled about one read in four of the good one (wrong samples, no annotations)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(5)
+    good = write_recording(tmp_path / "good.edf", Recording(
+        rng.normal(0.0, 20.0, (2, 16_000)), 160.0, ("Cz", "FCz"), ("uV", "uV"),
+        tuple(Annotation(5.0 + 7.0 * k, 4.0, "feet") for k in range(12))))
+    cut = tmp_path / "cut.edf"
+    cut.write_bytes(good.read_bytes()[:300])
+    want = read_recording(good)
+    spoiled = 0
+    with ThreadPoolExecutor(2) as pool:
+        for _ in range(30):
+            bad = pool.submit(read_recording, cut)
+            got = pool.submit(read_recording, good).result()
+            with pytest.raises(RecordingError):
+                bad.result()
+            spoiled += not (np.array_equal(got.data, want.data)
+                            and got.annotations == want.annotations)
+    assert spoiled == 0

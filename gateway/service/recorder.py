@@ -30,6 +30,7 @@ import numpy as np
 import pyedflib
 
 from gateway.messages import SignalChunk
+from gateway.recordings import EDFLIB_LOCK
 from safety.errors import MessageError
 
 __all__ = ["SessionRecorder", "annotation_text"]
@@ -93,13 +94,15 @@ class _StreamFile:
         self.path = path
         self.labels = list(labels)
         self.fs = round(fs_hz)
-        self.writer = pyedflib.EdfWriter(str(path), len(labels),
-                                         file_type=pyedflib.FILETYPE_BDFPLUS)
-        for i, label in enumerate(labels):
-            self.writer.setSignalHeader(i, {
-                "label": label[:16], "dimension": "uV", "sample_frequency": self.fs,
-                "physical_max": PHYS_UV, "physical_min": -PHYS_UV, "digital_max": 8388607,
-                "digital_min": -8388608, "transducer": "", "prefilter": ""})
+        with EDFLIB_LOCK:  # edflib is not thread-safe: other sessions record beside this one
+            self.writer = pyedflib.EdfWriter(str(path), len(labels),
+                                             file_type=pyedflib.FILETYPE_BDFPLUS)
+            for i, label in enumerate(labels):
+                self.writer.setSignalHeader(i, {
+                    "label": label[:16], "dimension": "uV", "sample_frequency": self.fs,
+                    "physical_max": PHYS_UV, "physical_min": -PHYS_UV,
+                    "digital_max": 8388607, "digital_min": -8388608, "transducer": "",
+                    "prefilter": ""})
         self.buf = np.empty((len(labels), 0))
         self.last = np.zeros(len(labels))
         self.samples = 0
@@ -140,7 +143,9 @@ class _StreamFile:
             self.clipped += 1
         self.buf = np.concatenate([self.buf, np.clip(x, -PHYS_UV, PHYS_UV)], axis=1)
         while self.buf.shape[1] >= self.fs:
-            self.writer.writeSamples([np.ascontiguousarray(r) for r in self.buf[:, :self.fs]])
+            with EDFLIB_LOCK:
+                self.writer.writeSamples([np.ascontiguousarray(r)
+                                          for r in self.buf[:, :self.fs]])
             self.buf = self.buf[:, self.fs:]
             self.samples += self.fs
 
@@ -150,6 +155,10 @@ class _StreamFile:
         return (self.t0_s or 0.0) + (self.samples + self.buf.shape[1]) / self.fs
 
     def close(self, annotations: list[tuple[float, str]]) -> None:
+        with EDFLIB_LOCK:
+            self._close(annotations)
+
+    def _close(self, annotations: list[tuple[float, str]]) -> None:
         if self.buf.shape[1]:  # pad the last record with the last value
             pad = np.repeat(self.last[:, None], self.fs - self.buf.shape[1], axis=1)
             self.writer.writeSamples([np.ascontiguousarray(r) for r in
