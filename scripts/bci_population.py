@@ -4,7 +4,7 @@ Usage::
 
     .venv/bin/python scripts/bci_population.py [--population dev|test] [--n 60] [--jobs 2]
         [--out docs/results/bci_population] [--seeds-from 0] [--ours-average-s 2]
-        [--ours-pipelines discriminant ...]
+        [--ours-pipelines discriminant ...] [--ours-target-fp-per-min 0.4]
 
 Each user (``bci.population.draw_user``, seeded) gives a calibration recording and a test
 recording (20 feet trials, the user's hand distractors, 2 min of idle EEG at the end). Both
@@ -141,7 +141,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="an experiment: ours with this moving-average window [s] (default 1)")
     ap.add_argument("--ours-pipelines", nargs="+", choices=PIPELINES,
                     help="an experiment: ours chooses only among these pipelines")
+    ap.add_argument("--ours-target-fp-per-min", type=float,
+                    help="an experiment: ours calibrated for this false-positive rate [1/min] "
+                         "(default 0.5)")
     args = ap.parse_args(argv)
+    if args.ours_target_fp_per_min is not None:
+        OURS["target_fp_per_min"] = args.ours_target_fp_per_min
     if args.ours_average_s is not None:
         OURS["average_s"] = args.ours_average_s
     if args.ours_pipelines:
