@@ -30,7 +30,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from population_common import add_arguments, distribution, report, run, save_figure, seeds
+from population_common import (
+    add_arguments,
+    distribution,
+    population_options,
+    report,
+    run,
+    save_figure,
+    seeds,
+)
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrator
 from bci.commands import run_detector
@@ -47,6 +55,8 @@ from bci.stim_artifacts import (
 from gateway.recordings import Recording
 from gateway.stim_template import Pulses, pulses_from_annotations
 from plant_sim.e2e import STOP_SWITCH_FP_PER_MIN
+
+OUT_DEFAULT = "docs/results/bci_stimulation"
 
 ALL_METHODS = ("ours", "ours-template-only", "ours-no-subtraction", "plain", "ours-stop-switch")
 """``ours``: the calibration's template, refined on the session's own stimulation (the default);
@@ -161,7 +171,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(ap, "docs/results/bci_stimulation")
+    add_arguments(ap, OUT_DEFAULT)
     ap.add_argument("--peak-ratio", type=float, default=PEAK_RATIO,
                     help="pulse spike at Cz over the user's beta RMS")
     ap.add_argument("--methods", nargs="+", choices=ALL_METHODS, default=list(DEFAULT_METHODS),
@@ -175,8 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     lines = [f"# Brain switch with stimulation off and on ({args.population} population, "
              f"pulse spikes {ratio:g}x beta)", "",
-             f"`.venv/bin/python scripts/bci_stimulation.py --population {args.population} "
-             f"--n {args.n} --peak-ratio {ratio:g}"
+             f"`.venv/bin/python scripts/bci_stimulation.py "
+             f"{population_options(args, OUT_DEFAULT)} --peak-ratio {ratio:g}"
              + ("" if DEFAULT_METHODS == METHODS else f" --methods {' '.join(METHODS)}")
              + f"` ({wall_s:.0f} s)", "", *summary(rows), "",
              f"![on against off per user]({out.with_suffix('.png').name})", ""]
