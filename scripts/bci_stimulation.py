@@ -30,15 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from population_common import (
-    add_arguments,
-    distribution,
-    population_options,
-    report,
-    run,
-    save_figure,
-    seeds,
-)
+import population_common as pop
 
 from bci.calibrate import BrainSwitchCalibrator, CalibrationData, plain_calibrator
 from bci.commands import run_detector
@@ -141,9 +133,9 @@ def summary(rows: list[dict[str, Any]]) -> list[str]:
         tpr = {c: [r[m][c]["tpr"] for r in sel] for c in ("off", "on")}
         fp = {c: [r[m][c]["fp_per_min"] for r in sel] for c in ("off", "on")}
         ratio = np.mean(tpr["on"]) / max(np.mean(tpr["off"]), 1e-9)
-        lines.append(f"| {m} | {len(sel)} | {distribution(tpr['off'], 'low')} | "
-                     f"{distribution(tpr['on'], 'low')} | {distribution(fp['off'], 'high')} | "
-                     f"{distribution(fp['on'], 'high')} | {ratio:.3f} | "
+        cells = [pop.distribution(tpr[c], "low") for c in ("off", "on")] + [
+            pop.distribution(fp[c], "high") for c in ("off", "on")]
+        lines.append(f"| {m} | {len(sel)} | {' | '.join(cells)} | {ratio:.3f} | "
                      f"{np.mean(fp['on']) - np.mean(fp['off']):+.3f} |")
     return lines
 
@@ -166,12 +158,12 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
             ax.set_xlabel(f"{k} without stimulation")
             ax.set_ylabel(f"{k} while stimulating")
             ax.set_title(f"{m} ({len(sel)} usable)")
-    save_figure(fig, path)
+    pop.save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(ap, OUT_DEFAULT)
+    pop.add_arguments(ap, OUT_DEFAULT)
     ap.add_argument("--peak-ratio", type=float, default=PEAK_RATIO,
                     help="pulse spike at Cz over the user's beta RMS")
     ap.add_argument("--methods", nargs="+", choices=ALL_METHODS, default=list(DEFAULT_METHODS),
@@ -180,17 +172,17 @@ def main(argv: list[str] | None = None) -> int:
     global METHODS
     METHODS = tuple(args.methods)
     ratio = args.peak_ratio
-    rows, wall_s = run(partial(evaluate_user, peak_ratio=ratio), seeds(args), args.jobs,
+    rows, wall_s = pop.run(partial(evaluate_user, peak_ratio=ratio), pop.seeds(args), args.jobs,
                        _describe)
     out = Path(args.out)
     lines = [f"# Brain switch with stimulation off and on ({args.population} population, "
              f"pulse spikes {ratio:g}x beta)", "",
              f"`.venv/bin/python scripts/bci_stimulation.py "
-             f"{population_options(args, OUT_DEFAULT)} --peak-ratio {ratio:g}"
+             f"{pop.population_options(args, OUT_DEFAULT)} --peak-ratio {ratio:g}"
              + ("" if DEFAULT_METHODS == METHODS else f" --methods {' '.join(METHODS)}")
              + f"` ({wall_s:.0f} s)", "", *summary(rows), "",
              f"![on against off per user]({out.with_suffix('.png').name})", ""]
-    report(out, rows, lines, plot)
+    pop.report(out, rows, lines, plot)
     return 0
 
 
