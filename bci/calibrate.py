@@ -31,6 +31,7 @@ chance TPR of 0.3 need all 5 hits); the report says so rather than call a coin t
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 from dataclasses import dataclass, replace
@@ -44,7 +45,7 @@ from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
 from bci import discriminant as disc
-from bci.metrics import DEFAULT_EVENT_S, Event, Metrics
+from bci.metrics import DEFAULT_EVENT_S, HIT_AFTER_S, Event, Metrics
 from bci.online import BrainSwitchDetector, SwitchParams
 from bci.selection import (
     BandTrace,
@@ -79,6 +80,7 @@ PLAIN_BAND_HZ = (20.0, 30.0)
 SELECTION_RATE_HZ = 50.0
 """Rate of the power traces the selection searches [Hz] (:meth:`BandTrace.decimated`)."""
 _MIN_DURATION_S = 0.1
+_log = logging.getLogger(__name__)
 
 
 FLAT_UV = 0.01
@@ -104,7 +106,11 @@ class CalibrationData:
                        target_label: str = "feet") -> CalibrationData:
         """Take the derivation and the ``target_label`` annotations of a recording.
 
-        Annotations without a duration (or shorter than 0.1 s) count as 3 s (contracts).
+        Annotations without a duration (or shorter than 0.1 s) count as 3 s (contracts). An
+        annotation no detection in the recording could hit (its onset before the first sample,
+        or less than ``HIT_AFTER_S`` before the last: a cue list longer than the recording, a
+        truncated file) is left out, with a warning, so that it is neither learnt from nor
+        counted as a miss.
 
         Parameters
         ----------
@@ -124,7 +130,7 @@ class CalibrationData:
         events = tuple(Event(a.onset_s, a.duration_s if a.duration_s and a.duration_s
                              >= _MIN_DURATION_S else DEFAULT_EVENT_S)
                        for a in rec.events(target_label))
-        return cls(rec.derivation(derivation), rec.fs_hz, events,
+        return cls(rec.derivation(derivation), rec.fs_hz, _recorded_events(rec, events),
                    pulses=recording_pulses(rec))
 
     @property
@@ -703,6 +709,16 @@ def _check_loaded(cal: BrainSwitchCalibrator) -> None:
                           "'discriminant' (and only it has one)")
     if cal.discriminant_ is not None:
         cal.discriminant_.check(cal.fs_hz_)
+
+
+def _recorded_events(rec: Recording, events: tuple[Event, ...]) -> tuple[Event, ...]:
+    """Return the events a detection in ``rec`` could hit; warn of the others."""
+    inside = tuple(e for e in events if 0.0 <= e.onset_s < rec.duration_s - HIT_AFTER_S)
+    if len(inside) < len(events):
+        _log.warning("%s: %d of %d target annotation(s) outside the recording (0-%.1f s) "
+                     "left out", rec.source, len(events) - len(inside), len(events),
+                     rec.duration_s)
+    return inside
 
 
 def rest_needed_min(rate_per_min: float) -> float:

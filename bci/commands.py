@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -32,6 +33,8 @@ from safety.cli import (
 )
 from safety.errors import ConfigError, RecordingError
 from safety.limits import StimLimits
+
+_log = logging.getLogger(__name__)
 
 __all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "span_hz",
            "stim_frequency", "synth"]
@@ -325,9 +328,14 @@ def synth(args: argparse.Namespace) -> int:
         patient = ArtifactPatient.draw(rng, peak_ratio=args.artifact_ratio,
                                        beta_uV=user.upper_beta_uV)
         rec = with_stimulation(rec, periods, patient, rng)
+    n_events = len(rec.events(args.target_label))
+    asked = len(at) if at is not None else args.n_trials
+    if n_events < asked:
+        _log.warning("%d of the %d trials asked for do not end within the recording (%.1f s): "
+                     "not annotated", asked - n_events, asked, rec.duration_s)
     path = write_recording(args.out, rec)
     emit(args, {"path": str(path), "duration_s": rec.duration_s,
-                 "events": len(rec.events(args.target_label)), "responder": user.responder,
+                 "events": n_events, "responder": user.responder,
                  "stimulated_s": round(sum(p.stop_s - p.start_s for p in periods), 3),
                  "pulse_trains": sum(1 for a in rec.annotations if a.text.startswith("stim "))})
     return 0

@@ -120,7 +120,8 @@ def make_eeg_session(rng: np.random.Generator, user: EEGUser = EEGUser(), *,
     imagery_at_s : list of float, optional
         Explicit imagery onsets [s] (the demo's "imagery at chosen moments").
     duration_s : float, optional
-        Total length [s]; default: 10 s after the last trial.
+        Total length [s]; default: 10 s after the last trial. Trials that do not end within
+        it are not annotated.
     emg_per_min, blinks_per_min : float
         Artefact rates [1/min].
     mains_hz, mains_uV : float
@@ -155,7 +156,8 @@ def make_eeg_session(rng: np.random.Generator, user: EEGUser = EEGUser(), *,
         hum = mains_uV * np.sin(2 * np.pi * mains_hz * t + phase)
         cz += hum
         fcz += 0.7 * hum
-    ann = tuple(Annotation(float(o), imagery_s, label) for o in onsets)
+    ann = tuple(Annotation(float(o), imagery_s, label) for o in onsets
+                if o + imagery_s <= total)  # a trial past ``duration_s`` is not in the signal
     return Recording(np.vstack([cz, fcz]), fs_hz, ("Cz", "FCz"), ("uV", "uV"), ann)
 
 

@@ -295,3 +295,47 @@ def test_a_flat_calibration_channel_is_named(tmp_path: Path,
     eog = write_recording(tmp_path / "eog.edf", flat)
     assert eog_main(["calibrate", "--input", str(eog)]) == 1
     assert "the calibration's EOG H is flat" in capsys.readouterr().err
+
+
+def test_annotations_past_the_end_are_neither_learnt_nor_missed(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        caplog: pytest.LogCaptureFixture) -> None:
+    """A truncated recording (or a cue list longer than it) keeps its whole annotation list:
+    the trials it does not hold are left out of the calibration and of the scores, with a
+    warning, instead of counting as missed trials."""
+    from bci.__main__ import main as bci_main
+
+    rec = make_eeg_session(np.random.default_rng(8), EEGUser(), n_trials=14)
+    end_s = rec.annotations[8].onset_s + 2.0  # mid-trial: 8 trials recorded, 6 not
+    n = round(end_s * rec.fs_hz)
+    inside = tuple(a for a in rec.annotations if a.onset_s < end_s - 0.5)
+    assert len(inside) == 9 and len(rec.annotations) == 14
+    paths = {}
+    for name, ann in (("listed", rec.annotations), ("recorded", inside)):
+        paths[name] = write_recording(tmp_path / f"{name}.edf", Recording(
+            rec.data[:, :n], rec.fs_hz, rec.labels, rec.units, ann))
+    out = {}
+    for name, path in paths.items():
+        caplog.clear()
+        assert bci_main(["evaluate", "--calibration", str(path), "--input", str(path),
+                         "--json"]) == 0
+        out[name] = json.loads(capsys.readouterr().out)
+        assert ("5 of 14 target annotation(s) outside the recording" in caplog.text) == (
+            name == "listed")
+    assert out["listed"]["metrics"]["n_events"] == 9
+    assert out["listed"] == out["recorded"]
+
+
+def test_synth_annotates_only_the_trials_its_duration_holds(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        caplog: pytest.LogCaptureFixture) -> None:
+    from bci.__main__ import main as bci_main
+    from gateway.recordings import read_recording
+
+    path = tmp_path / "short.edf"
+    assert bci_main(["synth", "--out", str(path), "--duration-s", "120", "--json"]) == 0
+    captured = capsys.readouterr()
+    events = read_recording(path).events("feet")
+    assert json.loads(captured.out)["events"] == len(events) > 0
+    assert all(a.onset_s + a.duration_s <= 120.0 for a in events)
+    assert f"{20 - len(events)} of the 20 trials asked for do not end" in caplog.text
