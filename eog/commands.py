@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
@@ -21,6 +22,8 @@ from gateway.recordings import read_input, write_recording
 from gateway.tools.calibrate import CalibrationKind, eog_schedule, run_live
 from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit, table
 from safety.errors import ConfigError
+
+_log = logging.getLogger(__name__)
 
 __all__ = ["blinks", "calibrate", "classify", "detect", "run_detector", "synth"]
 
@@ -84,7 +87,12 @@ def classify(args: argparse.Namespace) -> int:
     """
     cal = load_calibration(args)
     rec = read_input(args, args.input, channels=_pair(cal))
-    emit(args, {"trials": [r.as_dict() for r in cal.classify(rec)]}, lambda o: table(
+    trials = cal.classify(rec)
+    outside = sum(1 for r in trials if not 0.0 <= r.onset_s < rec.duration_s)
+    if outside:
+        _log.warning("%s: %d of %d trial annotation(s) outside the recording (0-%.1f s): given "
+                     "no command", rec.source, outside, len(trials), rec.duration_s)
+    emit(args, {"trials": [r.as_dict() for r in trials]}, lambda o: table(
         [(t["onset_s"], t["direction"], t["size"]) for t in o["trials"]],
         ("onset [s]", "direction", "size")))
     return 0

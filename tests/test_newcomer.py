@@ -339,3 +339,22 @@ def test_synth_annotates_only_the_trials_its_duration_holds(
     assert json.loads(captured.out)["events"] == len(events) > 0
     assert all(a.onset_s + a.duration_s <= 120.0 for a in events)
     assert f"{20 - len(events)} of the 20 trials asked for do not end" in caplog.text
+
+
+def test_eog_classify_says_which_trials_the_recording_does_not_hold(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        caplog: pytest.LogCaptureFixture) -> None:
+    from eog.__main__ import main as eog_main
+    from eog.synthetic import make_eog_session
+
+    rec = make_eog_session(np.random.default_rng(5), n_per_class=2)
+    cal = write_recording(tmp_path / "cal.edf", rec)
+    n = rec.data.shape[1] // 2
+    cut = write_recording(tmp_path / "cut.edf", Recording(
+        rec.data[:, :n], rec.fs_hz, rec.labels, rec.units, rec.annotations))
+    assert eog_main(["classify", "--calibration", str(cal), "--input", str(cut), "--json"]) == 0
+    trials = json.loads(capsys.readouterr().out)["trials"]
+    past = [t for t in trials if t["onset_s"] >= n / rec.fs_hz]
+    assert len(trials) == len(rec.annotations) and past  # one result each (contracts)
+    assert all(t["direction"] is None for t in past)
+    assert f"{len(past)} of {len(trials)} trial annotation(s) outside the recording" in caplog.text
