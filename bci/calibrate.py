@@ -66,7 +66,7 @@ from gateway.stim_template import (
     Pulses,
     recording_pulses,
 )
-from safety.cli import read_json_file
+from safety.cli import json_safe, read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
 __all__ = ["TARGET_FP_PER_MIN", "BrainSwitchCalibrator", "CalibrationData", "plain_calibrator",
@@ -628,7 +628,8 @@ class BrainSwitchCalibrator(BaseEstimator):
             The file written.
         """
         p = Path(path)
-        p.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        p.write_text(json.dumps(json_safe(self.to_dict()), indent=2, allow_nan=False)
+                     + "\n", encoding="utf-8")
         return p
 
     @classmethod

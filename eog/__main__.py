@@ -24,8 +24,10 @@ PROG = "python -m eog"
 
 
 def _channels(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--horizontal", default="EOG H", help="horizontal channel label")
-    p.add_argument("--vertical", default="EOG V", help="vertical channel label")
+    p.add_argument("--horizontal", default=None,
+                   help="horizontal channel label (default: a JSON calibration's, else EOG H)")
+    p.add_argument("--vertical", default=None,
+                   help="vertical channel label (default: a JSON calibration's, else EOG V)")
     p.add_argument("--dc-coupled", action="store_true",
                    help="input is DC coupled (default: AC coupled as the seed's amplifier)")
     p.add_argument("--lowpass-hz", type=POSITIVE, default=None,

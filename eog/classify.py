@@ -56,7 +56,7 @@ from eog.plain import trial_features
 from eog.scoring import score_commands
 from eog.steps import StepTest
 from gateway.recordings import Recording
-from safety.cli import read_json_file
+from safety.cli import json_safe, read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
 
 __all__ = ["GazeCalibrator", "Prepared", "TrialResult", "cue_offset_for", "first_gaze",
@@ -849,7 +849,8 @@ class GazeCalibrator(BaseEstimator):
             The file written.
         """
         p = Path(path)
-        p.write_text(json.dumps(self.to_dict(), indent=1) + "\n", encoding="utf-8")
+        p.write_text(json.dumps(json_safe(self.to_dict()), indent=1, allow_nan=False)
+                     + "\n", encoding="utf-8")
         return p
 
     @classmethod

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import logging
 import sys
 from pathlib import Path
@@ -24,6 +25,9 @@ from safety.cli import EXIT_NOT_USABLE, EXIT_OK, emit, table
 from safety.errors import ConfigError
 
 _log = logging.getLogger(__name__)
+
+DEFAULT_LABELS = ("EOG H", "EOG V")
+"""The EOG channels read when neither the command line nor a calibration names others."""
 
 __all__ = ["blinks", "calibrate", "classify", "detect", "run_detector", "synth"]
 
@@ -52,22 +56,39 @@ def load_calibration(args: argparse.Namespace) -> GazeCalibrator:
         if lowpass_hz is not None and lowpass_hz != cal.lowpass_hz:
             raise ConfigError(f"--lowpass-hz {lowpass_hz:g} does not apply to {path}: it was "
                               f"calibrated with {cal.lowpass_hz:g} Hz; calibrate again")
-        return cal
+        return _reading(cal, args)
     return _calibrator(args).fit(read_input(args, path, channels=_pair(args)))
 
 
-def _pair(names: argparse.Namespace | GazeCalibrator) -> list[str]:
-    """Return the two EOG channels the command line or a calibration names.
+def _pair(args: argparse.Namespace, cal: GazeCalibrator | None = None) -> list[str]:
+    """Return the two EOG channels to read.
 
+    ``--horizontal``/``--vertical`` when given, else the calibration's, else ``EOG H``/``EOG V``.
     Only they are read: other channels may have other rates or NaN.
     """
-    return [names.horizontal, names.vertical]
+    fallback = (cal.horizontal, cal.vertical) if cal is not None else DEFAULT_LABELS
+    return [args.horizontal or fallback[0], args.vertical or fallback[1]]
+
+
+def _reading(cal: GazeCalibrator, args: argparse.Namespace) -> GazeCalibrator:
+    """Return ``cal`` reading the channels :func:`_pair` names.
+
+    A copy when they differ from the labels it was calibrated on (a session recorded with
+    other labels than the calibration).
+    """
+    horizontal, vertical = _pair(args, cal)
+    if (horizontal, vertical) == (cal.horizontal, cal.vertical):
+        return cal
+    out = copy.copy(cal)
+    out.horizontal, out.vertical = horizontal, vertical
+    return out
 
 
 def _calibrator(args: argparse.Namespace) -> GazeCalibrator:
     """Return the unfitted calibrator of the command line's settings."""
     lowpass_hz = getattr(args, "lowpass_hz", None)
-    return GazeCalibrator(horizontal=args.horizontal, vertical=args.vertical,
+    horizontal, vertical = _pair(args)
+    return GazeCalibrator(horizontal=horizontal, vertical=vertical,
                           dc_coupled=getattr(args, "dc_coupled", False),
                           lowpass_hz=SEED_LOWPASS_HZ if lowpass_hz is None else lowpass_hz)
 
@@ -86,7 +107,7 @@ def classify(args: argparse.Namespace) -> int:
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
     cal = load_calibration(args)
-    rec = read_input(args, args.input, channels=_pair(cal))
+    rec = read_input(args, args.input, channels=[cal.horizontal, cal.vertical])
     trials = cal.classify(rec)
     outside = sum(1 for r in trials if not 0.0 <= r.onset_s < rec.duration_s)
     if outside:
@@ -112,8 +133,8 @@ def detect(args: argparse.Namespace) -> int:
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
     cal = load_calibration(args)
-    rec = read_input(args, args.input, channels=_pair(args))
-    cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, args.horizontal, args.vertical,
+    rec = read_input(args, args.input, channels=[cal.horizontal, cal.vertical])
+    cmds = run_detector(GazeDetector(cal, rec.fs_hz), rec, cal.horizontal, cal.vertical,
                         args.chunk_s)
     emit(args, {"commands": [c.as_dict() for c in cmds]}, lambda o: f"{len(o['commands'])} "
          "commands\n" + table([(c["t_s"], c["onset_s"], c["direction"], c["size"])
@@ -161,8 +182,9 @@ def blinks(args: argparse.Namespace) -> int:
     int
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
-    rec = read_input(args, args.input, channels=_pair(args))
-    t = find_blinks(rec, args.horizontal, args.vertical, dc_coupled=args.dc_coupled)
+    horizontal, vertical = _pair(args)
+    rec = read_input(args, args.input, channels=[horizontal, vertical])
+    t = find_blinks(rec, horizontal, vertical, dc_coupled=args.dc_coupled)
     emit(args, {"blinks_s": [float(x) for x in t], "per_min": len(t) / rec.duration_s * 60})
     return 0
 
@@ -181,7 +203,7 @@ def plot(args: argparse.Namespace) -> int:
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
     cal = load_calibration(args)
-    path = plot_trial(cal, read_input(args, args.input, channels=_pair(cal)),
+    path = plot_trial(cal, read_input(args, args.input, channels=[cal.horizontal, cal.vertical]),
                       args.trial, args.out)
     emit(args, {"png": str(path)})
     return 0

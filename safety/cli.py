@@ -294,18 +294,45 @@ def _write_in_background(root: logging.Logger) -> Callable[[], None]:
     return stop
 
 
+def json_safe(obj: Any) -> Any:
+    """Return ``obj`` with every NaN or infinite float replaced by None (JSON ``null``).
+
+    JSON has no NaN: a figure that could not be computed (a cross-validation with one trial
+    per class) is written as ``null``, so that every file and line fesgate writes is strict
+    JSON that other programs read.
+
+    Parameters
+    ----------
+    obj : object
+        Dicts, lists, tuples and scalars, as :func:`json.dumps` takes them.
+
+    Returns
+    -------
+    object
+        The same structure (tuples become lists), non-finite floats as None.
+    """
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
 def print_json(obj: Any, stream: TextIO | None = None) -> None:
     """Write one JSON object and a newline on stdout (or ``stream``) and flush.
 
     Parameters
     ----------
     obj : object
-        Anything :func:`json.dumps` takes (NaN and infinities are refused).
+        Anything :func:`json.dumps` takes; NaN and infinities are written as ``null``
+        (:func:`json_safe`).
     stream : file-like or None
         Where to write (default: ``sys.stdout``).
     """
     out = stream if stream is not None else sys.stdout
-    out.write(json.dumps(obj, allow_nan=False) + "\n")
+    out.write(json.dumps(json_safe(obj), allow_nan=False) + "\n")
     out.flush()
 
 

@@ -358,3 +358,57 @@ def test_eog_classify_says_which_trials_the_recording_does_not_hold(
     assert len(trials) == len(rec.annotations) and past  # one result each (contracts)
     assert all(t["direction"] is None for t in past)
     assert f"{len(past)} of {len(trials)} trial annotation(s) outside the recording" in caplog.text
+
+
+def test_eog_reads_the_calibrations_labels_unless_told_others(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A JSON calibration names its channels: ``detect`` and ``classify`` read them without
+    flags (``detect`` asked for ``EOG H`` whatever the calibration said), and
+    ``--horizontal``/``--vertical`` name the input's channels for every command
+    (``classify`` ignored them and asked for the calibration's)."""
+    from eog.__main__ import main as eog_main
+    from eog.synthetic import make_eog_session
+
+    rec = make_eog_session(np.random.default_rng(6), n_per_class=2)
+    std = write_recording(tmp_path / "std.edf", rec)
+    other = write_recording(tmp_path / "other.edf", Recording(
+        rec.data, rec.fs_hz, ("HEOG", "VEOG"), rec.units, rec.annotations))
+    flags = ["--horizontal", "heog", "--vertical", "VEOG."]  # matched as contracts.md says
+
+    def run(*args: str) -> object:
+        assert eog_main([*args, "--json"]) == 0, args
+        return json.loads(capsys.readouterr().out)
+
+    run("calibrate", "--input", str(other), *flags, "--out", str(tmp_path / "other.json"))
+    run("calibrate", "--input", str(std), "--out", str(tmp_path / "std.json"))
+    for cmd in ("detect", "classify"):
+        want = run(cmd, "--calibration", str(std), "--input", str(std))
+        assert want and want == run(cmd, "--calibration", str(tmp_path / "other.json"),
+                                    "--input", str(other))
+        assert want == run(cmd, "--calibration", str(tmp_path / "std.json"), "--input",
+                           str(other), *flags)
+
+
+def _strict(text: str) -> object:
+    def refuse(name: str) -> object:
+        raise AssertionError(f"{name} is not JSON")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_a_figure_not_computed_is_null_not_nan(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """One trial per class leaves the cross-validation's figures uncomputed: ``eog calibrate
+    --json`` failed with "Out of range float values are not JSON compliant", and the file it
+    saved held ``NaN``, which is not JSON."""
+    from eog.__main__ import main as eog_main
+    from eog.synthetic import make_eog_session
+
+    rec = write_recording(tmp_path / "one.edf", make_eog_session(np.random.default_rng(0),
+                                                                 n_per_class=1))
+    out = tmp_path / "one.json"
+    code = eog_main(["calibrate", "--input", str(rec), "--out", str(out), "--json"])
+    assert code in (0, 3)
+    printed = _strict(capsys.readouterr().out)
+    assert isinstance(printed, dict) and printed["quality"]["cv_accuracy_excursion"] is None
+    saved = _strict(out.read_text())
+    assert isinstance(saved, dict) and saved["quality"]["cv_accuracy_excursion"] is None
