@@ -45,7 +45,8 @@ def _common(p: argparse.ArgumentParser, *, calibration: bool = True) -> None:
         _fit_options(p)
     p.add_argument("--input", required=True, help="recording to process")
     p.add_argument("--input-crop", metavar="START:STOP", help="use only this part [s]")
-    p.add_argument("--derivation", default="Cz-FCz", help="'A-B' or one label (default Cz-FCz)")
+    p.add_argument("--derivation", default=None,
+                   help="'A-B' or one label (default: a JSON calibration's, else Cz-FCz)")
     p.add_argument("--target-label", default="feet", help="annotation of the imagery events")
     p.add_argument("--chunk-s", type=POSITIVE, default=commands.OFFLINE_CHUNK_S,
                    help="chunk length fed to the streaming detector [s] (default "
@@ -59,7 +60,9 @@ def _fitted_calibration(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration", required=True, help="calibration JSON or recording")
     p.add_argument("--calibration-crop", metavar="START:STOP",
                    help="use only this part of the calibration recording [s]")
-    p.add_argument("--derivation", default="Cz-FCz", help="bipolar 'A-B' or one channel label")
+    p.add_argument("--derivation", default=None,
+                   help="bipolar 'A-B' or one channel label (default: a JSON calibration's, "
+                        "else Cz-FCz)")
     p.add_argument("--target-label", default="feet",
                    help="annotation text of the foot-imagery events")
     _fit_options(p)

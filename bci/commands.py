@@ -36,6 +36,9 @@ from safety.limits import StimLimits
 
 _log = logging.getLogger(__name__)
 
+DEFAULT_DERIVATION = "Cz-FCz"
+"""The derivation read when neither the command line nor a JSON calibration names one."""
+
 __all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "span_hz",
            "stim_frequency", "synth"]
 
@@ -71,7 +74,7 @@ def load_calibration(args: argparse.Namespace) -> BrainSwitchCalibrator:
     path = Path(args.calibration)
     if path.suffix.lower() == ".json":
         return BrainSwitchCalibrator.load(path)
-    rec = _crop(read_input(args, path, channels=_derivation(args.derivation)),
+    rec = _crop(read_input(args, path, channels=_derivation(derivation_of(args))),
                 getattr(args, "calibration_crop", None))
     return calibrator(args, args.target_label).fit(rec)
 
@@ -92,7 +95,7 @@ def calibrator(args: argparse.Namespace, target_label: str) -> BrainSwitchCalibr
         Not fitted.
     """
     return BrainSwitchCalibrator(
-        derivation=args.derivation, target_label=target_label,
+        derivation=derivation_of(args), target_label=target_label,
         target_fp_per_min=getattr(args, "target_fp_per_min", TARGET_FP_PER_MIN),
         extrapolate_fp=bool(getattr(args, "extrapolate_fp", False)))
 
@@ -150,10 +153,28 @@ def _derivation(*specs: str) -> Callable[[Sequence[str]], list[str]]:
     return choose
 
 
-def _input(args: argparse.Namespace) -> tuple[Recording, np.ndarray]:
-    rec = _crop(read_input(args, args.input, channels=_derivation(args.derivation)),
+def derivation_of(args: argparse.Namespace, cal: BrainSwitchCalibrator | None = None) -> str:
+    """Return the derivation to read: ``--derivation`` when given, else the calibration's.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The command line (``derivation`` None when not given).
+    cal : BrainSwitchCalibrator, optional
+        The calibration in use: a JSON file knows the derivation it was calibrated on.
+
+    Returns
+    -------
+    str
+        ``A-B`` or one label; ``Cz-FCz`` when neither names one.
+    """
+    return args.derivation or (cal.derivation if cal is not None else DEFAULT_DERIVATION)
+
+
+def _input(args: argparse.Namespace, derivation: str) -> tuple[Recording, np.ndarray]:
+    rec = _crop(read_input(args, args.input, channels=_derivation(derivation)),
                 getattr(args, "input_crop", None))
-    return rec, rec.derivation(args.derivation)
+    return rec, rec.derivation(derivation)
 
 
 def detect(args: argparse.Namespace) -> int:
@@ -170,7 +191,8 @@ def detect(args: argparse.Namespace) -> int:
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
     cal = load_calibration(args)
-    rec, x = _input(args)
+    derivation = derivation_of(args, cal)
+    rec, x = _input(args, derivation)
     found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s,
                          pulses=recording_pulses(rec))
     emit(args, {"detections_s": [round(d, 6) for d in found],
@@ -209,10 +231,11 @@ def evaluate(args: argparse.Namespace) -> int:
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
     cal = load_calibration(args)
-    rec, x = _input(args)
+    derivation = derivation_of(args, cal)
+    rec, x = _input(args, derivation)
     found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s,
                          pulses=recording_pulses(rec))
-    events = list(CalibrationData.from_recording(rec, args.derivation, args.target_label).events)
+    events = list(CalibrationData.from_recording(rec, derivation, args.target_label).events)
     metrics: dict[str, Any] = dict(score(found, events, rec.duration_s).as_dict())
     metrics["chance_tpr"] = round(chance_tpr(found, events, rec.duration_s, args.seed), 4)
     emit(args, {"detections_s": [round(d, 6) for d in found], "calibration": _public(cal),
@@ -266,7 +289,7 @@ def erds(args: argparse.Namespace) -> int:
     int
         The exit status (0; an error raises and the CLI prints one line, status 1).
     """
-    derivations = [args.derivation, *(args.derivation_list or [])]
+    derivations = [derivation_of(args), *(args.derivation_list or [])]
     rec = read_input(args, args.input, channels=_derivation(*derivations))
     maps = [erds_map(rec, d, args.target_label) for d in derivations]
     path = plot_erds(maps, args.out)
@@ -293,7 +316,7 @@ def run(args: argparse.Namespace) -> int:
                          f"band {cal.band_hz_[0]:g}-{cal.band_hz_[1]:g} Hz, dwell "
                          f"{cal.dwell_s_:g} s ({cal.pipeline_})")
     return serve(args.session, args.name, client_config(args),
-                 lambda node: BciNode(node, cal, args.derivation))
+                 lambda node: BciNode(node, cal, derivation_of(args, cal)))
 
 
 def synth(args: argparse.Namespace) -> int:

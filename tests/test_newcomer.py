@@ -412,3 +412,31 @@ def test_a_figure_not_computed_is_null_not_nan(
     assert isinstance(printed, dict) and printed["quality"]["cv_accuracy_excursion"] is None
     saved = _strict(out.read_text())
     assert isinstance(saved, dict) and saved["quality"]["cv_accuracy_excursion"] is None
+
+
+def test_bci_reads_the_derivation_its_calibration_was_made_on(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A JSON calibration made with ``--derivation C3-C4`` is run on C3-C4 of the input, not
+    silently on the default Cz-FCz (which this file also holds)."""
+    from bci.__main__ import main as bci_main
+
+    rng = np.random.default_rng(9)
+    imagery = make_eeg_session(rng, EEGUser(), n_trials=12)
+    idle = make_eeg_session(rng, EEGUser(responder=False), n_trials=0,
+                            duration_s=imagery.duration_s)
+    both = write_recording(tmp_path / "four.edf", Recording(
+        np.vstack([idle.data, imagery.data]), imagery.fs_hz,
+        ("Cz", "FCz", "C3", "C4"), ("uV",) * 4, imagery.annotations))
+    cal = tmp_path / "c3c4.json"
+    assert bci_main(["calibrate", "--input", str(both), "--derivation", "C3-C4", "--out",
+                     str(cal), "-q"]) == 0
+    capsys.readouterr()
+
+    def evaluate(*args: str) -> object:
+        assert bci_main(["evaluate", "--input", str(both), *args, "--json"]) == 0
+        return json.loads(capsys.readouterr().out)["metrics"]
+
+    want = evaluate("--calibration", str(both), "--derivation", "C3-C4")
+    assert evaluate("--calibration", str(cal)) == want
+    assert evaluate("--calibration", str(cal), "--derivation", "C3-C4") == want
+    assert evaluate("--calibration", str(cal), "--derivation", "Cz-FCz") != want
