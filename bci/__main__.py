@@ -47,7 +47,9 @@ def _common(p: argparse.ArgumentParser, *, calibration: bool = True) -> None:
     p.add_argument("--input-crop", metavar="START:STOP", help="use only this part [s]")
     p.add_argument("--derivation", default=None,
                    help="'A-B' or one label (default: a JSON calibration's, else Cz-FCz)")
-    p.add_argument("--target-label", default="feet", help="annotation of the imagery events")
+    p.add_argument("--target-label", default=None,
+                   help="annotation of the imagery events (default: a JSON calibration's, "
+                        "else feet)")
     p.add_argument("--chunk-s", type=POSITIVE, default=commands.OFFLINE_CHUNK_S,
                    help="chunk length fed to the streaming detector [s] (default "
                         f"{commands.OFFLINE_CHUNK_S:g}; any chunking gives the same detections)")

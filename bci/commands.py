@@ -38,6 +38,8 @@ _log = logging.getLogger(__name__)
 
 DEFAULT_DERIVATION = "Cz-FCz"
 """The derivation read when neither the command line nor a JSON calibration names one."""
+DEFAULT_TARGET_LABEL = "feet"
+"""The foot-imagery annotation when neither the command line nor a JSON calibration names one."""
 
 __all__ = ["calibrate", "detect", "erds", "evaluate", "run_detector", "span_hz",
            "stim_frequency", "synth"]
@@ -76,7 +78,7 @@ def load_calibration(args: argparse.Namespace) -> BrainSwitchCalibrator:
         return BrainSwitchCalibrator.load(path)
     rec = _crop(read_input(args, path, channels=_derivation(derivation_of(args))),
                 getattr(args, "calibration_crop", None))
-    return calibrator(args, args.target_label).fit(rec)
+    return calibrator(args, args.target_label or DEFAULT_TARGET_LABEL).fit(rec)
 
 
 def calibrator(args: argparse.Namespace, target_label: str) -> BrainSwitchCalibrator:
@@ -235,7 +237,14 @@ def evaluate(args: argparse.Namespace) -> int:
     rec, x = _input(args, derivation)
     found = run_detector(cal.detector(rec.fs_hz), x, rec.fs_hz, args.chunk_s,
                          pulses=recording_pulses(rec))
-    events = list(CalibrationData.from_recording(rec, derivation, args.target_label).events)
+    label = args.target_label or cal.target_label
+    events = list(CalibrationData.from_recording(rec, derivation, label).events)
+    if not events and rec.annotations:
+        present = sorted({a.text.strip() for a in rec.annotations})
+        _log.warning("%s: no %r annotations to score against; its annotations: %s "
+                     "(--target-label)", rec.source, label,
+                     ", ".join(repr(t) for t in present[:12]) + (" ..." if len(present) > 12
+                                                                 else ""))
     metrics: dict[str, Any] = dict(score(found, events, rec.duration_s).as_dict())
     metrics["chance_tpr"] = round(chance_tpr(found, events, rec.duration_s, args.seed), 4)
     emit(args, {"detections_s": [round(d, 6) for d in found], "calibration": _public(cal),

@@ -440,3 +440,33 @@ def test_bci_reads_the_derivation_its_calibration_was_made_on(
     assert evaluate("--calibration", str(cal)) == want
     assert evaluate("--calibration", str(cal), "--derivation", "C3-C4") == want
     assert evaluate("--calibration", str(cal), "--derivation", "Cz-FCz") != want
+
+
+def test_bci_evaluate_scores_against_its_calibrations_label(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        caplog: pytest.LogCaptureFixture) -> None:
+    """A calibration made on EEGMMIDB-style ``T2`` annotations is scored on the input's ``T2``
+    (it scored against ``feet``: 0 events, TPR 0, without a word); a label the input lacks
+    is said."""
+    from bci.__main__ import main as bci_main
+    from gateway.recording import Annotation
+
+    rec = make_eeg_session(np.random.default_rng(10), EEGUser(), n_trials=10)
+    t2 = write_recording(tmp_path / "t2.edf", Recording(
+        rec.data, rec.fs_hz, rec.labels, rec.units,
+        tuple(Annotation(a.onset_s, a.duration_s, "T2") for a in rec.annotations)))
+    cal = tmp_path / "t2.json"
+    assert bci_main(["calibrate", "--input", str(t2), "--target-label", "T2", "--out", str(cal),
+                     "-q"]) == 0
+    capsys.readouterr()
+
+    def metrics(*args: str) -> dict[str, float]:
+        assert bci_main(["evaluate", "--input", str(t2), *args, "--json"]) == 0
+        out: dict[str, float] = json.loads(capsys.readouterr().out)["metrics"]
+        return out
+
+    want = metrics("--calibration", str(t2), "--target-label", "T2")
+    assert want["n_events"] == 10 and metrics("--calibration", str(cal)) == want
+    caplog.clear()
+    assert metrics("--calibration", str(cal), "--target-label", "feet")["n_events"] == 0
+    assert "no 'feet' annotations to score against; its annotations: 'T2'" in caplog.text
