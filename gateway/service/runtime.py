@@ -49,7 +49,7 @@ from gateway.service.recorder import SessionRecorder
 from gateway.service.session import Outbox, Session, StreamTimes
 from gateway.streams import StreamOffset
 from safety.command import SafeStimCommand
-from safety.errors import DeviceFault, FesError, LinkError, MessageError
+from safety.errors import ConfigError, DeviceFault, FesError, LinkError, MessageError
 from safety.journal import Journal
 from safety.phases import Event
 from safety.supervisor import Supervisor
@@ -59,6 +59,9 @@ __all__ = ["Gateway", "apply_security", "gateway_zenoh_config"]
 log = logging.getLogger(__name__)
 
 MONITOR_PERIOD_S = 0.01
+SERVED_QUERY_S = 1.0
+"""How long a starting gateway waits for the network to say whether its session id is
+already served [s] (a liveliness query: a router answers from its table at once)."""
 DeviceEvents = Callable[[str, dict[str, Any]], None]
 """Hook for an in-process emulator's events: (session id, event) (benchmarks, the demo)."""
 
@@ -217,6 +220,7 @@ class SessionRuntime:
         self._device_events = device_events
         self.journal = Journal(journal_path(cfg.session, gw.journal_dir))
         self._failure: _LinkFailure | None = None
+        self._other_gateways: set[int] = set()  # instances of another gateway on this id
         self._failure_reported = False
         self._failure_lock = threading.Lock()
         try:
@@ -281,10 +285,16 @@ class SessionRuntime:
         return False
 
     def link_problem(self) -> str | None:
-        """Why the session may not stimulate now (a recorded failure or the link's fault)."""
+        """Why the session may not stimulate now.
+
+        A recorded failure, the link's fault, or another gateway serving the same session id.
+        """
         failure = self._failure
         if failure is not None:
             return failure.reason
+        others = sorted(self._other_gateways)
+        if others:
+            return _served_twice(self.cfg.session, others[0])
         return self.link.problem()
 
     def reinit_link(self) -> None:
@@ -337,8 +347,6 @@ class SessionRuntime:
                                                       *sorted(own_hb))),
             PacedSubscriber(z, keys.heartbeats(sid), handle, skip=own_hb),
             z.liveliness().declare_subscriber(keys.alive_all(sid), self._on_alive, history=True),
-            z.liveliness().declare_subscriber(keys.instances(sid), self._on_instance,
-                                              history=True),
             z.declare_queryable(keys.status(sid), self._on_query),
         ]
         # always: the streams' time goes into ``stim`` (issue 23); recorded if configured
@@ -346,6 +354,10 @@ class SessionRuntime:
                         z.declare_subscriber(keys.signal_eog(sid), self._on_signal)]
         self.session.publish_initial()
         self.node = Node(z, sid, "gateway", heartbeat_period_s=self.cfg.limits.heartbeat_period_s)
+        # after the node: its own instance token is then known for its own (history=True
+        # still delivers every node instance present, another gateway's among them)
+        self._decls.append(z.liveliness().declare_subscriber(
+            keys.instances(sid), self._on_instance, history=True))
         self.outbox.attach(self.node)
         self._thread.start()
         log.info("session %r ready: link %s, policy %s, required nodes %s", sid,
@@ -405,15 +417,32 @@ class SessionRuntime:
             epoch = int(epoch_text)
         except ValueError:
             return
-        if node == "gateway":
-            return
         present = sample.kind == zenoh.SampleKind.PUT
+        if node == "gateway":
+            self._on_gateway_instance(epoch, present)
+            return
         if self.intake.instance_token(node, epoch, present):
             log.warning("instance %d of required node %r gone from %r", epoch, node,
                         self.cfg.session)
             self.session.node_gone(node)
         elif present and self.intake.instances.bound.get(node) == epoch:
             self.session.node_alive(node)
+
+    def _on_gateway_instance(self, epoch: int, present: bool) -> None:
+        """Another gateway on this session id latches estop and blocks arm/start until gone.
+
+        Two gateways with one session id (two ergometers configured alike on one network,
+        or two islands of a network joined) would both act on one patient's commands.
+        """
+        if self.node is not None and epoch == self.node.epoch:
+            return
+        if not present:
+            self._other_gateways.discard(epoch)
+            return
+        self._other_gateways.add(epoch)
+        reason = _served_twice(self.cfg.session, epoch)
+        log.error("%s", reason)
+        self.session.fault(Event.ESTOP, reason)
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:
@@ -474,6 +503,37 @@ class SessionRuntime:
         self.journal.close()
 
 
+def _served_twice(session_id: str, epoch: int) -> str:
+    return (f"another gateway serves session {session_id!r} on this zenoh network (instance "
+            f"{epoch}): give each ergometer its own session id")
+
+
+def refuse_if_served(z: zenoh.Session, session_id: str,
+                     timeout_s: float = SERVED_QUERY_S) -> None:
+    """Raise if a gateway already serves ``session_id`` on the network ``z`` reaches.
+
+    Parameters
+    ----------
+    z : zenoh.Session
+        The gateway's open session.
+    session_id : str
+        The session about to be served.
+    timeout_s : float
+        How long to wait for the network's answer [s].
+
+    Raises
+    ------
+    ConfigError
+        A gateway's instance token is on the network (one line: the session and the fix).
+    """
+    prefix = keys.instance(session_id, "gateway", 0).rsplit("/", 1)[0]
+    for reply in z.liveliness().get(prefix + "/*", timeout=timeout_s):
+        if reply.ok is not None:
+            epoch = str(reply.ok.key_expr).rsplit("/", 1)[1]
+            raise ConfigError(_served_twice(session_id, int(epoch)) + "; if that gateway "
+                              "has just stopped, start again in a few seconds")
+
+
 class Gateway:
     """The service over one open zenoh session (see the module docstring).
 
@@ -488,6 +548,8 @@ class Gateway:
         self.runtimes: list[SessionRuntime] = []
         self._stop = threading.Event()
         try:
+            for s in cfg.sessions:  # before any link opens: no device is touched
+                refuse_if_served(z, s.session)
             for s in cfg.sessions:
                 self.runtimes.append(SessionRuntime(s, cfg, device_events))
             for rt in self.runtimes:

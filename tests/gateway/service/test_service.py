@@ -130,3 +130,38 @@ def test_rejected_messages_change_nothing(tmp_path: Path) -> None:
     assert rej == {"malformed": 2, "version": 1, "not_allowed": 1, "seq": 2}
     journal = (tmp_path / "journal" / "s.jsonl").read_text()
     assert journal.count('"kind": "rejected"') == 6
+
+
+def test_one_session_id_is_served_by_one_gateway(tmp_path: Path) -> None:
+    """Two ergometers configured with one session id would both act on one patient's
+    commands: a second gateway refuses to start before it opens its link, and a gateway that
+    meets another on its id (two networks joined) latches estop and refuses to arm until the
+    other is gone."""
+    import pytest
+
+    from safety.errors import ConfigError, PhaseError
+
+    with running_gateway(tmp_path) as (gw, endpoint), \
+            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as z:
+        rt = gw.runtime("s")
+        second = build_config({
+            "session": "s", "link": "sciencemode2+emulator://", "mode": "peer",
+            "listen": [f"tcp/127.0.0.1:{free_port()}"], "connect": [endpoint],
+            "profile": str(EXAMPLES / "profile.toml"), "journal_dir": str(tmp_path / "j2"),
+            "menu": MENU})
+        with zenoh.open(gateway_zenoh_config(second)) as z2, \
+                pytest.raises(ConfigError, match="another gateway serves session 's'"):
+            Gateway(second, z2)
+        assert not (tmp_path / "j2").exists() or not any((tmp_path / "j2").iterdir())
+        assert console(z, "s", "arm")["phase"] == "armed"
+        token = z.liveliness().declare_token(keys.instance("s", "gateway", 12345))
+        assert wait_until(lambda: rt.sup.phase.value == "estop", 10)
+        last = rt.sup.last_transition
+        assert last is not None and "another gateway serves session 's'" in last.reason
+        assert console(z, "s", "reset")["phase"] == "idle"
+        with pytest.raises(PhaseError, match="link not ready: another gateway serves"):
+            console(z, "s", "arm")
+        assert rt.sup.phase.value == "idle"
+        token.undeclare()
+        assert wait_until(lambda: rt.link_problem() is None, 10)
+        assert console(z, "s", "arm")["phase"] == "armed"
