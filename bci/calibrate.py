@@ -713,11 +713,23 @@ def _check_loaded(cal: BrainSwitchCalibrator) -> None:
 
 
 def _recorded_events(rec: Recording, events: tuple[Event, ...]) -> tuple[Event, ...]:
-    """Return the events a detection in ``rec`` could hit; warn of the others."""
-    inside = tuple(e for e in events if 0.0 <= e.onset_s < rec.duration_s - HIT_AFTER_S)
-    if len(inside) < len(events):
+    """Return the events a detection in ``rec`` could hit, each once; warn of the others.
+
+    An annotation written twice (the same onset to the millisecond: an event list merged into
+    a file that already held it) is one trial: counted twice it would be a miss in every
+    score and, in a calibration, the same trial on both sides of a cross-validation split.
+    """
+    by_onset: dict[float, Event] = {}
+    for e in events:
+        by_onset.setdefault(round(e.onset_s, 3), e)  # the first of each onset, in order
+    once = tuple(by_onset.values())
+    if len(once) < len(events):
+        _log.warning("%s: %d target annotation(s) repeat another's onset: counted once",
+                     rec.source, len(events) - len(once))
+    inside = tuple(e for e in once if 0.0 <= e.onset_s < rec.duration_s - HIT_AFTER_S)
+    if len(inside) < len(once):
         _log.warning("%s: %d of %d target annotation(s) outside the recording (0-%.1f s) "
-                     "left out", rec.source, len(events) - len(inside), len(events),
+                     "left out", rec.source, len(once) - len(inside), len(once),
                      rec.duration_s)
     return inside
 

@@ -359,8 +359,8 @@ def look_latencies(cal: GazeCalibrator, rec: Recording) -> list[float]:
     else:
         blink, prep = BlinkModel(dc_coupled=cal.dc_coupled), cal.prepare(rec)
     out = []
-    for onset, dur, kind in _trials(rec):
-        if not isinstance(kind, GazeClass) or onset < 0 or onset + dur > rec.duration_s:
+    for onset, dur, kind in _recorded_trials(rec, quiet=True):  # inside, each once
+        if not isinstance(kind, GazeClass):
             continue
         way = (math.cos(kind.direction.angle_rad), math.sin(kind.direction.angle_rad))
         ex = [e for e in prep.excursions(onset, dur, LATENCY_SEARCH_S) if not blink.is_blink(e)
@@ -398,15 +398,25 @@ def cue_offset_for(latencies: list[float]) -> float:
     return max(fits) if fits else min(CUE_OFFSETS_S)
 
 
-def _recorded_trials(rec: Recording) -> list[tuple[float, float, GazeClass | str]]:
+def _recorded_trials(rec: Recording, *, quiet: bool = False
+                     ) -> list[tuple[float, float, GazeClass | str]]:
     """Return the trials a calibration can learn from: those inside the recording.
 
     An annotation before the first sample or past the last (a cue list longer than the
-    recording, a clock offset) holds no samples: it is left out, with a warning.
+    recording, a clock offset) holds no samples: it is left out, with a warning. An annotation
+    written twice (the same onset to the millisecond) is one trial: twice, it would sit on
+    both sides of a cross-validation split.
     """
-    trials = _trials(rec)
+    listed = _trials(rec)
+    by_onset: dict[float, tuple[float, float, GazeClass | str]] = {}
+    for t in listed:
+        by_onset.setdefault(round(t[0], 3), t)  # the first of each onset, in order
+    trials = list(by_onset.values())
+    if len(trials) < len(listed) and not quiet:
+        _log.warning("%s: %d trial annotation(s) repeat another's onset: counted once",
+                     rec.source, len(listed) - len(trials))
     inside = [t for t in trials if t[0] >= 0.0 and t[0] + t[1] <= rec.duration_s]
-    if len(inside) < len(trials):
+    if len(inside) < len(trials) and not quiet:
         _log.warning("%s: %d trial annotation(s) outside the recording (0-%.1f s) left out",
                      rec.source, len(trials) - len(inside), rec.duration_s)
     return inside
@@ -628,7 +638,9 @@ class GazeCalibrator(BaseEstimator):
         firsts = [first_gaze(ex, self.blink_, prep.fs_hz, o) for o, _, ex in trials]
         after = [e is not None and prep.after_blink(e.onset_index / prep.fs_hz)
                  for e in firsts]
-        x_trial, trial_kinds = trial_features(rec, self.horizontal, self.vertical)
+        # the same trials as ``trials`` (inside the recording, each once), in the same order
+        x_trial, trial_kinds = trial_features(rec, self.horizontal, self.vertical,
+                                              trials=_recorded_trials(rec, quiet=True))
         self.trial_model_ = TrialCentroidModel(x_trial, [null_label(k) for k in trial_kinds])
         folds = fold_indices(kinds, self.cv_folds)
 

@@ -9,6 +9,8 @@ cue) taken off; no blink handling, no saccade detection: every trial gets a clas
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
@@ -58,7 +60,8 @@ def trial_centroid(hv: Array, fs_hz: float, onset_s: float, duration_s: float,
     return np.asarray(seg[:, keep].mean(axis=1))
 
 
-def trial_features(rec: Recording, horizontal: str, vertical: str, fraction: float = 0.8
+def trial_features(rec: Recording, horizontal: str, vertical: str, fraction: float = 0.8, *,
+                   trials: Sequence[tuple[float, float, GazeClass | str]] | None = None
                    ) -> tuple[Array, list[GazeClass | str]]:
     """Return the seed's centroid [uV] of every ``gaze:``/``blink``/``rest`` trial and its kind.
 
@@ -74,6 +77,9 @@ def trial_features(rec: Recording, horizontal: str, vertical: str, fraction: flo
         Label of the vertical channel.
     fraction : float
         Samples whose norm is at least this share of the trial's maximum count (the seed: 0.8).
+    trials : sequence of (onset_s, duration_s, kind), optional
+        The trials to take [s] (a calibration's: inside the recording, each once); default:
+        every trial annotation, in order.
 
     Returns
     -------
@@ -84,14 +90,11 @@ def trial_features(rec: Recording, horizontal: str, vertical: str, fraction: flo
     hv = np.vstack([rec.channel(horizontal), rec.channel(vertical)])
     sos = signal.butter(4, min(LOWPASS_HZ, 0.45 * rec.fs_hz), fs=rec.fs_hz, output="sos")
     hv = signal.sosfiltfilt(sos, hv, axis=1)
-    feats, kinds = [], []
-    for a in rec.annotations:
-        kind = parse_trial_label(a.text)
-        if kind is None:
-            continue
-        feats.append(trial_centroid(hv, rec.fs_hz, a.onset_s, a.duration_s or 1.5, fraction))
-        kinds.append(kind)
-    return np.array(feats).reshape(-1, 2), kinds
+    if trials is None:
+        trials = [(a.onset_s, a.duration_s or 1.5, kind) for a in rec.annotations
+                  if (kind := parse_trial_label(a.text)) is not None]
+    feats = [trial_centroid(hv, rec.fs_hz, onset, dur, fraction) for onset, dur, _ in trials]
+    return np.array(feats).reshape(-1, 2), [kind for _, _, kind in trials]
 
 
 class PlainGazeClassifier(BaseEstimator):

@@ -470,3 +470,51 @@ def test_bci_evaluate_scores_against_its_calibrations_label(
     caplog.clear()
     assert metrics("--calibration", str(cal), "--target-label", "feet")["n_events"] == 0
     assert "no 'feet' annotations to score against; its annotations: 'T2'" in caplog.text
+
+
+def test_annotations_written_twice_are_one_trial(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        caplog: pytest.LogCaptureFixture) -> None:
+    """An event list merged into a file that already held it: each trial twice. Counted
+    twice, every trial is also a miss (TPR halved) and, in a calibration, the same trial on
+    both sides of a cross-validation split."""
+    from bci.__main__ import main as bci_main
+    from eog.__main__ import main as eog_main
+    from eog.synthetic import make_eog_session
+
+    eeg = make_eeg_session(np.random.default_rng(11), EEGUser(), n_trials=12)
+    eog = make_eog_session(np.random.default_rng(11), n_per_class=3)
+    for main, rec, cmd in ((bci_main, eeg, "evaluate"), (eog_main, eog, "calibrate")):
+        out = {}
+        for name, ann in (("once", rec.annotations), ("twice", rec.annotations * 2)):
+            path = write_recording(tmp_path / f"{cmd}-{name}.edf", Recording(
+                rec.data, rec.fs_hz, rec.labels, rec.units, ann))
+            args = (["--calibration", str(path), "--input", str(path)] if cmd == "evaluate"
+                    else ["--input", str(path)])
+            caplog.clear()
+            assert main([cmd, *args, "--json"]) == 0
+            out[name] = json.loads(capsys.readouterr().out)
+            assert ("repeat another's onset: counted once" in caplog.text) == (name == "twice")
+        assert out["twice"] == out["once"], cmd
+
+
+def test_eog_calibrates_on_the_trials_it_holds_as_if_alone(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A truncated calibration recording keeps its whole cue list: the calibration is the
+    one of the trials it holds (the trial-centroid pipeline now takes its features from the
+    same trials as its labels; with the trials outside at the end of the list, as here, the
+    old code's rows happened to line up: the duplicates test above is the one they did not)."""
+    from eog.__main__ import main as eog_main
+    from eog.synthetic import make_eog_session
+
+    rec = make_eog_session(np.random.default_rng(12), n_per_class=8)
+    end_s = rec.duration_s * 0.8
+    inside = tuple(a for a in rec.annotations if a.onset_s + (a.duration_s or 1.5) <= end_s)
+    assert 0 < len(inside) < len(rec.annotations)
+    out = {}
+    for name, ann in (("listed", rec.annotations), ("held", inside)):
+        path = write_recording(tmp_path / f"{name}.edf", Recording(
+            rec.data[:, :round(end_s * rec.fs_hz)], rec.fs_hz, rec.labels, rec.units, ann))
+        assert eog_main(["calibrate", "--input", str(path), "--json"]) == 0
+        out[name] = json.loads(capsys.readouterr().out)
+    assert out["listed"] == out["held"]
