@@ -59,6 +59,7 @@ from bci.selection import (
 )
 from bci.selection import traces as band_traces
 from bci.streaming import Discriminant, longest_lag_s
+from gateway.recording import first_per_onset
 from gateway.recordings import Recording
 from gateway.stim_template import (
     MIN_PULSES,
@@ -294,11 +295,9 @@ class BrainSwitchCalibrator(BaseEstimator):
     def _data(self, X: Recording | CalibrationData) -> CalibrationData:
         if isinstance(X, Recording):
             if X.annotations and not X.events(self.target_label):
-                present = sorted({a.text.strip() for a in X.annotations})
-                shown = ", ".join(repr(t) for t in present[:12]) + (
-                    " ..." if len(present) > 12 else "")
                 raise CalibrationError(f"no {self.target_label!r} annotations in {X.source}; "
-                                       f"its annotations: {shown} (--target-label)")
+                                       f"its annotations: {X.annotation_texts()} "
+                                       "(--target-label)")
             return CalibrationData.from_recording(X, self.derivation, self.target_label)
         if isinstance(X, CalibrationData):
             return X
@@ -715,14 +714,9 @@ def _check_loaded(cal: BrainSwitchCalibrator) -> None:
 def _recorded_events(rec: Recording, events: tuple[Event, ...]) -> tuple[Event, ...]:
     """Return the events a detection in ``rec`` could hit, each once; warn of the others.
 
-    An annotation written twice (the same onset to the millisecond: an event list merged into
-    a file that already held it) is one trial: counted twice it would be a miss in every
-    score and, in a calibration, the same trial on both sides of a cross-validation split.
+    Each once: :func:`gateway.recording.first_per_onset`.
     """
-    by_onset: dict[float, Event] = {}
-    for e in events:
-        by_onset.setdefault(round(e.onset_s, 3), e)  # the first of each onset, in order
-    once = tuple(by_onset.values())
+    once = first_per_onset(events, lambda e: e.onset_s)
     if len(once) < len(events):
         _log.warning("%s: %d target annotation(s) repeat another's onset: counted once",
                      rec.source, len(events) - len(once))

@@ -240,11 +240,8 @@ def evaluate(args: argparse.Namespace) -> int:
     label = args.target_label or cal.target_label
     events = list(CalibrationData.from_recording(rec, derivation, label).events)
     if not events and rec.annotations:
-        present = sorted({a.text.strip() for a in rec.annotations})
         _log.warning("%s: no %r annotations to score against; its annotations: %s "
-                     "(--target-label)", rec.source, label,
-                     ", ".join(repr(t) for t in present[:12]) + (" ..." if len(present) > 12
-                                                                 else ""))
+                     "(--target-label)", rec.source, label, rec.annotation_texts())
     metrics: dict[str, Any] = dict(score(found, events, rec.duration_s).as_dict())
     metrics["chance_tpr"] = round(chance_tpr(found, events, rec.duration_s, args.seed), 4)
     emit(args, {"detections_s": [round(d, 6) for d in found], "calibration": _public(cal),

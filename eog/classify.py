@@ -55,6 +55,7 @@ from eog.pipelines import (
 from eog.plain import trial_features
 from eog.scoring import score_commands
 from eog.steps import StepTest
+from gateway.recording import first_per_onset
 from gateway.recordings import Recording
 from safety.cli import json_safe, read_json_file
 from safety.errors import CalibrationError, ConfigError, NotCalibratedError
@@ -403,15 +404,11 @@ def _recorded_trials(rec: Recording, *, quiet: bool = False
     """Return the trials a calibration can learn from: those inside the recording.
 
     An annotation before the first sample or past the last (a cue list longer than the
-    recording, a clock offset) holds no samples: it is left out, with a warning. An annotation
-    written twice (the same onset to the millisecond) is one trial: twice, it would sit on
-    both sides of a cross-validation split.
+    recording, a clock offset) holds no samples: it is left out, with a warning. Each trial
+    once: :func:`gateway.recording.first_per_onset`.
     """
     listed = _trials(rec)
-    by_onset: dict[float, tuple[float, float, GazeClass | str]] = {}
-    for t in listed:
-        by_onset.setdefault(round(t[0], 3), t)  # the first of each onset, in order
-    trials = list(by_onset.values())
+    trials = first_per_onset(listed, lambda t: t[0])
     if len(trials) < len(listed) and not quiet:
         _log.warning("%s: %d trial annotation(s) repeat another's onset: counted once",
                      rec.source, len(listed) - len(trials))
@@ -604,7 +601,8 @@ class GazeCalibrator(BaseEstimator):
             np.vstack([X.channel(self.horizontal), X.channel(self.vertical)]), X.fs_hz)
         prep = self.prepare(X)
         fs = prep.fs_hz
-        inside = _searched(_recorded_trials(X), cue_offset_s)
+        recorded = _recorded_trials(X)
+        inside = _searched(recorded, cue_offset_s)
         trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in inside]
         rule = BlinkModel(dc_coupled=self.dc_coupled)
         blinks = [after[0] for o, k, ex in trials if k == "blink"
@@ -629,18 +627,21 @@ class GazeCalibrator(BaseEstimator):
         self.noise_ = prep.threshold / self.saccade_lambda_
         with warnings.catch_warnings():  # small folds of many classes: as in _fit_models
             warnings.simplefilter("ignore", UserWarning)
-            self._choose_pipeline(X, prep, trials)
+            self._choose_pipeline(X, prep, trials, recorded)
 
     def _choose_pipeline(self, rec: Recording, prep: Prepared,
-                         trials: list[tuple[float, GazeClass | str, list[Excursion]]]) -> None:
-        """Cross-validate both pipelines on every cued trial; keep the better (module doc)."""
+                         trials: list[tuple[float, GazeClass | str, list[Excursion]]],
+                         recorded: list[tuple[float, float, GazeClass | str]]) -> None:
+        """Cross-validate both pipelines on every cued trial; keep the better (module doc).
+
+        ``recorded`` are ``trials``' annotations (onset, duration, kind), in the same order.
+        """
         kinds = [k for _, k, _ in trials]
         firsts = [first_gaze(ex, self.blink_, prep.fs_hz, o) for o, _, ex in trials]
         after = [e is not None and prep.after_blink(e.onset_index / prep.fs_hz)
                  for e in firsts]
-        # the same trials as ``trials`` (inside the recording, each once), in the same order
         x_trial, trial_kinds = trial_features(rec, self.horizontal, self.vertical,
-                                              trials=_recorded_trials(rec, quiet=True))
+                                              trials=recorded)
         self.trial_model_ = TrialCentroidModel(x_trial, [null_label(k) for k in trial_kinds])
         folds = fold_indices(kinds, self.cv_folds)
 

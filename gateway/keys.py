@@ -463,20 +463,22 @@ def instance(session: str, node: str, epoch: int) -> str:
     return _key(session, f"instance/{_check(node, 'node name')}/{int(epoch)}")
 
 
-def instances(session: str) -> str:
+def instances(session: str, node: str = "*") -> str:
     """Return the expression of every node instance's liveliness token of a session.
 
     Parameters
     ----------
     session : str
         The session id (one key chunk: letters, digits, ``_``, ``-``, ``.``).
+    node : str
+        Only this node's instances (default ``*``: every node's).
 
     Returns
     -------
     str
         The key expression, under ``fes/<session>/``.
     """
-    return _key(session, "instance/*/*")
+    return _key(session, f"instance/{node if node == '*' else _check(node, 'node name')}/*")
 
 
 def ack(session: str, node: str) -> str:

@@ -13,6 +13,7 @@ import math
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,7 +21,9 @@ from numpy.typing import NDArray
 from safety.errors import RecordingError
 
 __all__ = ["Annotation", "ChannelChoice", "Recording", "channel_rows", "derivation_labels",
-           "normalise_label"]
+           "first_per_onset", "normalise_label"]
+
+T = TypeVar("T")
 
 _PREFIX = re.compile(r"^(eeg|eog)\s+", re.IGNORECASE)
 
@@ -147,6 +150,31 @@ def channel_rows(labels: Sequence[str], channels: ChannelChoice, source: str) ->
             raise RecordingError(
                 f"{source}: no channel {want!r}; channels present: {', '.join(labels)}")
     return [index[normalise_label(want)] for want in channels]
+
+
+def first_per_onset(items: Sequence[T], onset_s: Callable[[T], float]) -> list[T]:
+    """Return ``items`` without those whose onset repeats an earlier one's to the millisecond.
+
+    An annotation written twice (an event list merged into a file that already held it) is
+    one trial: counted twice it would be a miss in every score and, in a calibration, the
+    same trial on both sides of a cross-validation split.
+
+    Parameters
+    ----------
+    items : sequence
+        Trials or events, in order.
+    onset_s : callable
+        The onset of an item [s].
+
+    Returns
+    -------
+    list
+        The first item of each onset, in order.
+    """
+    by_onset: dict[float, T] = {}
+    for item in items:
+        by_onset.setdefault(round(onset_s(item), 3), item)
+    return list(by_onset.values())
 
 
 @dataclass(frozen=True)
@@ -325,6 +353,23 @@ class Recording:
             In file order; onset and duration in seconds from the start.
         """
         return [a for a in self.annotations if a.text.strip() == text]
+
+    def annotation_texts(self, limit: int = 12) -> str:
+        """Return the distinct annotation texts, quoted, for a message (``'T0', 'T2'``).
+
+        Parameters
+        ----------
+        limit : int
+            At most this many, then ``...``.
+
+        Returns
+        -------
+        str
+            Sorted, comma-separated.
+        """
+        present = sorted({a.text.strip() for a in self.annotations})
+        return ", ".join(repr(t) for t in present[:limit]) + (
+            " ..." if len(present) > limit else "")
 
     def select(self, labels: Sequence[str]) -> Recording:
         """Return a recording with only the named channels, in that order.

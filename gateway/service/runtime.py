@@ -292,9 +292,10 @@ class SessionRuntime:
         failure = self._failure
         if failure is not None:
             return failure.reason
-        others = sorted(self._other_gateways)
-        if others:
-            return _served_twice(self.cfg.session, others[0])
+        with self._failure_lock:  # the set changes on zenoh's callback thread
+            other = min(self._other_gateways, default=None)
+        if other is not None:
+            return _served_twice(self.cfg.session, other)
         return self.link.problem()
 
     def reinit_link(self) -> None:
@@ -436,10 +437,11 @@ class SessionRuntime:
         """
         if self.node is not None and epoch == self.node.epoch:
             return
-        if not present:
-            self._other_gateways.discard(epoch)
-            return
-        self._other_gateways.add(epoch)
+        with self._failure_lock:
+            if not present:
+                self._other_gateways.discard(epoch)
+                return
+            self._other_gateways.add(epoch)
         reason = _served_twice(self.cfg.session, epoch)
         log.error("%s", reason)
         self.session.fault(Event.ESTOP, reason)
@@ -526,8 +528,7 @@ def refuse_if_served(z: zenoh.Session, session_id: str,
     ConfigError
         A gateway's instance token is on the network (one line: the session and the fix).
     """
-    prefix = keys.instance(session_id, "gateway", 0).rsplit("/", 1)[0]
-    for reply in z.liveliness().get(prefix + "/*", timeout=timeout_s):
+    for reply in z.liveliness().get(keys.instances(session_id, "gateway"), timeout=timeout_s):
         if reply.ok is not None:
             epoch = str(reply.ok.key_expr).rsplit("/", 1)[1]
             raise ConfigError(_served_twice(session_id, int(epoch)) + "; if that gateway "
