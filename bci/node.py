@@ -120,7 +120,7 @@ class BciNode:
         """Undeclare the subscribers; process the chunks still held."""
         self._sub.undeclare()
         self.feed.close()
-        log.info("signal/eeg: %s; pulses: %s", self.counters, self.feed.follower.counters)
+        log.info("signal/eeg: %s; pulses: %s", self.counters, self.feed.counters)
 
 
 def _rows(labels: list[str], spec: str) -> tuple[int, int | None]:

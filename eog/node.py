@@ -92,4 +92,4 @@ class EogNode:
         """Undeclare the subscribers; process the chunks still held."""
         self._sub.undeclare()
         self.feed.close()
-        log.info("signal/eog: %s; pulses: %s", self.counters, self.feed.follower.counters)
+        log.info("signal/eog: %s; pulses: %s", self.counters, self.feed.counters)

@@ -39,8 +39,21 @@ __all__ = ["IDLE_GUARD_S", "MAX_HOLD_S", "ChunkHold", "PulsedFeed", "StimFollowe
 IDLE_GUARD_S = 0.03
 """While nothing stimulates, a chunk waits this long for a ``stim`` that starts a train inside
 it (the gateway's step and the message's trip take a few ms) [s]."""
-MAX_HOLD_S = 0.15
-"""No chunk waits longer for its pulses [s]; pulses that come later are counted as late."""
+MAX_HOLD_S = 0.4
+"""No chunk waits longer for its pulses [s]; pulses that come later are counted as late.
+
+A chunk waits only while the last ``stim`` stimulates and came less than :data:`MAX_STEP_S`
+ago, so this bound is reached only when ``stim`` is delayed, not when it is lost (the next
+one, 25 ms later, tells the pulses of both) or ends (the gateway silent: after
+:data:`MAX_STEP_S` the chunks go). It was 0.15 s: on a loaded machine (two demos on 2 cores
+and one busy process beside them) the detectors' ``stim`` came up to a few hundred ms after
+their chunks, the pulses of those chunks were counted late and left in the signal, and the
+artefacts they left stopped the brain switch from seeing the patient's stop (164 late pulses
+around the stop imagery, measured 2026-12-24). The delay a held chunk adds to a command
+(at most this, only under such load) is small beside the switch's own (the 1 s average and
+the dwell) and the gaze detector's 0.45 s; ``held_ms_max`` in the nodes' counters says how
+long chunks waited before the detector took them (for their pulses, or for the detector
+busy with the chunks before them)."""
 MAX_STEP_S = 0.5
 """A step's settings are taken to hold at most this long [s]: ``stim`` comes every control
 period (25 ms); after a longer silence (messages lost) no pulses are made up."""
@@ -276,6 +289,8 @@ class ChunkHold(Generic[T]):
 
     def __init__(self) -> None:
         self._queue: deque[_Held[T]] = deque()
+        self.held_s_max = 0.0
+        """The longest any released chunk waited [s]."""
 
     def __len__(self) -> int:
         return len(self._queue)
@@ -315,6 +330,8 @@ class ChunkHold(Generic[T]):
             if not may_process(follower, h.end_s, now_s - h.arrival_s, now_s):
                 break
             self._queue.popleft()
+            if math.isfinite(now_s):  # not the flush at close
+                self.held_s_max = max(self.held_s_max, now_s - h.arrival_s)
             out.append((h.item, h.end_s))
         return out
 
@@ -329,9 +346,12 @@ class PulsedFeed(Generic[T]):
     """A live detector's input: chunks, each with the pulses that reach it (or None).
 
     Subscribes to the session's ``stim`` (when ``use_pulses``), holds each chunk in a
-    :class:`ChunkHold` and calls ``process(item, pulses)`` in stream order, from the callback
-    that made it ready or from a 5 ms pump thread. Without ``use_pulses`` every chunk goes
-    straight through with ``None``.
+    :class:`ChunkHold` and calls ``process(item, pulses)`` in stream order on its own thread,
+    woken by every chunk and ``stim`` (and every 5 ms). Never on zenoh's callback thread: that
+    thread delivers the link's messages in turn, so a chunk processed there held back the
+    ``stim`` behind it, and on a loaded machine chunks waited up to 0.39 s for pulses already
+    sent (measured 2026-12-24, two demos and two busy processes on 2 cores). Without
+    ``use_pulses`` every chunk goes straight through with ``None``.
 
     Parameters
     ----------
@@ -357,7 +377,9 @@ class PulsedFeed(Generic[T]):
         self._process = process
         self._hold: ChunkHold[T] = ChunkHold()
         self._lock = threading.Lock()
+        self._run_lock = threading.Lock()
         self._closed = threading.Event()
+        self._wake = threading.Event()
         self._sub = session.declare_subscriber(key, self._on_stim) if use_pulses else None
         if use_pulses:
             log.info("following %s: the stimulation's pulses go to the detector with the "
@@ -374,7 +396,12 @@ class PulsedFeed(Generic[T]):
             self.follower.counters["unplaced"] += 1
             return
         self.follower.on_stim(msg)
-        self.pump()
+        self._wake.set()
+
+    @property
+    def counters(self) -> dict[str, float]:
+        """The follower's counters and ``held_ms_max``, the longest a chunk waited [ms]."""
+        return {**self.follower.counters, "held_ms_max": round(1e3 * self._hold.held_s_max, 1)}
 
     def push(self, item: T, end_s: float, arrival_s: float) -> None:
         """Give one chunk (validated).
@@ -389,12 +416,12 @@ class PulsedFeed(Generic[T]):
             Monotonic time of its arrival [s].
         """
         if not self.use_pulses:
-            with self._lock:
+            with self._run_lock:
                 self._process(item, None)
             return
         with self._lock:
             self._hold.push(item, end_s, arrival_s)
-        self.pump()
+        self._wake.set()
 
     def pump(self, now_s: float | None = None) -> None:
         """Process the chunks that are ready.
@@ -404,23 +431,29 @@ class PulsedFeed(Generic[T]):
         now_s : float, optional
             Monotonic time [s] (None: now).
         """
-        with self._lock:
-            for item, end in self._hold.ready(time.monotonic() if now_s is None else now_s,
-                                              self.follower):
-                self._process(item, self.follower.take(end))
+        with self._run_lock:  # one pump at a time: the chunks in order
+            with self._lock:  # short: a callback pushing a chunk never waits on a process
+                now = time.monotonic() if now_s is None else now_s
+                ready = [(item, self.follower.take(end))
+                         for item, end in self._hold.ready(now, self.follower)]
+            for item, pulses in ready:
+                self._process(item, pulses)
 
     def restart(self) -> None:
         """Forget the pulses of the old stream (it started again)."""
         self.follower.reset()
 
     def _pump_loop(self) -> None:
-        while not self._closed.wait(self.PUMP_S):
-            if len(self._hold):
+        while not self._closed.is_set():
+            self._wake.wait(self.PUMP_S)
+            self._wake.clear()
+            if len(self._hold) and not self._closed.is_set():
                 self.pump()
 
     def close(self) -> None:
         """Stop following; process what is still held (nothing received is dropped)."""
         self._closed.set()
+        self._wake.set()
         if self._sub is not None:
             self._sub.undeclare()
         if self._thread.is_alive():

@@ -152,3 +152,55 @@ def test_a_long_silence_between_steps_makes_up_no_pulses() -> None:
     f.on_stim(stim(5.0e6, 1.0, [(1, 20.0)]))  # 58 days later
     p = f.take(math.inf)
     assert 0 < p.t_s.size <= 0.5 * F_HZ + 1 and f.counters["gaps"] == 1
+
+
+@pytest.mark.timeout(60)
+def test_a_chunk_being_processed_holds_back_neither_chunks_nor_stim() -> None:
+    """The detector runs on the feed's thread, not on zenoh's: zenoh delivers a link's
+    messages in turn, and a chunk processed in its callback held back the ``stim`` behind it
+    (on a loaded machine chunks then waited past MAX_HOLD_S for pulses already sent, and the
+    artefacts of those pulses stayed in the signal)."""
+    import threading
+
+    import zenoh
+
+    from gateway.node import zenoh_config
+    from gateway.stim_follow import PulsedFeed
+    from tests.gateway.helpers import free_port
+    from tests.waiting import wait_until
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    release = threading.Event()
+    done: list[str] = []
+
+    def process(item: str, pulses: Pulses | None) -> None:
+        assert pulses is not None
+        if item == "a":
+            release.wait(30.0)  # a detector busy with this chunk
+        done.append(item)
+
+    msgs = schedule(6)
+    with zenoh.open(zenoh_config(mode="router", listen=[endpoint])) as gw, \
+            zenoh.open(zenoh_config(mode="client", connect=[endpoint])) as det:
+        feed: PulsedFeed[str] = PulsedFeed(det, "t/stim", "eeg", process, use_pulses=True)
+        try:
+            feed.follower.on_stim(msgs[0])
+            feed.follower.on_stim(msgs[1])  # pulses known up to 101.025 (stream)
+            pushes = [threading.Thread(target=feed.push, args=(name, end, 0.0))
+                      for name, end in (("a", 101.02), ("b", 101.07))]
+            for p in pushes:  # as zenoh's callback thread pushes them
+                p.start()
+                p.join(5.0)
+            assert not any(p.is_alive() for p in pushes)  # neither waited for "a"
+            pub = gw.declare_publisher("t/stim")
+            assert wait_until(lambda: pub.matching_status.matching, timeout=10)
+            for m in msgs[2:5]:
+                pub.put(m.to_bytes())
+            # every stim reaches the follower while "a" is still being processed
+            assert wait_until(lambda: feed.follower.counters["stim"] == 5, timeout=10)
+            assert done == []
+            release.set()
+            assert wait_until(lambda: done == ["a", "b"], timeout=10)  # in order
+        finally:
+            release.set()
+            feed.close()

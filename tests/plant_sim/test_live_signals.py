@@ -23,7 +23,7 @@ from bci.synthetic import EEGUser, make_eeg_session
 from gateway import keys
 from gateway.messages import SignalChunk, StimMsg
 from gateway.node import Node, zenoh_config
-from gateway.stim_follow import MAX_HOLD_S, StimFollower
+from gateway.stim_follow import StimFollower
 from gateway.stim_template import CHANNEL_LIST_INTER_PULSE_S
 from plant_sim.live_signals import ArtifactSet, CrankHistory, LiveSignals
 from tests.gateway.helpers import free_port
@@ -69,7 +69,7 @@ def _gateway(gw: Node, live: LiveSignals, sent: list[StimMsg], stop: threading.E
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("hiccup_s", [0.0, 0.4])
 def test_the_live_eeg_carries_the_announced_pulses(hiccup_s: float) -> None:
-    """Also when ``stim`` comes later than a detector waits (0.4 s > MAX_HOLD_S): the body
+    """Also when ``stim`` comes 0.4 s late (as long as a detector waits, MAX_HOLD_S): the body
     holds its samples for the pulses, which were real all along (BODY_MAX_HOLD_S)."""
     rng = np.random.default_rng(5)
     rec = make_eeg_session(rng, EEGUser(), n_trials=0, imagery_at_s=[], duration_s=6.0)
@@ -111,6 +111,6 @@ def test_the_live_eeg_carries_the_announced_pulses(hiccup_s: float) -> None:
     np.testing.assert_allclose(added, want, atol=1e-6)
     assert np.abs(added).max() > 20.0 and live.counters["late_pulses"] == 0
     if hiccup_s:
-        assert live.counters["held_ms_max"] > 1e3 * MAX_HOLD_S  # the body waited for them
+        assert live.counters["held_ms_max"] > 1e3 * (hiccup_s - 0.1)  # it waited for them
     else:
         assert live.counters["held_ms_max"] <= 160.0
