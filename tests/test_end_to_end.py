@@ -62,6 +62,19 @@ def demos(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, tuple[
             proc.communicate()
 
 
+def _what_the_nodes_saw(out: Path, log: dict[str, Any]) -> str:
+    """The commands, the refusals and the detector nodes' summaries: why a session went wrong
+    (a failed run on a CI machine leaves only this message)."""
+    nodes = [line.split(" INFO ", 1)[-1] for name in ("bci-run", "eog-run")
+             for line in (out / "logs" / f"{name}.log").read_text().splitlines()
+             if "pulses: {" in line]
+    reasons = [(s["t"], s["phase"], s["reason"]) for k, s in enumerate(log["state"])
+               if k == 0 or log["state"][k - 1]["reason"] != s["reason"]]
+    return (f"cmd/bci {[round(m['t_s'], 2) for m in log['cmd/bci']]}; cmd/eog "
+            f"{[(round(m['t_s'], 2), m['direction'], m['size']) for m in log['cmd/eog']]}; "
+            f"states {reasons}; {nodes}")
+
+
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("device", DEVICES)
 def test_demo_session_end_to_end(demos: dict[str, tuple[Any, Path]], device: str) -> None:
@@ -76,9 +89,10 @@ def test_demo_session_end_to_end(demos: dict[str, tuple[Any, Path]], device: str
     log = json.loads((tmp_path / "session-log.json").read_text())
     phases = [s["phase"] for s in log["state"]]
     changes = [p for k, p in enumerate(phases) if k == 0 or phases[k - 1] != p]
-    assert changes == ["idle", "armed", "running", "armed", "estop"], changes
+    why = _what_the_nodes_saw(tmp_path, log)
+    assert changes == ["idle", "armed", "running", "armed", "estop"], (changes, why)
     targets = [s["mode"]["cadence_target_rpm"] for s in log["state"]]
-    assert targets[0] == 35.0 and targets[-1] == 40.0  # the gaze raised the target once
+    assert targets[0] == 35.0 and targets[-1] == 40.0, why  # the gaze raised the target once
     assert not log["stim"][-1]["channels"]  # zero output at the end
     assert max(c["amplitude_mA"] for m in log["stim"] for c in m["channels"]) <= 60.0
     fault = "heartbeat lost" if device == "canopen" else "port lost"
@@ -96,8 +110,8 @@ def test_demo_session_end_to_end(demos: dict[str, tuple[Any, Path]], device: str
     assert late and (again["replayed"] == again["live"] or int(late[-1]) > 0), again
     stop = next(s for s in log["state"] if s["phase"] == "armed" and s["t"] > 0)
     # by the patient's stop imagery (in its hit window, contracts.md), while stimulated
-    assert "patient switch" in stop["reason"]
-    assert STOP_IMAGERY_S + HIT_AFTER_S < stop["t"] < FAULT_AT_S
+    assert "patient switch" in stop["reason"], why
+    assert STOP_IMAGERY_S + HIT_AFTER_S < stop["t"] < FAULT_AT_S, why
     assert any(m["channels"] for m in log["stim"] if 45.0 < m["t"] < 50.0)
     journal = read_journal(tmp_path / "journal" / "demo.jsonl")
     recorded = [r["after"] for r in journal if r["kind"] == "phase"]
