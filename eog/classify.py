@@ -519,6 +519,7 @@ class GazeCalibrator(BaseEstimator):
                 raise CalibrationError(f"the calibration's {label} is flat (standard deviation "
                                        f"{spread:.2g} uV): check the electrodes and the "
                                        "channels named")
+        _recorded_trials(X)  # its warnings once here, not once per candidate fitted below
         offset_s, by_offset, first = self._cue_offset(X)
         best: GazeCalibrator | None = None
         best_acc = float("nan")
@@ -601,7 +602,7 @@ class GazeCalibrator(BaseEstimator):
             np.vstack([X.channel(self.horizontal), X.channel(self.vertical)]), X.fs_hz)
         prep = self.prepare(X)
         fs = prep.fs_hz
-        recorded = _recorded_trials(X)
+        recorded = _recorded_trials(X, quiet=True)  # ``fit`` warned of what it leaves out
         inside = _searched(recorded, cue_offset_s)
         trials = [(o, k, prep.excursions(o, d, LOOKBACK_S)) for o, d, k in inside]
         rule = BlinkModel(dc_coupled=self.dc_coupled)

@@ -284,14 +284,17 @@ def test_a_removed_blink_takes_its_ac_undershoot_along() -> None:
 
 def test_a_cue_past_the_recordings_end_is_left_out_of_the_calibration(
         caplog: pytest.LogCaptureFixture) -> None:
+    from eog.synthetic import EOGUser
     from gateway.recording import Annotation, Recording
 
-    rec = make_eog_session(np.random.default_rng(12), n_per_class=2)
+    # a noisier user than the default: the calibration fits every candidate threshold
+    rec = make_eog_session(np.random.default_rng(12), EOGUser(noise_uV=8.0), n_per_class=2)
     late = Recording(rec.data, rec.fs_hz, rec.labels, rec.units,
                      (*rec.annotations, Annotation(rec.duration_s + 50.0, 2.0, "gaze:UR:long")))
     want = GazeCalibrator().fit(rec).quality_
     with caplog.at_level("WARNING", logger="eog.classify"):
         got = GazeCalibrator().fit(late).quality_
-    assert "1 trial annotation(s) outside the recording" in caplog.text
+    assert all(v is not None for v in got["cv_accuracy_by_saccade_threshold"].values())
+    assert caplog.text.count("1 trial annotation(s) outside the recording") == 1  # not 4
     keys = [k for k in want if k.startswith("cv_")]
     assert keys and json.dumps({k: got[k] for k in keys}) == json.dumps({k: want[k] for k in keys})
